@@ -1,0 +1,165 @@
+"""A robot model: a thin cache over pinocchio's Model and Data.
+
+`update(q, v)` runs the kinematics once per control step (placements, joint Jacobians and, when asked, their time
+variation); every task reads frame poses, Jacobians and `Jdot v` from that cache, so no pinocchio call is made twice.
+Jacobians are taken with respect to pinocchio's velocity vector; for a planar or free-flyer root joint that vector
+is the body-fixed base velocity followed by the joint rates (the set-based paper's zeta, eq. 1).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import pinocchio as pin
+
+log = logging.getLogger(__name__)
+
+RootJoint = Literal["fixed", "planar", "freeflyer"]
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+@dataclass(frozen=True)
+class FrameKinematics:
+    """Pose, Jacobian (6 x nv, linear rows first, world-aligned axes) and `Jdot v` (6,) of one frame."""
+
+    position: np.ndarray
+    rotation: np.ndarray
+    jacobian: np.ndarray
+    jdot_v: np.ndarray | None
+
+
+class RobotModel:
+    """Pinocchio model + data with a per-step cache of the kinematics."""
+
+    def __init__(self, model: pin.Model, *, name: str = "", urdf_path: Path | None = None) -> None:
+        self.model = model
+        self.data = model.createData()
+        self.name = name or model.name
+        self.urdf_path = urdf_path
+        self.nq, self.nv = model.nq, model.nv
+        self.root = _root_kind(model)
+        # velocity indices of the actuated joints (everything after a floating root)
+        self.n_base = {"fixed": 0, "planar": 3, "freeflyer": 6}[self.root]
+        self.joint_velocity_slice = slice(self.n_base, self.nv)
+        self.q = pin.neutral(model)
+        self.v = np.zeros(self.nv)
+        self._with_jdot = False
+        self._frame_cache: dict[int, FrameKinematics] = {}
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def from_urdf(cls, path: str | Path, root: RootJoint = "fixed") -> RobotModel:
+        """Load a URDF; `root` adds a planar or free-flyer root joint for floating-base robots."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"URDF not found: {path}")
+        if root == "fixed":
+            model = pin.buildModelFromUrdf(str(path))
+        elif root == "planar":
+            model = pin.buildModelFromUrdf(str(path), pin.JointModelPlanar())
+        elif root == "freeflyer":
+            model = pin.buildModelFromUrdf(str(path), pin.JointModelFreeFlyer())
+        else:
+            raise ValueError(f"root joint must be 'fixed', 'planar' or 'freeflyer', got {root!r}")
+        return cls(model, name=model.name, urdf_path=path)
+
+    # ------------------------------------------------------------------ per step
+    def update(self, q: np.ndarray, v: np.ndarray | None = None, *, with_jdot: bool = False) -> None:
+        """Compute placements and Jacobians at q (and their time variation along v when `with_jdot`)."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.nq,):
+            raise ValueError(f"q must have shape ({self.nq},), got {q.shape}")
+        v = np.zeros(self.nv) if v is None else np.asarray(v, dtype=float)
+        if v.shape != (self.nv,):
+            raise ValueError(f"v must have shape ({self.nv},), got {v.shape}")
+        self.q, self.v = q, v
+        if with_jdot:
+            # one pass: placements, data.J and data.dJ
+            pin.computeJointJacobiansTimeVariation(self.model, self.data, q, v)
+        else:
+            pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        self._with_jdot = with_jdot
+        self._frame_cache.clear()
+
+    def frame_id(self, name: str) -> int:
+        if not self.model.existFrame(name):
+            names = [f.name for f in self.model.frames]
+            raise KeyError(f"unknown frame {name!r}; frames are {names}")
+        return self.model.getFrameId(name)
+
+    def frame(self, frame_id: int) -> FrameKinematics:
+        """Pose, Jacobian and Jdot v of a frame at the last update (cached until the next update)."""
+        cached = self._frame_cache.get(frame_id)
+        if cached is not None:
+            return cached
+        placement = self.data.oMf[frame_id]
+        J = pin.getFrameJacobian(self.model, self.data, frame_id, LWA)
+        jdot_v = None
+        if self._with_jdot:
+            dJ = pin.getFrameJacobianTimeVariation(self.model, self.data, frame_id, LWA)
+            jdot_v = dJ @ self.v
+        fk = FrameKinematics(placement.translation.copy(), placement.rotation.copy(), J, jdot_v)
+        self._frame_cache[frame_id] = fk
+        return fk
+
+    def point(self, frame_id: int, offset_local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Position, 3 x nv linear Jacobian and linear `Jdot v` of a point fixed in a frame.
+
+        With r the offset in world axes, the point's velocity is v_o + w x r, so J_p = J_v - S(r) J_w, and its
+        acceleration at zero joint acceleration is Jdot_v v + (Jdot_w v) x r + w x (w x r).
+        """
+        fk = self.frame(frame_id)
+        r = fk.rotation @ np.asarray(offset_local, dtype=float)
+        J_lin = fk.jacobian[:3] - skew(r) @ fk.jacobian[3:]
+        jdot_v = None
+        if fk.jdot_v is not None:
+            w = fk.jacobian[3:] @ self.v
+            jdot_v = fk.jdot_v[:3] + np.cross(fk.jdot_v[3:], r) + np.cross(w, np.cross(w, r))
+        return fk.position + r, J_lin, jdot_v
+
+    def base_rotation(self) -> np.ndarray:
+        """Rotation of the root body in the world (identity for a fixed base)."""
+        if self.root == "fixed":
+            return np.eye(3)
+        return self.data.oMi[1].rotation
+
+    # ------------------------------------------------------------------ helpers
+    def integrate(self, q: np.ndarray, v_dt: np.ndarray) -> np.ndarray:
+        """Configuration after moving by the tangent vector v_dt (exact on the root joint's Lie group)."""
+        return pin.integrate(self.model, q, v_dt)
+
+    def random_configuration(self, rng: np.random.Generator) -> np.ndarray:
+        """A configuration with joints uniform within their limits and a random root pose."""
+        lower = self.model.lowerPositionLimit.copy()
+        upper = self.model.upperPositionLimit.copy()
+        q = pin.neutral(self.model)
+        finite = np.isfinite(lower) & np.isfinite(upper) & (upper - lower < 1e3)
+        q[finite] = rng.uniform(lower[finite], upper[finite])
+        if self.root == "planar":
+            psi = rng.uniform(-np.pi, np.pi)
+            q[:4] = (*rng.uniform(-1, 1, 2), np.cos(psi), np.sin(psi))
+        elif self.root == "freeflyer":
+            quat = rng.normal(size=4)
+            q[:7] = (*rng.uniform(-1, 1, 3), *(quat / np.linalg.norm(quat)))
+        return q
+
+
+def skew(r: np.ndarray) -> np.ndarray:
+    """Matrix S(r) with S(r) x = r x x."""
+    return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+
+
+def _root_kind(model: pin.Model) -> RootJoint:
+    if model.njoints < 2:
+        return "fixed"
+    shortname = model.joints[1].shortname()
+    if shortname == "JointModelPlanar":
+        return "planar"
+    if shortname == "JointModelFreeFlyer":
+        return "freeflyer"
+    return "fixed"

@@ -1,0 +1,92 @@
+"""The task abstraction: value, Jacobian, `Jdot v`, reference and error, evaluated once per control step."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from tb_core.robot import RobotModel
+
+
+@dataclass(frozen=True)
+class TaskEval:
+    """A task evaluated at the robot's current state.
+
+    `jacobian` is m x nv (with respect to pinocchio's velocity vector), `jdot_v` is None when the robot was updated
+    without time variation.
+    """
+
+    value: np.ndarray
+    error: np.ndarray
+    jacobian: np.ndarray
+    jdot_v: np.ndarray | None
+
+
+class Task(ABC):
+    """An equality task sigma(q) -> sigma_d with reference rate and acceleration.
+
+    Velocity reference (set-based paper, eq. 7):        sigma_dot_d + K e.
+    Acceleration reference (TPM paper, eqs. 12 and 30):  sigma_ddot_d + Kd (sigma_dot_d - J v) + Kp e - Jdot v.
+    """
+
+    dim: int = 1
+
+    def __init__(self, name: str, *, gain: float = 1.0, damping: float | None = None) -> None:
+        self.name = name
+        self.gain = _positive(gain, f"{name}.gain")
+        # critically damped by default at the acceleration level
+        self.damping = 2.0 * np.sqrt(self.gain) if damping is None else _positive(damping, f"{name}.damping")
+        self.desired_rate = np.zeros(self.dim)
+        self.desired_acceleration = np.zeros(self.dim)
+
+    @abstractmethod
+    def evaluate(self, robot: RobotModel) -> TaskEval:
+        """Value, error (desired - value, wrapped where the task is an angle), Jacobian and Jdot v."""
+
+    def velocity_reference(self, ev: TaskEval) -> np.ndarray:
+        return self.desired_rate + self.gain * ev.error
+
+    def acceleration_reference(self, ev: TaskEval, v: np.ndarray) -> np.ndarray:
+        if ev.jdot_v is None:
+            raise RuntimeError(f"task {self.name!r}: robot was updated without with_jdot=True")
+        return (
+            self.desired_acceleration
+            + self.damping * (self.desired_rate - ev.jacobian @ v)
+            + self.gain * ev.error
+            - ev.jdot_v
+        )
+
+    def set_reference(
+        self, rate: np.ndarray | float | None = None, acceleration: np.ndarray | float | None = None
+    ) -> None:
+        """Feed-forward rate and acceleration of the desired value (zeros for a regulation task)."""
+        if rate is not None:
+            self.desired_rate = finite_vector(rate, self.dim, f"{self.name}.rate")
+        if acceleration is not None:
+            self.desired_acceleration = finite_vector(acceleration, self.dim, f"{self.name}.acceleration")
+
+
+def finite_vector(x: np.ndarray | float, dim: int, what: str) -> np.ndarray:
+    """x as a float vector of length dim, or a ValueError that names the bad value."""
+    arr = np.atleast_1d(np.asarray(x, dtype=float))
+    if arr.shape != (dim,):
+        raise ValueError(f"{what} must have {dim} elements, got {arr.shape[0] if arr.ndim == 1 else arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def _positive(x: float, what: str) -> float:
+    x = float(x)
+    if not np.isfinite(x) or x < 0:
+        raise ValueError(f"{what} must be a finite non-negative number, got {x}")
+    return x
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray:
+    """Angle wrapped to (-pi, pi]."""
+    a = np.asarray(a, dtype=float)
+    w = np.mod(a + np.pi, 2 * np.pi) - np.pi
+    return np.where(w == -np.pi, np.pi, w)

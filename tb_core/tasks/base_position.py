@@ -1,0 +1,27 @@
+"""Position of a floating robot's base (set-based paper, eq. 21)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from tb_core.robot import RobotModel
+from tb_core.tasks.frame_position import FramePositionTask
+
+
+class BasePositionTask(FramePositionTask):
+    """p_b(q) of the root body; for a planar base the Jacobian rows are (cos psi, -sin psi, 0...; sin psi, cos psi, 0...)."""
+
+    def __init__(
+        self,
+        name: str,
+        robot: RobotModel,
+        desired: Sequence[float],
+        *,
+        axes: Sequence[int] = (0, 1, 2),
+        gain: float = 1.0,
+        damping: float | None = None,
+    ) -> None:
+        if robot.root == "fixed":
+            raise ValueError(f"{name}: robot {robot.name!r} has a fixed base; a base position task needs a floating one")
+        base_frame = robot.model.frames[robot.model.getFrameId(robot.model.names[1])].name
+        super().__init__(name, robot, base_frame, desired, axes=axes, gain=gain, damping=damping)

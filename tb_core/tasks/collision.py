@@ -1,0 +1,71 @@
+"""Collision avoidance of a control point: the relaxed 1-D task (TPM paper, eq. 29) and the full 3-D task (eq. 28).
+
+The repulsion (magnitude r from eq. 23, unit direction n from the obstacle toward the point) is computed by the
+geometry each step and set on the task; the task then asks for the acceleration (or velocity) r n of the point,
+either along n only (1 row, leaving the point free in the plane orthogonal to n) or in full (3 rows).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from tb_core.robot import RobotModel
+from tb_core.tasks.base import Task, TaskEval, finite_vector
+
+
+class _ControlPointTask(Task):
+    def __init__(self, name: str, robot: RobotModel, frame: str, offset_local: Sequence[float] = (0, 0, 0)) -> None:
+        super().__init__(name)
+        self.frame_id = robot.frame_id(frame)
+        self.offset_local = finite_vector(offset_local, 3, f"{name}.offset_local")
+        self.direction = np.array([1.0, 0.0, 0.0])
+        self.magnitude = 0.0
+
+    def set_point(self, frame_id: int, offset_local: np.ndarray) -> None:
+        """Move the control point (for example to the witness point of the link nearest to an obstacle)."""
+        self.frame_id = frame_id
+        self.offset_local = np.asarray(offset_local, dtype=float)
+
+    def set_repulsion(self, direction: np.ndarray, magnitude: float) -> None:
+        n = np.asarray(direction, dtype=float)
+        norm = np.linalg.norm(n)
+        if not np.isfinite(norm) or norm < 1e-12 or not np.isfinite(magnitude):
+            raise ValueError(f"{self.name}: bad repulsion direction {n.tolist()} or magnitude {magnitude}")
+        self.direction, self.magnitude = n / norm, float(magnitude)
+
+
+class RelaxedAvoidanceTask(_ControlPointTask):
+    """1 row: A = n^T J_c, reference r (TPM paper, eq. 29); value = n . p_c."""
+
+    dim = 1
+
+    def evaluate(self, robot: RobotModel) -> TaskEval:
+        p, J, jdot_v = robot.point(self.frame_id, self.offset_local)
+        n = self.direction
+        return TaskEval(
+            np.array([n @ p]), np.zeros(1), (n @ J)[None, :], None if jdot_v is None else np.array([n @ jdot_v])
+        )
+
+    def velocity_reference(self, ev: TaskEval) -> np.ndarray:
+        return np.array([self.magnitude])
+
+    def acceleration_reference(self, ev: TaskEval, v: np.ndarray) -> np.ndarray:
+        return np.array([self.magnitude]) - ev.jdot_v
+
+
+class AvoidanceTask3D(_ControlPointTask):
+    """3 rows: A = J_c, reference r n (TPM paper, eq. 28); value = p_c."""
+
+    dim = 3
+
+    def evaluate(self, robot: RobotModel) -> TaskEval:
+        p, J, jdot_v = robot.point(self.frame_id, self.offset_local)
+        return TaskEval(p, np.zeros(3), J, jdot_v)
+
+    def velocity_reference(self, ev: TaskEval) -> np.ndarray:
+        return self.magnitude * self.direction
+
+    def acceleration_reference(self, ev: TaskEval, v: np.ndarray) -> np.ndarray:
+        return self.magnitude * self.direction - ev.jdot_v

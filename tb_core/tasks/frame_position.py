@@ -1,0 +1,43 @@
+"""Position of a frame (or of some of its coordinates) in the world frame."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from tb_core.robot import RobotModel
+from tb_core.tasks.base import Task, TaskEval, finite_vector
+
+
+class FramePositionTask(Task):
+    """p(q) of a frame, on the chosen world axes (for example (0, 1) for a planar robot)."""
+
+    def __init__(
+        self,
+        name: str,
+        robot: RobotModel,
+        frame: str,
+        desired: Sequence[float],
+        *,
+        axes: Sequence[int] = (0, 1, 2),
+        gain: float = 1.0,
+        damping: float | None = None,
+    ) -> None:
+        self.axes = np.array(axes, dtype=int)
+        if self.axes.ndim != 1 or len(self.axes) == 0 or np.any((self.axes < 0) | (self.axes > 2)):
+            raise ValueError(f"{name}: axes must be a non-empty subset of (0, 1, 2), got {list(axes)}")
+        self.dim = len(self.axes)
+        super().__init__(name, gain=gain, damping=damping)
+        self.frame = frame
+        self.frame_id = robot.frame_id(frame)
+        self.set_desired(desired)
+
+    def set_desired(self, desired: Sequence[float]) -> None:
+        self.desired = finite_vector(desired, self.dim, f"{self.name}.desired")
+
+    def evaluate(self, robot: RobotModel) -> TaskEval:
+        fk = robot.frame(self.frame_id)
+        value = fk.position[self.axes]
+        jdot_v = None if fk.jdot_v is None else fk.jdot_v[self.axes]
+        return TaskEval(value, self.desired - value, fk.jacobian[self.axes], jdot_v)

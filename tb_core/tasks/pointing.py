@@ -1,0 +1,85 @@
+"""Relaxed pointing: p_rp = z_d . z_e (TPM paper, eqs. 16-21), as a cone-surface equality or an inside-cone inequality."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+
+from tb_core.robot import RobotModel
+from tb_core.tasks.base import Task, TaskEval, finite_vector
+
+
+class PointingTask(Task):
+    """z_d . z_e -> cos(alpha_d).
+
+    `mode="equality"` keeps z_e on the cone surface (eq. 16); `mode="inequality"` asks only cos(alpha_d) <= p_rp
+    (eq. 21): the task belongs in the stack only while `is_active` (the axis is outside the cone).
+    The error is cos(alpha_d) - p_rp, positive outside the cone.
+    """
+
+    dim = 1
+
+    def __init__(
+        self,
+        name: str,
+        robot: RobotModel,
+        frame: str,
+        direction: Sequence[float],
+        half_angle: float,
+        *,
+        axis_local: Sequence[float] = (0.0, 0.0, 1.0),
+        mode: Literal["equality", "inequality"] = "inequality",
+        gain: float = 1.0,
+        damping: float | None = None,
+    ) -> None:
+        super().__init__(name, gain=gain, damping=damping)
+        if mode not in ("equality", "inequality"):
+            raise ValueError(f"{name}.mode must be 'equality' or 'inequality', got {mode!r}")
+        self.mode = mode
+        self.frame = frame
+        self.frame_id = robot.frame_id(frame)
+        self.axis_local = _unit(axis_local, f"{name}.axis_local")
+        self.set_direction(direction)
+        self.set_half_angle(half_angle)
+
+    def set_direction(self, direction: Sequence[float]) -> None:
+        self.direction = _unit(direction, f"{self.name}.direction")
+
+    def set_half_angle(self, half_angle: float) -> None:
+        a = float(half_angle)
+        if not (np.isfinite(a) and 0.0 <= a <= np.pi):
+            raise ValueError(f"{self.name}.half_angle must be in [0, pi] rad, got {a}")
+        self.half_angle = a
+        self.desired = np.array([np.cos(a)])
+
+    def axis(self, robot: RobotModel) -> np.ndarray:
+        """z_e in the world."""
+        return robot.frame(self.frame_id).rotation @ self.axis_local
+
+    def evaluate(self, robot: RobotModel) -> TaskEval:
+        fk = robot.frame(self.frame_id)
+        z_e = fk.rotation @ self.axis_local
+        value = np.array([self.direction @ z_e])
+        # TPM paper, eq. 19: J_rp = z_d^T S^T(z_e) J_O = (z_e x z_d)^T J_O
+        J = (np.cross(z_e, self.direction) @ fk.jacobian[3:])[None, :]
+        jdot_v = None
+        if fk.jdot_v is not None:
+            # d/dt (z_d . (w x z_e)) at zero joint acceleration: z_d . (wdot x z_e + w x (w x z_e))
+            w = fk.jacobian[3:] @ robot.v
+            zdd = np.cross(fk.jdot_v[3:], z_e) + np.cross(w, np.cross(w, z_e))
+            jdot_v = np.array([self.direction @ zdd])
+        return TaskEval(value, self.desired - value, J, jdot_v)
+
+    def is_active(self, ev: TaskEval) -> bool:
+        """Whether the task enters the stack: always as an equality, only outside the cone as an inequality."""
+        return self.mode == "equality" or float(ev.error[0]) > 0.0
+
+
+def _unit(v: Sequence[float], what: str) -> np.ndarray:
+    arr = finite_vector(v, 3, what)
+    n = np.linalg.norm(arr)
+    if n < 1e-12:
+        raise ValueError(f"{what} must be a non-zero vector, got {arr.tolist()}")
+    return arr / n

@@ -1,0 +1,50 @@
+"""Set-based tasks: a scalar task with a valid interval and the tangent cone of the set-based paper (eq. 8)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from tb_core.tasks.base import Task
+
+
+class SetBasedTask:
+    """A scalar task sigma(q) that is satisfied anywhere in [lower, upper] (either bound may be infinite).
+
+    While sigma is inside, the task is off; at or beyond a bound it may be frozen: it then enters the stack as an
+    equality task holding sigma at that bound, with error (bound - sigma).
+    """
+
+    def __init__(self, task: Task, lower: float = -math.inf, upper: float = math.inf) -> None:
+        if task.dim != 1:
+            raise ValueError(f"set-based task {task.name!r} must be scalar, got dimension {task.dim}")
+        self.task = task
+        self.name = task.name
+        self.set_bounds(lower, upper)
+
+    def set_bounds(self, lower: float, upper: float) -> None:
+        lower, upper = float(lower), float(upper)
+        if math.isnan(lower) or math.isnan(upper) or lower >= upper:
+            raise ValueError(f"{self.name}: valid set needs lower < upper, got [{lower}, {upper}]")
+        self.lower, self.upper = lower, upper
+
+    def bound_reached(self, value: float) -> float | None:
+        """The bound sigma is at or beyond, or None in the interior (only then is freezing not allowed)."""
+        if value <= self.lower:
+            return self.lower
+        if value >= self.upper:
+            return self.upper
+        return None
+
+    def in_tangent_cone(self, value: float, rate: float) -> bool:
+        """Set-based paper, eq. 8: [0, inf) at the lower bound, R inside, (-inf, 0] at the upper bound."""
+        if value <= self.lower:
+            return rate >= 0.0
+        if value >= self.upper:
+            return rate <= 0.0
+        return True
+
+    def frozen_rate(self, value: float, bound: float) -> np.ndarray:
+        """Velocity reference of the frozen task: gain * (bound - sigma)."""
+        return np.array([self.task.gain * (bound - value)])
