@@ -1,0 +1,1 @@
+"""tb-demo application: the headless runner and the live teleoperation server."""

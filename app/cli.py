@@ -1,0 +1,82 @@
+"""Command line: `tb-demo list`, `tb-demo run NAME ...` (headless, trace + figure), `tb-demo serve ...`."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from tb_core import scenarios
+
+log = logging.getLogger("tb-demo")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="tb-demo", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sub.add_parser("list", help="name every scenario with a one-line description")
+
+    run = sub.add_parser("run", help="run a scenario headless into a trace (CSV) and a figure (PNG)")
+    run.add_argument("name", help="scenario name (see `tb-demo list`)")
+    run.add_argument("--duration", type=float, help="seconds to simulate (default: the scenario's)")
+    run.add_argument("--out", type=Path, help="trace CSV path (default: out/NAME.csv)")
+    run.add_argument("--plot", type=Path, help="figure PNG path (default: out/NAME.png)")
+    run.add_argument("--no-plot", action="store_true", help="skip the figure")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a number of the scenario file, e.g. --set gains.Kp=60 (repeatable)")
+
+    serve = sub.add_parser("serve", help="start the live teleoperation server (viser page + API)")
+    serve.add_argument("--host", default="127.0.0.1", help="interface to bind (default: loopback only)")
+    serve.add_argument("--port", type=int, default=8080)
+    serve.add_argument("--scenario", default="lwr-teleop")
+
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if args.command == "list":
+        for name, description in scenarios.describe():
+            print(f"{name:26s} {description}")
+        return 0
+    if args.command == "run":
+        return _run(args)
+    from app.server import serve as serve_main
+
+    return serve_main(host=args.host, port=args.port, scenario=args.scenario)
+
+
+def _run(args: argparse.Namespace) -> int:
+    overrides = list(args.overrides)
+    if args.duration is not None:
+        overrides.append(f"duration={args.duration}")
+    try:
+        sim = scenarios.load(args.name, overrides)
+    except (KeyError, ValueError) as exc:
+        print(f"tb-demo run: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        return 2
+    out = args.out or Path("out") / f"{args.name}.csv"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    with tqdm(total=sim.n_steps, desc=args.name, unit="step", disable=None, file=sys.stderr) as bar:
+        trace = sim.run(progress=bar.update)
+    wall = time.perf_counter() - t0
+    trace.to_csv(out)
+    log.info("%s: %d steps in %.2f s (%.0f steps/s), trace %s", args.name, trace.n_rows, wall,
+             trace.n_rows / wall if wall > 0 else float("inf"), out)  # fmt: skip
+    if not args.no_plot:
+        from tb_core.figures import plot_trace
+
+        png = args.plot or out.with_suffix(".png")
+        png.parent.mkdir(parents=True, exist_ok=True)
+        plot_trace(sim, trace, png)
+        log.info("figure %s", png)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,622 @@
+"""Collision shapes, body-obstacle distances and the repulsion of the TPM paper (section III-B, eqs. 22-27).
+
+Robot bodies are capsules read from the URDF's collision cylinders (`capsules_from_urdf`) or control points fixed in
+a frame; obstacles are points, spheres, boxes, capsules or triangle meshes. A pair whose obstacle is a point or a
+sphere, and a control point against a capsule, are computed in closed form with numpy (exact, vectorised over the
+bodies); the other pairs go through python-fcl, with one CollisionObject per shape kept for the whole run and moved
+with `setTransform`.
+
+python-fcl 0.7 conventions, found by probing and pinned by the tests:
+- between primitives, `nearest_points` are in the world frame and in argument order; with `enable_signed_distance`
+  a penetration returns minus its depth and the deepest points p1, p2, so (p1 - p2) / d moves o1 out of o2;
+- between a mesh (BVHModel) and a primitive, nearest_points[0] is the mesh point whatever the argument order; against
+  a sphere both points are in their objects' local frames, against other primitives in the world frame; a touching
+  or crossing returns no depth (-1, or ~0 with uninitialised points for a sphere); a mesh is a surface, so a point
+  inside a closed mesh gets its distance to the surface;
+- `fcl.distance` only ever lowers `result.min_distance`, so a reused DistanceResult must be reset before each call.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Literal, get_args
+
+import coal
+import fcl
+import numpy as np
+import pinocchio as pin
+import trimesh
+
+from tb_core.robot import RobotModel
+
+log = logging.getLogger(__name__)
+
+ObstacleKind = Literal["point", "sphere", "box", "capsule", "mesh"]
+OBSTACLE_KINDS: tuple[str, ...] = get_args(ObstacleKind)
+DirectionRule = Literal["nearest", "mean"]
+
+# obstacle kinds computed in closed form against every body
+_POINT_LIKE = ("point", "sphere")
+# a distance vector shorter than this has no usable direction
+_EPS = 1e-12
+# fcl's sphere-mesh distance reports a contact as a denormal with garbage points: below this it is a contact
+_MESH_CONTACT = 1e-9
+_Z = np.array([0.0, 0.0, 1.0])
+
+
+# ---------------------------------------------------------------------------------------------------- validation
+def _vector3(value: object, name: str) -> np.ndarray:
+    arr = np.array(value, dtype=float)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be a finite 3-vector, got {value!r}")
+    return _frozen(arr)
+
+
+def _rotation(value: object) -> np.ndarray:
+    if value is None:
+        return _frozen(np.eye(3))
+    R = np.array(value, dtype=float)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        raise ValueError(f"rotation must be a finite 3x3 matrix, got {value!r}")
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) <= 0.0:
+        raise ValueError(f"rotation must be orthonormal with determinant +1, got {R.tolist()}")
+    return _frozen(R)
+
+
+def _nonnegative(value: object, name: str) -> float:
+    x = float(value)  # type: ignore[arg-type]
+    if not np.isfinite(x) or x < 0.0:
+        raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+    return x
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    """Read-only array, so a pose can be handed out without a copy and still not be edited behind fcl's back."""
+    arr.flags.writeable = False
+    return arr
+
+
+# ---------------------------------------------------------------------------------------------------- obstacles
+class Obstacle:
+    """An obstacle shape at a pose, with its python-fcl object kept between steps.
+
+    Sizes by kind: "point" none; "sphere" `radius`; "box" `half_extents` (half the side lengths along the local axes);
+    "capsule" `radius` and `length`, the distance between the centres of its end caps, along the local z axis and
+    centred on `position`; "mesh" a `trimesh.Trimesh` whose vertices are in the obstacle's local frame. Sizes that do
+    not apply to the kind must be left at their defaults.
+    """
+
+    def __init__(
+        self,
+        kind: ObstacleKind,
+        position: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
+        rotation: np.ndarray | None = None,
+        *,
+        radius: float = 0.0,
+        half_extents: Sequence[float] | np.ndarray | None = None,
+        length: float = 0.0,
+        mesh: trimesh.Trimesh | None = None,
+        id: int | str = 0,
+    ) -> None:
+        if kind not in OBSTACLE_KINDS:
+            raise ValueError(f"obstacle kind must be one of {OBSTACLE_KINDS}, got {kind!r}")
+        unused = {
+            "radius": radius != 0.0 and kind not in ("sphere", "capsule"),
+            "half_extents": half_extents is not None and kind != "box",
+            "length": length != 0.0 and kind != "capsule",
+            "mesh": mesh is not None and kind != "mesh",
+        }
+        for name, given in unused.items():
+            if given:
+                raise ValueError(f"{name} does not apply to a {kind} obstacle (id {id!r})")
+        self._kind = kind
+        self._id = id
+        self._position = _vector3(position, "position")
+        self._rotation = _rotation(rotation)
+        self._radius = _nonnegative(radius, "radius")
+        self._length = _nonnegative(length, "length")
+        self._half_extents: np.ndarray | None = None
+        if kind == "box":
+            if half_extents is None:
+                raise ValueError(f"a box obstacle needs half_extents (id {id!r})")
+            self._half_extents = _vector3(half_extents, "half_extents")
+            if np.any(self._half_extents <= 0.0):
+                raise ValueError(f"half_extents must be > 0, got {half_extents!r}")
+        self._mesh: trimesh.Trimesh | None = None
+        self._mesh_centre = np.zeros(3)
+        if kind == "mesh":
+            if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+                raise ValueError(f"a mesh obstacle needs a trimesh.Trimesh with faces, got {mesh!r}")
+            if not np.all(np.isfinite(mesh.vertices)):
+                raise ValueError(f"mesh vertices must be finite (id {id!r})")
+            self._mesh = mesh
+            self._mesh_centre = mesh.bounds.mean(axis=0)
+        self._transform = fcl.Transform()
+        self._fcl_object = fcl.CollisionObject(self._make_geometry(), self._transform)
+        self._sync_transform()
+
+    def __repr__(self) -> str:
+        return f"Obstacle({self.kind!r}, id={self.id!r}, position={self._position.tolist()})"
+
+    # ------------------------------------------------------------------ read-only state
+    @property
+    def kind(self) -> ObstacleKind:
+        return self._kind
+
+    @property
+    def id(self) -> int | str:
+        return self._id
+
+    @property
+    def position(self) -> np.ndarray:
+        return self._position
+
+    @property
+    def rotation(self) -> np.ndarray:
+        return self._rotation
+
+    @property
+    def radius(self) -> float:
+        return self._radius
+
+    @property
+    def length(self) -> float:
+        return self._length
+
+    @property
+    def half_extents(self) -> np.ndarray | None:
+        return self._half_extents
+
+    @property
+    def mesh(self) -> trimesh.Trimesh | None:
+        return self._mesh
+
+    @property
+    def fcl_object(self) -> fcl.CollisionObject:
+        return self._fcl_object
+
+    @property
+    def centre(self) -> np.ndarray:
+        """World centre: the position, or the centre of a mesh's bounding box."""
+        if self.kind == "mesh":
+            return self._rotation @ self._mesh_centre + self._position
+        return self._position
+
+    def segment(self) -> tuple[np.ndarray, np.ndarray]:
+        """World end points of the axis (the centre twice for anything but a capsule)."""
+        half = (0.5 * self._length) * self._rotation[:, 2]
+        return self._position - half, self._position + half
+
+    # ------------------------------------------------------------------ changes
+    def set_pose(self, position: Sequence[float] | np.ndarray, rotation: np.ndarray | None = None) -> None:
+        """Move the obstacle (rotation None keeps the current one); the fcl object is moved, not rebuilt."""
+        self._position = _vector3(position, "position")
+        if rotation is not None:
+            self._rotation = _rotation(rotation)
+        self._sync_transform()
+
+    def set_radius(self, radius: float) -> None:
+        """New radius of a sphere or capsule; rebuilds the fcl object (fcl shapes cache their bounding boxes)."""
+        if self.kind not in ("sphere", "capsule"):
+            raise ValueError(f"a {self.kind} obstacle has no radius (id {self.id!r})")
+        self._radius = _nonnegative(radius, "radius")
+        self._fcl_object = fcl.CollisionObject(self._make_geometry(), self._transform)
+        self._sync_transform()
+
+    def _make_geometry(self) -> fcl.CollisionGeometry:
+        if self.kind in _POINT_LIKE:
+            return fcl.Sphere(self._radius)
+        if self.kind == "box":
+            return fcl.Box(*(2.0 * self._half_extents))
+        if self.kind == "capsule":
+            return fcl.Capsule(self._radius, self._length)
+        bvh = fcl.BVHModel()
+        bvh.beginModel(len(self._mesh.faces), len(self._mesh.vertices))
+        bvh.addSubModel(np.asarray(self._mesh.vertices, dtype=float), np.asarray(self._mesh.faces, dtype=int))
+        bvh.endModel()
+        return bvh
+
+    def _sync_transform(self) -> None:
+        self._transform.setRotation(self._rotation)
+        self._transform.setTranslation(self._position)
+        self._fcl_object.setTransform(self._transform)
+
+
+# ---------------------------------------------------------------------------------------------------- robot bodies
+class ControlPoint:
+    """A point fixed in a robot frame (a control point p_ck of the TPM paper): a body of radius 0."""
+
+    radius = 0.0
+
+    def __init__(self, name: str, frame_id: int, offset: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0)) -> None:
+        self.name = name
+        self.frame_id = int(frame_id)
+        self.offset = _vector3(offset, "offset")
+        self.centre = np.zeros(3)
+        self._transform = fcl.Transform()
+        # fcl's sphere-box distance is exact for radius 0, so a point needs no shape of its own
+        self.fcl_object = fcl.CollisionObject(fcl.Sphere(0.0), self._transform)
+
+    @property
+    def start(self) -> np.ndarray:
+        return self.centre
+
+    @property
+    def end(self) -> np.ndarray:
+        return self.centre
+
+    def update(self, data: pin.Data) -> None:
+        """World position from the frame placements of the last `RobotModel.update`."""
+        oMf = data.oMf[self.frame_id]
+        self.centre = oMf.rotation @ self.offset + oMf.translation
+        self._transform.setTranslation(self.centre)
+        self.fcl_object.setTransform(self._transform)
+
+
+class Capsule:
+    """A capsule fixed to a robot frame, its axis along the local z of `placement` and centred on its origin.
+
+    `placement` is the capsule's pose in the frame, so its world pose is `data.oMf[frame_id] * placement`; `length`
+    is the distance between the centres of the end caps (a URDF cylinder's length).
+    """
+
+    def __init__(self, name: str, frame_id: int, placement: pin.SE3, radius: float, length: float) -> None:
+        self.name = name
+        self.frame_id = int(frame_id)
+        self.placement = pin.SE3(placement)
+        self.radius = _nonnegative(radius, "radius")
+        self.length = _nonnegative(length, "length")
+        self.centre = np.zeros(3)
+        self.rotation = np.eye(3)
+        self.start = np.zeros(3)
+        self.end = np.zeros(3)
+        self._transform = fcl.Transform()
+        self.fcl_object = fcl.CollisionObject(fcl.Capsule(self.radius, self.length), self._transform)
+
+    def __repr__(self) -> str:
+        return f"Capsule({self.name!r}, frame {self.frame_id}, radius={self.radius}, length={self.length})"
+
+    def update(self, data: pin.Data) -> None:
+        """World pose and axis end points from the frame placements of the last `RobotModel.update`."""
+        oMf = data.oMf[self.frame_id]
+        R = oMf.rotation
+        self.rotation = R @ self.placement.rotation
+        self.centre = R @ self.placement.translation + oMf.translation
+        half = (0.5 * self.length) * self.rotation[:, 2]
+        self.start, self.end = self.centre - half, self.centre + half
+        self._transform.setRotation(self.rotation)
+        self._transform.setTranslation(self.centre)
+        self.fcl_object.setTransform(self._transform)
+
+
+Body = Capsule | ControlPoint
+
+
+def capsules_from_urdf(robot: RobotModel) -> list[Capsule]:
+    """One capsule per collision cylinder of the robot's URDF, same radius and length (the URDFs' convention)."""
+    if robot.urdf_path is None:
+        raise ValueError(f"robot {robot.name!r} was not loaded from a URDF")
+    geom_model = pin.buildGeomFromUrdf(robot.model, str(robot.urdf_path), pin.GeometryType.COLLISION)
+    capsules = []
+    for geom in geom_model.geometryObjects:
+        shape = geom.geometry
+        if not isinstance(shape, coal.Cylinder | coal.Capsule):
+            log.warning("%s: collision geometry %r is a %s, not a cylinder; skipped",
+                        robot.name, geom.name, type(shape).__name__)
+            continue
+        frame = robot.model.frames[geom.parentFrame]
+        if frame.parentJoint != geom.parentJoint:
+            raise ValueError(f"geometry {geom.name!r}: frame {frame.name!r} is not on joint {geom.parentJoint}")
+        # pinocchio places geometry in its parent *joint*; links merged by fixed joints have frames off the joint
+        placement = frame.placement.inverse() * geom.placement
+        capsules.append(Capsule(geom.name, geom.parentFrame, placement, shape.radius, 2.0 * shape.halfLength))
+    log.debug("%s: %d collision capsules", robot.name, len(capsules))
+    return capsules
+
+
+# ---------------------------------------------------------------------------------------------------- distances
+@dataclass(frozen=True)
+class Distances:
+    """Body-obstacle distances of one step: row i is body i, column j obstacle j.
+
+    `normal[i, j]` is the unit vector from the obstacle's witness point toward the body's, the direction that moves
+    body i away from obstacle j, and `body_point - obstacle_point = distance * normal` (to fcl's GJK tolerance,
+    ~1e-6, on the fcl pairs). A negative distance is a penetration depth; its normal still moves the body out:
+    - point/sphere obstacles and control points against capsules: from the obstacle's axis point (centre) to the
+      body's nearest axis point, or any normal to the axis when they coincide (world z for two points);
+    - boxes and capsules against capsule bodies, and boxes against points: fcl's signed distance (EPA);
+    - meshes are surfaces: a touching or crossing reads 0, with both witness points at the crossing and the normal
+      from the mesh centre to it.
+    """
+
+    distance: np.ndarray
+    body_point: np.ndarray
+    obstacle_point: np.ndarray
+    normal: np.ndarray
+    body_names: tuple[str, ...]
+    obstacle_ids: tuple[int | str, ...]
+
+    def minimum(self) -> tuple[np.ndarray, np.ndarray]:
+        """D_min of every body (eq. 22; inf without obstacles) and the column of its nearest obstacle (-1 then)."""
+        if self.distance.shape[1] == 0:
+            n = self.distance.shape[0]
+            return np.full(n, np.inf), np.full(n, -1)
+        nearest = np.argmin(self.distance, axis=1)
+        return self.distance[np.arange(len(nearest)), nearest], nearest
+
+
+class DistanceField:
+    """Distances between robot bodies and obstacles; every shape keeps one fcl object for the whole run."""
+
+    def __init__(self, bodies: Sequence[Body], obstacles: Iterable[Obstacle] = ()) -> None:
+        self.bodies = tuple(bodies)
+        self._obstacles: dict[int | str, Obstacle] = {}
+        for obstacle in obstacles:
+            self.add_obstacle(obstacle)
+        self._request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+        self._result = fcl.DistanceResult()
+        nb = len(self.bodies)
+        self._start = np.zeros((nb, 3))
+        self._end = np.zeros((nb, 3))
+        self._body_radius = np.array([body.radius for body in self.bodies], dtype=float)
+        self._point_rows = np.array([i for i, b in enumerate(self.bodies) if isinstance(b, ControlPoint)], dtype=int)
+        self._pairs_stale = True
+
+    # ------------------------------------------------------------------ obstacles
+    @property
+    def obstacles(self) -> tuple[Obstacle, ...]:
+        """Obstacles in column order."""
+        return tuple(self._obstacles.values())
+
+    def obstacle(self, obstacle_id: int | str) -> Obstacle:
+        return self._obstacles[obstacle_id]
+
+    def add_obstacle(self, obstacle: Obstacle) -> None:
+        if obstacle.id in self._obstacles:
+            raise ValueError(f"an obstacle with id {obstacle.id!r} is already in the field")
+        self._obstacles[obstacle.id] = obstacle
+        self._pairs_stale = True
+
+    def remove_obstacle(self, obstacle_id: int | str) -> Obstacle:
+        obstacle = self._obstacles.pop(obstacle_id)
+        self._pairs_stale = True
+        return obstacle
+
+    def _sort_pairs(self) -> None:
+        """Split the (body, obstacle) pairs into the closed-form blocks and the fcl list, once per obstacle change."""
+        obstacles = self.obstacles
+        self._point_cols = np.array([j for j, o in enumerate(obstacles) if o.kind in _POINT_LIKE], dtype=int)
+        self._capsule_cols = np.array([j for j, o in enumerate(obstacles) if o.kind == "capsule"], dtype=int)
+        self._fcl_pairs = [
+            (i, j)
+            for i, body in enumerate(self.bodies)
+            for j, obstacle in enumerate(obstacles)
+            if obstacle.kind in ("box", "mesh") or (obstacle.kind == "capsule" and isinstance(body, Capsule))
+        ]
+        self._pairs_stale = False
+        log.debug("distance pairs: %d closed-form obstacles, %d fcl pairs", len(self._point_cols), len(self._fcl_pairs))
+
+    # ------------------------------------------------------------------ per step
+    def compute(self, robot: RobotModel) -> Distances:
+        """Move the bodies to the robot's last `update(q)` and compute every (body, obstacle) distance."""
+        if self._pairs_stale:
+            self._sort_pairs()
+        for i, body in enumerate(self.bodies):
+            body.update(robot.data)
+            self._start[i], self._end[i] = body.start, body.end
+        obstacles = self.obstacles
+        nb, no = len(self.bodies), len(obstacles)
+        distance = np.empty((nb, no))
+        body_point = np.empty((nb, no, 3))
+        obstacle_point = np.empty((nb, no, 3))
+        normal = np.empty((nb, no, 3))
+
+        cols = self._point_cols
+        if nb and cols.size:
+            # every body's axis against the centres of the point and sphere obstacles
+            centres = np.array([obstacles[j].position for j in cols])[None]
+            radii = np.array([obstacles[j].radius for j in cols])[None]
+            start, end = self._start[:, None], self._end[:, None]
+            on_axis = _closest_on_segment(start, end, centres)
+            block = _swept_pair(on_axis, centres, self._body_radius[:, None], radii, end - start)
+            for out, value in zip((distance, body_point, obstacle_point, normal), block, strict=True):
+                out[:, cols] = value
+
+        rows, cols = self._point_rows, self._capsule_cols
+        if rows.size and cols.size:
+            # control points against the axes of the capsule obstacles
+            segments = [obstacles[j].segment() for j in cols]
+            start = np.array([s[0] for s in segments])[None]
+            end = np.array([s[1] for s in segments])[None]
+            radii = np.array([obstacles[j].radius for j in cols])[None]
+            points = self._start[rows][:, None]
+            on_axis = _closest_on_segment(start, end, points)
+            block = _swept_pair(points, on_axis, np.zeros((len(rows), 1)), radii, end - start)
+            index = np.ix_(rows, cols)
+            for out, value in zip((distance, body_point, obstacle_point, normal), block, strict=True):
+                out[index] = value
+
+        for i, j in self._fcl_pairs:
+            distance[i, j], body_point[i, j], obstacle_point[i, j], normal[i, j] = self._fcl_pair(
+                self.bodies[i], obstacles[j]
+            )
+        return Distances(
+            distance, body_point, obstacle_point, normal,
+            tuple(b.name for b in self.bodies), tuple(o.id for o in obstacles),
+        )
+
+    def _fcl_pair(self, body: Body, obstacle: Obstacle) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        result = self._result
+        result.min_distance = sys.float_info.max  # python-fcl keeps the smaller of the old and new distance
+        d = fcl.distance(body.fcl_object, obstacle.fcl_object, self._request, result)
+        first, second = result.nearest_points
+        if obstacle.kind != "mesh":
+            return _witness_normal(d, first, second, body, obstacle)
+        # mesh pairs: the mesh point comes first; against a sphere (control point) it is in the mesh frame
+        if isinstance(body, ControlPoint):
+            if d < _MESH_CONTACT:
+                return _mesh_contact(body.centre, obstacle)
+            mesh_point = obstacle.rotation @ first + obstacle.position
+            return _witness_normal(float(np.linalg.norm(body.centre - mesh_point)), body.centre, mesh_point,
+                                   body, obstacle)
+        if d <= 0.0:
+            # a crossing has no depth; fcl's crossing point is used when it really lies in the capsule
+            inside = _segment_distance(second, body.start, body.end) <= body.radius + 1e-6
+            return _mesh_contact(second if inside else body.centre, obstacle)
+        return _witness_normal(d, second, first, body, obstacle)
+
+
+def _witness_normal(
+    d: float, body_point: np.ndarray, obstacle_point: np.ndarray, body: Body, obstacle: Obstacle
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    gap = body_point - obstacle_point
+    norm = np.linalg.norm(gap)
+    if norm > _EPS:
+        # for a penetration the deepest points are swapped w.r.t. the outside, hence the sign of d
+        normal = gap / norm if d >= 0.0 else -gap / norm
+    else:
+        normal = _unit_or_z(body.centre - obstacle.centre)
+    return d, body_point, obstacle_point, normal
+
+
+def _mesh_contact(point: np.ndarray, obstacle: Obstacle) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    return 0.0, point.copy(), point.copy(), _unit_or_z(point - obstacle.centre)
+
+
+def _unit_or_z(v: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(v)
+    return v / norm if norm > _EPS else _Z.copy()
+
+
+def _closest_on_segment(start: np.ndarray, end: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Point of each segment [start, end] nearest to `point` (broadcast over the leading axes)."""
+    axis = end - start
+    length2 = np.einsum("...i,...i->...", axis, axis)
+    along = np.einsum("...i,...i->...", point - start, axis)
+    t = np.clip(np.divide(along, length2, out=np.zeros(np.broadcast(along, length2).shape), where=length2 > 0.0),
+                0.0, 1.0)
+    return start + t[..., None] * axis
+
+
+def _segment_distance(point: np.ndarray, start: np.ndarray, end: np.ndarray) -> float:
+    return float(np.linalg.norm(point - _closest_on_segment(start, end, point)))
+
+
+def _swept_pair(
+    body_axis_point: np.ndarray,
+    obstacle_axis_point: np.ndarray,
+    body_radius: np.ndarray,
+    obstacle_radius: np.ndarray,
+    axis: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Distance, witness points and normal of two sphere-swept shapes from their nearest axis points.
+
+    `axis` is the direction of the segment side, used when the axis points coincide (a point on the axis).
+    """
+    gap = body_axis_point - obstacle_axis_point
+    norm = np.linalg.norm(gap, axis=-1)
+    normal = gap / np.where(norm > _EPS, norm, 1.0)[..., None]
+    degenerate = np.argwhere(norm <= _EPS)
+    if len(degenerate):
+        axis = np.broadcast_to(axis, gap.shape)
+        for index in map(tuple, degenerate):
+            normal[index] = _perpendicular(axis[index])
+    body_radius = np.broadcast_to(body_radius, norm.shape)
+    obstacle_radius = np.broadcast_to(obstacle_radius, norm.shape)
+    distance = norm - body_radius - obstacle_radius
+    body_point = body_axis_point - body_radius[..., None] * normal
+    obstacle_point = obstacle_axis_point + obstacle_radius[..., None] * normal
+    return distance, body_point, obstacle_point, normal
+
+
+def _perpendicular(axis: np.ndarray) -> np.ndarray:
+    """A unit vector normal to `axis` (world z for a zero axis): the push direction of a point lying on it."""
+    norm = np.linalg.norm(axis)
+    if norm <= _EPS:
+        return _Z.copy()
+    least_aligned = np.eye(3)[np.argmin(np.abs(axis))]
+    w = np.cross(axis / norm, least_aligned)
+    return w / np.linalg.norm(w)
+
+
+# ---------------------------------------------------------------------------------------------------- repulsion
+def repulsion_magnitude(
+    d: float | np.ndarray, r_max: float, rho: float, gamma: float, cutoff: float | None = None
+) -> float | np.ndarray:
+    """Eq. 23: r_max / (1 + exp(gamma (2 d / rho - 1))) for d < cutoff, 0 from the cutoff on (default rho).
+
+    r(rho / 2) = r_max / 2; with a large gamma r(0) ~ r_max and r(rho) ~ 0, so the cutoff at rho only removes a
+    step of r_max / (1 + e^gamma). Scalars give a float, arrays an array.
+    """
+    if r_max < 0.0 or rho <= 0.0 or gamma <= 0.0:
+        raise ValueError(f"need r_max >= 0, rho > 0 and gamma > 0, got r_max={r_max}, rho={rho}, gamma={gamma}")
+    cutoff = rho if cutoff is None else cutoff
+    d_arr = np.asarray(d, dtype=float)
+    x = gamma * (2.0 * d_arr / rho - 1.0)
+    # logistic through exp(-|x|), which cannot overflow for any gamma
+    z = np.exp(-np.abs(x))
+    r = r_max * np.where(x >= 0.0, z / (1.0 + z), 1.0 / (1.0 + z))
+    r = np.where(d_arr < cutoff, r, 0.0)
+    return float(r) if r.ndim == 0 else r
+
+
+def nearest_direction(distances: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Unit vector from the nearest obstacle toward the point: distances (..., h), directions (..., h, 3) -> (..., 3).
+
+    Zero without obstacles (h = 0).
+    """
+    distances, directions = np.asarray(distances, dtype=float), np.asarray(directions, dtype=float)
+    if distances.shape[-1] == 0:
+        return np.zeros((*distances.shape[:-1], 3))
+    nearest = np.argmin(distances, axis=-1)
+    return np.take_along_axis(directions, nearest[..., None, None], axis=-2)[..., 0, :]
+
+
+def mean_direction(distances: np.ndarray, directions: np.ndarray, surveillance: float) -> np.ndarray:
+    """Eqs. 25-26: normalised mean of the unit vectors of the obstacles closer than `surveillance`.
+
+    distances (..., h), directions (..., h, 3) -> (..., 3); zero when no obstacle is in the surveillance area, and
+    the nearest direction when the unit vectors cancel out (a point midway between two obstacles).
+    """
+    distances, directions = np.asarray(distances, dtype=float), np.asarray(directions, dtype=float)
+    inside = distances < surveillance
+    count = inside.sum(axis=-1)
+    total = np.einsum("...h,...hi->...i", inside.astype(float), directions)
+    mean = total / np.maximum(count, 1)[..., None]
+    norm = np.linalg.norm(mean, axis=-1)
+    unit = mean / np.where(norm > _EPS, norm, 1.0)[..., None]
+    cancelled = (count > 0) & (norm <= _EPS)
+    if np.any(cancelled):
+        unit = np.where(cancelled[..., None], nearest_direction(distances, directions), unit)
+    return unit
+
+
+def repulsion_vectors(
+    distances: np.ndarray,
+    directions: np.ndarray,
+    r_max: float,
+    rho: float,
+    gamma: float,
+    *,
+    rule: DirectionRule = "mean",
+    cutoff: float | None = None,
+) -> np.ndarray:
+    """Eq. 27: r(D_min) times the nearest or mean direction, for every point: (..., h), (..., h, 3) -> (..., 3).
+
+    The magnitude follows the nearest obstacle only, the mean direction every obstacle closer than the cutoff
+    (default rho): the paper's hybrid rule, which stops the direction switching between two close obstacles.
+    """
+    distances = np.asarray(distances, dtype=float)
+    cutoff = rho if cutoff is None else cutoff
+    d_min = distances.min(axis=-1, initial=np.inf)
+    magnitude = repulsion_magnitude(d_min, r_max, rho, gamma, cutoff)
+    if rule == "mean":
+        direction = mean_direction(distances, directions, cutoff)
+    elif rule == "nearest":
+        direction = nearest_direction(distances, directions)
+    else:
+        raise ValueError(f"direction rule must be 'nearest' or 'mean', got {rule!r}")
+    return np.asarray(magnitude)[..., None] * direction

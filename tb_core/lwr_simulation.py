@@ -1,0 +1,250 @@
+"""The TPM paper's simulation (section IV-A): the KUKA LWR IV tracks an ellipse, points along x and avoids three
+point obstacles, with task priorities assigned by Algorithm 1 and solved by the Task Priority Matrix.
+
+Levels: "acceleration" (TPM paper, eq. 14 with the null-space damping of eq. 15) or "velocity" (eq. 7).
+Avoidance: "relaxed" (1 row along the repulsion direction, eq. 29) or "3d" (eq. 28).
+Jdot qdot: "backward" differences of the Jacobians between steps, as the authors' simulation does, or "analytic"
+(pinocchio's Jacobian time variation): a different discretisation, so the trace departs from the published one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from tb_core.geometry import nearest_and_mean_directions, repulsion_magnitude
+from tb_core.robots import LWR_EE_FRAME, load_lwr
+from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number
+from tb_core.solvers.tpm import tpm
+from tb_core.stack_policy import algorithm1_order
+from tb_core.tasks import FramePositionTask, PointingTask
+
+
+class LWRSimulation(Simulation):
+    """One run of the TPM paper's experiment, configured by a scenario file of kind "lwr-tpm"."""
+
+    def __init__(self, config: Mapping[str, Any]) -> None:
+        self.name = config["name"]
+        self.description = config["description"]
+        self.dt = finite_number(config["dt"], "dt", low=1e-6, high=1.0)
+        self.duration = finite_number(config["duration"], "duration", low=0.0)
+        self.level = _choice(config, "level", ("acceleration", "velocity"))
+        self.avoidance = _choice(config, "avoidance", ("relaxed", "3d"))
+        self.jdot = _choice(config, "jdot", ("backward", "analytic"))
+        self.direction_rule = _choice(config, "direction_rule", ("nearest", "mean"))
+        self.robot = r = load_lwr()
+        self.q0 = finite_array(config["q0"], (7,), "q0")
+        self.qdot0 = finite_array(config["qdot0"], (7,), "qdot0")
+        path = config["path"]
+        self.path_center = finite_array(path["center"], (3,), "path.center")
+        self.path_cos = finite_array(path["cos"], (3,), "path.cos")
+        self.path_sin = finite_array(path["sin"], (3,), "path.sin")
+        self.path_omega = finite_number(path["omega"], "path.omega")
+        self.obstacles_xyz = np.array([finite_array(o, (3,), "obstacle") for o in config["obstacles"]]).reshape(-1, 3)
+        g = config["gains"]
+        self.Kp, self.Kd = finite_number(g["Kp"], "gains.Kp"), finite_number(g["Kd"], "gains.Kd")
+        self.Krp, self.Krd = finite_number(g["Krp"], "gains.Krp"), finite_number(g["Krd"], "gains.Krd")
+        self.Kdamp = finite_number(g["Kdamp"], "gains.Kdamp")
+        pt = config["pointing"]
+        self.pointing = PointingTask(
+            "pointing", r, LWR_EE_FRAME, pt["direction"], math.radians(pt["half_angle_deg"]), mode=pt["mode"]
+        )
+        self.position = FramePositionTask("position", r, LWR_EE_FRAME, self.path_center)
+        self.control_points = [(r.frame_id(cp["frame"]), finite_array(cp["offset"], (3,), "control_points.offset"))
+                               for cp in config["control_points"]]  # fmt: skip
+        self.body_rep = {k: float(v) for k, v in config["body_repulsion"].items()}
+        self.ee_rep = {k: float(v) for k, v in config["ee_repulsion"].items()}
+        self.eps1, self.eps2 = float(config["eps1"]), float(config["eps2"])
+        self.eps_ee = float(config["eps_ee"])
+        self.d_ee_absent = float(config["d_ee_absent"])
+        self.tpm_eps = float(config["tpm"]["eps"])
+        self.tpm_lambda_max = float(config["tpm"]["lambda_max"])
+        super().__init__()
+        self.reset()
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return (
+            "t",
+            *(f"q{i}" for i in range(1, 8)),
+            *(f"qd{i}" for i in range(1, 8)),
+            *(f"qdd{i}" for i in range(1, 8)),
+            "px", "py", "pz", "e_norm", "alpha_deg", "point_active", "d_minimal", "d_min_ee", "active_cp",
+            "ca_priority", "ee_rep_active",
+        )  # fmt: skip
+
+    def reset(self) -> None:
+        self.k = 0
+        self.q = self.q0.copy()
+        self.qdot = self.qdot0.copy()
+        self.qddot = np.zeros(7)
+        self._prev: dict[str, np.ndarray] | None = None
+        self._last_status: dict[str, Any] = {}
+        self.trace.clear()
+
+    def desired(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """p_d, pd_d and pdd_d of the ellipse at time t."""
+        w = self.path_omega
+        c, s = math.cos(w * t), math.sin(w * t)
+        p = self.path_center + self.path_cos * c + self.path_sin * s
+        pd = w * (-self.path_cos * s + self.path_sin * c)
+        pdd = -w * w * (self.path_cos * c + self.path_sin * s)
+        return p, pd, pdd
+
+    # ------------------------------------------------------------------ one step
+    def step(self) -> dict[str, float]:
+        r, dt, qdot = self.robot, self.dt, self.qdot
+        analytic = self.jdot == "analytic"
+        r.update(self.q, qdot, with_jdot=analytic)
+        t = self.t
+        p_d, pd_d, pdd_d = self.desired(t)
+        ev_pos = self.position.evaluate(r)
+        ev_pt = self.pointing.evaluate(r)
+        p, J_pos, J_rp = ev_pos.value, ev_pos.jacobian, ev_pt.jacobian
+        points = [r.point(fid, off) for fid, off in self.control_points]
+        C = np.array([pt[0] for pt in points])
+        J_c = np.array([pt[1] for pt in points])  # 8 x 3 x 7
+
+        # Jdot qdot terms (backward differences: every Jacobian every step, whether or not its task is stacked)
+        if analytic:
+            jd_pos, jd_rp = ev_pos.jdot_v, ev_pt.jdot_v
+            jd_c = np.array([pt[2] for pt in points])
+        elif self._prev is None:
+            jd_pos, jd_rp, jd_c = np.zeros(3), np.zeros(1), np.zeros((len(points), 3))
+        else:
+            jd_pos = (J_pos - self._prev["J_pos"]) / dt @ qdot
+            jd_rp = (J_rp - self._prev["J_rp"]) / dt @ qdot
+            jd_c = np.einsum("kij,j->ki", (J_c - self._prev["J_c"]) / dt, qdot)
+        self._prev = {"J_pos": J_pos, "J_rp": J_rp, "J_c": J_c}
+
+        # distances (TPM paper, eqs. 22 and 31), repulsion (eq. 23) and directions (nearest, or eqs. 25-26)
+        O = self.obstacles_xyz
+        D = np.linalg.norm(C[:, None, :] - O[None, :, :], axis=2) if len(O) else np.full((len(C), 1), np.inf)
+        d_cp = D.min(axis=1)
+        crit = int(np.argmin(d_cp))  # lowest index on a tie
+        d_minimal = float(d_cp[crit])
+        has_critical = d_minimal < self.eps2
+        d_ee_all = np.linalg.norm(p - O, axis=1) if len(O) else np.array([np.inf])
+        d_min_ee = float(d_ee_all.min())
+        ee_rep_on = d_min_ee < self.eps_ee
+
+        acc = self.level == "acceleration"
+        pdot = J_pos @ qdot
+        if acc:
+            b_pos = pdd_d + self.Kd * (pd_d - pdot) + self.Kp * (p_d - p) - jd_pos
+        else:
+            b_pos = pd_d + self.Kp * (p_d - p)
+        if ee_rep_on:
+            # TPM paper, eq. 30: the EE repulsion adds to the EE position task
+            n_ee = self._direction(p, d_ee_all, self.eps_ee)
+            b_pos = b_pos + repulsion_magnitude(d_min_ee, **self.ee_rep) * n_ee
+        levels: dict[str, tuple[np.ndarray, np.ndarray]] = {"position": (J_pos, b_pos)}
+
+        e_pt = float(ev_pt.error[0])
+        point_active = self.pointing.is_active(ev_pt)
+        if point_active:
+            b_pt = (np.array([self.Krp * e_pt]) - self.Krd * (J_rp @ qdot) - jd_rp) if acc else np.array([self.Krp * e_pt])
+            levels["pointing"] = (J_rp, b_pt)
+
+        if has_critical:
+            n = self._direction(C[crit], D[crit], self.eps2)
+            rep = repulsion_magnitude(d_minimal, **self.body_rep)
+            if self.avoidance == "relaxed":  # eq. 29
+                A_ca = (n @ J_c[crit])[None, :]
+                b_ca = np.array([rep - (n @ jd_c[crit] if acc else 0.0)])
+            else:  # eq. 28
+                A_ca = J_c[crit]
+                b_ca = rep * n - (jd_c[crit] if acc else 0.0)
+            levels["avoidance"] = (A_ca, b_ca)
+
+        d_ee_for_order = d_min_ee if ee_rep_on else self.d_ee_absent
+        order, ca_priority = algorithm1_order(
+            has_critical, d_minimal, d_ee_for_order, point_active, self.eps1
+        )
+        jac = [levels[name][0] for name in order]
+        rhs = [levels[name][1] for name in order]
+        if acc:
+            command = tpm(jac, rhs, null_space_term=-self.Kdamp * qdot, eps=self.tpm_eps, lambda_max=self.tpm_lambda_max)
+            qddot = command
+        else:
+            command = tpm(jac, rhs, eps=self.tpm_eps, lambda_max=self.tpm_lambda_max)
+            qddot = (command - qdot) / dt
+        if not np.all(np.isfinite(command)):
+            raise FloatingPointError(f"TPM returned a non-finite command {command.tolist()}")
+
+        row = {"t": t}
+        for i in range(7):
+            row[f"q{i + 1}"] = self.q[i]
+            row[f"qd{i + 1}"] = qdot[i]
+            row[f"qdd{i + 1}"] = qddot[i]
+        row.update({
+            "px": p[0], "py": p[1], "pz": p[2], "e_norm": float(np.linalg.norm(p_d - p)),
+            "alpha_deg": math.degrees(math.acos(min(1.0, max(-1.0, float(ev_pt.value[0]))))),
+            "point_active": float(point_active), "d_minimal": d_minimal if has_critical else math.nan,
+            "d_min_ee": d_min_ee if ee_rep_on else math.nan, "active_cp": float(crit + 1 if has_critical else -1),
+            "ca_priority": float(ca_priority), "ee_rep_active": float(ee_rep_on),
+        })  # fmt: skip
+        self.trace.append(row)
+        self._last_status = {
+            "order": order, "errors": {"position": row["e_norm"], "pointing": e_pt,
+                                        "avoidance": d_minimal if has_critical else math.nan},
+            "distances": {"d_minimal": d_minimal, "d_min_ee": d_min_ee, "active_cp": crit + 1 if has_critical else -1},
+            "p_d": p_d, "control_points": C, "critical": crit if has_critical else -1,
+        }  # fmt: skip
+
+        if acc:
+            self.q = self.q + qdot * dt + 0.5 * qddot * dt * dt
+            self.qdot = qdot + qddot * dt
+        else:
+            self.q = self.q + command * dt
+            self.qdot = command
+        self.qddot = qddot
+        self.k += 1
+        return row
+
+    def _direction(self, point: np.ndarray, distances: np.ndarray, surveillance: float) -> np.ndarray:
+        nearest, mean = nearest_and_mean_directions(point, self.obstacles_xyz, distances, surveillance)
+        return nearest if self.direction_rule == "nearest" else mean
+
+    def safe_command(self) -> None:
+        """Brake: qddot = -Kdamp qdot (velocity level: stop)."""
+        if self.level == "acceleration":
+            qddot = -self.Kdamp * self.qdot
+            self.q = self.q + self.qdot * self.dt + 0.5 * qddot * self.dt**2
+            self.qdot = self.qdot + qddot * self.dt
+        else:
+            self.qdot = np.zeros(7)
+        self._prev = None
+        self.k += 1
+
+    def status(self) -> Status:
+        r = self.robot
+        r.update(self.q)
+        fk = r.frame(self.position.frame_id)
+        st = self._last_status
+        order = st.get("order", ["position"])
+        all_tasks = ["position", "pointing", "avoidance"]
+        tasks = [TaskStatus(n, "equality", True, float(st.get("errors", {}).get(n, math.nan))) for n in order]
+        tasks += [TaskStatus(n, "equality", False, float(st.get("errors", {}).get(n, math.nan)))
+                  for n in all_tasks if n not in order]  # fmt: skip
+        p_d = st.get("p_d", self.desired(self.t)[0])
+        return Status(
+            t=self.t, q=self.q.copy(), qdot=self.qdot.copy(), ee_position=fk.position.copy(),
+            ee_rotation=fk.rotation.copy(), target_position=np.asarray(p_d).copy(), target_heading=None,
+            manipulability=math.nan, manipulability_bounds=(), mode=0, frozen=(), tasks=tasks,
+            distances=dict(st.get("distances", {})),
+            extras={"obstacles": self.obstacles_xyz.tolist(), "critical": st.get("critical", -1)},
+        )  # fmt: skip
+
+    def obstacles(self) -> list[dict[str, Any]]:
+        return [{"id": str(i), "position": o.tolist(), "radius": 0.0} for i, o in enumerate(self.obstacles_xyz)]
+
+
+def _choice(config: Mapping[str, Any], key: str, allowed: tuple[str, ...]) -> str:
+    value = config.get(key, allowed[0])
+    if value not in allowed:
+        raise ValueError(f"{key} must be one of {allowed}, got {value!r}")
+    return value
