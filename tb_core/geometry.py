@@ -1,19 +1,24 @@
 """Collision shapes, body-obstacle distances and the repulsion of the TPM paper (section III-B, eqs. 22-27).
 
-Robot bodies are capsules read from the URDF's collision cylinders (`capsules_from_urdf`) or control points fixed in
-a frame; obstacles are points, spheres, boxes, capsules or triangle meshes. A pair whose obstacle is a point or a
-sphere, and a control point against a capsule, are computed in closed form with numpy (exact, vectorised over the
-bodies); the other pairs go through python-fcl, with one CollisionObject per shape kept for the whole run and moved
-with `setTransform`.
+Robot bodies are capsules read from the URDF's collision cylinders (`capsules_from_urdf`) or control points
+fixed in a frame; obstacles are points, spheres, boxes, capsules or triangle meshes. A pair whose obstacle is
+a point or a sphere, and a control point against a capsule, are computed in closed form with numpy (exact,
+vectorised over the bodies); the other pairs go through python-fcl, with one CollisionObject per shape kept
+for the whole run and moved with `setTransform`.
 
 python-fcl 0.7 conventions, found by probing and pinned by the tests:
-- between primitives, `nearest_points` are in the world frame and in argument order; with `enable_signed_distance`
-  a penetration returns minus its depth and the deepest points p1, p2, so (p1 - p2) / d moves o1 out of o2;
-- between a mesh (BVHModel) and a primitive, nearest_points[0] is the mesh point whatever the argument order; against
-  a sphere both points are in their objects' local frames, against other primitives in the world frame; a touching
-  or crossing returns no depth (-1, or ~0 with uninitialised points for a sphere); a mesh is a surface, so a point
-  inside a closed mesh gets its distance to the surface;
-- `fcl.distance` only ever lowers `result.min_distance`, so a reused DistanceResult must be reset before each call.
+- between primitives, `nearest_points` are in the world frame and in argument order; a penetration returns -1
+  and zero points unless `enable_signed_distance`, which gives minus the depth and the deepest points p1, p2,
+  so that (p1 - p2) / d moves o1 out of o2; but the signed request also reroutes separated pairs through GJK,
+  which loses the exact sphere-box and capsule-capsule solvers (0.911 instead of 0.9 for a radius-0 sphere,
+  2e-7 off for two parallel capsules), so the unsigned request is made first and the signed one only for a
+  penetration;
+- between a mesh (BVHModel) and a primitive, nearest_points[0] is the mesh point whatever the argument order;
+  against a sphere both points are in their objects' local frames, against other primitives in the world
+  frame; a touching or crossing returns no depth (-1, or ~0 with uninitialised points for a sphere); a mesh is
+  a surface, so a point inside a closed mesh gets its distance to the surface;
+- `fcl.distance` only ever lowers `result.min_distance`, so a reused DistanceResult must be reset before each
+  call.
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ _MESH_CONTACT = 1e-9
 _Z = np.array([0.0, 0.0, 1.0])
 
 
-# ---------------------------------------------------------------------------------------------------- validation
+# ------------------------------------------------------------------ validation
 def _vector3(value: object, name: str) -> np.ndarray:
     arr = np.array(value, dtype=float)
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
@@ -74,19 +79,19 @@ def _nonnegative(value: object, name: str) -> float:
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:
-    """Read-only array, so a pose can be handed out without a copy and still not be edited behind fcl's back."""
+    """Read-only array: a pose handed out without a copy cannot be edited behind fcl's back."""
     arr.flags.writeable = False
     return arr
 
 
-# ---------------------------------------------------------------------------------------------------- obstacles
+# ------------------------------------------------------------------ obstacles
 class Obstacle:
     """An obstacle shape at a pose, with its python-fcl object kept between steps.
 
-    Sizes by kind: "point" none; "sphere" `radius`; "box" `half_extents` (half the side lengths along the local axes);
-    "capsule" `radius` and `length`, the distance between the centres of its end caps, along the local z axis and
-    centred on `position`; "mesh" a `trimesh.Trimesh` whose vertices are in the obstacle's local frame. Sizes that do
-    not apply to the kind must be left at their defaults.
+    Sizes by kind: "point" none; "sphere" `radius`; "box" `half_extents` (half the side lengths along the
+    local axes); "capsule" `radius` and `length`, the distance between the centres of its end caps, along the
+    local z axis and centred on `position`; "mesh" a `trimesh.Trimesh` whose vertices are in the obstacle's
+    local frame. Sizes that do not apply to the kind must be left at their defaults.
     """
 
     def __init__(
@@ -199,7 +204,7 @@ class Obstacle:
         self._sync_transform()
 
     def set_radius(self, radius: float) -> None:
-        """New radius of a sphere or capsule; rebuilds the fcl object (fcl shapes cache their bounding boxes)."""
+        """New radius of a sphere or capsule; rebuilds the fcl object (fcl shapes cache their bounds)."""
         if self.kind not in ("sphere", "capsule"):
             raise ValueError(f"a {self.kind} obstacle has no radius (id {self.id!r})")
         self._radius = _nonnegative(radius, "radius")
@@ -225,13 +230,15 @@ class Obstacle:
         self._fcl_object.setTransform(self._transform)
 
 
-# ---------------------------------------------------------------------------------------------------- robot bodies
+# ------------------------------------------------------------------ robot bodies
 class ControlPoint:
     """A point fixed in a robot frame (a control point p_ck of the TPM paper): a body of radius 0."""
 
     radius = 0.0
 
-    def __init__(self, name: str, frame_id: int, offset: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0)) -> None:
+    def __init__(
+        self, name: str, frame_id: int, offset: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0)
+    ) -> None:
         self.name = name
         self.frame_id = int(frame_id)
         self.offset = _vector3(offset, "offset")
@@ -259,8 +266,8 @@ class ControlPoint:
 class Capsule:
     """A capsule fixed to a robot frame, its axis along the local z of `placement` and centred on its origin.
 
-    `placement` is the capsule's pose in the frame, so its world pose is `data.oMf[frame_id] * placement`; `length`
-    is the distance between the centres of the end caps (a URDF cylinder's length).
+    `placement` is the capsule's pose in the frame, so its world pose is `data.oMf[frame_id] * placement`;
+    `length` is the distance between the centres of the end caps (a URDF cylinder's length).
     """
 
     def __init__(self, name: str, frame_id: int, placement: pin.SE3, radius: float, length: float) -> None:
@@ -296,7 +303,7 @@ Body = Capsule | ControlPoint
 
 
 def capsules_from_urdf(robot: RobotModel) -> list[Capsule]:
-    """One capsule per collision cylinder of the robot's URDF, same radius and length (the URDFs' convention)."""
+    """One capsule per collision cylinder of the robot's URDF, of the same radius and length."""
     if robot.urdf_path is None:
         raise ValueError(f"robot {robot.name!r} was not loaded from a URDF")
     geom_model = pin.buildGeomFromUrdf(robot.model, str(robot.urdf_path), pin.GeometryType.COLLISION)
@@ -304,32 +311,39 @@ def capsules_from_urdf(robot: RobotModel) -> list[Capsule]:
     for geom in geom_model.geometryObjects:
         shape = geom.geometry
         if not isinstance(shape, coal.Cylinder | coal.Capsule):
-            log.warning("%s: collision geometry %r is a %s, not a cylinder; skipped",
-                        robot.name, geom.name, type(shape).__name__)
+            log.warning(
+                "%s: collision geometry %r is a %s, not a cylinder; skipped",
+                robot.name,
+                geom.name,
+                type(shape).__name__,
+            )
             continue
         frame = robot.model.frames[geom.parentFrame]
         if frame.parentJoint != geom.parentJoint:
-            raise ValueError(f"geometry {geom.name!r}: frame {frame.name!r} is not on joint {geom.parentJoint}")
-        # pinocchio places geometry in its parent *joint*; links merged by fixed joints have frames off the joint
+            raise ValueError(
+                f"geometry {geom.name!r}: frame {frame.name!r} is not on joint {geom.parentJoint}"
+            )
+        # pinocchio places geometry in the parent *joint*, and a link merged by a fixed joint is off the joint
         placement = frame.placement.inverse() * geom.placement
         capsules.append(Capsule(geom.name, geom.parentFrame, placement, shape.radius, 2.0 * shape.halfLength))
     log.debug("%s: %d collision capsules", robot.name, len(capsules))
     return capsules
 
 
-# ---------------------------------------------------------------------------------------------------- distances
+# ------------------------------------------------------------------ distances
 @dataclass(frozen=True)
 class Distances:
     """Body-obstacle distances of one step: row i is body i, column j obstacle j.
 
-    `normal[i, j]` is the unit vector from the obstacle's witness point toward the body's, the direction that moves
-    body i away from obstacle j, and `body_point - obstacle_point = distance * normal` (to fcl's GJK tolerance,
-    ~1e-6, on the fcl pairs). A negative distance is a penetration depth; its normal still moves the body out:
-    - point/sphere obstacles and control points against capsules: from the obstacle's axis point (centre) to the
-      body's nearest axis point, or any normal to the axis when they coincide (world z for two points);
+    `normal[i, j]` is the unit vector from the obstacle's witness point toward the body's, the direction that
+    moves body i away from obstacle j, and `body_point - obstacle_point = distance * normal` (to fcl's GJK
+    tolerance, ~1e-6, on the fcl pairs). A negative distance is a penetration depth; its normal still moves
+    the body out:
+    - point/sphere obstacles and control points against capsules: from the obstacle's axis point (centre) to
+      the body's nearest axis point, or any normal to the axis when they coincide (world z for two points);
     - boxes and capsules against capsule bodies, and boxes against points: fcl's signed distance (EPA);
-    - meshes are surfaces: a touching or crossing reads 0, with both witness points at the crossing and the normal
-      from the mesh centre to it.
+    - meshes are surfaces: a touching or crossing reads 0, with both witness points at the crossing and the
+      normal from the mesh centre to it.
     """
 
     distance: np.ndarray
@@ -340,7 +354,7 @@ class Distances:
     obstacle_ids: tuple[int | str, ...]
 
     def minimum(self) -> tuple[np.ndarray, np.ndarray]:
-        """D_min of every body (eq. 22; inf without obstacles) and the column of its nearest obstacle (-1 then)."""
+        """D_min of every body (eq. 22) and the column of its nearest obstacle (inf and -1 without any)."""
         if self.distance.shape[1] == 0:
             n = self.distance.shape[0]
             return np.full(n, np.inf), np.full(n, -1)
@@ -356,13 +370,16 @@ class DistanceField:
         self._obstacles: dict[int | str, Obstacle] = {}
         for obstacle in obstacles:
             self.add_obstacle(obstacle)
-        self._request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+        self._unsigned = fcl.DistanceRequest(enable_nearest_points=True)
+        self._signed = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
         self._result = fcl.DistanceResult()
         nb = len(self.bodies)
         self._start = np.zeros((nb, 3))
         self._end = np.zeros((nb, 3))
         self._body_radius = np.array([body.radius for body in self.bodies], dtype=float)
-        self._point_rows = np.array([i for i, b in enumerate(self.bodies) if isinstance(b, ControlPoint)], dtype=int)
+        self._point_rows = np.array(
+            [i for i, b in enumerate(self.bodies) if isinstance(b, ControlPoint)], dtype=int
+        )
         self._pairs_stale = True
 
     # ------------------------------------------------------------------ obstacles
@@ -386,7 +403,7 @@ class DistanceField:
         return obstacle
 
     def _sort_pairs(self) -> None:
-        """Split the (body, obstacle) pairs into the closed-form blocks and the fcl list, once per obstacle change."""
+        """Split the (body, obstacle) pairs into closed-form blocks and fcl pairs, per obstacle change."""
         obstacles = self.obstacles
         self._point_cols = np.array([j for j, o in enumerate(obstacles) if o.kind in _POINT_LIKE], dtype=int)
         self._capsule_cols = np.array([j for j, o in enumerate(obstacles) if o.kind == "capsule"], dtype=int)
@@ -397,7 +414,11 @@ class DistanceField:
             if obstacle.kind in ("box", "mesh") or (obstacle.kind == "capsule" and isinstance(body, Capsule))
         ]
         self._pairs_stale = False
-        log.debug("distance pairs: %d closed-form obstacles, %d fcl pairs", len(self._point_cols), len(self._fcl_pairs))
+        log.debug(
+            "distance pairs: %d closed-form obstacles, %d fcl pairs",
+            len(self._point_cols),
+            len(self._fcl_pairs),
+        )
 
     # ------------------------------------------------------------------ per step
     def compute(self, robot: RobotModel) -> Distances:
@@ -444,15 +465,20 @@ class DistanceField:
                 self.bodies[i], obstacles[j]
             )
         return Distances(
-            distance, body_point, obstacle_point, normal,
-            tuple(b.name for b in self.bodies), tuple(o.id for o in obstacles),
+            distance,
+            body_point,
+            obstacle_point,
+            normal,
+            tuple(b.name for b in self.bodies),
+            tuple(o.id for o in obstacles),
         )
 
     def _fcl_pair(self, body: Body, obstacle: Obstacle) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
-        result = self._result
-        result.min_distance = sys.float_info.max  # python-fcl keeps the smaller of the old and new distance
-        d = fcl.distance(body.fcl_object, obstacle.fcl_object, self._request, result)
-        first, second = result.nearest_points
+        d = self._fcl_distance(body, obstacle, self._unsigned)
+        if d < 0.0:
+            # penetration: only the signed request has a depth (primitives) or a crossing point (meshes)
+            d = self._fcl_distance(body, obstacle, self._signed)
+        first, second = self._result.nearest_points
         if obstacle.kind != "mesh":
             return _witness_normal(d, first, second, body, obstacle)
         # mesh pairs: the mesh point comes first; against a sphere (control point) it is in the mesh frame
@@ -460,13 +486,19 @@ class DistanceField:
             if d < _MESH_CONTACT:
                 return _mesh_contact(body.centre, obstacle)
             mesh_point = obstacle.rotation @ first + obstacle.position
-            return _witness_normal(float(np.linalg.norm(body.centre - mesh_point)), body.centre, mesh_point,
-                                   body, obstacle)
+            return _witness_normal(
+                float(np.linalg.norm(body.centre - mesh_point)), body.centre, mesh_point, body, obstacle
+            )
         if d <= 0.0:
             # a crossing has no depth; fcl's crossing point is used when it really lies in the capsule
             inside = _segment_distance(second, body.start, body.end) <= body.radius + 1e-6
             return _mesh_contact(second if inside else body.centre, obstacle)
         return _witness_normal(d, second, first, body, obstacle)
+
+    def _fcl_distance(self, body: Body, obstacle: Obstacle, request: fcl.DistanceRequest) -> float:
+        # python-fcl keeps the smaller of the old and the new distance
+        self._result.min_distance = sys.float_info.max
+        return fcl.distance(body.fcl_object, obstacle.fcl_object, request, self._result)
 
 
 def _witness_normal(
@@ -496,8 +528,11 @@ def _closest_on_segment(start: np.ndarray, end: np.ndarray, point: np.ndarray) -
     axis = end - start
     length2 = np.einsum("...i,...i->...", axis, axis)
     along = np.einsum("...i,...i->...", point - start, axis)
-    t = np.clip(np.divide(along, length2, out=np.zeros(np.broadcast(along, length2).shape), where=length2 > 0.0),
-                0.0, 1.0)
+    t = np.clip(
+        np.divide(along, length2, out=np.zeros(np.broadcast(along, length2).shape), where=length2 > 0.0),
+        0.0,
+        1.0,
+    )
     return start + t[..., None] * axis
 
 
@@ -542,17 +577,19 @@ def _perpendicular(axis: np.ndarray) -> np.ndarray:
     return w / np.linalg.norm(w)
 
 
-# ---------------------------------------------------------------------------------------------------- repulsion
+# ------------------------------------------------------------------ repulsion
 def repulsion_magnitude(
     d: float | np.ndarray, r_max: float, rho: float, gamma: float, cutoff: float | None = None
 ) -> float | np.ndarray:
     """Eq. 23: r_max / (1 + exp(gamma (2 d / rho - 1))) for d < cutoff, 0 from the cutoff on (default rho).
 
-    r(rho / 2) = r_max / 2; with a large gamma r(0) ~ r_max and r(rho) ~ 0, so the cutoff at rho only removes a
-    step of r_max / (1 + e^gamma). Scalars give a float, arrays an array.
+    r(rho / 2) = r_max / 2; with a large gamma r(0) ~ r_max and r(rho) ~ 0, so the cutoff at rho only removes
+    a step of r_max / (1 + e^gamma). Scalars give a float, arrays an array.
     """
     if r_max < 0.0 or rho <= 0.0 or gamma <= 0.0:
-        raise ValueError(f"need r_max >= 0, rho > 0 and gamma > 0, got r_max={r_max}, rho={rho}, gamma={gamma}")
+        raise ValueError(
+            f"need r_max >= 0, rho > 0 and gamma > 0, got r_max={r_max}, rho={rho}, gamma={gamma}"
+        )
     cutoff = rho if cutoff is None else cutoff
     d_arr = np.asarray(d, dtype=float)
     x = gamma * (2.0 * d_arr / rho - 1.0)
@@ -564,9 +601,9 @@ def repulsion_magnitude(
 
 
 def nearest_direction(distances: np.ndarray, directions: np.ndarray) -> np.ndarray:
-    """Unit vector from the nearest obstacle toward the point: distances (..., h), directions (..., h, 3) -> (..., 3).
+    """Unit vector from the nearest obstacle toward the point.
 
-    Zero without obstacles (h = 0).
+    distances (..., h), directions (..., h, 3) -> (..., 3); zero without obstacles (h = 0).
     """
     distances, directions = np.asarray(distances, dtype=float), np.asarray(directions, dtype=float)
     if distances.shape[-1] == 0:
@@ -578,8 +615,8 @@ def nearest_direction(distances: np.ndarray, directions: np.ndarray) -> np.ndarr
 def mean_direction(distances: np.ndarray, directions: np.ndarray, surveillance: float) -> np.ndarray:
     """Eqs. 25-26: normalised mean of the unit vectors of the obstacles closer than `surveillance`.
 
-    distances (..., h), directions (..., h, 3) -> (..., 3); zero when no obstacle is in the surveillance area, and
-    the nearest direction when the unit vectors cancel out (a point midway between two obstacles).
+    distances (..., h), directions (..., h, 3) -> (..., 3); zero when no obstacle is in the surveillance area,
+    and the nearest direction when the unit vectors cancel out (a point midway between two obstacles).
     """
     distances, directions = np.asarray(distances, dtype=float), np.asarray(directions, dtype=float)
     inside = distances < surveillance
@@ -604,10 +641,11 @@ def repulsion_vectors(
     rule: DirectionRule = "mean",
     cutoff: float | None = None,
 ) -> np.ndarray:
-    """Eq. 27: r(D_min) times the nearest or mean direction, for every point: (..., h), (..., h, 3) -> (..., 3).
+    """Eq. 27: r(D_min) times the nearest or mean direction of every point.
 
-    The magnitude follows the nearest obstacle only, the mean direction every obstacle closer than the cutoff
-    (default rho): the paper's hybrid rule, which stops the direction switching between two close obstacles.
+    distances (..., h), directions (..., h, 3) -> (..., 3). The magnitude follows the nearest obstacle only,
+    the mean direction every obstacle closer than the cutoff (default rho): the paper's hybrid rule, which
+    stops the direction switching between two close obstacles.
     """
     distances = np.asarray(distances, dtype=float)
     cutoff = rho if cutoff is None else cutoff

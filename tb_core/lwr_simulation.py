@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from tb_core.geometry import nearest_and_mean_directions, repulsion_magnitude
+from tb_core.geometry import mean_direction, nearest_direction, repulsion_magnitude
 from tb_core.robots import LWR_EE_FRAME, load_lwr
 from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number
 from tb_core.solvers.tpm import tpm
@@ -206,8 +206,11 @@ class LWRSimulation(Simulation):
         return row
 
     def _direction(self, point: np.ndarray, distances: np.ndarray, surveillance: float) -> np.ndarray:
-        nearest, mean = nearest_and_mean_directions(point, self.obstacles_xyz, distances, surveillance)
-        return nearest if self.direction_rule == "nearest" else mean
+        """Unit repulsion direction of a point: from its nearest obstacle, or the mean of eqs. 25-26."""
+        units = (point - self.obstacles_xyz) / distances[:, None]
+        if self.direction_rule == "nearest":
+            return nearest_direction(distances, units)
+        return mean_direction(distances, units, surveillance)
 
     def safe_command(self) -> None:
         """Brake: qddot = -Kdamp qdot (velocity level: stop)."""

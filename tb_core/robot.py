@@ -138,7 +138,7 @@ class RobotModel:
         lower = self.model.lowerPositionLimit.copy()
         upper = self.model.upperPositionLimit.copy()
         q = pin.neutral(self.model)
-        finite = np.isfinite(lower) & np.isfinite(upper) & (upper - lower < 1e3)
+        finite = (np.abs(lower) < 1e3) & (np.abs(upper) < 1e3)  # a floating root's limits are +-max float
         q[finite] = rng.uniform(lower[finite], upper[finite])
         if self.root == "planar":
             psi = rng.uniform(-np.pi, np.pi)
