@@ -7,11 +7,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # headless: no display on servers and in CI
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from tb_core.simulation import Simulation  # noqa: E402
-from tb_core.trace import Trace  # noqa: E402
+from tb_core.simulation import Simulation
+from tb_core.trace import Trace
 
 
 def plot_trace(sim: Simulation, trace: Trace, path: str | Path) -> None:

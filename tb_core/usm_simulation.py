@@ -24,7 +24,6 @@ from tb_core.tasks import (
     ManipulabilityTask,
     PlanarHeadingTask,
     SetBasedTask,
-    wrap_angle,
 )
 
 SOLVERS = {"srmtp": solvers.srmtp, "recursive": solvers.recursive, "tpm": solvers.tpm}

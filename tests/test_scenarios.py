@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -85,9 +86,9 @@ def test_usm_ee_errors_converge_in_every_hold(usm: dict[int, Trace], case: int) 
     """In each 15 s hold the EE position and heading errors shrink by two orders of magnitude."""
     tr = usm[case]
     t, e_pos, e_head = tr.column("t"), tr.column("e_pos"), np.abs(tr.column("e_heading"))
-    for start, end in zip(HOLDS[:-1], HOLDS[1:], strict=True):
-        i0 = int(round(start / 0.01))
-        i1 = int(round(end / 0.01)) - 1
+    for start, end in itertools.pairwise(HOLDS):
+        i0 = round(start / 0.01)
+        i1 = round(end / 0.01) - 1
         assert t[i1] < end
         assert e_pos[i1] < 1e-2 * e_pos[i0] and e_pos[i1] < 5e-3
         assert e_head[i1] < 5e-3
@@ -202,9 +203,9 @@ def test_every_scenario_file_loads_and_steps(name: str) -> None:
 
 def test_overrides_reject_unknown_keys_and_bad_values() -> None:
     """--set names the unknown key or the bad value and changes nothing else."""
-    with pytest.raises(ValueError, match="unknown key 'gains.Kq'"):
+    with pytest.raises(ValueError, match=r"unknown key 'gains\.Kq'"):
         scenarios.load("lwr-ellipse", ["gains.Kq=3"])
-    with pytest.raises(ValueError, match="gains.Kp must be a number"):
+    with pytest.raises(ValueError, match=r"gains\.Kp must be a number"):
         scenarios.load("lwr-ellipse", ["gains.Kp=fast"])
     with pytest.raises(ValueError, match="must be finite"):
         scenarios.load("lwr-ellipse", ["gains.Kp=nan"])

@@ -9,7 +9,10 @@ from tb_core.tasks.frame_position import FramePositionTask
 
 
 class BasePositionTask(FramePositionTask):
-    """p_b(q) of the root body; for a planar base the Jacobian rows are (cos psi, -sin psi, 0...; sin psi, cos psi, 0...)."""
+    """p_b(q) of the root body.
+
+    For a planar base the Jacobian rows are (cos psi, -sin psi, 0...; sin psi, cos psi, 0...) (set-based paper, eq. 22).
+    """
 
     def __init__(
         self,
@@ -22,6 +25,6 @@ class BasePositionTask(FramePositionTask):
         damping: float | None = None,
     ) -> None:
         if robot.root == "fixed":
-            raise ValueError(f"{name}: robot {robot.name!r} has a fixed base; a base position task needs a floating one")
+            raise ValueError(f"{name}: robot {robot.name!r} has a fixed base; a base position task needs a floating base")
         base_frame = robot.model.frames[robot.model.getFrameId(robot.model.names[1])].name
         super().__init__(name, robot, base_frame, desired, axes=axes, gain=gain, damping=damping)

@@ -1,4 +1,4 @@
-"""Relaxed pointing: p_rp = z_d . z_e (TPM paper, eqs. 16-21), as a cone-surface equality or an inside-cone inequality."""
+"""Relaxed pointing p_rp = z_d . z_e (TPM paper, eqs. 16-21): a cone-surface equality or an inside-cone inequality."""
 
 from __future__ import annotations
 
