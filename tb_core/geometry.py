@@ -24,6 +24,7 @@ python-fcl 0.7 conventions, found by probing and pinned by the tests:
 from __future__ import annotations
 
 import logging
+import math
 import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -591,6 +592,13 @@ def repulsion_magnitude(
             f"need r_max >= 0, rho > 0 and gamma > 0, got r_max={r_max}, rho={rho}, gamma={gamma}"
         )
     cutoff = rho if cutoff is None else cutoff
+    if isinstance(d, float | int):
+        # the control step's case: one distance, without numpy's per-call overhead
+        if not d < cutoff:
+            return 0.0
+        x = gamma * (2.0 * d / rho - 1.0)
+        z = math.exp(-abs(x))
+        return r_max * (z / (1.0 + z) if x >= 0.0 else 1.0 / (1.0 + z))
     d_arr = np.asarray(d, dtype=float)
     x = gamma * (2.0 * d_arr / rho - 1.0)
     # logistic through exp(-|x|), which cannot overflow for any gamma

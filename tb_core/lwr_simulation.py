@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from tb_core.geometry import mean_direction, nearest_direction, repulsion_magnitude
+from tb_core.geometry import mean_direction, repulsion_magnitude
 from tb_core.robots import LWR_EE_FRAME, load_lwr
 from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number
 from tb_core.solvers.tpm import tpm
@@ -53,8 +53,15 @@ class LWRSimulation(Simulation):
             "pointing", r, LWR_EE_FRAME, pt["direction"], math.radians(pt["half_angle_deg"]), mode=pt["mode"]
         )
         self.position = FramePositionTask("position", r, LWR_EE_FRAME, self.path_center)
-        self.control_points = [(r.frame_id(cp["frame"]), finite_array(cp["offset"], (3,), "control_points.offset"))
-                               for cp in config["control_points"]]  # fmt: skip
+        # control points grouped by frame (in order), so that each frame's points are computed at once
+        self.control_points: list[tuple[int, np.ndarray]] = []
+        for cp in config["control_points"]:
+            fid = r.frame_id(cp["frame"])
+            offset = finite_array(cp["offset"], (3,), "control_points.offset")
+            if self.control_points and self.control_points[-1][0] == fid:
+                self.control_points[-1] = (fid, np.vstack((self.control_points[-1][1], offset)))
+            else:
+                self.control_points.append((fid, offset[None, :]))
         self.body_rep = {k: float(v) for k, v in config["body_repulsion"].items()}
         self.ee_rep = {k: float(v) for k, v in config["ee_repulsion"].items()}
         self.eps1, self.eps2 = float(config["eps1"]), float(config["eps2"])
@@ -95,7 +102,7 @@ class LWRSimulation(Simulation):
         return p, pd, pdd
 
     # ------------------------------------------------------------------ one step
-    def step(self) -> dict[str, float]:
+    def step(self) -> np.ndarray:
         r, dt, qdot = self.robot, self.dt, self.qdot
         analytic = self.jdot == "analytic"
         r.update(self.q, qdot, with_jdot=analytic)
@@ -104,16 +111,16 @@ class LWRSimulation(Simulation):
         ev_pos = self.position.evaluate(r)
         ev_pt = self.pointing.evaluate(r)
         p, J_pos, J_rp = ev_pos.value, ev_pos.jacobian, ev_pt.jacobian
-        points = [r.point(fid, off) for fid, off in self.control_points]
-        C = np.array([pt[0] for pt in points])
-        J_c = np.array([pt[1] for pt in points])  # 8 x 3 x 7
+        points = [r.points(fid, offsets) for fid, offsets in self.control_points]
+        C = np.concatenate([pt[0] for pt in points])
+        J_c = np.concatenate([pt[1] for pt in points])  # 8 x 3 x 7
 
         # Jdot qdot terms (backward differences: every Jacobian every step, whether or not its task is stacked)
         if analytic:
             jd_pos, jd_rp = ev_pos.jdot_v, ev_pt.jdot_v
-            jd_c = np.array([pt[2] for pt in points])
+            jd_c = np.concatenate([pt[2] for pt in points])
         elif self._prev is None:
-            jd_pos, jd_rp, jd_c = np.zeros(3), np.zeros(1), np.zeros((len(points), 3))
+            jd_pos, jd_rp, jd_c = np.zeros(3), np.zeros(1), np.zeros((len(C), 3))
         else:
             jd_pos = (J_pos - self._prev["J_pos"]) / dt @ qdot
             jd_rp = (J_rp - self._prev["J_rp"]) / dt @ qdot
@@ -175,21 +182,17 @@ class LWRSimulation(Simulation):
         if not np.all(np.isfinite(command)):
             raise FloatingPointError(f"TPM returned a non-finite command {command.tolist()}")
 
-        row = {"t": t}
-        for i in range(7):
-            row[f"q{i + 1}"] = self.q[i]
-            row[f"qd{i + 1}"] = qdot[i]
-            row[f"qdd{i + 1}"] = qddot[i]
-        row.update({
-            "px": p[0], "py": p[1], "pz": p[2], "e_norm": float(np.linalg.norm(p_d - p)),
-            "alpha_deg": math.degrees(math.acos(min(1.0, max(-1.0, float(ev_pt.value[0]))))),
-            "point_active": float(point_active), "d_minimal": d_minimal if has_critical else math.nan,
-            "d_min_ee": d_min_ee if ee_rep_on else math.nan, "active_cp": float(crit + 1 if has_critical else -1),
-            "ca_priority": float(ca_priority), "ee_rep_active": float(ee_rep_on),
-        })  # fmt: skip
-        self.trace.append(row)
+        row = self.trace.new_row()
+        row[0] = t
+        row[1:8], row[8:15], row[15:22], row[22:25] = self.q, qdot, qddot, p
+        e_norm = math.dist(p_d, p)
+        row[25:] = (
+            e_norm, math.degrees(math.acos(min(1.0, max(-1.0, float(ev_pt.value[0]))))), point_active,
+            d_minimal if has_critical else math.nan, d_min_ee if ee_rep_on else math.nan,
+            crit + 1 if has_critical else -1, ca_priority, ee_rep_on,
+        )  # fmt: skip
         self._last_status = {
-            "order": order, "errors": {"position": row["e_norm"], "pointing": e_pt,
+            "order": order, "errors": {"position": e_norm, "pointing": e_pt,
                                         "avoidance": d_minimal if has_critical else math.nan},
             "distances": {"d_minimal": d_minimal, "d_min_ee": d_min_ee, "active_cp": crit + 1 if has_critical else -1},
             "p_d": p_d, "control_points": C, "critical": crit if has_critical else -1,
@@ -207,10 +210,10 @@ class LWRSimulation(Simulation):
 
     def _direction(self, point: np.ndarray, distances: np.ndarray, surveillance: float) -> np.ndarray:
         """Unit repulsion direction of a point: from its nearest obstacle, or the mean of eqs. 25-26."""
-        units = (point - self.obstacles_xyz) / distances[:, None]
         if self.direction_rule == "nearest":
-            return nearest_direction(distances, units)
-        return mean_direction(distances, units, surveillance)
+            i = int(np.argmin(distances))
+            return (point - self.obstacles_xyz[i]) / distances[i]
+        return mean_direction(distances, (point - self.obstacles_xyz) / distances[:, None], surveillance)
 
     def safe_command(self) -> None:
         """Brake: qddot = -Kdamp qdot (velocity level: stop)."""

@@ -138,7 +138,7 @@ class LWRTeleopSimulation(Simulation):
         self._info: dict[str, Any] = {}
         self.trace.clear()
 
-    def step(self) -> dict[str, float]:
+    def step(self) -> np.ndarray:
         p = self._p
         r, dt, qdot = self.robot, self.dt, self.qdot
         acc = p["level"] == "acceleration"
@@ -178,22 +178,19 @@ class LWRTeleopSimulation(Simulation):
         qddot = command if acc else (command - qdot) / dt
 
         pos = ev_pos.value
-        row = {"t": self.t}
-        for i in range(7):
-            row[f"q{i + 1}"], row[f"qd{i + 1}"], row[f"qdd{i + 1}"] = self.q[i], qdot[i], qddot[i]
-        row.update({
-            "px": pos[0], "py": pos[1], "pz": pos[2], "e_norm": float(np.linalg.norm(ev_pos.error)),
-            "alpha_deg": math.degrees(math.acos(min(1.0, max(-1.0, float(ev_pt.value[0]))))),
-            "point_active": float(point_active), "d_minimal": d_minimal if has_critical else math.nan,
-            "d_min_ee": d_min_ee if ee_rep_on else math.nan, "active_cp": float(crit + 1 if has_critical else -1),
-            "ca_priority": float(ca_priority), "ee_rep_active": float(ee_rep_on), "manipulability": w,
-            "mode": float(self.mode),
-        })  # fmt: skip
-        self.trace.append(row)
+        e_norm = math.hypot(*ev_pos.error)
+        row = self.trace.new_row()
+        row[0] = self.t
+        row[1:8], row[8:15], row[15:22], row[22:25] = self.q, qdot, qddot, pos
+        row[25:] = (
+            e_norm, math.degrees(math.acos(min(1.0, max(-1.0, float(ev_pt.value[0]))))), point_active,
+            d_minimal if has_critical else math.nan, d_min_ee if ee_rep_on else math.nan,
+            crit + 1 if has_critical else -1, ca_priority, ee_rep_on, w, self.mode,
+        )  # fmt: skip
         self._info = {
             "order": order, "point_active": point_active, "d_minimal": d_minimal, "d_min_ee": d_min_ee,
             "critical": crit if has_critical else -1, "errors": {
-                "position": row["e_norm"], "pointing": float(ev_pt.error[0]),
+                "position": e_norm, "pointing": float(ev_pt.error[0]),
                 "avoidance": d_minimal, "manipulability": w},
             "witness": None if crit < 0 else dist.body_point[crit, nearest[crit]].tolist(),
             "witness_obstacle": None if crit < 0 else dist.obstacle_point[crit, nearest[crit]].tolist(),

@@ -113,14 +113,27 @@ class RobotModel:
         With r the offset in world axes, the point's velocity is v_o + w x r, so J_p = J_v - S(r) J_w, and its
         acceleration at zero joint acceleration is Jdot_v v + (Jdot_w v) x r + w x (w x r).
         """
+        p, J, jdot_v = self.points(frame_id, np.asarray(offset_local, dtype=float)[None, :])
+        return p[0], J[0], None if jdot_v is None else jdot_v[0]
+
+    def points(
+        self, frame_id: int, offsets_local: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """`point` for k points of one frame at once: positions (k, 3), Jacobians (k, 3, nv), Jdot v (k, 3)."""
         fk = self.frame(frame_id)
-        r = fk.rotation @ np.asarray(offset_local, dtype=float)
-        J_lin = fk.jacobian[:3] - skew(r) @ fk.jacobian[3:]
+        r = offsets_local @ fk.rotation.T  # (k, 3) world offsets
+        Jv, Jw = fk.jacobian[:3], fk.jacobian[3:]
+        # S(r) J_w row by row: (r x J_w column)
+        J = np.empty((len(r), 3, self.nv))
+        J[:, 0] = Jv[0] - (r[:, 1, None] * Jw[2] - r[:, 2, None] * Jw[1])
+        J[:, 1] = Jv[1] - (r[:, 2, None] * Jw[0] - r[:, 0, None] * Jw[2])
+        J[:, 2] = Jv[2] - (r[:, 0, None] * Jw[1] - r[:, 1, None] * Jw[0])
         jdot_v = None
         if fk.jdot_v is not None:
-            w = fk.jacobian[3:] @ self.v
-            jdot_v = fk.jdot_v[:3] + np.cross(fk.jdot_v[3:], r) + np.cross(w, np.cross(w, r))
-        return fk.position + r, J_lin, jdot_v
+            w = Jw @ self.v
+            wdot = fk.jdot_v[3:]
+            jdot_v = fk.jdot_v[:3] + cross_rows(wdot, r) + cross_rows(w, cross_rows(w, r))
+        return fk.position + r, J, jdot_v
 
     def base_rotation(self) -> np.ndarray:
         """Rotation of the root body in the world (identity for a fixed base)."""
@@ -149,9 +162,16 @@ class RobotModel:
         return q
 
 
-def skew(r: np.ndarray) -> np.ndarray:
-    """Matrix S(r) with S(r) x = r x x."""
-    return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors (np.cross costs ten times more on such small inputs)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b_i for each row b_i of a (k, 3) array; a is a 3-vector or (k, 3)."""
+    a0, a1, a2 = (a[0], a[1], a[2]) if a.ndim == 1 else (a[:, 0], a[:, 1], a[:, 2])
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=1)
 
 
 def _root_kind(model: pin.Model) -> RootJoint:

@@ -78,8 +78,8 @@ class Simulation(ABC):
         """Trace column names."""
 
     @abstractmethod
-    def step(self) -> dict[str, float]:
-        """Advance one control step; return (and record) the trace row of the state before the step."""
+    def step(self) -> np.ndarray:
+        """Advance one control step; record and return the trace row (in `columns` order) of the state before it."""
 
     @abstractmethod
     def reset(self) -> None:

@@ -22,18 +22,24 @@ class Trace:
         # a live session runs for hours: past max_rows the oldest half is dropped
         self.max_rows = max_rows
 
-    def append(self, row: Mapping[str, float]) -> None:
+    def new_row(self) -> np.ndarray:
+        """The next row, to be filled in place in column order (the control step's way: no dict, no copy)."""
         if self.max_rows is not None and self.n_rows >= self.max_rows:
             keep = self.max_rows // 2
             self._data[:keep] = self._data[self.n_rows - keep : self.n_rows]
             self.n_rows = keep
         if self.n_rows == self._data.shape[0]:
             self._data = np.concatenate((self._data, np.empty_like(self._data)))
-        target = self._data[self.n_rows]
+        row = self._data[self.n_rows]
+        self.n_rows += 1
+        return row
+
+    def append(self, row: Mapping[str, float]) -> None:
+        """Add a row by column name; missing columns are NaN."""
+        target = self.new_row()
         target[:] = np.nan
         for key, value in row.items():
             target[self._index[key]] = value
-        self.n_rows += 1
 
     def clear(self) -> None:
         self.n_rows = 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -104,7 +105,7 @@ class USMSimulation(Simulation):
     def active_stack(self) -> list[str]:
         return [n for n in self.stack if self.enabled[n]]
 
-    def step(self) -> dict[str, float]:
+    def step(self) -> np.ndarray:
         if not self.interactive:
             self._apply_setpoints()
         r = self.robot
@@ -130,7 +131,11 @@ class USMSimulation(Simulation):
                 # sigma_a and sigma_b share the measure and its Jacobian (set-based paper, section V-D)
                 levels.append(SetBasedLevel(self.sigma_tasks[name], sigma, ev_sigma.jacobian))
                 errors[name] = max(0.0, self.sigma_tasks[name].lower - sigma)
-        result = select_mode(levels, SOLVERS[self.solver_name]) if levels else None
+        solver = SOLVERS[self.solver_name]
+        if solver is solvers.srmtp:
+            # the modes share levels: reuse their pseudo-inverses and null spaces within this step
+            solver = partial(solvers.srmtp, cache={})
+        result = select_mode(levels, solver) if levels else None
         zeta = np.zeros(7) if result is None else result.command
         if not np.all(np.isfinite(zeta)):
             raise FloatingPointError(f"solver returned a non-finite velocity {zeta.tolist()}")
@@ -147,15 +152,13 @@ class USMSimulation(Simulation):
             for n in self.active_stack()
         ]
         p = r.frame(self.ee_position.frame_id).position
-        row = {
-            "t": self.t, "x_b": self.xi[0], "y_b": self.xi[1], "psi_b": self.xi[2],
-            "q1": self.xi[3], "q2": self.xi[4], "q3": self.xi[5], "q4": self.xi[6],
-            "x_e": p[0], "y_e": p[1], "psi_e": float(ev_head.value[0]),
-            "e_pos": float(np.linalg.norm(ev_pos.error)), "e_heading": float(ev_head.error[0]),
-            "manipulability": sigma, "mode": self.mode, "mode_switches": self.mode_switches,
-            "sigma_a_frozen": float("sigma_a" in self.frozen), "sigma_b_frozen": float("sigma_b" in self.frozen),
-        }  # fmt: skip
-        self.trace.append(row)
+        row = self.trace.new_row()
+        row[0] = self.t
+        row[1:8] = self.xi
+        row[8:] = (
+            p[0], p[1], ev_head.value[0], math.hypot(*ev_pos.error), ev_head.error[0], sigma, self.mode,
+            self.mode_switches, "sigma_a" in self.frozen, "sigma_b" in self.frozen,
+        )  # fmt: skip
         self._integrate(zeta)
         return row
 

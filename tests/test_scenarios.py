@@ -196,7 +196,8 @@ def test_every_scenario_file_loads_and_steps(name: str) -> None:
     for _ in range(5):
         row = sim.step()
     assert sim.trace.n_rows == 5
-    assert all(math.isfinite(row[c]) for c in ("t", "q1"))
+    np.testing.assert_array_equal(row, sim.trace.data[-1])
+    assert all(math.isfinite(sim.trace.column(c)[-1]) for c in ("t", "q1"))
     sim.reset()
     assert sim.trace.n_rows == 0 and sim.t == 0.0
 

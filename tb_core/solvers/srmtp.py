@@ -14,20 +14,38 @@ import numpy as np
 from tb_core.solvers.pinv import RTOL, null_space_basis_complement, pinv
 
 
-def srmtp(jacobians: Sequence[np.ndarray], rates: Sequence[np.ndarray], *, rtol: float = RTOL) -> np.ndarray:
-    """Velocity (n,) from per-level Jacobians (m_i x n) and desired rates (m_i,) in priority order."""
+def srmtp(
+    jacobians: Sequence[np.ndarray],
+    rates: Sequence[np.ndarray],
+    *,
+    rtol: float = RTOL,
+    cache: dict[tuple, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Velocity (n,) from per-level Jacobians (m_i x n) and desired rates (m_i,) in priority order.
+
+    `cache` (a dict kept for one control step) shares each level's pseudo-inverse and each stack's null space
+    between calls on the same Jacobian arrays, as the set-based mode selection makes: keys are array identities,
+    so the dict must not outlive the arrays.
+    """
     _check_stack(jacobians, rates)
+    cache = {} if cache is None else cache
     n = jacobians[0].shape[1]
     zeta = np.zeros(n)
-    stacked: list[np.ndarray] = []
+    key: tuple[int, ...] = ()
     for J, rate in zip(jacobians, rates, strict=True):
-        term = pinv(J, rtol) @ rate
-        if stacked:
+        J_pinv = cache.get(("pinv", id(J)))
+        if J_pinv is None:
+            J_pinv = cache[("pinv", id(J))] = pinv(J, rtol)
+        term = J_pinv @ rate
+        if key:
             # set-based paper, eq. 7: N = I - S^+ S with S the stacked Jacobians of all higher levels
-            V = null_space_basis_complement(np.vstack(stacked), rtol)
+            V = cache.get(("null", *key))
+            if V is None:
+                V = cache[("null", *key)] = null_space_basis_complement(np.vstack(stacked), rtol)
             term = term - V @ (V.T @ term)
         zeta += term
-        stacked.append(J)
+        stacked = [*stacked, J] if key else [J]
+        key = (*key, id(J))
     return zeta
 
 

@@ -20,19 +20,41 @@ from tb_core.solvers.srmtp import _check_stack
 
 @dataclass(frozen=True)
 class TPMFactors:
-    """What the TPM keeps of a stack: J^# (n x m) and F (m x m); reorder the tasks and only F changes."""
+    """What the TPM keeps of a stack: Q, R of J^T = Q R and the task priority matrix F.
 
-    J_pinv: np.ndarray
+    Reorder the tasks and only F changes. `full_rank` says whether R is invertible, so that J^# = Q R^-T
+    (eq. 11) is applied by a triangular solve instead of a pseudo-inverse.
+    """
+
+    Q: np.ndarray
+    R: np.ndarray
     F: np.ndarray
     A: np.ndarray
+    full_rank: bool
+
+    def apply_pinv(self, y: np.ndarray) -> np.ndarray:
+        """J^# y = Q R^-T y (eq. 11); the pseudo-inverse of R^T when the stack is rank deficient."""
+        if self.full_rank:
+            return self.Q @ np.linalg.solve(self.R.T, y)
+        return self.Q @ (pinv(self.R.T) @ y)
+
+    def project_out(self, z: np.ndarray) -> np.ndarray:
+        """(I - J^# J) z, the part of z in the null space of the stacked Jacobian (eq. 14)."""
+        if self.full_rank:
+            # J^# J = Q R^-T R^T Q^T = Q Q^T
+            return z - self.Q @ (self.Q.T @ z)
+        return z - self.apply_pinv(self.A @ z)
 
 
-def tpm_factors(
-    jacobians: Sequence[np.ndarray], *, eps: float = 0.1, lambda_max: float = 0.05
-) -> TPMFactors:
-    """QR, the task priority matrix F and the pseudo-inverse J^# of the stacked Jacobian."""
+# R is treated as invertible when its diagonal (|R_ii|, bounded by the singular values) is above this
+# fraction of the largest; otherwise the pseudo-inverse (rank tolerance 1e-10) takes over
+_FULL_RANK_RTOL = 1e-8
+
+
+def tpm_factors(jacobians: Sequence[np.ndarray], *, eps: float = 0.1, lambda_max: float = 0.05) -> TPMFactors:
+    """QR of the stacked J^T (eq. 8) and the task priority matrix F (eqs. 9-10, steps 1-5)."""
     A = np.vstack(jacobians)
-    Q, R = np.linalg.qr(A.T)  # economy: Q n x m, R m x m (eq. 8)
+    Q, R = _qr_of_transpose(A)
     B = R.copy()  # eq. 9
     i = 0
     for J in jacobians:
@@ -41,8 +63,34 @@ def tpm_factors(
         B[i:j, i:] = P @ B[i:j, i:]  # step 2: pivot block row times the pivot's inverse
         B[:i, i:] -= B[:i, i:j] @ B[i:j, i:]  # step 3: eliminate the block above the pivot
         i = j
-    # eq. 11 (pinv rather than R^-T so that a rank-deficient stack stays finite)
-    return TPMFactors(J_pinv=Q @ pinv(R.T), F=B.T, A=A)
+    diag = np.abs(np.diag(R))
+    full_rank = A.shape[0] <= A.shape[1] and diag.min() > _FULL_RANK_RTOL * max(diag.max(), 1e-300)
+    return TPMFactors(Q=Q, R=R, F=B.T, A=A, full_rank=bool(full_rank))
+
+
+def _qr_of_transpose(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Economy QR of A^T (eq. 8).
+
+    For a well-conditioned stack with m <= n the same factors come cheaper from the Cholesky factor of A A^T =
+    R^T R (R with a positive diagonal, Q = A^T R^-1); a stack that is rank deficient or badly conditioned, where
+    squaring the condition number would cost accuracy, takes Householder QR.
+    """
+    m, n = A.shape
+    if m > n:
+        # more rows than joints (necessarily dependent): pad to the m x m R of eq. 8 with zero rows, so that the
+        # pivots of the rows beyond n are zero blocks, which the damped inverse drops
+        Q, R = np.linalg.qr(A.T)
+        return np.hstack((Q, np.zeros((n, m - n)))), np.vstack((R, np.zeros((m - n, m))))
+    if m <= n:
+        try:
+            L = np.linalg.cholesky(A @ A.T)
+        except np.linalg.LinAlgError:
+            L = None
+        if L is not None:
+            d = np.diag(L)
+            if d.min() > 1e-4 * d.max():
+                return np.linalg.solve(L, A).T, L.T
+    return np.linalg.qr(A.T)
 
 
 def tpm(
@@ -56,8 +104,7 @@ def tpm(
     """J^# F b (+ (I - J^# J) null_space_term): eq. 7 with rates, eq. 14 with pdd - Jdot qdot and qdd_0."""
     _check_stack(jacobians, rates)
     fac = tpm_factors(jacobians, eps=eps, lambda_max=lambda_max)
-    b = np.concatenate(rates)
-    x = fac.J_pinv @ (fac.F @ b)
+    x = fac.apply_pinv(fac.F @ np.concatenate(rates))
     if null_space_term is not None:
-        x = x + null_space_term - fac.J_pinv @ (fac.A @ null_space_term)
+        x = x + fac.project_out(null_space_term)
     return x

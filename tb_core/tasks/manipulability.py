@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from tb_core.robot import RobotModel
+from tb_core.robot import RobotModel, cross, cross_rows
 from tb_core.tasks.base import Task, TaskEval
 
 Measure = Literal["w2", "w", "condition", "smin"]
@@ -59,62 +59,72 @@ class ManipulabilityTask(Task):
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
         J6 = self.jacobian_m(robot)
-        J = J6[self.rows]
-        dJ = _jacobian_derivatives(J6)[:, self.rows, :]  # dJ[k] = dJ_M / dq_k
-        value, grad = _measure_and_gradient(self.measure, J, dJ)
+        value, weights = _measure_and_weights(self.measure, J6[self.rows])
+        G6 = np.zeros_like(J6)
+        G6[self.rows] = weights
         task_J = np.zeros((1, robot.nv))
-        task_J[0, self.joints] = grad
+        task_J[0, self.joints] = _contract_with_hessian(J6, G6)
         return TaskEval(np.array([value]), self.desired - value, task_J, None)
 
     def acceleration_reference(self, ev: TaskEval, v: np.ndarray) -> np.ndarray:
         raise NotImplementedError(f"{self.name}: manipulability tasks are velocity-level only")
 
 
-def _jacobian_derivatives(J6: np.ndarray) -> np.ndarray:
-    """dJ/dq_k for a serial chain, k = 0..n-1, as an n x 6 x n array.
+def _contract_with_hessian(J6: np.ndarray, G6: np.ndarray) -> np.ndarray:
+    """g_k = <G, dJ/dq_k> for k = 0..n-1, without forming the n x 6 x n kinematic Hessian.
 
-    Columns are (linear; angular) with w_k the angular column of joint k (zero for a prismatic joint):
+    For a serial chain, with columns (lin_j; ang_j) and w_k = ang_k (zero for a prismatic joint):
       k <= j: d col_j / dq_k = (w_k x lin_j ; w_k x ang_j)   (joint k moves and turns joint j's axis and lever)
       k >  j: d col_j / dq_k = (ang_j x lin_k ; 0)          (joint k moves only the frame's point)
+    so by the triple product g_k = w_k . sum_{j >= k} (lin_j x Gl_j + ang_j x Ga_j) + lin_k . sum_{j < k} Gl_j x ang_j.
     """
     lin, ang = J6[:3].T, J6[3:].T  # n x 3
-    n = lin.shape[0]
-    dJ = np.zeros((n, 6, n))
-    k_idx, j_idx = np.triu_indices(n)  # k <= j
-    dJ[k_idx, :3, j_idx] = np.cross(ang[k_idx], lin[j_idx])
-    dJ[k_idx, 3:, j_idx] = np.cross(ang[k_idx], ang[j_idx])
-    k_idx, j_idx = np.tril_indices(n, -1)  # k > j
-    dJ[k_idx, :3, j_idx] = np.cross(ang[j_idx], lin[k_idx])
-    return dJ
+    Gl, Ga = G6[:3].T, G6[3:].T
+    u = cross_rows(lin, Gl) + cross_rows(ang, Ga)
+    v = cross_rows(Gl, ang)
+    U = np.cumsum(u[::-1], axis=0)[::-1]  # sum over j >= k
+    V = np.cumsum(v, axis=0) - v  # sum over j < k
+    return np.einsum("ij,ij->i", ang, U) + np.einsum("ij,ij->i", lin, V)
 
 
-def _measure_and_gradient(measure: Measure, J: np.ndarray, dJ: np.ndarray) -> tuple[float, np.ndarray]:
+def _measure_and_weights(measure: Measure, J: np.ndarray) -> tuple[float, np.ndarray]:
+    """The measure of J and the matrix G with d(measure)/dq_k = <G, dJ/dq_k>."""
     if measure in ("w2", "w"):
         A = J @ J.T
-        w2 = float(np.linalg.det(A))
-        # d det(A) = det(A) tr(A^-1 dA) with dA = dJ J^T + J dJ^T, i.e. 2 det(A) <adj(A) J, dJ> / det(A);
+        # d det(A) = det(A) tr(A^-1 dA) with dA = dJ J^T + J dJ^T, i.e. <2 adj(A) J, dJ>;
         # the adjugate keeps the gradient finite at a singularity
-        adjA = _adjugate(A)
-        grad_w2 = 2.0 * np.einsum("ij,kij->k", adjA @ J, dJ)
+        adjA, w2 = _adjugate_and_det(A)
+        G = 2.0 * adjA @ J
         if measure == "w2":
-            return w2, grad_w2
-        w = np.sqrt(max(w2, 0.0))
-        return w, grad_w2 / (2.0 * w) if w > 0 else np.zeros(dJ.shape[0])
+            return w2, G
+        w = float(np.sqrt(max(w2, 0.0)))
+        return w, G / (2.0 * w) if w > 0 else np.zeros_like(J)
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     # ds_i = u_i^T dJ v_i for a simple singular value
-    ds_min = np.einsum("i,kij,j->k", U[:, -1], dJ, Vt[-1])
+    G_min = np.outer(U[:, -1], Vt[-1])
     if measure == "smin":
-        return float(s[-1]), ds_min
-    ds_max = np.einsum("i,kij,j->k", U[:, 0], dJ, Vt[0])
+        return float(s[-1]), G_min
     if s[-1] <= 0:
-        return float("inf"), np.zeros(dJ.shape[0])
-    return float(s[0] / s[-1]), (ds_max * s[-1] - s[0] * ds_min) / s[-1] ** 2
+        return float("inf"), np.zeros_like(J)
+    G_max = np.outer(U[:, 0], Vt[0])
+    return float(s[0] / s[-1]), (G_max * s[-1] - s[0] * G_min) / s[-1] ** 2
 
 
-def _adjugate(A: np.ndarray) -> np.ndarray:
-    """adj(A) = det(A) A^-1, computed from the SVD so that it stays finite when A is singular."""
+def _adjugate_and_det(A: np.ndarray) -> tuple[np.ndarray, float]:
+    """adj(A) = det(A) A^-1 and det(A), finite when A is singular.
+
+    Closed forms up to 3 x 3 (the columns of adj(A) are cross products of A's rows); otherwise from the SVD.
+    """
+    m = A.shape[0]
+    if m == 1:
+        return np.ones((1, 1)), float(A[0, 0])
+    if m == 2:
+        return np.array([[A[1, 1], -A[0, 1]], [-A[1, 0], A[0, 0]]]), float(A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0])
+    if m == 3:
+        adj = np.column_stack((cross(A[1], A[2]), cross(A[2], A[0]), cross(A[0], A[1])))
+        return adj, float(A[0] @ adj[:, 0])
     U, s, Vt = np.linalg.svd(A)
-    m = len(s)
     # prod_{j != i} s_j on the diagonal
     prods = np.array([np.prod(np.delete(s, i)) for i in range(m)])
-    return np.linalg.det(U) * np.linalg.det(Vt) * (Vt.T * prods) @ U.T
+    sign = np.linalg.det(U) * np.linalg.det(Vt)
+    return sign * (Vt.T * prods) @ U.T, float(sign * np.prod(s))

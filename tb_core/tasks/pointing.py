@@ -7,7 +7,7 @@ from typing import Literal
 
 import numpy as np
 
-from tb_core.robot import RobotModel
+from tb_core.robot import RobotModel, cross
 from tb_core.tasks.base import Task, TaskEval, finite_vector
 
 
@@ -63,12 +63,12 @@ class PointingTask(Task):
         z_e = fk.rotation @ self.axis_local
         value = np.array([self.direction @ z_e])
         # TPM paper, eq. 19: J_rp = z_d^T S^T(z_e) J_O = (z_e x z_d)^T J_O
-        J = (np.cross(z_e, self.direction) @ fk.jacobian[3:])[None, :]
+        J = (cross(z_e, self.direction) @ fk.jacobian[3:])[None, :]
         jdot_v = None
         if fk.jdot_v is not None:
             # d/dt (z_d . (w x z_e)) at zero joint acceleration: z_d . (wdot x z_e + w x (w x z_e))
             w = fk.jacobian[3:] @ robot.v
-            zdd = np.cross(fk.jdot_v[3:], z_e) + np.cross(w, np.cross(w, z_e))
+            zdd = cross(fk.jdot_v[3:], z_e) + cross(w, cross(w, z_e))
             jdot_v = np.array([self.direction @ zdd])
         return TaskEval(value, self.desired - value, J, jdot_v)
 
