@@ -13,13 +13,13 @@ import numpy as np
 from tb_core.simulation import Simulation
 from tb_core.trace import Trace
 
+# joint speeds beyond this (five times the LWR's limits of about 2 rad/s) mean the run has diverged
+UNSTABLE_QDOT = 10.0
+
 
 def plot_trace(sim: Simulation, trace: Trace, path: str | Path) -> None:
     """Write the scenario's figure as PNG."""
-    if "manipulability" in trace.columns:
-        fig = _usm_figure(sim, trace)
-    else:
-        fig = _lwr_figure(sim, trace)
+    fig = _usm_figure(sim, trace) if "x_b" in trace.columns else _lwr_figure(sim, trace)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -78,8 +78,9 @@ def _lwr_figure(sim: Simulation, tr: Trace) -> plt.Figure:
     t = tr.column("t")
     fig, axes = plt.subplots(5, 1, figsize=(9, 13), sharex=True, height_ratios=(2, 3, 2, 2, 3))
     title = f"{sim.name}: {sim.description}"
-    if getattr(sim, "unstable", False):
-        title = "UNSTABLE AS SPECIFIED - " + title
+    qd_max = max(float(np.nanmax(np.abs(tr.column(f"qd{i}")))) for i in range(1, 8))
+    if qd_max > UNSTABLE_QDOT:
+        title = f"UNSTABLE AS SPECIFIED (max |qdot| = {qd_max:.0f} rad/s) - " + title
     fig.suptitle(title, fontsize=9, wrap=True)
     eps1, eps2, eps_ee = (getattr(sim, k, np.nan) for k in ("eps1", "eps2", "eps_ee"))
     ax = axes[0]

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from tb_core.geometry import mean_direction, repulsion_magnitude
+from tb_core.robot import point_jacobians
 from tb_core.robots import LWR_EE_FRAME, load_lwr
 from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number
 from tb_core.solvers.tpm import tpm
@@ -62,6 +63,8 @@ class LWRSimulation(Simulation):
                 self.control_points[-1] = (fid, np.vstack((self.control_points[-1][1], offset)))
             else:
                 self.control_points.append((fid, offset[None, :]))
+        self._cp_index = [(g, offsets[i]) for g, (_, offsets) in enumerate(self.control_points)
+                          for i in range(len(offsets))]  # fmt: skip
         self.body_rep = {k: float(v) for k, v in config["body_repulsion"].items()}
         self.ee_rep = {k: float(v) for k, v in config["ee_repulsion"].items()}
         self.eps1, self.eps2 = float(config["eps1"]), float(config["eps2"])
@@ -111,21 +114,21 @@ class LWRSimulation(Simulation):
         ev_pos = self.position.evaluate(r)
         ev_pt = self.pointing.evaluate(r)
         p, J_pos, J_rp = ev_pos.value, ev_pos.jacobian, ev_pt.jacobian
-        points = [r.points(fid, offsets) for fid, offsets in self.control_points]
-        C = np.concatenate([pt[0] for pt in points])
-        J_c = np.concatenate([pt[1] for pt in points])  # 8 x 3 x 7
+        # control points: positions of all, Jacobians (from their frames' Jacobians) only for the critical one
+        frames = [r.frame(fid) for fid, _ in self.control_points]
+        C = np.concatenate([fk.position + offsets @ fk.rotation.T
+                            for fk, (_, offsets) in zip(frames, self.control_points, strict=True)])  # fmt: skip
 
-        # Jdot qdot terms (backward differences: every Jacobian every step, whether or not its task is stacked)
+        # Jdot qdot terms: backward differences of the Jacobians between steps (every task's, stacked or not)
+        prev = self._prev
         if analytic:
             jd_pos, jd_rp = ev_pos.jdot_v, ev_pt.jdot_v
-            jd_c = np.concatenate([pt[2] for pt in points])
-        elif self._prev is None:
-            jd_pos, jd_rp, jd_c = np.zeros(3), np.zeros(1), np.zeros((len(C), 3))
+        elif prev is None:
+            jd_pos, jd_rp = np.zeros(3), np.zeros(1)
         else:
-            jd_pos = (J_pos - self._prev["J_pos"]) / dt @ qdot
-            jd_rp = (J_rp - self._prev["J_rp"]) / dt @ qdot
-            jd_c = np.einsum("kij,j->ki", (J_c - self._prev["J_c"]) / dt, qdot)
-        self._prev = {"J_pos": J_pos, "J_rp": J_rp, "J_c": J_c}
+            jd_pos = (J_pos - prev["J_pos"]) / dt @ qdot
+            jd_rp = (J_rp - prev["J_rp"]) / dt @ qdot
+        self._prev = {"J_pos": J_pos, "J_rp": J_rp, "frames": frames}
 
         # distances (TPM paper, eqs. 22 and 31), repulsion (eq. 23) and directions (nearest, or eqs. 25-26)
         O = self.obstacles_xyz
@@ -153,18 +156,33 @@ class LWRSimulation(Simulation):
         e_pt = float(ev_pt.error[0])
         point_active = self.pointing.is_active(ev_pt)
         if point_active:
-            b_pt = (np.array([self.Krp * e_pt]) - self.Krd * (J_rp @ qdot) - jd_rp) if acc else np.array([self.Krp * e_pt])
+            b_pt = np.array([self.Krp * e_pt])
+            if acc:
+                b_pt = b_pt - self.Krd * (J_rp @ qdot) - jd_rp
             levels["pointing"] = (J_rp, b_pt)
 
         if has_critical:
             n = self._direction(C[crit], D[crit], self.eps2)
             rep = repulsion_magnitude(d_minimal, **self.body_rep)
+            group, offset = self._cp_index[crit]
+            fk = frames[group]
+            if analytic:
+                _, J_crit, jd_crit = r.point(self.control_points[group][0], offset)
+            else:
+                J_crit = point_jacobians(fk.jacobian, fk.rotation @ offset)[0]
+                if prev is None:
+                    jd_crit = np.zeros(3)
+                else:
+                    # the point critical now, at the previous configuration: its Jacobian from that step's frame
+                    fk_prev = prev["frames"][group]
+                    J_prev = point_jacobians(fk_prev.jacobian, fk_prev.rotation @ offset)[0]
+                    jd_crit = (J_crit - J_prev) / dt @ qdot
             if self.avoidance == "relaxed":  # eq. 29
-                A_ca = (n @ J_c[crit])[None, :]
-                b_ca = np.array([rep - (n @ jd_c[crit] if acc else 0.0)])
+                A_ca = (n @ J_crit)[None, :]
+                b_ca = np.array([rep - (n @ jd_crit if acc else 0.0)])
             else:  # eq. 28
-                A_ca = J_c[crit]
-                b_ca = rep * n - (jd_c[crit] if acc else 0.0)
+                A_ca = J_crit
+                b_ca = rep * n - (jd_crit if acc else 0.0)
             levels["avoidance"] = (A_ca, b_ca)
 
         d_ee_for_order = d_min_ee if ee_rep_on else self.d_ee_absent
@@ -174,12 +192,13 @@ class LWRSimulation(Simulation):
         jac = [levels[name][0] for name in order]
         rhs = [levels[name][1] for name in order]
         if acc:
-            command = tpm(jac, rhs, null_space_term=-self.Kdamp * qdot, eps=self.tpm_eps, lambda_max=self.tpm_lambda_max)
-            qddot = command
+            qddot = command = tpm(
+                jac, rhs, null_space_term=-self.Kdamp * qdot, eps=self.tpm_eps, lambda_max=self.tpm_lambda_max
+            )
         else:
             command = tpm(jac, rhs, eps=self.tpm_eps, lambda_max=self.tpm_lambda_max)
             qddot = (command - qdot) / dt
-        if not np.all(np.isfinite(command)):
+        if not np.isfinite(command).all():
             raise FloatingPointError(f"TPM returned a non-finite command {command.tolist()}")
 
         row = self.trace.new_row()

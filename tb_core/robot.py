@@ -103,6 +103,7 @@ class RobotModel:
         if self._with_jdot:
             dJ = pin.getFrameJacobianTimeVariation(self.model, self.data, frame_id, LWA)
             jdot_v = dJ @ self.v
+        # copies: pinocchio returns views into data, which the next update overwrites
         fk = FrameKinematics(placement.translation.copy(), placement.rotation.copy(), J, jdot_v)
         self._frame_cache[frame_id] = fk
         return fk
@@ -122,15 +123,10 @@ class RobotModel:
         """`point` for k points of one frame at once: positions (k, 3), Jacobians (k, 3, nv), Jdot v (k, 3)."""
         fk = self.frame(frame_id)
         r = offsets_local @ fk.rotation.T  # (k, 3) world offsets
-        Jv, Jw = fk.jacobian[:3], fk.jacobian[3:]
-        # S(r) J_w row by row: (r x J_w column)
-        J = np.empty((len(r), 3, self.nv))
-        J[:, 0] = Jv[0] - (r[:, 1, None] * Jw[2] - r[:, 2, None] * Jw[1])
-        J[:, 1] = Jv[1] - (r[:, 2, None] * Jw[0] - r[:, 0, None] * Jw[2])
-        J[:, 2] = Jv[2] - (r[:, 0, None] * Jw[1] - r[:, 1, None] * Jw[0])
+        J = point_jacobians(fk.jacobian, r)
         jdot_v = None
         if fk.jdot_v is not None:
-            w = Jw @ self.v
+            w = fk.jacobian[3:] @ self.v
             wdot = fk.jdot_v[3:]
             jdot_v = fk.jdot_v[:3] + cross_rows(wdot, r) + cross_rows(w, cross_rows(w, r))
         return fk.position + r, J, jdot_v
@@ -160,6 +156,18 @@ class RobotModel:
             quat = rng.normal(size=4)
             q[:7] = (*rng.uniform(-1, 1, 3), *(quat / np.linalg.norm(quat)))
         return q
+
+
+def point_jacobians(frame_jacobian: np.ndarray, r_world: np.ndarray) -> np.ndarray:
+    """Linear Jacobians (k, 3, nv) of points at world offsets r (k, 3) from a frame: J_v - S(r) J_w."""
+    Jv, Jw = frame_jacobian[:3], frame_jacobian[3:]
+    r = np.atleast_2d(r_world)
+    J = np.empty((len(r), 3, frame_jacobian.shape[1]))
+    # S(r) J_w row by row: (r x J_w column)
+    J[:, 0] = Jv[0] - (r[:, 1, None] * Jw[2] - r[:, 2, None] * Jw[1])
+    J[:, 1] = Jv[1] - (r[:, 2, None] * Jw[0] - r[:, 0, None] * Jw[2])
+    J[:, 2] = Jv[2] - (r[:, 0, None] * Jw[1] - r[:, 1, None] * Jw[0])
+    return J
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

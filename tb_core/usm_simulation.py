@@ -96,8 +96,11 @@ class USMSimulation(Simulation):
         self.robot.update(planar_to_pin(self.xi))
 
     def _apply_setpoints(self) -> None:
-        while self._next_setpoint < len(self.setpoints) and self.k >= round(self.setpoints[self._next_setpoint][0] / self.dt):
-            _, sp = self.setpoints[self._next_setpoint]
+        # each setpoint applies from step round(t / dt)
+        while self._next_setpoint < len(self.setpoints):
+            t_sp, sp = self.setpoints[self._next_setpoint]
+            if self.k < round(t_sp / self.dt):
+                break
             self.ee_position.set_desired(sp[:2])
             self.ee_heading.set_desired(sp[2])
             self._next_setpoint += 1
@@ -193,8 +196,7 @@ class USMSimulation(Simulation):
             frozen=self.frozen,
             tasks=[TaskStatus(n, kind, active, err) for n, kind, active, err in self._last_levels],
             distances={},
-            extras={"base_home": self.base.desired.tolist(), "stack": list(self.stack),
-                    "enabled": dict(self.enabled)},  # fmt: skip
+            extras={"base_home": self.base.desired.tolist(), "stack": list(self.stack), "enabled": dict(self.enabled)},
         )
 
     # ------------------------------------------------------------------ interaction

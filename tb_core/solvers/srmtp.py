@@ -32,6 +32,7 @@ def srmtp(
     n = jacobians[0].shape[1]
     zeta = np.zeros(n)
     key: tuple[int, ...] = ()
+    stacked: list[np.ndarray] = []
     for J, rate in zip(jacobians, rates, strict=True):
         J_pinv = cache.get(("pinv", id(J)))
         if J_pinv is None:
@@ -44,7 +45,7 @@ def srmtp(
                 V = cache[("null", *key)] = null_space_basis_complement(np.vstack(stacked), rtol)
             term = term - V @ (V.T @ term)
         zeta += term
-        stacked = [*stacked, J] if key else [J]
+        stacked.append(J)
         key = (*key, id(J))
     return zeta
 

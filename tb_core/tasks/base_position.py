@@ -25,6 +25,7 @@ class BasePositionTask(FramePositionTask):
         damping: float | None = None,
     ) -> None:
         if robot.root == "fixed":
-            raise ValueError(f"{name}: robot {robot.name!r} has a fixed base; a base position task needs a floating base")
-        base_frame = robot.model.frames[robot.model.getFrameId(robot.model.names[1])].name
+            raise ValueError(f"{name}: robot {robot.name!r} has a fixed base; base position needs a floating base")
+        # the root joint's frame coincides with the base body
+        base_frame = robot.model.names[1]
         super().__init__(name, robot, base_frame, desired, axes=axes, gain=gain, damping=damping)
