@@ -31,7 +31,7 @@ from tb_core.robots import LWR_EE_FRAME, load_lwr
 from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number
 from tb_core.solvers.set_based import EqualityLevel, SetBasedLevel, select_mode
 from tb_core.stack_policy import algorithm1_order, user_order
-from tb_core.tasks import FramePositionTask, ManipulabilityTask, PointingTask, SetBasedTask
+from tb_core.tasks import FramePositionTask, ManipulabilityTask, PointingTask, RelaxedAvoidanceTask, SetBasedTask
 from tb_core.tasks.base import Task, TaskEval
 
 SOLVERS = {"tpm": solvers.tpm, "recursive": solvers.recursive, "srmtp": solvers.srmtp}
@@ -76,6 +76,7 @@ class LWRTeleopSimulation(Simulation):
         pt = config["pointing"]
         self.pointing = PointingTask("pointing", r, LWR_EE_FRAME, pt["direction"], math.radians(pt["half_angle_deg"]))
         self.manipulability = ManipulabilityTask("manipulability", r, LWR_EE_FRAME, rows=(0, 1, 2), measure="w")
+        self.avoidance = RelaxedAvoidanceTask("avoidance", r, LWR_EE_FRAME)
         self.distance_task = _ScalarTask("avoidance", gain=1.0)
         self.sb = {
             "avoidance": SetBasedTask(self.distance_task, lower=config["eps1"]),
@@ -149,29 +150,33 @@ class LWRTeleopSimulation(Simulation):
         # the critical body point: the witness point on the link nearest to any obstacle
         dist = self.field.compute(r)
         d_body, nearest = dist.minimum()
-        crit = int(np.argmin(d_body)) if len(d_body) else -1
+        # without obstacles every distance is inf and there is no critical point
+        crit = int(np.argmin(d_body)) if len(d_body) and np.isfinite(d_body).any() else -1
         d_minimal = float(d_body[crit]) if crit >= 0 else math.inf
         has_critical = d_minimal < p["eps2"]
         ee = self.ee_field.compute(r)
         d_ee, ee_near = ee.minimum()
         d_min_ee = float(d_ee[0])
         ee_rep_on = d_min_ee < p["eps_ee"]
-        cp_J = cp_jdot = n = None
-        if crit >= 0 and math.isfinite(d_minimal):
+        ev_ca = None
+        if crit >= 0:
+            # the relaxed avoidance task (TPM paper, eq. 29) on the witness point of the critical link
             body = self.bodies[crit]
             witness = dist.body_point[crit, nearest[crit]]
             oMf = r.data.oMf[body.frame_id]
-            _, cp_J, cp_jdot = r.point(body.frame_id, oMf.rotation.T @ (witness - oMf.translation))
-            n = dist.normal[crit, nearest[crit]]
+            self.avoidance.set_point(body.frame_id, oMf.rotation.T @ (witness - oMf.translation))
+            self.avoidance.set_repulsion(dist.normal[crit, nearest[crit]],
+                                         repulsion_magnitude(d_minimal, **self.body_rep))  # fmt: skip
+            ev_ca = self.avoidance.evaluate(r)
 
         if p["controller"] == "tpm-paper":
             command, order, ca_priority, point_active = self._tpm_paper(
-                ev_pos, ev_pt, has_critical, d_minimal, d_min_ee, ee_rep_on, ee, ee_near, cp_J, cp_jdot, n, acc
+                ev_pos, ev_pt, ev_ca, has_critical, d_minimal, d_min_ee, ee_rep_on, ee, ee_near, acc
             )
             self.mode, self.frozen = 0, ()
             w = math.nan
         else:
-            command, order, w = self._set_based(ev_pos, ev_pt, d_minimal, cp_J, n)
+            command, order, w = self._set_based(ev_pos, ev_pt, ev_ca, d_minimal)
             ca_priority, point_active = 0, "pointing" in self.frozen
         if not np.all(np.isfinite(command)):
             raise FloatingPointError(f"controller returned a non-finite command {command.tolist()}")
@@ -216,8 +221,8 @@ class LWRTeleopSimulation(Simulation):
             x = x + null_term - solvers.pinv(A) @ (A @ null_term)
         return x
 
-    def _tpm_paper(self, ev_pos, ev_pt, has_critical, d_minimal, d_min_ee, ee_rep_on, ee, ee_near, cp_J, cp_jdot, n,
-                   acc):  # fmt: skip
+    def _tpm_paper(self, ev_pos, ev_pt, ev_ca, has_critical, d_minimal, d_min_ee, ee_rep_on, ee, ee_near, acc):
+        """The TPM paper's stack (Algorithm 1) and references at the chosen level."""
         p, qdot = self._p, self.qdot
         if acc:
             b_pos = p["Kd"] * (-(ev_pos.jacobian @ qdot)) + p["Kp"] * ev_pos.error - ev_pos.jdot_v
@@ -232,11 +237,12 @@ class LWRTeleopSimulation(Simulation):
             e = ev_pt.error
             b = (p["Krp"] * e - p["Krd"] * (ev_pt.jacobian @ qdot) - ev_pt.jdot_v) if acc else p["Krp"] * e
             levels["pointing"] = (ev_pt.jacobian, b)
-        has_critical = has_critical and self.enabled["avoidance"] and cp_J is not None
+        has_critical = has_critical and self.enabled["avoidance"] and ev_ca is not None
         if has_critical:
-            rep = repulsion_magnitude(d_minimal, **self.body_rep)
-            # TPM paper, eq. 29
-            levels["avoidance"] = ((n @ cp_J)[None, :], np.array([rep - (n @ cp_jdot if acc else 0.0)]))
+            task = self.avoidance
+            levels["avoidance"] = (
+                ev_ca.jacobian, task.acceleration_reference(ev_ca, qdot) if acc else task.velocity_reference(ev_ca)
+            )
         d_ee_for_order = d_min_ee if ee_rep_on else p["eps_ee"] + 0.01
         if p["stack_policy"] == "algorithm1":
             order, ca_priority = algorithm1_order(has_critical, d_minimal, d_ee_for_order, point_active, p["eps1"])
@@ -253,7 +259,8 @@ class LWRTeleopSimulation(Simulation):
             return (null_term if acc else np.zeros(7)), order, ca_priority, point_active
         return self._solve(jac, rhs, null_term), order, ca_priority, point_active
 
-    def _set_based(self, ev_pos, ev_pt, d_minimal, cp_J, n):  # fmt: skip
+    def _set_based(self, ev_pos, ev_pt, ev_ca, d_minimal):
+        """The set-based paper's scheme: srmtp over set-based avoidance, manipulability and pointing tasks."""
         p = self._p
         r = self.robot
         ev_w = self.manipulability.evaluate(r)
@@ -268,9 +275,9 @@ class LWRTeleopSimulation(Simulation):
                 levels.append(SetBasedLevel(self.sb["pointing"], float(ev_pt.value[0]), ev_pt.jacobian))
             elif name == "manipulability":
                 levels.append(SetBasedLevel(self.sb["manipulability"], w, ev_w.jacobian))
-            elif name == "avoidance" and cp_J is not None:
-                # d(distance)/dt = n . pdot of the witness point
-                levels.append(SetBasedLevel(self.sb["avoidance"], d_minimal, (n @ cp_J)[None, :]))
+            elif name == "avoidance" and ev_ca is not None:
+                # d(distance)/dt = n . pdot of the witness point: the relaxed task's row is the distance's gradient
+                levels.append(SetBasedLevel(self.sb["avoidance"], d_minimal, ev_ca.jacobian))
         if not levels:
             self.mode, self.frozen = 0, ()
             return np.zeros(7), [], w
