@@ -8,6 +8,23 @@ import numpy as np
 RTOL = 1e-10
 # the damped inverse drops singular values below this absolute floor
 DROP = 1e-10
+# a stack whose Cholesky factor of S S^T has diagonal entries within this ratio is well conditioned enough
+# (condition number about 1e3) for the normal equations to lose nothing against the SVD
+_CHOLESKY_RATIO = 1e-3
+
+
+def _row_space_factor(A: np.ndarray) -> np.ndarray | None:
+    """L^-1 with A A^T = L L^T when A has full row rank and is well conditioned, else None (take the SVD)."""
+    if not 0 < A.shape[0] <= A.shape[1]:
+        return None
+    try:
+        L = np.linalg.cholesky(A @ A.T)
+    except np.linalg.LinAlgError:
+        return None
+    d = np.diag(L)
+    if d.min() <= _CHOLESKY_RATIO * d.max():
+        return None
+    return np.linalg.inv(L)
 
 
 def pinv(A: np.ndarray, rtol: float = RTOL, atol: float = 0.0) -> np.ndarray:
@@ -20,6 +37,11 @@ def pinv(A: np.ndarray, rtol: float = RTOL, atol: float = 0.0) -> np.ndarray:
         # one row: its norm is the only singular value
         n2 = float(A[0] @ A[0])
         return A.T / n2 if n2 > 0.0 and n2 > atol * atol else np.zeros((A.shape[1], 1))
+    Linv = _row_space_factor(A)
+    # s_min(A) >= 1 / |L^-1|_F: when that clears atol (and the ratio test rtol), no singular value is dropped
+    if Linv is not None and float((Linv * Linv).sum()) * atol * atol < 1.0:
+        # full row rank: A^+ = A^T (A A^T)^-1 = A^T L^-T L^-1
+        return A.T @ (Linv.T @ Linv)
     U, s, Vt = np.linalg.svd(A, full_matrices=False)
     if s.size == 0 or s[0] == 0.0:
         return np.zeros((A.shape[1], A.shape[0]))
@@ -48,7 +70,7 @@ def damped_pinv(M: np.ndarray, eps: float = 0.1, lambda_max: float = 0.05) -> np
             inv = np.linalg.inv(M)
         except np.linalg.LinAlgError:
             inv = None
-        if inv is not None and np.all(np.isfinite(inv)) and np.sum(inv * inv) * eps * eps < 1.0:
+        if inv is not None and float((inv * inv).sum()) * eps * eps < 1.0:  # False for NaN and inf too
             return inv
     U, s, Vt = np.linalg.svd(M)
     s_m = s[-1]
@@ -64,6 +86,10 @@ def null_space_basis_complement(S: np.ndarray, rtol: float = RTOL) -> np.ndarray
     if S.shape[0] == 1:
         norm = float(np.sqrt(S[0] @ S[0]))
         return S.T / norm if norm > 0.0 else np.zeros((S.shape[1], 0))
+    Linv = _row_space_factor(S)
+    if Linv is not None:
+        # S^T L^-T has orthonormal columns spanning the row space of S
+        return (Linv @ S).T
     _, s, Vt = np.linalg.svd(S, full_matrices=False)
     if s.size == 0 or s[0] == 0.0:
         return np.zeros((S.shape[1], 0))

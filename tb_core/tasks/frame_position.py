@@ -28,6 +28,8 @@ class FramePositionTask(Task):
         if self.axes.ndim != 1 or len(self.axes) == 0 or np.any((self.axes < 0) | (self.axes > 2)):
             raise ValueError(f"{name}: axes must be a non-empty subset of (0, 1, 2), got {list(axes)}")
         self.dim = len(self.axes)
+        # all three axes: a slice, which numpy serves as a view instead of a gathered copy
+        self._rows: slice | np.ndarray = slice(0, 3) if tuple(self.axes) == (0, 1, 2) else self.axes
         super().__init__(name, gain=gain, damping=damping)
         self.frame = frame
         self.frame_id = robot.frame_id(frame)
@@ -38,6 +40,7 @@ class FramePositionTask(Task):
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
         fk = robot.frame(self.frame_id)
-        value = fk.position[self.axes]
-        jdot_v = None if fk.jdot_v is None else fk.jdot_v[self.axes]
-        return TaskEval(value, self.desired - value, fk.jacobian[self.axes], jdot_v)
+        rows = self._rows
+        value = fk.position[rows]
+        jdot_v = None if fk.jdot_v is None else fk.jdot_v[rows]
+        return TaskEval(value, self.desired - value, fk.jacobian[rows], jdot_v)
