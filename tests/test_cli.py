@@ -40,7 +40,8 @@ def test_run_writes_a_full_precision_trace_and_a_figure(tmp_path: Path) -> None:
     for name in trace.columns:
         np.testing.assert_array_equal(cols[name], trace.column(name))
     again = tmp_path / "t2.csv"
-    assert _tb_demo("run", "usm-case3", "--duration", "2", "--out", str(again), "--no-plot", cwd=tmp_path).returncode == 0
+    rerun = _tb_demo("run", "usm-case3", "--duration", "2", "--out", str(again), "--no-plot", cwd=tmp_path)
+    assert rerun.returncode == 0, rerun.stderr
     assert again.read_text() == csv.read_text()
 
 
