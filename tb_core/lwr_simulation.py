@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from tb_core.geometry import mean_direction, repulsion_magnitude
-from tb_core.robot import point_jacobians
+from tb_core.repulsion import mean_direction, repulsion_magnitude
+from tb_core.robot import point_jacobian
 from tb_core.robots import LWR_EE_FRAME, load_lwr
 from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number
 from tb_core.solvers.tpm import tpm
@@ -69,6 +69,8 @@ class LWRSimulation(Simulation):
         self.ee_rep = {k: float(v) for k, v in config["ee_repulsion"].items()}
         self.eps1, self.eps2 = float(config["eps1"]), float(config["eps2"])
         self.eps_ee = float(config["eps_ee"])
+        # one turn of the desired path, for viewers
+        self._path_points = np.array([self.desired(t)[0] for t in np.linspace(0, 2 * np.pi / self.path_omega, 120)])
         self.d_ee_absent = float(config["d_ee_absent"])
         self.tpm_eps = float(config["tpm"]["eps"])
         self.tpm_lambda_max = float(config["tpm"]["lambda_max"])
@@ -92,7 +94,7 @@ class LWRSimulation(Simulation):
         self.qdot = self.qdot0.copy()
         self.qddot = np.zeros(7)
         self._prev: dict[str, np.ndarray] | None = None
-        self._last_status: dict[str, Any] = {}
+        self._last: tuple | None = None
         self.trace.clear()
 
     def desired(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -169,13 +171,13 @@ class LWRSimulation(Simulation):
             if analytic:
                 _, J_crit, jd_crit = r.point(self.control_points[group][0], offset)
             else:
-                J_crit = point_jacobians(fk.jacobian, fk.rotation @ offset)[0]
+                J_crit = point_jacobian(fk.jacobian, fk.rotation @ offset)
                 if prev is None:
                     jd_crit = np.zeros(3)
                 else:
                     # the point critical now, at the previous configuration: its Jacobian from that step's frame
                     fk_prev = prev["frames"][group]
-                    J_prev = point_jacobians(fk_prev.jacobian, fk_prev.rotation @ offset)[0]
+                    J_prev = point_jacobian(fk_prev.jacobian, fk_prev.rotation @ offset)
                     jd_crit = (J_crit - J_prev) / dt @ qdot
             if self.avoidance == "relaxed":  # eq. 29
                 A_ca = (n @ J_crit)[None, :]
@@ -210,12 +212,9 @@ class LWRSimulation(Simulation):
             d_minimal if has_critical else math.nan, d_min_ee if ee_rep_on else math.nan,
             crit + 1 if has_critical else -1, ca_priority, ee_rep_on,
         )  # fmt: skip
-        self._last_status = {
-            "order": order, "errors": {"position": e_norm, "pointing": e_pt,
-                                        "avoidance": d_minimal if has_critical else math.nan},
-            "distances": {"d_minimal": d_minimal, "d_min_ee": d_min_ee, "active_cp": crit + 1 if has_critical else -1},
-            "p_d": p_d, "control_points": C, "critical": crit if has_critical else -1,
-        }  # fmt: skip
+        # what status() reports, kept raw: the dictionaries are built only when someone asks
+        self._last = (order, e_norm, e_pt, d_minimal, d_min_ee, crit if has_critical else -1, p_d, C,
+                      rep * n if has_critical else None)  # fmt: skip
 
         if acc:
             self.q = self.q + qdot * dt + 0.5 * qddot * dt * dt
@@ -249,19 +248,23 @@ class LWRSimulation(Simulation):
         r = self.robot
         r.update(self.q)
         fk = r.frame(self.position.frame_id)
-        st = self._last_status
-        order = st.get("order", ["position"])
-        all_tasks = ["position", "pointing", "avoidance"]
-        tasks = [TaskStatus(n, "equality", True, float(st.get("errors", {}).get(n, math.nan))) for n in order]
-        tasks += [TaskStatus(n, "equality", False, float(st.get("errors", {}).get(n, math.nan)))
-                  for n in all_tasks if n not in order]  # fmt: skip
-        p_d = st.get("p_d", self.desired(self.t)[0])
+        if self._last is None:
+            order, errors, distances, crit, C, rep = ["position"], {}, {}, -1, None, None
+            p_d = self.desired(self.t)[0]
+        else:
+            order, e_norm, e_pt, d_minimal, d_min_ee, crit, p_d, C, rep = self._last
+            errors = {"position": e_norm, "pointing": e_pt, "avoidance": d_minimal if crit >= 0 else math.nan}
+            distances = {"d_minimal": d_minimal, "d_min_ee": d_min_ee, "active_cp": crit + 1}
+        tasks = [TaskStatus(n, "equality", n in order, float(errors.get(n, math.nan)))
+                 for n in order + [n for n in ("position", "pointing", "avoidance") if n not in order]]  # fmt: skip
         return Status(
             t=self.t, q=self.q.copy(), qdot=self.qdot.copy(), ee_position=fk.position.copy(),
             ee_rotation=fk.rotation.copy(), target_position=np.asarray(p_d).copy(), target_heading=None,
             manipulability=math.nan, manipulability_bounds=(), mode=0, frozen=(), tasks=tasks,
-            distances=dict(st.get("distances", {})),
-            extras={"obstacles": self.obstacles_xyz.tolist(), "critical": st.get("critical", -1)},
+            distances=distances,
+            extras={"critical": crit, "path": self._path_points.tolist(),
+                    "control_points": None if C is None else C.tolist(),
+                    "repulsion": None if rep is None else rep.tolist()},
         )  # fmt: skip
 
     def obstacles(self) -> list[dict[str, Any]]:

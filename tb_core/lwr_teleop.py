@@ -20,13 +20,8 @@ from typing import Any
 import numpy as np
 
 from tb_core import solvers
-from tb_core.geometry import (
-    Capsule,
-    ControlPoint,
-    DistanceField,
-    Obstacle,
-    repulsion_magnitude,
-)
+from tb_core.geometry import Capsule, ControlPoint, DistanceField, Obstacle, capsules_from_urdf
+from tb_core.repulsion import repulsion_magnitude
 from tb_core.robots import LWR_EE_FRAME, load_lwr
 from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number
 from tb_core.solvers.set_based import EqualityLevel, SetBasedLevel, select_mode
@@ -87,8 +82,6 @@ class LWRTeleopSimulation(Simulation):
         self.ee_frame = r.frame_id(LWR_EE_FRAME)
         self.control_point_mode = config.get("control_points", "witness")
         if self.control_point_mode == "witness":
-            from tb_core.geometry import capsules_from_urdf
-
             bodies: list[Capsule | ControlPoint] = [
                 c for c in capsules_from_urdf(r) if r.model.frames[c.frame_id].parentJoint > 0
             ]
@@ -198,6 +191,7 @@ class LWRTeleopSimulation(Simulation):
                 "position": e_norm, "pointing": float(ev_pt.error[0]),
                 "avoidance": d_minimal, "manipulability": w},
             "witness": None if crit < 0 else dist.body_point[crit, nearest[crit]].tolist(),
+            "repulsion": None if ev_ca is None else (self.avoidance.magnitude * self.avoidance.direction).tolist(),
             "witness_obstacle": None if crit < 0 else dist.obstacle_point[crit, nearest[crit]].tolist(),
         }  # fmt: skip
         if acc:
@@ -322,7 +316,8 @@ class LWRTeleopSimulation(Simulation):
                        "active_cp": int(info.get("critical", -1)) + 1 if info.get("critical", -1) >= 0 else -1},
             extras={"pointing_direction": self.pointing.direction.tolist(),
                     "half_angle_deg": self._p["half_angle_deg"], "witness": info.get("witness"),
-                    "witness_obstacle": info.get("witness_obstacle"), "controller": self._p["controller"],
+                    "witness_obstacle": info.get("witness_obstacle"), "repulsion": info.get("repulsion"),
+                    "controller": self._p["controller"],
                     "order": list(self.order), "enabled": dict(self.enabled)},
         )  # fmt: skip
 

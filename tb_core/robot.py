@@ -9,9 +9,8 @@ is the body-fixed base velocity followed by the joint rates (the set-based paper
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -22,8 +21,7 @@ RootJoint = Literal["fixed", "planar", "freeflyer"]
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
-@dataclass(frozen=True)
-class FrameKinematics:
+class FrameKinematics(NamedTuple):
     """Pose, Jacobian (6 x nv, linear rows first, world-aligned axes) and `Jdot v` (6,) of one frame."""
 
     position: np.ndarray
@@ -156,6 +154,12 @@ class RobotModel:
             quat = rng.normal(size=4)
             q[:7] = (*rng.uniform(-1, 1, 3), *(quat / np.linalg.norm(quat)))
         return q
+
+
+def point_jacobian(frame_jacobian: np.ndarray, r_world: np.ndarray) -> np.ndarray:
+    """Linear Jacobian (3, nv) of the point at world offset r from a frame: J_v - S(r) J_w."""
+    x, y, z = r_world
+    return frame_jacobian[:3] - np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]) @ frame_jacobian[3:]
 
 
 def point_jacobians(frame_jacobian: np.ndarray, r_world: np.ndarray) -> np.ndarray:

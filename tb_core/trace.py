@@ -57,22 +57,28 @@ class Trace:
 
     def to_csv(self, path: str | Path | None = None) -> str:
         """Write (or return) the CSV; repr-precision floats read back to the same double."""
-        buf = io.StringIO()
-        buf.write(",".join(self.columns) + "\n")
-        for row in self.data:
-            buf.write(",".join(_fmt(x) for x in row) + "\n")
-        text = buf.getvalue()
+        text = rows_to_csv(self.columns, self.data)
         if path is not None:
             Path(path).write_text(text)
         return text
 
 
+def rows_to_csv(columns: Sequence[str], data: np.ndarray) -> str:
+    """CSV text of a header and rows; repr-precision floats read back to the same double, integers plain."""
+    buf = io.StringIO()
+    buf.write(",".join(columns) + "\n")
+    for row in data.tolist():  # Python floats: formatting them is several times cheaper than numpy scalars
+        buf.write(",".join(map(_fmt, row)))
+        buf.write("\n")
+    return buf.getvalue()
+
+
 def _fmt(x: float) -> str:
-    if np.isnan(x):
+    if x != x:
         return "nan"
-    if x == int(x) and abs(x) < 1e15:
+    if x.is_integer() and abs(x) < 1e15:
         return str(int(x))
-    return repr(float(x))
+    return repr(x)
 
 
 def read_csv(path: str | Path) -> dict[str, np.ndarray]:

@@ -150,10 +150,12 @@ class USMSimulation(Simulation):
         if self._last_mode is not None and self.mode != self._last_mode:
             self.mode_switches += 1
         self._last_mode = self.mode
+        # every task of the stack, disabled ones too: (name, kind, active this step, error, enabled)
         self._last_levels = [
-            (n, "set-based" if n in SET_BASED else "equality", n not in SET_BASED or n in self.frozen, errors[n])
-            for n in self.active_stack()
-        ]
+            (n, "set-based" if n in SET_BASED else "equality",
+             self.enabled[n] and (n not in SET_BASED or n in self.frozen), errors.get(n, math.nan), self.enabled[n])
+            for n in self.stack
+        ]  # fmt: skip
         p = r.frame(self.ee_position.frame_id).position
         row = self.trace.new_row()
         row[0] = self.t
@@ -194,7 +196,7 @@ class USMSimulation(Simulation):
             manipulability_bounds=tuple(self.sigma_tasks[n].lower for n in SET_BASED if n in self.active_stack()),
             mode=self.mode,
             frozen=self.frozen,
-            tasks=[TaskStatus(n, kind, active, err) for n, kind, active, err in self._last_levels],
+            tasks=[TaskStatus(*level) for level in self._last_levels],
             distances={},
             extras={"base_home": self.base.desired.tolist(), "stack": list(self.stack), "enabled": dict(self.enabled)},
         )

@@ -11,17 +11,8 @@ import pinocchio as pin
 import pytest
 import trimesh
 
-from tb_core.geometry import (
-    Capsule,
-    ControlPoint,
-    DistanceField,
-    Obstacle,
-    capsules_from_urdf,
-    mean_direction,
-    nearest_direction,
-    repulsion_magnitude,
-    repulsion_vectors,
-)
+from tb_core.geometry import Capsule, ControlPoint, DistanceField, Obstacle, capsules_from_urdf
+from tb_core.repulsion import mean_direction, nearest_direction, repulsion_magnitude, repulsion_vectors
 from tb_core.robot import RobotModel
 from tb_core.robots import load_lwr, load_usm, planar_to_pin
 

@@ -8,45 +8,54 @@ import numpy as np
 RTOL = 1e-10
 # the damped inverse drops singular values below this absolute floor
 DROP = 1e-10
-# a stack whose Cholesky factor of S S^T has diagonal entries within this ratio is well conditioned enough
+# a matrix whose Cholesky factor of A A^T has diagonal entries within this ratio is well conditioned enough
 # (condition number about 1e3) for the normal equations to lose nothing against the SVD
 _CHOLESKY_RATIO = 1e-3
 
 
-def _row_space_factor(A: np.ndarray) -> np.ndarray | None:
-    """L^-1 with A A^T = L L^T when A has full row rank and is well conditioned, else None (take the SVD)."""
-    if not 0 < A.shape[0] <= A.shape[1]:
-        return None
-    try:
-        L = np.linalg.cholesky(A @ A.T)
-    except np.linalg.LinAlgError:
-        return None
-    d = np.diag(L)
-    if d.min() <= _CHOLESKY_RATIO * d.max():
-        return None
-    return np.linalg.inv(L)
+def row_space(A: np.ndarray, rtol: float = RTOL, atol: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(V, M) with V (n x r) an orthonormal basis of A's row space and A^+ = V M (M is r x m).
+
+    Singular values <= max(rtol * s_max, atol) are treated as zero. One factorisation serves both the
+    pseudo-inverse and the null-space projector N = I - A^+ A = I - V V^T. `atol` sets the scale from outside A:
+    a projected Jacobian J P that is ~1e-16 because the task depends on higher ones must read as zero, not be
+    inverted relative to its own tiny s_max.
+    """
+    m, n = A.shape
+    if m == 1:
+        # one row: its norm is the only singular value
+        norm = float(np.sqrt(A[0] @ A[0]))
+        if norm == 0.0 or norm <= atol:
+            return np.zeros((n, 0)), np.zeros((0, 1))
+        return A.T / norm, np.array([[1.0 / norm]])
+    if 0 < m <= n:
+        G = A @ A.T
+        if np.array_equal(G, np.eye(m)):
+            # orthonormal rows (a joint selection such as a posture task): A^+ = A^T
+            return A.T, np.eye(m)
+        try:
+            L = np.linalg.cholesky(G)
+        except np.linalg.LinAlgError:
+            L = None
+        if L is not None:
+            d = np.diag(L)
+            if d.min() > _CHOLESKY_RATIO * d.max():
+                Linv = np.linalg.inv(L)
+                # s_min(A) >= 1 / |L^-1|_F: when that clears atol (and the ratio test rtol), nothing is dropped;
+                # then A = L Q^T with Q = (L^-1 A)^T orthonormal, and A^+ = Q L^-1
+                if float((Linv * Linv).sum()) * atol * atol < 1.0:
+                    return (Linv @ A).T, Linv
+    U, s, Vt = np.linalg.svd(A, full_matrices=False)
+    if s.size == 0 or s[0] == 0.0:
+        return np.zeros((n, 0)), np.zeros((0, m))
+    keep = s > max(rtol * s[0], atol)
+    return Vt[keep].T, U[:, keep].T / s[keep, None]
 
 
 def pinv(A: np.ndarray, rtol: float = RTOL, atol: float = 0.0) -> np.ndarray:
-    """Moore-Penrose pseudo-inverse by SVD, singular values <= max(rtol * s_max, atol) treated as zero.
-
-    `atol` sets the scale from outside A: a projected Jacobian J P that is ~1e-16 because the task depends on
-    higher ones must read as zero, not be inverted relative to its own tiny s_max.
-    """
-    if A.shape[0] == 1:
-        # one row: its norm is the only singular value
-        n2 = float(A[0] @ A[0])
-        return A.T / n2 if n2 > 0.0 and n2 > atol * atol else np.zeros((A.shape[1], 1))
-    Linv = _row_space_factor(A)
-    # s_min(A) >= 1 / |L^-1|_F: when that clears atol (and the ratio test rtol), no singular value is dropped
-    if Linv is not None and float((Linv * Linv).sum()) * atol * atol < 1.0:
-        # full row rank: A^+ = A^T (A A^T)^-1 = A^T L^-T L^-1
-        return A.T @ (Linv.T @ Linv)
-    U, s, Vt = np.linalg.svd(A, full_matrices=False)
-    if s.size == 0 or s[0] == 0.0:
-        return np.zeros((A.shape[1], A.shape[0]))
-    inv = np.where(s > max(rtol * s[0], atol), 1.0 / np.where(s > 0, s, 1.0), 0.0)
-    return (Vt.T * inv) @ U.T
+    """Moore-Penrose pseudo-inverse, singular values <= max(rtol * s_max, atol) treated as zero (see `row_space`)."""
+    V, M = row_space(A, rtol, atol)
+    return V @ M
 
 
 def damped_pinv(M: np.ndarray, eps: float = 0.1, lambda_max: float = 0.05) -> np.ndarray:
@@ -79,18 +88,3 @@ def damped_pinv(M: np.ndarray, eps: float = 0.1, lambda_max: float = 0.05) -> np
     lam2 = (1.0 - (s_m / eps) ** 2) * lambda_max**2
     inv = np.where(s > DROP, s / (s * s + lam2), 0.0)
     return (Vt.T * inv) @ U.T
-
-
-def null_space_basis_complement(S: np.ndarray, rtol: float = RTOL) -> np.ndarray:
-    """Orthonormal basis V_r (n x r) of the row space of S, so that N = I - S^+ S = I - V_r V_r^T."""
-    if S.shape[0] == 1:
-        norm = float(np.sqrt(S[0] @ S[0]))
-        return S.T / norm if norm > 0.0 else np.zeros((S.shape[1], 0))
-    Linv = _row_space_factor(S)
-    if Linv is not None:
-        # S^T L^-T has orthonormal columns spanning the row space of S
-        return (Linv @ S).T
-    _, s, Vt = np.linalg.svd(S, full_matrices=False)
-    if s.size == 0 or s[0] == 0.0:
-        return np.zeros((S.shape[1], 0))
-    return Vt[s > rtol * s[0]].T

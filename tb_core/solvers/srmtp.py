@@ -8,10 +8,11 @@ levels already did, so a lower level never changes a higher level's rate, but it
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from tb_core.solvers.pinv import RTOL, null_space_basis_complement, pinv
+from tb_core.solvers.pinv import RTOL, row_space
 
 
 def srmtp(
@@ -19,35 +20,45 @@ def srmtp(
     rates: Sequence[np.ndarray],
     *,
     rtol: float = RTOL,
-    cache: dict[tuple, np.ndarray] | None = None,
+    cache: dict[tuple, Any] | None = None,
 ) -> np.ndarray:
     """Velocity (n,) from per-level Jacobians (m_i x n) and desired rates (m_i,) in priority order.
 
-    `cache` (a dict kept for one control step) shares each level's pseudo-inverse and each stack's null space
-    between calls on the same Jacobian arrays, as the set-based mode selection makes: keys are array identities,
-    so the dict must not outlive the arrays.
+    `cache` (a dict kept for one control step) shares each level's factors and each stack's null space between
+    calls on the same Jacobian arrays, as the set-based mode selection makes: keys are array identities, so the
+    dict must not outlive the arrays.
     """
     _check_stack(jacobians, rates)
     cache = {} if cache is None else cache
-    n = jacobians[0].shape[1]
-    zeta = np.zeros(n)
-    key: tuple[int, ...] = ()
-    stacked: list[np.ndarray] = []
+    zeta = np.zeros(jacobians[0].shape[1])
+    stack_key: tuple = ("stack",)
+    V_above = None  # orthonormal basis of the row space of all higher levels stacked
     for J, rate in zip(jacobians, rates, strict=True):
-        J_pinv = cache.get(("pinv", id(J)))
-        if J_pinv is None:
-            J_pinv = cache[("pinv", id(J))] = pinv(J, rtol)
-        term = J_pinv @ rate
-        if key:
+        level = cache.get(("level", id(J)))
+        if level is None:
+            level = cache["level", id(J)] = row_space(J, rtol)
+        V, M = level
+        term = V @ (M @ rate)  # J_k^+ rate_k
+        if V_above is not None:
             # set-based paper, eq. 7: N = I - S^+ S with S the stacked Jacobians of all higher levels
-            V = cache.get(("null", *key))
-            if V is None:
-                V = cache[("null", *key)] = null_space_basis_complement(np.vstack(stacked), rtol)
-            term = term - V @ (V.T @ term)
+            term = term - V_above @ (V_above.T @ term)
         zeta += term
-        stacked.append(J)
-        key = (*key, id(J))
+        stack_key = (*stack_key, id(J))
+        V_stack = cache.get(stack_key)
+        if V_stack is None:
+            V_stack = cache[stack_key] = V if V_above is None else _grow_basis(V_above, J, rtol)
+        V_above = V_stack
     return zeta
+
+
+def _grow_basis(V: np.ndarray, J: np.ndarray, rtol: float) -> np.ndarray:
+    """Orthonormal basis of the row space of [S; J] from one of S's: V plus J's rows projected out of it.
+
+    Rows of J that depend on S project to ~1e-16 and are dropped: the tolerance is relative to J itself.
+    """
+    P = J - (J @ V) @ V.T
+    V_new, _ = row_space(P, rtol, atol=rtol * float(np.sqrt(np.sum(J * J))))
+    return np.hstack((V, V_new))
 
 
 def _check_stack(jacobians: Sequence[np.ndarray], rates: Sequence[np.ndarray]) -> None:

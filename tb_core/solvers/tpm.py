@@ -22,39 +22,41 @@ from tb_core.solvers.srmtp import _check_stack
 class TPMFactors:
     """What the TPM keeps of a stack: Q, R of J^T = Q R and the task priority matrix F.
 
-    Reorder the tasks and only F changes. `full_rank` says whether R is invertible, so that J^# = Q R^-T
-    (eq. 11) is applied by a triangular solve instead of a pseudo-inverse.
+    Reorder the tasks and only F changes. `R_inv_T` is R^-T when R is invertible (J^# = Q R^-T, eq. 11), else
+    None and the pseudo-inverse of R^T is used.
     """
 
     Q: np.ndarray
     R: np.ndarray
     F: np.ndarray
     A: np.ndarray
-    full_rank: bool
+    R_inv_T: np.ndarray | None
 
     def apply_pinv(self, y: np.ndarray) -> np.ndarray:
         """J^# y = Q R^-T y (eq. 11); the pseudo-inverse of R^T when the stack is rank deficient."""
-        if self.full_rank:
-            return self.Q @ np.linalg.solve(self.R.T, y)
+        if self.R_inv_T is not None:
+            return self.Q @ (self.R_inv_T @ y)
         return self.Q @ (pinv(self.R.T) @ y)
 
     def project_out(self, z: np.ndarray) -> np.ndarray:
         """(I - J^# J) z, the part of z in the null space of the stacked Jacobian (eq. 14)."""
-        if self.full_rank:
+        if self.R_inv_T is not None:
             # J^# J = Q R^-T R^T Q^T = Q Q^T
             return z - self.Q @ (self.Q.T @ z)
         return z - self.apply_pinv(self.A @ z)
 
 
-# R is treated as invertible when its diagonal (|R_ii|, bounded by the singular values) is above this
-# fraction of the largest; otherwise the pseudo-inverse (rank tolerance 1e-10) takes over
+# a Cholesky factor (or an R) whose diagonal spans less than this ratio is well conditioned: R is inverted and,
+# for the Cholesky route, squaring the condition number costs no accuracy that matters
+_WELL_CONDITIONED = 1e-4
+# below this ratio of its diagonal, R from Householder QR is treated as singular (pseudo-inverse, tolerance 1e-10)
 _FULL_RANK_RTOL = 1e-8
 
 
 def tpm_factors(jacobians: Sequence[np.ndarray], *, eps: float = 0.1, lambda_max: float = 0.05) -> TPMFactors:
     """QR of the stacked J^T (eq. 8) and the task priority matrix F (eqs. 9-10, steps 1-5)."""
     A = np.vstack(jacobians)
-    Q, R = _qr_of_transpose(A)
+    Q, R, R_inv_T = _qr_of_transpose(A)
     B = R.copy()  # eq. 9
     i = 0
     for J in jacobians:
@@ -63,34 +65,36 @@ def tpm_factors(jacobians: Sequence[np.ndarray], *, eps: float = 0.1, lambda_max
         B[i:j, i:] = P @ B[i:j, i:]  # step 2: pivot block row times the pivot's inverse
         B[:i, i:] -= B[:i, i:j] @ B[i:j, i:]  # step 3: eliminate the block above the pivot
         i = j
-    diag = np.abs(np.diag(R))
-    full_rank = A.shape[0] <= A.shape[1] and diag.min() > _FULL_RANK_RTOL * max(diag.max(), 1e-300)
-    return TPMFactors(Q=Q, R=R, F=B.T, A=A, full_rank=bool(full_rank))
+    return TPMFactors(Q=Q, R=R, F=B.T, A=A, R_inv_T=R_inv_T)
 
 
-def _qr_of_transpose(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Economy QR of A^T (eq. 8).
+def _qr_of_transpose(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Economy QR of A^T (eq. 8), and R^-T when R is invertible.
 
-    For a well-conditioned stack with m <= n the same factors come cheaper from the Cholesky factor of A A^T =
-    R^T R (R with a positive diagonal, Q = A^T R^-1); a stack that is rank deficient or badly conditioned, where
-    squaring the condition number would cost accuracy, takes Householder QR.
+    For a well-conditioned stack with m <= n the same factors come cheaper from the Cholesky factor of
+    A A^T = R^T R = L L^T (R = L^T with a positive diagonal, R^-T = L^-1, Q = A^T L^-T); a stack that is rank
+    deficient or badly conditioned takes Householder QR.
     """
     m, n = A.shape
     if m > n:
         # more rows than joints (necessarily dependent): pad to the m x m R of eq. 8 with zero rows, so that the
         # pivots of the rows beyond n are zero blocks, which the damped inverse drops
         Q, R = np.linalg.qr(A.T)
-        return np.hstack((Q, np.zeros((n, m - n)))), np.vstack((R, np.zeros((m - n, m))))
-    if m <= n:
-        try:
-            L = np.linalg.cholesky(A @ A.T)
-        except np.linalg.LinAlgError:
-            L = None
-        if L is not None:
-            d = np.diag(L)
-            if d.min() > 1e-4 * d.max():
-                return np.linalg.solve(L, A).T, L.T
-    return np.linalg.qr(A.T)
+        return np.hstack((Q, np.zeros((n, m - n)))), np.vstack((R, np.zeros((m - n, m)))), None
+    try:
+        L = np.linalg.cholesky(A @ A.T)
+    except np.linalg.LinAlgError:
+        L = None
+    if L is not None:
+        d = np.diag(L)
+        if d.min() > _WELL_CONDITIONED * d.max():
+            L_inv = np.linalg.inv(L)
+            return (L_inv @ A).T, L.T, L_inv
+    Q, R = np.linalg.qr(A.T)
+    diag = np.abs(np.diag(R))
+    if diag.min() > _FULL_RANK_RTOL * max(diag.max(), 1e-300):
+        return Q, R, np.linalg.inv(R.T)
+    return Q, R, None
 
 
 def tpm(

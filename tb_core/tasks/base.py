@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -87,6 +88,11 @@ def _positive(x: float, what: str) -> float:
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     """Angle wrapped to (-pi, pi]."""
+    if np.ndim(a) == 1 and len(a) == 1:
+        # one angle, the control step's case: plain floats
+        w = math.fmod(float(a[0]) + math.pi, 2 * math.pi)
+        w = w + 2 * math.pi if w < 0 else w
+        return np.array([math.pi if w == 0.0 else w - math.pi])
     a = np.asarray(a, dtype=float)
     w = np.mod(a + np.pi, 2 * np.pi) - np.pi
     return np.where(w == -np.pi, np.pi, w)

@@ -80,8 +80,11 @@ def _contract_with_hessian(J6: np.ndarray, G6: np.ndarray) -> np.ndarray:
     """
     lin, ang = J6[:3].T, J6[3:].T  # n x 3
     Gl, Ga = G6[:3].T, G6[3:].T
-    u = cross_rows(lin, Gl) + cross_rows(ang, Ga)
-    v = cross_rows(Gl, ang)
+    n = len(lin)
+    # the three families of cross products in one call over 3n rows
+    c = cross_rows(np.vstack((lin, ang, Gl)), np.vstack((Gl, Ga, ang)))
+    u = c[:n] + c[n : 2 * n]
+    v = c[2 * n :]
     U = np.cumsum(u[::-1], axis=0)[::-1]  # sum over j >= k
     V = np.cumsum(v, axis=0) - v  # sum over j < k
     return np.einsum("ij,ij->i", ang, U) + np.einsum("ij,ij->i", lin, V)

@@ -1,0 +1,24 @@
+# tb-demo live server: the viser page and the API on port 8080.
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
+
+# pinocchio's wheels link OpenMP's runtime, which slim images lack
+RUN apt-get update && apt-get install -y --no-install-recommends libgomp1 && rm -rf /var/lib/apt/lists/*
+
+# a non-root user owns nothing but its home; the source tree is read-only for it
+RUN useradd --create-home --uid 10001 tb
+WORKDIR /opt/tb-demo
+COPY pyproject.toml README.md* ./
+COPY tb_core ./tb_core
+COPY app ./app
+COPY assets ./assets
+# editable install: tb_core finds assets/ next to itself in this tree
+RUN python3 -m venv /opt/venv && /opt/venv/bin/pip install -e . && chmod -R a+rX /opt/tb-demo /opt/venv
+ENV PATH=/opt/venv/bin:$PATH
+
+USER tb
+EXPOSE 8080
+HEALTHCHECK --interval=15s --timeout=5s --start-period=30s --retries=3 \
+  CMD ["python3", "-c", "import urllib.request, sys; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8080/api/health', timeout=4).status == 200 else 1)"]
+CMD ["tb-demo", "serve", "--host", "0.0.0.0", "--port", "8080", "--scenario", "lwr-teleop"]

@@ -1,0 +1,54 @@
+"""python -m bench [--quick] [--json PATH] [--only FAMILY ...]: step costs, srmtp against Pink, headless runs.
+
+Every figure is a median over many steps after a warm-up, with its p99; the compared controllers run interleaved
+in one process. The table shows each figure against its target; the benchmark never fails on a missed target.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from bench import report, runs, steps
+
+log = logging.getLogger("bench")
+
+FAMILIES = ("steps", "pink", "runs")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="fewer steps, one turn for Pink, two runs")
+    parser.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
+    parser.add_argument("--only", nargs="+", choices=FAMILIES, default=list(FAMILIES), help="families to run")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr)
+
+    t0 = time.perf_counter()
+    results: dict[str, Any] = {"machine": report.machine(), "quick": args.quick}
+    if "steps" in args.only:
+        results |= steps.run(args.quick)
+    if "pink" in args.only:
+        from bench import pink_compare  # needs the optional `bench` dependencies (pin-pink, qpsolvers)
+
+        results["pink"] = pink_compare.run(args.quick)
+    if "runs" in args.only:
+        results["runs"] = runs.run(args.quick)
+    results["bench_wall_s"] = time.perf_counter() - t0
+
+    print(report.render(results, steps.STEP_NAMES))
+    log.info("bench done in %.0f s", results["bench_wall_s"])
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+        log.info("figures written to %s", args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,208 @@
+"""The API over real HTTP against uvicorn: state, commands through the loop, faults, and bad input."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+import websockets.sync.client
+
+from app.server import App
+from tb_core import scenarios
+
+
+def wait_state(api: httpx.Client, predicate: Callable[[dict[str, Any]], bool], timeout: float = 15.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while True:
+        state = api.get("/api/state").json()
+        if predicate(state):
+            return state
+        if time.monotonic() > deadline:
+            raise AssertionError(f"state never satisfied the condition; last state t={state['t']}")
+        time.sleep(0.05)
+
+
+@pytest.fixture(autouse=True)
+def fresh(api: httpx.Client) -> None:
+    """Each test starts from usm-teleop, running, at its initial state."""
+    if api.get("/api/state").json()["scenario"] != "usm-teleop":
+        assert api.post("/api/scenario", json={"name": "usm-teleop"}).status_code == 200
+    assert api.post("/api/reset").status_code == 200
+    assert api.post("/api/resume").status_code == 200
+
+
+def test_health_and_state_have_the_documented_keys(api: httpx.Client) -> None:
+    """/api/health reports ok, the browser count and the loop; /api/state carries every documented key."""
+    health = api.get("/api/health").json()
+    assert health["status"] == "ok" and isinstance(health["clients"], int)
+    assert {"rate_hz", "step_us_median", "step_us_p99", "overruns"} <= set(health["loop"])
+    state = api.get("/api/state").json()
+    keys = {"scenario", "t", "q", "qdot", "ee", "target", "manipulability", "mode", "tasks", "distances", "loop",
+            "fault"}  # fmt: skip
+    assert keys <= set(state)
+    assert state["fault"] is None and len(state["ee"]["position"]) == 3
+    assert [t["name"] for t in state["tasks"]] == ["sigma_a", "ee", "sigma_b", "base"]
+    assert {"name", "kind", "active", "error"} <= set(state["tasks"][0])
+
+
+def test_openapi_and_docs_are_served(api: httpx.Client) -> None:
+    """The OpenAPI document lists the endpoints and /docs answers."""
+    paths = api.get("/openapi.json").json()["paths"]
+    assert {"/api/health", "/api/state", "/api/target", "/api/obstacles/{obstacle_id}", "/api/trace.csv"} <= set(paths)
+    assert api.get("/docs").status_code == 200
+
+
+def test_target_put_is_reached_by_the_end_effector(api: httpx.Client) -> None:
+    """After PUT /api/target the loop drives the EE to the new planar target (within 2 cm)."""
+    goal = [2.1, 2.2]
+    r = api.put("/api/target", json={"position": goal, "heading": 0.6})
+    assert r.status_code == 200, r.text
+    assert r.json()["target"]["position"][:2] == pytest.approx(goal)
+    state = wait_state(api, lambda s: np.linalg.norm(np.subtract(s["ee"]["position"][:2], goal)) < 0.02)
+    assert state["target"]["heading"] == pytest.approx(0.6)
+
+
+def test_pause_step_resume_and_reset(api: httpx.Client) -> None:
+    """Pause freezes time, step advances exactly one dt, resume runs again, reset goes back to t = 0."""
+    paused = api.post("/api/pause").json()
+    assert paused["paused"]
+    t0 = paused["t"]
+    time.sleep(0.2)
+    assert api.get("/api/state").json()["t"] == t0
+    stepped = api.post("/api/step").json()
+    assert stepped["t"] == pytest.approx(t0 + stepped["dt"])
+    assert not api.post("/api/resume").json()["paused"]
+    wait_state(api, lambda s: s["t"] > t0 + 0.1)
+    assert api.post("/api/reset").json()["t"] < t0 + 0.1
+
+
+def test_scenario_switch_and_list(api: httpx.Client) -> None:
+    """Every scenario file is listed; POST /api/scenario switches (fresh run) and the loop steps it at 1 kHz."""
+    listed = {s["name"] for s in api.get("/api/scenarios").json()}
+    assert listed == set(scenarios.scenario_names())
+    state = api.post("/api/scenario", json={"name": "lwr-ellipse"}).json()
+    assert state["scenario"] == "lwr-ellipse" and state["dt"] == 0.001 and state["t"] < 0.5
+    wait_state(api, lambda s: s["t"] > 0.2 and s["loop"]["rate_hz"] > 100)
+    assert api.post("/api/scenario", json={"name": "usm-teleop"}).json()["scenario"] == "usm-teleop"
+
+
+def test_fault_holds_the_robot_and_recovers_on_reset(api: httpx.Client) -> None:
+    """A fault in the step (test hook) leaves the loop alive with the robot held still; reset clears it."""
+    state = api.post("/api/test/fault", json={"steps": -1}).json()
+    faulted = wait_state(api, lambda s: s["fault"] is not None and s["fault"]["active"])
+    assert "injected" in faulted["fault"]["message"]
+    time.sleep(0.2)
+    held = api.get("/api/state").json()
+    assert held["t"] > state["t"]  # the clock runs: the loop is alive
+    assert np.allclose(held["qdot"], 0.0)  # safe command of the velocity-level controller: zero velocity
+    assert api.get("/api/health").json()["fault"]["active"]
+    recovered = api.post("/api/reset").json()
+    assert recovered["fault"] is None
+    wait_state(api, lambda s: s["t"] > 0.2 and s["fault"] is None)
+
+
+def test_fault_clears_when_its_cause_is_gone(api: httpx.Client) -> None:
+    """A fault that lasts a few steps is shown, then cleared without a reset once steps succeed again."""
+    api.post("/api/test/fault", json={"steps": 20})
+    state = wait_state(api, lambda s: s["fault"] is not None and not s["fault"]["active"])
+    assert state["fault"]["count"] >= 1
+
+
+def test_tasks_make_the_four_paper_cases_and_placement(api: httpx.Client) -> None:
+    """PUT /api/tasks toggles sigma_a / sigma_b (the four cases) and moves a set-based task high or low."""
+    for sigma_a, sigma_b in ((False, False), (False, True), (True, False), (True, True)):
+        state = api.put("/api/tasks", json={"enabled": {"sigma_a": sigma_a, "sigma_b": sigma_b}}).json()
+        enabled = {t["name"]: t["enabled"] for t in state["tasks"]}
+        assert (enabled["sigma_a"], enabled["sigma_b"]) == (sigma_a, sigma_b)
+    low = api.put("/api/tasks", json={"placement": {"sigma_a": "low"}}).json()
+    assert [t["name"] for t in low["tasks"]] == ["ee", "sigma_a", "sigma_b", "base"]
+    high = api.put("/api/tasks", json={"placement": {"sigma_a": "high"}}).json()
+    assert [t["name"] for t in high["tasks"]] == ["sigma_a", "ee", "sigma_b", "base"]
+
+
+def test_params_change_live(api: httpx.Client) -> None:
+    """PUT /api/params changes a parameter and the base home (base_x) in the running loop."""
+    state = api.put("/api/params", json={"sigma_b_min": 0.7, "base_x": 0.1}).json()
+    assert state["params"]["sigma_b_min"] == 0.7 and state["params"]["base_x"] == 0.1
+
+
+BAD_BODIES = [
+    ("PUT", "/api/target", b'{"position": [NaN, 1.0]}', "position"),
+    ("PUT", "/api/target", b'{"position": [Infinity, 1.0]}', "position"),
+    ("PUT", "/api/target", b'{"position": [1.0]}', "position"),
+    ("PUT", "/api/target", b'{"position": [1.0, 2.0], "heading": -Infinity}', "heading"),
+    ("PUT", "/api/target", b'{"position": [1.0, 2.0, 3.0, 4.0]}', "position"),
+    ("PUT", "/api/target", b'{"position": [1.0, 2.0], "colour": 1}', "colour"),
+    ("PUT", "/api/target", b'{"position": [1.0, 2.0', "JSON"),
+    ("PUT", "/api/params", b'{"sigma_a_min": NaN}', "sigma_a_min"),
+    ("PUT", "/api/params", b'{"sigma_a_min": -1.0}', "sigma_a_min"),
+    ("PUT", "/api/params", b'{"no_such_param": 1.0}', "no_such_param"),
+    ("PUT", "/api/params", b'{"solver": "magic"}', "solver"),
+    ("PUT", "/api/tasks", b'{"enabled": {"no_such_task": true}}', "no_such_task"),
+    ("PUT", "/api/tasks", b'{"order": ["ee", "base"]}', "order"),
+    ("PUT", "/api/tasks", b'{"placement": {"ee": "sideways"}}', "placement"),
+    ("POST", "/api/scenario", b'{"name": "no-such-scenario"}', "name"),
+    ("POST", "/api/obstacles", b'{"position": [0.1, 0.2, 0.3], "radius": 0.05}', "obstacles"),
+    ("PUT", "/api/obstacles/7", b'{"position": [0.1, 0.2, 0.3]}', "id"),
+    ("PUT", "/api/speed", b'{"factor": 1e9}', "speed"),
+    ("POST", "/api/step", b'{"n": 0}', "n"),
+]
+
+
+@pytest.mark.parametrize(("method", "path", "body", "field"), BAD_BODIES)
+def test_bad_input_is_rejected_and_changes_nothing(api: httpx.Client, method: str, path: str, body: bytes,
+                                                   field: str) -> None:  # fmt: skip
+    """Malformed, non-finite, wrong-length, unknown or out-of-range input gets a 4xx naming the field; the
+    target, parameters, tasks and scenario are unchanged."""
+    api.post("/api/pause")
+    before = api.get("/api/state").json()
+    r = api.request(method, path, content=body, headers={"content-type": "application/json"})
+    assert 400 <= r.status_code < 500, r.text
+    assert field in r.json()["detail"], r.text
+    after = api.get("/api/state").json()
+    for key in ("scenario", "target", "params", "tasks", "obstacles", "t", "speed"):
+        assert after[key] == before[key], key
+
+
+def test_trace_csv_has_the_runner_columns(api: httpx.Client) -> None:
+    """GET /api/trace.csv returns the current run's rows with the headless runner's columns."""
+    wait_state(api, lambda s: s["t"] > 0.3)
+    lines = api.get("/api/trace.csv").text.splitlines()
+    assert tuple(lines[0].split(",")) == scenarios.load("usm-teleop").columns
+    assert len(lines) > 20
+    assert all(len(line.split(",")) == len(lines[0].split(",")) for line in lines[1:])
+
+
+def test_obstacles_crud_on_lwr_teleop(api: httpx.Client) -> None:
+    """On lwr-teleop obstacles are listed, added, moved (and resized) and removed by id."""
+    if "lwr-teleop" not in scenarios.scenario_names():
+        pytest.skip("lwr-teleop is not in assets/scenarios")
+    api.post("/api/scenario", json={"name": "lwr-teleop"})
+    before = api.get("/api/obstacles").json()
+    created = api.post("/api/obstacles", json={"position": [0.3, 0.3, 0.5], "radius": 0.04})
+    assert created.status_code == 201, created.text
+    oid = created.json()["id"]
+    moved = api.put(f"/api/obstacles/{oid}", json={"position": [0.3, 0.2, 0.5], "radius": 0.06}).json()
+    mine = next(o for o in moved if o["id"] == oid)
+    assert mine["position"] == pytest.approx([0.3, 0.2, 0.5]) and mine["radius"] == pytest.approx(0.06)
+    bad = api.put(f"/api/obstacles/{oid}", content=b'{"position": [0.3, NaN, 0.5]}',
+                  headers={"content-type": "application/json"})  # fmt: skip
+    assert bad.status_code == 422 and "position" in bad.json()["detail"]
+    assert api.delete(f"/api/obstacles/{oid}").status_code == 200
+    assert api.get("/api/obstacles").json() == before
+    target = api.put("/api/target", json={"position": [0.2, 0.5, 0.3], "direction": [1.0, 0.0, 0.0]})
+    assert target.status_code == 200, target.text
+
+
+def test_page_and_websocket_share_the_api_port(live_app: App, api: httpx.Client) -> None:
+    """The API port serves viser's page and forwards its websocket: a client gets viser's messages."""
+    page = api.get("/")
+    assert page.status_code == 200 and "<html" in page.text[:200].lower()
+    url = live_app.url.replace("http://", "ws://")
+    with websockets.sync.client.connect(url, subprotocols=["viser-v1.1.1"], open_timeout=10) as ws:
+        first = ws.recv(timeout=10)
+        assert isinstance(first, bytes) and len(first) > 0

@@ -1,0 +1,160 @@
+"""The page in a real headless Chromium: it connects, its controls reach the server, the gizmo drags the target,
+and the live plots receive data.
+
+Needs Debian's chromium at /usr/bin/chromium; with TB_REQUIRE_BROWSER=1 (CI) a missing browser is a failure.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.server import App, free_port
+from app.ui import quat_to_matrix
+from tb_core import scenarios
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = Path("/usr/bin/chromium")
+FLAGS = ["--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
+
+
+def wait(predicate: Callable[[], Any], timeout: float = 20.0, what: str = "condition") -> Any:
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.1)
+
+
+@pytest.fixture(scope="module")
+def chromium() -> Path:
+    if CHROMIUM.is_file():
+        return CHROMIUM
+    message = f"{CHROMIUM} is missing (apt-get install -y chromium)"
+    if os.environ.get("TB_REQUIRE_BROWSER") == "1":
+        pytest.fail(message)
+    pytest.skip(message)
+
+
+@pytest.fixture(scope="module")
+def page_app(chromium: Path) -> Iterator[tuple[App, Any]]:
+    """A server on usm-teleop and one Chromium page connected to it."""
+    from playwright.sync_api import sync_playwright
+
+    app = App("127.0.0.1", free_port(), "usm-teleop")
+    app.start()
+    profile = tempfile.mkdtemp(prefix="tb-chromium-")
+    try:
+        with sync_playwright() as pw:
+            context = pw.chromium.launch_persistent_context(profile, executable_path=str(chromium), args=FLAGS,
+                                                            viewport={"width": 1100, "height": 720})  # fmt: skip
+            page = context.new_page()
+            page.goto(app.url)
+            yield app, page
+            context.close()
+    finally:
+        app.stop()
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+def test_page_loads_and_connects(page_app: tuple[App, Any]) -> None:
+    """The page served on the API port opens viser's websocket: the server sees a client, /api/health counts it."""
+    app, page = page_app
+    wait(lambda: app.viser.get_clients(), what="a viser client")
+    page.get_by_role("button", name="Pause").wait_for(timeout=20_000)
+    import httpx
+
+    assert httpx.get(app.url + "api/health").json()["clients"] >= 1
+
+
+def test_pause_button_reaches_the_server(page_app: tuple[App, Any]) -> None:
+    """Clicking Pause pauses the session loop; Run resumes it."""
+    app, page = page_app
+    page.get_by_role("button", name="Pause").click()
+    wait(lambda: app.session.snapshot.paused, what="paused")
+    page.get_by_role("button", name="Run").click()
+    wait(lambda: not app.session.snapshot.paused, what="running")
+
+
+def _project(client: Any, point: np.ndarray) -> tuple[float, float]:
+    """Pixel of a world point in the browser's camera (OpenCV convention: x right, y down, z forward)."""
+    cam = client.camera
+    R = quat_to_matrix(np.asarray(cam.wxyz))
+    p = R.T @ (np.asarray(point) - np.asarray(cam.position))
+    f = 0.5 * cam.image_height / math.tan(0.5 * cam.fov)
+    return cam.image_width / 2 + f * p[0] / p[2], cam.image_height / 2 + f * p[1] / p[2]
+
+
+def test_dragging_the_target_gizmo_moves_the_server_target(page_app: tuple[App, Any]) -> None:
+    """A mouse drag along the gizmo's x arrow moves the session's target along that arrow."""
+    app, page = page_app
+    client = next(iter(app.viser.get_clients().values()))
+    target = app.session.snapshot.target_position.copy()
+    # position first: the browser keeps its orbit offset when only the look-at point changes
+    client.camera.position = target + np.array([0.0, -1.2, 2.2])
+    client.camera.look_at = target
+    wait(lambda: np.allclose(client.camera.look_at, target, atol=1e-3), what="the browser's camera")
+    time.sleep(1.0)
+    gizmo = app.ui.target
+    axis = quat_to_matrix(np.asarray(gizmo.wxyz))[:, 0]  # the x arrow turns with the target heading
+    for fraction in (0.6, 0.75, 0.45, 0.9, 0.3):
+        x0, y0 = _project(client, target + fraction * gizmo.scale * axis)
+        x1, y1 = _project(client, target + (fraction * gizmo.scale + 0.4) * axis)
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        for i in range(1, 11):
+            page.mouse.move(x0 + (x1 - x0) * i / 10, y0 + (y1 - y0) * i / 10)
+            time.sleep(0.05)
+        page.mouse.up()
+        time.sleep(0.5)
+        moved = app.session.snapshot.target_position
+        if np.linalg.norm(moved - target) > 0.05:
+            break
+    else:
+        pytest.fail("no drag along the gizmo's x arrow moved the target")
+    along = float(np.dot(moved - target, axis))
+    assert np.all(np.isfinite(moved)) and along > 0.05  # moved along the dragged arrow
+
+
+def test_plots_exist_and_receive_data(page_app: tuple[App, Any]) -> None:
+    """The uPlot charts are on the page and hold more than a few samples of live data."""
+    _, page = page_app
+
+    def points() -> list[int]:
+        return page.evaluate(
+            """() => {
+                const u = (window.__viserTestpoints || {}).uplots;
+                if (!u) return [];
+                const charts = u instanceof Map ? [...u.values()] : Object.values(u);
+                return charts.map(c => (c && c.chart && c.chart.data && c.chart.data[0]) ? c.chart.data[0].length : 0);
+            }"""
+        )
+
+    counts = wait(lambda: (lambda c: c if len(c) >= 3 and min(c) > 10 else None)(points()), what="plot data")
+    assert len(counts) >= 3
+
+
+def test_scenario_dropdown_switches_the_server(page_app: tuple[App, Any]) -> None:
+    """Choosing a scenario in the dropdown switches the session to it; the page shows the new robot."""
+    app, page = page_app
+    page.get_by_role("combobox", name="Scenario").click()
+    page.get_by_role("option", name="usm-case4").click()
+    wait(lambda: app.session.snapshot.scenario == "usm-case4", what="scenario usm-case4")
+    if "lwr-teleop" in scenarios.scenario_names():
+        page.get_by_role("combobox", name="Scenario").click()
+        page.get_by_role("option", name="lwr-teleop").click()
+        wait(lambda: app.session.snapshot.scenario == "lwr-teleop", what="scenario lwr-teleop")
