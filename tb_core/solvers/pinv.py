@@ -43,7 +43,7 @@ def row_space(A: np.ndarray, rtol: float = RTOL, atol: float = 0.0) -> tuple[np.
                 Linv = np.linalg.inv(L)
                 # s_min(A) >= 1 / |L^-1|_F: when that clears atol (and the ratio test rtol), nothing is dropped;
                 # then A = L Q^T with Q = (L^-1 A)^T orthonormal, and A^+ = Q L^-1
-                if float((Linv * Linv).sum()) * atol * atol < 1.0:
+                if atol == 0.0 or float((Linv * Linv).sum()) * atol * atol < 1.0:
                     return (Linv @ A).T, Linv
     U, s, Vt = np.linalg.svd(A, full_matrices=False)
     if s.size == 0 or s[0] == 0.0:

@@ -33,21 +33,25 @@ def srmtp(
     zeta = np.zeros(jacobians[0].shape[1])
     stack_key: tuple = ("stack",)
     V_above = None  # orthonormal basis of the row space of all higher levels stacked
+    J_prev = None
     for J, rate in zip(jacobians, rates, strict=True):
         level = cache.get(("level", id(J)))
         if level is None:
             level = cache["level", id(J)] = row_space(J, rtol)
         V, M = level
         term = V @ (M @ rate)  # J_k^+ rate_k
-        if V_above is not None:
+        if J_prev is not None:
+            # the basis of the levels above, grown only when a level below needs it
+            stack_key = (*stack_key, id(J_prev))
+            V_stack = cache.get(stack_key)
+            if V_stack is None:
+                above = cache["level", id(J_prev)][0] if V_above is None else _grow_basis(V_above, J_prev, rtol)
+                V_stack = cache[stack_key] = above
+            V_above = V_stack
             # set-based paper, eq. 7: N = I - S^+ S with S the stacked Jacobians of all higher levels
             term = term - V_above @ (V_above.T @ term)
         zeta += term
-        stack_key = (*stack_key, id(J))
-        V_stack = cache.get(stack_key)
-        if V_stack is None:
-            V_stack = cache[stack_key] = V if V_above is None else _grow_basis(V_above, J, rtol)
-        V_above = V_stack
+        J_prev = J
     return zeta
 
 

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from tb_core.robot import RobotModel
 
 
-@dataclass(frozen=True)
-class TaskEval:
+class TaskEval(NamedTuple):
     """A task evaluated at the robot's current state.
 
     `jacobian` is m x nv (with respect to pinocchio's velocity vector), `jdot_v` is None when the robot was updated

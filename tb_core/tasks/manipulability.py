@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from tb_core.robot import RobotModel, cross, cross_rows
+from tb_core.robot import RobotModel, cross_rows
 from tb_core.tasks.base import Task, TaskEval
 
 Measure = Literal["w2", "w", "condition", "smin"]
@@ -100,8 +100,11 @@ def _measure_and_weights(measure: Measure, J: np.ndarray) -> tuple[float, np.nda
         G = 2.0 * adjA @ J
         if measure == "w2":
             return w2, G
-        w = float(np.sqrt(max(w2, 0.0)))
-        return w, G / (2.0 * w) if w > 0 else np.zeros_like(J)
+        # at a singularity w = sqrt(w2) has no gradient; w2 there is zero up to rounding of the determinant
+        if w2 <= 1e-12 * (np.trace(A) / len(A)) ** len(A):
+            return 0.0, np.zeros_like(J)
+        w = float(np.sqrt(w2))
+        return w, G / (2.0 * w)
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     # ds_i = u_i^T dJ v_i for a simple singular value
     G_min = np.outer(U[:, -1], Vt[-1])
@@ -114,9 +117,9 @@ def _measure_and_weights(measure: Measure, J: np.ndarray) -> tuple[float, np.nda
 
 
 def _adjugate_and_det(A: np.ndarray) -> tuple[np.ndarray, float]:
-    """adj(A) = det(A) A^-1 and det(A), finite when A is singular.
+    """adj(A) = det(A) A^-1 and det(A) of a symmetric A, finite when A is singular.
 
-    Closed forms up to 3 x 3 (the columns of adj(A) are cross products of A's rows); otherwise from the SVD.
+    Closed forms up to 3 x 3; otherwise from the SVD.
     """
     m = A.shape[0]
     if m == 1:
@@ -124,8 +127,12 @@ def _adjugate_and_det(A: np.ndarray) -> tuple[np.ndarray, float]:
     if m == 2:
         return np.array([[A[1, 1], -A[0, 1]], [-A[1, 0], A[0, 0]]]), float(A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0])
     if m == 3:
-        adj = np.column_stack((cross(A[1], A[2]), cross(A[2], A[0]), cross(A[0], A[1])))
-        return adj, float(A[0] @ adj[:, 0])
+        # cofactors of the symmetric A = J J^T, written out (plain floats beat nine small numpy calls)
+        (a, b, c), (_, d, e), (_, _, f) = A.tolist()
+        c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+        c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+        adj = np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]])
+        return adj, a * c00 + b * c01 + c * c02
     U, s, Vt = np.linalg.svd(A)
     # prod_{j != i} s_j on the diagonal
     prods = np.array([np.prod(np.delete(s, i)) for i in range(m)])
