@@ -134,12 +134,14 @@ class LWRSimulation(Simulation):
 
         # distances (TPM paper, eqs. 22 and 31), repulsion (eq. 23) and directions (nearest, or eqs. 25-26)
         O = self.obstacles_xyz
-        D = np.linalg.norm(C[:, None, :] - O[None, :, :], axis=2) if len(O) else np.full((len(C), 1), np.inf)
+        # the control points and the EE (last row) against every obstacle at once
+        points = np.vstack((C, p))
+        D_all = np.linalg.norm(points[:, None, :] - O, axis=2) if len(O) else np.full((len(points), 1), np.inf)
+        D, d_ee_all = D_all[:-1], D_all[-1]
         d_cp = D.min(axis=1)
         crit = int(np.argmin(d_cp))  # lowest index on a tie
         d_minimal = float(d_cp[crit])
         has_critical = d_minimal < self.eps2
-        d_ee_all = np.linalg.norm(p - O, axis=1) if len(O) else np.array([np.inf])
         d_min_ee = float(d_ee_all.min())
         ee_rep_on = d_min_ee < self.eps_ee
 
@@ -200,7 +202,7 @@ class LWRSimulation(Simulation):
         else:
             command = tpm(jac, rhs, eps=self.tpm_eps, lambda_max=self.tpm_lambda_max)
             qddot = (command - qdot) / dt
-        if not np.isfinite(command).all():
+        if not math.isfinite(command.sum()):  # a NaN or an inf anywhere makes the sum non-finite
             raise FloatingPointError(f"TPM returned a non-finite command {command.tolist()}")
 
         row = self.trace.new_row()

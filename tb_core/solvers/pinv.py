@@ -58,12 +58,14 @@ def pinv(A: np.ndarray, rtol: float = RTOL, atol: float = 0.0) -> np.ndarray:
     return V @ M
 
 
-def damped_pinv(M: np.ndarray, eps: float = 0.1, lambda_max: float = 0.05) -> np.ndarray:
+def damped_pinv(
+    M: np.ndarray, eps: float = 0.1, lambda_max: float = 0.05, *, inverse: np.ndarray | None = None
+) -> np.ndarray:
     """The damped inverse of a TPM pivot block (TPM paper, section II; Flacco 2016).
 
     With s_m the smallest singular value: the exact inverse when s_m > eps; otherwise
     lambda^2 = (1 - (s_m / eps)^2) lambda_max^2 and inverse singular values s_i / (s_i^2 + lambda^2),
-    singular values below 1e-10 dropped.
+    singular values below 1e-10 dropped. `inverse` is M^-1 when the caller already has it.
     """
     if M.shape == (1, 1):
         # a scalar pivot (a 1-row task): the same rule without an SVD
@@ -75,10 +77,12 @@ def damped_pinv(M: np.ndarray, eps: float = 0.1, lambda_max: float = 0.05) -> np
     if M.shape[0] == M.shape[1]:
         # s_m = 1 / ||M^-1||_2 >= 1 / ||M^-1||_F: when the Frobenius bound already clears eps, the pivot is
         # well conditioned and its exact inverse is the answer, without an SVD
-        try:
-            inv = np.linalg.inv(M)
-        except np.linalg.LinAlgError:
-            inv = None
+        inv = inverse
+        if inv is None:
+            try:
+                inv = np.linalg.inv(M)
+            except np.linalg.LinAlgError:
+                inv = None
         if inv is not None and float((inv * inv).sum()) * eps * eps < 1.0:  # False for NaN and inf too
             return inv
     U, s, Vt = np.linalg.svd(M)

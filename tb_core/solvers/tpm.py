@@ -61,7 +61,10 @@ def tpm_factors(jacobians: Sequence[np.ndarray], *, eps: float = 0.1, lambda_max
     i = 0
     for J in jacobians:
         j = i + J.shape[0]
-        P = damped_pinv(B[i:j, i:j], eps, lambda_max)
+        # the pivot block is still R_kk (only rows above it have changed), and the inverse of a diagonal block of
+        # a triangular R is that block of R^-1: with R^-T at hand the exact inverse costs nothing
+        inverse = None if R_inv_T is None else R_inv_T[i:j, i:j].T
+        P = damped_pinv(B[i:j, i:j], eps, lambda_max, inverse=inverse)
         B[i:j, i:] = P @ B[i:j, i:]  # step 2: pivot block row times the pivot's inverse
         B[:i, i:] -= B[:i, i:j] @ B[i:j, i:]  # step 3: eliminate the block above the pivot
         i = j
