@@ -18,7 +18,7 @@ import numpy as np
 from tb_core.repulsion import mean_direction, repulsion_magnitude
 from tb_core.robot import point_jacobian
 from tb_core.robots import LWR_EE_FRAME, load_lwr
-from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number
+from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number, integrate_joints
 from tb_core.solvers.tpm import tpm
 from tb_core.stack_policy import algorithm1_order
 from tb_core.tasks import FramePositionTask, PointingTask
@@ -28,10 +28,7 @@ class LWRSimulation(Simulation):
     """One run of the TPM paper's experiment, configured by a scenario file of kind "lwr-tpm"."""
 
     def __init__(self, config: Mapping[str, Any]) -> None:
-        self.name = config["name"]
-        self.description = config["description"]
-        self.dt = finite_number(config["dt"], "dt", low=1e-6, high=1.0)
-        self.duration = finite_number(config["duration"], "duration", low=0.0)
+        self._configure(config)
         self.level = _choice(config, "level", ("acceleration", "velocity"))
         self.avoidance = _choice(config, "avoidance", ("relaxed", "3d"))
         self.jdot = _choice(config, "jdot", ("backward", "analytic"))
@@ -195,15 +192,11 @@ class LWRSimulation(Simulation):
         )
         jac = [levels[name][0] for name in order]
         rhs = [levels[name][1] for name in order]
-        if acc:
-            qddot = command = tpm(
-                jac, rhs, null_space_term=-self.Kdamp * qdot, eps=self.tpm_eps, lambda_max=self.tpm_lambda_max
-            )
-        else:
-            command = tpm(jac, rhs, eps=self.tpm_eps, lambda_max=self.tpm_lambda_max)
-            qddot = (command - qdot) / dt
+        null_term = -self.Kdamp * qdot if acc else None
+        command = tpm(jac, rhs, null_space_term=null_term, eps=self.tpm_eps, lambda_max=self.tpm_lambda_max)
         if not math.isfinite(command.sum()):  # a NaN or an inf anywhere makes the sum non-finite
             raise FloatingPointError(f"TPM returned a non-finite command {command.tolist()}")
+        q_next, qdot_next, qddot = integrate_joints(self.q, qdot, command, dt, acc)
 
         row = self.trace.new_row()
         row[0] = t
@@ -218,13 +211,7 @@ class LWRSimulation(Simulation):
         self._last = (order, e_norm, e_pt, d_minimal, d_min_ee, crit if has_critical else -1, p_d, C,
                       rep * n if has_critical else None)  # fmt: skip
 
-        if acc:
-            self.q = self.q + qdot * dt + 0.5 * qddot * dt * dt
-            self.qdot = qdot + qddot * dt
-        else:
-            self.q = self.q + command * dt
-            self.qdot = command
-        self.qddot = qddot
+        self.q, self.qdot, self.qddot = q_next, qdot_next, qddot
         self.k += 1
         return row
 
@@ -237,12 +224,9 @@ class LWRSimulation(Simulation):
 
     def safe_command(self) -> None:
         """Brake: qddot = -Kdamp qdot (velocity level: stop)."""
-        if self.level == "acceleration":
-            qddot = -self.Kdamp * self.qdot
-            self.q = self.q + self.qdot * self.dt + 0.5 * qddot * self.dt**2
-            self.qdot = self.qdot + qddot * self.dt
-        else:
-            self.qdot = np.zeros(7)
+        acc = self.level == "acceleration"
+        brake = -self.Kdamp * self.qdot if acc else np.zeros(7)
+        self.q, self.qdot, self.qddot = integrate_joints(self.q, self.qdot, brake, self.dt, acc)
         self._prev = None
         self.k += 1
 

@@ -23,7 +23,7 @@ from tb_core import solvers
 from tb_core.geometry import Capsule, ControlPoint, DistanceField, Obstacle, capsules_from_urdf
 from tb_core.repulsion import repulsion_magnitude
 from tb_core.robots import LWR_EE_FRAME, load_lwr
-from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number
+from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number, integrate_joints
 from tb_core.solvers.set_based import EqualityLevel, SetBasedLevel, select_mode
 from tb_core.stack_policy import algorithm1_order, user_order
 from tb_core.tasks import FramePositionTask, ManipulabilityTask, PointingTask, RelaxedAvoidanceTask, SetBasedTask
@@ -60,10 +60,7 @@ class LWRTeleopSimulation(Simulation):
     )  # fmt: skip
 
     def __init__(self, config: Mapping[str, Any]) -> None:
-        self.name = config["name"]
-        self.description = config["description"]
-        self.dt = finite_number(config["dt"], "dt", low=1e-6, high=1.0)
-        self.duration = finite_number(config["duration"], "duration", low=0.0)
+        self._configure(config)
         self.robot = r = load_lwr()
         self.q0 = finite_array(config["q0"], (7,), "q0")
         self.target0 = finite_array(config["target"], (3,), "target")
@@ -173,7 +170,7 @@ class LWRTeleopSimulation(Simulation):
             ca_priority, point_active = 0, "pointing" in self.frozen
         if not np.all(np.isfinite(command)):
             raise FloatingPointError(f"controller returned a non-finite command {command.tolist()}")
-        qddot = command if acc else (command - qdot) / dt
+        q_next, qdot_next, qddot = integrate_joints(self.q, qdot, command, dt, acc)
 
         pos = ev_pos.value
         e_norm = math.hypot(*ev_pos.error)
@@ -194,13 +191,7 @@ class LWRTeleopSimulation(Simulation):
             "repulsion": None if ev_ca is None else (self.avoidance.magnitude * self.avoidance.direction).tolist(),
             "witness_obstacle": None if crit < 0 else dist.obstacle_point[crit, nearest[crit]].tolist(),
         }  # fmt: skip
-        if acc:
-            self.q = self.q + qdot * dt + 0.5 * qddot * dt * dt
-            self.qdot = qdot + qddot * dt
-        else:
-            self.q = self.q + command * dt
-            self.qdot = command
-        self.qddot = qddot
+        self.q, self.qdot, self.qddot = q_next, qdot_next, qddot
         self.k += 1
         return row
 
@@ -281,12 +272,10 @@ class LWRTeleopSimulation(Simulation):
         return result.command, order, w
 
     def safe_command(self) -> None:
-        if self._p["level"] == "acceleration":
-            qddot = -self._p["Kdamp"] * self.qdot
-            self.q = self.q + self.qdot * self.dt + 0.5 * qddot * self.dt**2
-            self.qdot = self.qdot + qddot * self.dt
-        else:
-            self.qdot = np.zeros(7)
+        """Brake: qddot = -Kdamp qdot (velocity level: stop)."""
+        acc = self._p["level"] == "acceleration"
+        brake = -self._p["Kdamp"] * self.qdot if acc else np.zeros(7)
+        self.q, self.qdot, self.qddot = integrate_joints(self.q, self.qdot, brake, self.dt, acc)
         self.k += 1
 
     # ------------------------------------------------------------------ viewing

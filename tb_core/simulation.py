@@ -93,6 +93,13 @@ class Simulation(ABC):
     def safe_command(self) -> None:
         """Hold the robot safely after a fault: zero velocity, or braking at the acceleration level, for one step."""
 
+    def _configure(self, config: Mapping[str, Any]) -> None:
+        """The fields every scenario file has: name, description, dt and duration."""
+        self.name = config["name"]
+        self.description = config["description"]
+        self.dt = finite_number(config["dt"], "dt", low=1e-6, high=1.0)
+        self.duration = finite_number(config["duration"], "duration", low=0.0)
+
     def run(self, n_steps: int | None = None, progress: Callable[[int], None] | None = None) -> Trace:
         """Step n_steps times (the scenario's duration by default)."""
         n = self.n_steps if n_steps is None else n_steps
@@ -133,6 +140,19 @@ class Simulation(ABC):
     ) -> None:
         """Reorder the stack (names, top first) and enable or disable tasks."""
         raise ValueError(f"scenario {self.name!r} has a fixed task stack")
+
+
+def integrate_joints(
+    q: np.ndarray, qdot: np.ndarray, command: np.ndarray, dt: float, acceleration: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, qdot, qddot) after one step of a joint command.
+
+    An acceleration command runs the double integrator q += qdot dt + qddot dt^2 / 2, qdot += qddot dt; a velocity
+    command is qdot itself (q += qdot dt) and its qddot is the change of qdot over the step.
+    """
+    if acceleration:
+        return q + qdot * dt + 0.5 * command * dt * dt, qdot + command * dt, command
+    return q + command * dt, command, (command - qdot) / dt
 
 
 def finite_array(x: Any, shape: tuple[int, ...], what: str) -> np.ndarray:

@@ -41,10 +41,7 @@ class USMSimulation(Simulation):
     )  # fmt: skip
 
     def __init__(self, config: Mapping[str, Any]) -> None:
-        self.name = config["name"]
-        self.description = config["description"]
-        self.dt = finite_number(config["dt"], "dt", low=1e-6, high=1.0)
-        self.duration = finite_number(config["duration"], "duration", low=0.0)
+        self._configure(config)
         self.robot = load_usm()
         self.xi0 = finite_array(config["initial"], (7,), "initial")
         self.setpoints = sorted(
