@@ -10,7 +10,7 @@ that is not frozen has its rate in the tangent cone (eq. 8) wins; if none does, 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -19,8 +19,7 @@ from tb_core.tasks.set_based import SetBasedTask
 Solver = Callable[[Sequence[np.ndarray], Sequence[np.ndarray]], np.ndarray]
 
 
-@dataclass(frozen=True)
-class EqualityLevel:
+class EqualityLevel(NamedTuple):
     """One level of the stack: a Jacobian and its desired rate (velocity or acceleration reference)."""
 
     name: str
@@ -28,8 +27,7 @@ class EqualityLevel:
     rate: np.ndarray
 
 
-@dataclass(frozen=True)
-class SetBasedLevel:
+class SetBasedLevel(NamedTuple):
     """A set-based task evaluated at this step: its value, 1 x n Jacobian and the task that knows its interval."""
 
     task: SetBasedTask
@@ -44,8 +42,7 @@ class SetBasedLevel:
 Level = EqualityLevel | SetBasedLevel
 
 
-@dataclass(frozen=True)
-class ModeResult:
+class ModeResult(NamedTuple):
     """The command of the chosen mode, the mode number m and the names of the frozen tasks."""
 
     command: np.ndarray
