@@ -30,7 +30,7 @@ def row_space(A: np.ndarray, rtol: float = RTOL, atol: float = 0.0) -> tuple[np.
         return A.T / norm, np.array([[1.0 / norm]])
     if 0 < m <= n:
         G = A @ A.T
-        if np.array_equal(G, np.eye(m)):
+        if G[0, 0] == 1.0 and np.array_equal(G, np.eye(m)):
             # orthonormal rows (a joint selection such as a posture task): A^+ = A^T
             return A.T, np.eye(m)
         try:
