@@ -470,6 +470,7 @@ class Session:
             self._futures: dict[int, Future[Any]] = {}
             self._next_token = 0
             self._send_lock = threading.Lock()
+            self._reader_done = False
             # spawn, not fork: this process already runs viser's and uvicorn's threads
             ctx = mp.get_context("spawn")
             self._conn, child = ctx.Pipe(duplex=True)
@@ -521,7 +522,8 @@ class Session:
                 self._store(msg[1])
             elif kind == "reply":
                 _, token, result, error = msg
-                fut = self._futures.pop(token, None)
+                with self._send_lock:
+                    fut = self._futures.pop(token, None)
                 if fut is None:
                     continue
                 if error is None:
@@ -535,9 +537,12 @@ class Session:
                 break
             elif kind == "stopped":
                 break
-        for fut in self._futures.values():
+        with self._send_lock:
+            self._reader_done = True
+            pending = list(self._futures.values())
+            self._futures.clear()
+        for fut in pending:
             fut.set_exception(SessionError("the session loop stopped"))
-        self._futures.clear()
 
     def call(self, op: str, timeout: float | None = None, **kwargs: Any) -> Any:
         """Queue a command for the loop and wait for its result; ValueError if the loop rejected it."""
@@ -548,7 +553,7 @@ class Session:
             self._inbox.put((op, kwargs, fut))
         else:
             with self._send_lock:
-                if not self._proc.is_alive():
+                if self._reader_done or not self._proc.is_alive():
                     raise SessionError("the session loop process is not running")
                 token = self._next_token
                 self._next_token += 1
@@ -557,6 +562,9 @@ class Session:
         try:
             return fut.result(timeout=self.timeout if timeout is None else timeout)
         except FutureTimeout:
+            if self.mode != "thread":
+                with self._send_lock:  # a late reply finds no one waiting
+                    self._futures.pop(token, None)
             raise SessionError(f"the loop did not answer {op!r} within {timeout or self.timeout} s") from None
 
     # ------------------------------------------------------------------ reading

@@ -29,7 +29,6 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal, get_args
 
-import coal
 import fcl
 import numpy as np
 import pinocchio as pin
@@ -309,7 +308,8 @@ def capsules_from_urdf(robot: RobotModel) -> list[Capsule]:
     capsules = []
     for geom in geom_model.geometryObjects:
         shape = geom.geometry
-        if not isinstance(shape, coal.Cylinder | coal.Capsule):
+        # pinocchio hands out coal shapes; their class names are enough (coal is pinocchio's, not ours)
+        if type(shape).__name__ not in ("Cylinder", "Capsule"):
             log.warning(
                 "%s: collision geometry %r is a %s, not a cylinder; skipped",
                 robot.name,

@@ -25,7 +25,14 @@ from tb_core.repulsion import repulsion_magnitude
 from tb_core.robots import LWR_EE_FRAME, load_lwr
 from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number, integrate_joints
 from tb_core.solvers.set_based import EqualityLevel, SetBasedLevel, select_mode
-from tb_core.stack_policy import algorithm1_order, user_order
+from tb_core.stack_policy import (
+    CA_ABOVE_POSITION,
+    CA_BELOW_POSITION,
+    CA_LAST,
+    CA_NONE,
+    algorithm1_order,
+    user_order,
+)
 from tb_core.tasks import FramePositionTask, ManipulabilityTask, PointingTask, RelaxedAvoidanceTask, SetBasedTask
 from tb_core.tasks.base import Task, TaskEval
 
@@ -48,6 +55,17 @@ class _ScalarTask(Task):
     def evaluate(self, robot: Any) -> TaskEval:
         assert self.current is not None
         return self.current
+
+
+def _placement(order: list[str]) -> int:
+    """Where the avoidance task sits, in the codes of Algorithm 1's trace column (stack_policy.CA_*)."""
+    if "avoidance" not in order:
+        return CA_NONE
+    a = order.index("avoidance")
+    p = order.index("position") if "position" in order else len(order)
+    if a < p:
+        return CA_ABOVE_POSITION
+    return CA_BELOW_POSITION if a == p + 1 else CA_LAST
 
 
 class LWRTeleopSimulation(Simulation):
@@ -156,7 +174,7 @@ class LWRTeleopSimulation(Simulation):
             oMf = r.data.oMf[body.frame_id]
             self.avoidance.set_point(body.frame_id, oMf.rotation.T @ (witness - oMf.translation))
             self.avoidance.set_repulsion(dist.normal[crit, nearest[crit]],
-                                         repulsion_magnitude(d_minimal, **self.body_rep))  # fmt: skip
+                                         repulsion_magnitude(d_minimal, **self.body_rep, cutoff=p["eps2"]))  # fmt: skip
             ev_ca = self.avoidance.evaluate(r)
 
         if p["controller"] == "tpm-paper":
@@ -215,7 +233,7 @@ class LWRTeleopSimulation(Simulation):
             b_pos = p["K_velocity"] * ev_pos.error
         if ee_rep_on and self.enabled["avoidance"]:
             # TPM paper, eq. 30
-            b_pos = b_pos + repulsion_magnitude(d_min_ee, **self.ee_rep) * ee.normal[0, ee_near[0]]
+            b_pos = b_pos + repulsion_magnitude(d_min_ee, **self.ee_rep, cutoff=p["eps_ee"]) * ee.normal[0, ee_near[0]]
         levels = {"position": (ev_pos.jacobian, b_pos)}
         point_active = self.pointing.is_active(ev_pt) and self.enabled["pointing"]
         if point_active:
@@ -234,7 +252,7 @@ class LWRTeleopSimulation(Simulation):
         else:
             active = {"avoidance": has_critical, "pointing": point_active, "manipulability": False}
             order = user_order(self.order, self.enabled, active)
-            ca_priority = 0 if "avoidance" not in order else order.index("avoidance") + 1
+            ca_priority = _placement(order)
         if "position" not in order or not self.enabled["position"]:
             order = [o for o in order if o != "position"]
         jac = [levels[name][0] for name in order]

@@ -42,7 +42,11 @@ class RobotModel:
         self.root = _root_kind(model)
         # velocity indices of the actuated joints (everything after a floating root)
         self.n_base = {"fixed": 0, "planar": 3, "freeflyer": 6}[self.root]
+        self.n_base_q = {"fixed": 0, "planar": 4, "freeflyer": 7}[self.root]
         self.joint_velocity_slice = slice(self.n_base, self.nv)
+        # (index in q, index in v) of every one-dof joint (revolute, prismatic; not continuous or spherical ones)
+        first = 1 if self.root == "fixed" else 2
+        self.scalar_joints = [(j.idx_q, j.idx_v) for j in list(model.joints)[first:] if j.nq == 1 and j.nv == 1]
         self.q = pin.neutral(model)
         self.v = np.zeros(self.nv)
         self._with_jdot = False
@@ -74,7 +78,8 @@ class RobotModel:
         v = np.zeros(self.nv) if v is None else np.asarray(v, dtype=float)
         if v.shape != (self.nv,):
             raise ValueError(f"v must have shape ({self.nv},), got {v.shape}")
-        self.q, self.v = q, v
+        # copies: a caller may reuse its arrays, and tasks hand out views of these
+        self.q, self.v = q.copy(), v.copy()
         if with_jdot:
             # one pass: placements, data.J and data.dJ
             pin.computeJointJacobiansTimeVariation(self.model, self.data, q, v)

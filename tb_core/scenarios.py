@@ -5,7 +5,6 @@ from __future__ import annotations
 import copy
 import difflib
 import json
-from pathlib import Path
 from typing import Any
 
 from tb_core.robots import ASSETS
@@ -108,6 +107,3 @@ def load(name: str, overrides: list[str] | None = None) -> Simulation:
     """Build the named scenario with its overrides applied."""
     return build(apply_overrides(load_config(name), overrides or []))
 
-
-def scenario_path(name: str) -> Path:
-    return SCENARIOS / f"{name}.json"

@@ -1,8 +1,8 @@
 """The simulation interface shared by the headless runner, the live server and the tests.
 
 A simulation owns a robot, a controller and its state; `step()` runs one control step and records one trace row.
-It is single-threaded: the server calls every method from its loop thread only, and reads `status()` from there
-to publish snapshots.
+It is single-threaded: the server calls every method from the one thread (by default, the one process) that runs
+its control loop, and publishes snapshots of `status()` from there.
 """
 
 from __future__ import annotations

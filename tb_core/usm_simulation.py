@@ -30,6 +30,8 @@ from tb_core.tasks import (
 SOLVERS = {"srmtp": solvers.srmtp, "recursive": solvers.recursive, "tpm": solvers.tpm}
 TASK_NAMES = ("ee", "base", "sigma_a", "sigma_b")
 SET_BASED = ("sigma_a", "sigma_b")
+# the base swims, but a target further than this is a typo rather than a destination
+TARGET_RANGE = 50.0
 
 
 class USMSimulation(Simulation):
@@ -202,9 +204,13 @@ class USMSimulation(Simulation):
     def set_target(
         self, position: np.ndarray, heading: float | None = None, direction: np.ndarray | None = None
     ) -> None:
+        if direction is not None:
+            raise ValueError("target.direction does not apply to the planar swimming manipulator: give a heading")
         pos = finite_array(position, (np.size(position),), "target.position")
         if pos.shape[0] not in (2, 3):
             raise ValueError(f"target.position must have 2 or 3 numbers (x, y[, z]), got {pos.shape[0]}")
+        if np.linalg.norm(pos[:2]) > TARGET_RANGE:
+            raise ValueError(f"target.position {pos.tolist()} is more than {TARGET_RANGE} m from the origin")
         head = None if heading is None else finite_number(heading, "target.heading")
         self.ee_position.set_desired(pos[:2])
         if head is not None:

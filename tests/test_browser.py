@@ -111,9 +111,12 @@ def test_dragging_the_target_gizmo_moves_the_server_target(page_app: tuple[App, 
     time.sleep(1.0)
     gizmo = app.ui.target
     axis = quat_to_matrix(np.asarray(gizmo.wxyz))[:, 0]  # the x arrow turns with the target heading
-    for fraction in (0.6, 0.75, 0.45, 0.9, 0.3):
-        x0, y0 = _project(client, target + fraction * gizmo.scale * axis)
-        x1, y1 = _project(client, target + (fraction * gizmo.scale + 0.4) * axis)
+    # a press can land on another handle of the gizmo (or miss it while the software renderer catches up): each
+    # attempt starts from where the target is now and succeeds only by a move along the x arrow
+    for fraction in (0.6, 0.75, 0.45, 0.9, 0.3, 0.65, 0.8, 0.5):
+        start = app.session.snapshot.target_position.copy()
+        x0, y0 = _project(client, start + fraction * gizmo.scale * axis)
+        x1, y1 = _project(client, start + (fraction * gizmo.scale + 0.4) * axis)
         page.mouse.move(x0, y0)
         page.mouse.down()
         for i in range(1, 11):
@@ -122,12 +125,11 @@ def test_dragging_the_target_gizmo_moves_the_server_target(page_app: tuple[App, 
         page.mouse.up()
         time.sleep(0.5)
         moved = app.session.snapshot.target_position
-        if np.linalg.norm(moved - target) > 0.05:
+        if float(np.dot(moved - start, axis)) > 0.05:
             break
     else:
-        pytest.fail("no drag along the gizmo's x arrow moved the target")
-    along = float(np.dot(moved - target, axis))
-    assert np.all(np.isfinite(moved)) and along > 0.05  # moved along the dragged arrow
+        pytest.fail("no drag along the gizmo's x arrow moved the target along it")
+    assert np.all(np.isfinite(moved))
 
 
 def test_plots_exist_and_receive_data(page_app: tuple[App, Any]) -> None:

@@ -775,3 +775,33 @@ def test_unknown_frame_is_a_key_error(factory):
     """A task on a frame the robot does not have raises KeyError naming the frame."""
     with pytest.raises(KeyError, match="nowhere"):
         factory(robot("lwr"))
+
+
+CONTINUOUS_URDF = """<?xml version="1.0"?>
+<robot name="two">
+  <link name="base"/>
+  <joint name="spin" type="continuous"><parent link="base"/><child link="a"/><axis xyz="0 0 1"/></joint>
+  <link name="a"/>
+  <joint name="lift" type="revolute"><parent link="a"/><child link="b"/><origin xyz="0.3 0 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+  <link name="b"/>
+</robot>
+"""
+
+
+def test_posture_and_joint_limits_with_a_continuous_joint(tmp_path):
+    """A continuous joint (nq = 2, nv = 1) before a revolute one: the posture error is pinocchio's difference
+    (the angle, not cos/sin), and joint limits go only to the one-dof joint with finite limits."""
+    path = tmp_path / "two.urdf"
+    path.write_text(CONTINUOUS_URDF)
+    rob = RobotModel.from_urdf(path)
+    assert (rob.nq, rob.nv) == (3, 2)
+    q = np.array([np.cos(0.5), np.sin(0.5), 0.2])
+    rob.update(q)
+    task = PostureTask("posture", rob, [1.0, 0.0, -0.1])
+    ev = task.evaluate(rob)
+    np.testing.assert_allclose(ev.error, [-0.5, -0.3], atol=1e-12)
+    limits = joint_limit_tasks(rob)
+    assert len(limits) == 1 and (limits[0].lower, limits[0].upper) == (-1.0, 1.0)
+    assert limits[0].task.evaluate(rob).value[0] == pytest.approx(0.2)
+    np.testing.assert_array_equal(limits[0].task.evaluate(rob).jacobian, [[0.0, 1.0]])

@@ -58,6 +58,8 @@ def frozen_set(mode: int, n_set_based: int) -> list[bool]:
 
 def select_mode(levels: Sequence[Level], solver: Solver) -> ModeResult:
     """Try the modes in order and return the first whose free set-based tasks stay in their tangent cones."""
+    if not levels:
+        raise ValueError("empty task stack: no level to solve")
     set_based = [lv for lv in levels if isinstance(lv, SetBasedLevel)]
     j = len(set_based)
     bounds = [lv.task.bound_reached(lv.value) for lv in set_based]

@@ -25,8 +25,9 @@ def srmtp(
     """Velocity (n,) from per-level Jacobians (m_i x n) and desired rates (m_i,) in priority order.
 
     `cache` (a dict kept for one control step) shares each level's factors and each stack's null space between
-    calls on the same Jacobian arrays, as the set-based mode selection makes: keys are array identities, so the
-    dict must not outlive the arrays.
+    calls on the same Jacobian arrays, as the set-based mode selection makes. Entries are keyed by array identity
+    and hold their arrays, so an identity cannot be reused by another array while the cache lives: the same
+    array object must not be changed in place between calls that share a cache.
     """
     _check_stack(jacobians, rates)
     cache = {} if cache is None else cache
@@ -37,17 +38,17 @@ def srmtp(
     for J, rate in zip(jacobians, rates, strict=True):
         level = cache.get(("level", id(J)))
         if level is None:
-            level = cache["level", id(J)] = row_space(J, rtol)
-        V, M = level
+            level = cache["level", id(J)] = (J, *row_space(J, rtol))
+        _, V, M = level
         term = V @ (M @ rate)  # J_k^+ rate_k
         if J_prev is not None:
             # the basis of the levels above, grown only when a level below needs it
             stack_key = (*stack_key, id(J_prev))
-            V_stack = cache.get(stack_key)
-            if V_stack is None:
-                above = cache["level", id(J_prev)][0] if V_above is None else _grow_basis(V_above, J_prev, rtol)
-                V_stack = cache[stack_key] = above
-            V_above = V_stack
+            entry = cache.get(stack_key)
+            if entry is None:
+                above = cache["level", id(J_prev)][1] if V_above is None else _grow_basis(V_above, J_prev, rtol)
+                entry = cache[stack_key] = (J_prev, above)
+            V_above = entry[1]
             # set-based paper, eq. 7: N = I - S^+ S with S the stacked Jacobians of all higher levels
             term = term - V_above @ (V_above.T @ term)
         zeta += term

@@ -110,8 +110,9 @@ def _measure_and_weights(measure: Measure, J: np.ndarray) -> tuple[float, np.nda
     G_min = np.outer(U[:, -1], Vt[-1])
     if measure == "smin":
         return float(s[-1]), G_min
-    if s[-1] <= 0:
-        return float("inf"), np.zeros_like(J)
+    if s[-1] <= 1e-12 * s[0]:
+        # singular: a large finite value (inf would turn a frozen set-based bound into inf - inf)
+        return 1e12, np.zeros_like(J)
     G_max = np.outer(U[:, 0], Vt[0])
     return float(s[0] / s[-1]), (G_max * s[-1] - s[0] * G_min) / s[-1] ** 2
 
