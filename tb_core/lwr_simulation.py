@@ -98,9 +98,10 @@ class LWRSimulation(Simulation):
         """p_d, pd_d and pdd_d of the ellipse at time t."""
         w = self.path_omega
         c, s = math.cos(w * t), math.sin(w * t)
-        p = self.path_center + self.path_cos * c + self.path_sin * s
-        pd = w * (-self.path_cos * s + self.path_sin * c)
-        pdd = -w * w * (self.path_cos * c + self.path_sin * s)
+        # per axis in plain floats: three small arrays instead of a dozen numpy operations
+        axes = zip(self.path_center.tolist(), self.path_cos.tolist(), self.path_sin.tolist(), strict=True)
+        rows = [(p0 + a * c + b * s, w * (b * c - a * s), -w * w * (a * c + b * s)) for p0, a, b in axes]
+        p, pd, pdd = (np.array(col) for col in zip(*rows, strict=True))
         return p, pd, pdd
 
     # ------------------------------------------------------------------ one step
@@ -193,7 +194,8 @@ class LWRSimulation(Simulation):
         jac = [levels[name][0] for name in order]
         rhs = [levels[name][1] for name in order]
         null_term = -self.Kdamp * qdot if acc else None
-        command = tpm(jac, rhs, null_space_term=null_term, eps=self.tpm_eps, lambda_max=self.tpm_lambda_max)
+        command = tpm(jac, rhs, null_space_term=null_term, eps=self.tpm_eps, lambda_max=self.tpm_lambda_max,
+                      validate=False)  # fmt: skip
         if not math.isfinite(command.sum()):  # a NaN or an inf anywhere makes the sum non-finite
             raise FloatingPointError(f"TPM returned a non-finite command {command.tolist()}")
         q_next, qdot_next, qddot = integrate_joints(self.q, qdot, command, dt, acc)

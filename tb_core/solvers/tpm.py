@@ -107,9 +107,14 @@ def tpm(
     null_space_term: np.ndarray | None = None,
     eps: float = 0.1,
     lambda_max: float = 0.05,
+    validate: bool = True,
 ) -> np.ndarray:
-    """J^# F b (+ (I - J^# J) null_space_term): eq. 7 with rates, eq. 14 with pdd - Jdot qdot and qdd_0."""
-    _check_stack(jacobians, rates)
+    """J^# F b (+ (I - J^# J) null_space_term): eq. 7 with rates, eq. 14 with pdd - Jdot qdot and qdd_0.
+
+    `validate=False` skips the shape checks, for a control loop that assembles its stack itself.
+    """
+    if validate:
+        _check_stack(jacobians, rates)
     fac = tpm_factors(jacobians, eps=eps, lambda_max=lambda_max)
     x = fac.apply_pinv(fac.F @ np.concatenate(rates))
     if null_space_term is not None:
