@@ -37,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    # viser's websocket server logs its internal loopback port, which is not the one to open
+    logging.getLogger("websockets").setLevel(logging.WARNING)
     if args.command == "list":
         for name, description in scenarios.describe():
             print(f"{name:26s} {description}")

@@ -6,6 +6,8 @@ viser, so one port (the one the user gave) carries everything.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import os
 import signal
@@ -44,7 +46,9 @@ class App:
         mode = mode or os.environ.get("TB_LOOP_MODE", DEFAULT_MODE)  # type: ignore[assignment]
         self.session = Session(scenario, mode=mode, test_hooks=test_hooks, realtime=realtime)
         try:
-            self.viser = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+            # viser prints a banner with its internal port, which is not the one to open: keep it off the terminal
+            with contextlib.redirect_stdout(io.StringIO()):
+                self.viser = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
             self.ui = UI(self.viser, self.session)
             api = create_app(self.session, self.viser.get_port(), lambda: len(self.viser.get_clients()),
                              test_hooks=test_hooks)  # fmt: skip
