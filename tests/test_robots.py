@@ -6,12 +6,12 @@ written out by hand, the set-based paper's body-fixed velocity map J_xi (eq. 1) 
 
 from __future__ import annotations
 
-import functools
 import xml.etree.ElementTree as ET
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from models import random_q, robot
 
 from tb_core.robot import RobotModel
 from tb_core.robots import (
@@ -21,8 +21,6 @@ from tb_core.robots import (
     USM_BASE_FRAME,
     USM_EE_FRAME,
     USM_LINKS,
-    load_lwr,
-    load_usm,
     lwr_dh_transform,
     pin_to_planar,
     planar_to_pin,
@@ -32,22 +30,6 @@ SEEDS = [0, 1, 2, 3]
 H = 1e-5  # central-difference step: truncation ~H^2, round-off ~1e-16/H, both far below the tolerances used
 
 
-@functools.cache
-def robot(name: str) -> RobotModel:
-    """One model per kind and test session (the tests update it before every use)."""
-    if name == "lwr":
-        return load_lwr()
-    if name == "usm":
-        return load_usm()
-    if name == "lwr_freeflyer":
-        return RobotModel.from_urdf(ROBOTS / "lwr4.urdf", root="freeflyer")
-    raise AssertionError(name)
-
-
-def random_q(rob: RobotModel, rng: np.random.Generator) -> np.ndarray:
-    # the unbounded root limits (+-DBL_MAX) overflow in upper - lower inside random_configuration: harmless here
-    with np.errstate(over="ignore"):
-        return rob.random_configuration(rng)
 
 
 def planar_chain(xi: np.ndarray) -> tuple[list[np.ndarray], float]:

@@ -7,16 +7,16 @@ the body-fixed base velocity followed by the joint rates (the set-based paper's 
 
 from __future__ import annotations
 
-import functools
 import math
 import xml.etree.ElementTree as ET
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from models import random_q, robot
 
 from tb_core.robot import RobotModel
-from tb_core.robots import ROBOTS, USM_LINKS, load_lwr, load_usm, planar_to_pin
+from tb_core.robots import ROBOTS, USM_LINKS, planar_to_pin
 from tb_core.tasks import (
     AvoidanceTask3D,
     BasePositionTask,
@@ -41,21 +41,6 @@ MID = {"lwr": "dh4", "usm": "link3", "lwr_freeflyer": "dh4"}
 LINK = {"lwr": "dh5", "usm": "link4", "lwr_freeflyer": "dh5"}
 
 
-@functools.cache
-def robot(name: str) -> RobotModel:
-    if name == "lwr":
-        return load_lwr()
-    if name == "usm":
-        return load_usm()
-    if name == "lwr_freeflyer":
-        return RobotModel.from_urdf(ROBOTS / "lwr4.urdf", root="freeflyer")
-    raise AssertionError(name)
-
-
-def random_q(rob: RobotModel, rng: np.random.Generator) -> np.ndarray:
-    # the unbounded root limits (+-DBL_MAX) overflow in upper - lower inside random_configuration: harmless here
-    with np.errstate(over="ignore"):
-        return rob.random_configuration(rng)
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -126,18 +111,8 @@ VALUE_KINDS = [
     "manipulability_condition",
     "manipulability_smin",
 ]
-JDOT_KINDS = [
-    "position",
-    "position_axes",
-    "orientation",
-    "heading",
-    "posture",
-    "pointing",
-    "relaxed_avoidance",
-    "avoidance_3d",
-    "base_position",
-    "joint",
-]
+# manipulability tasks are velocity-level only: no Jdot v
+JDOT_KINDS = [kind for kind in VALUE_KINDS if not kind.startswith("manipulability")]
 
 
 def cases(kinds):

@@ -13,6 +13,16 @@ DROP = 1e-10
 _CHOLESKY_RATIO = 1e-3
 
 
+def well_conditioned_cholesky(G: np.ndarray, ratio: float = _CHOLESKY_RATIO) -> np.ndarray | None:
+    """L with G = L L^T when G is positive definite and L's diagonal spans less than 1 / ratio, else None."""
+    try:
+        L = np.linalg.cholesky(G)
+    except np.linalg.LinAlgError:
+        return None
+    d = np.diag(L)
+    return L if d.min() > ratio * d.max() else None
+
+
 def row_space(A: np.ndarray, rtol: float = RTOL, atol: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """(V, M) with V (n x r) an orthonormal basis of A's row space and A^+ = V M (M is r x m).
 
@@ -33,18 +43,13 @@ def row_space(A: np.ndarray, rtol: float = RTOL, atol: float = 0.0) -> tuple[np.
         if G[0, 0] == 1.0 and np.array_equal(G, np.eye(m)):
             # orthonormal rows (a joint selection such as a posture task): A^+ = A^T
             return A.T, np.eye(m)
-        try:
-            L = np.linalg.cholesky(G)
-        except np.linalg.LinAlgError:
-            L = None
+        L = well_conditioned_cholesky(G)
         if L is not None:
-            d = np.diag(L)
-            if d.min() > _CHOLESKY_RATIO * d.max():
-                Linv = np.linalg.inv(L)
-                # s_min(A) >= 1 / |L^-1|_F: when that clears atol (and the ratio test rtol), nothing is dropped;
-                # then A = L Q^T with Q = (L^-1 A)^T orthonormal, and A^+ = Q L^-1
-                if atol == 0.0 or float((Linv * Linv).sum()) * atol * atol < 1.0:
-                    return (Linv @ A).T, Linv
+            Linv = np.linalg.inv(L)
+            # s_min(A) >= 1 / |L^-1|_F: when that clears atol (and the ratio test rtol), nothing is dropped;
+            # then A = L Q^T with Q = (L^-1 A)^T orthonormal, and A^+ = Q L^-1
+            if atol == 0.0 or float((Linv * Linv).sum()) * atol * atol < 1.0:
+                return (Linv @ A).T, Linv
     U, s, Vt = np.linalg.svd(A, full_matrices=False)
     if s.size == 0 or s[0] == 0.0:
         return np.zeros((n, 0)), np.zeros((0, m))

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tb_core.solvers.pinv import damped_pinv, pinv
+from tb_core.solvers.pinv import damped_pinv, pinv, well_conditioned_cholesky
 from tb_core.solvers.srmtp import _check_stack
 
 
@@ -84,15 +84,10 @@ def _qr_of_transpose(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray 
         # pivots of the rows beyond n are zero blocks, which the damped inverse drops
         Q, R = np.linalg.qr(A.T)
         return np.hstack((Q, np.zeros((n, m - n)))), np.vstack((R, np.zeros((m - n, m)))), None
-    try:
-        L = np.linalg.cholesky(A @ A.T)
-    except np.linalg.LinAlgError:
-        L = None
+    L = well_conditioned_cholesky(A @ A.T, _WELL_CONDITIONED)
     if L is not None:
-        d = np.diag(L)
-        if d.min() > _WELL_CONDITIONED * d.max():
-            L_inv = np.linalg.inv(L)
-            return (L_inv @ A).T, L.T, L_inv
+        L_inv = np.linalg.inv(L)
+        return (L_inv @ A).T, L.T, L_inv
     Q, R = np.linalg.qr(A.T)
     diag = np.abs(np.diag(R))
     if diag.min() > _FULL_RANK_RTOL * max(diag.max(), 1e-300):

@@ -1,0 +1,26 @@
+"""Robot models shared by the test modules (one per kind and test session; tests update them before use)."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from tb_core.robot import RobotModel
+from tb_core.robots import ROBOTS, load_lwr, load_usm
+
+
+@functools.cache
+def robot(name: str) -> RobotModel:
+    """The LWR (fixed base), the swimming manipulator (planar root) or the LWR on a free-flyer root."""
+    if name == "lwr":
+        return load_lwr()
+    if name == "usm":
+        return load_usm()
+    if name == "lwr_freeflyer":
+        return RobotModel.from_urdf(ROBOTS / "lwr4.urdf", root="freeflyer")
+    raise AssertionError(name)
+
+
+def random_q(rob: RobotModel, rng: np.random.Generator) -> np.ndarray:
+    return rob.random_configuration(rng)
