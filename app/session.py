@@ -92,6 +92,7 @@ class Snapshot:
     extras: dict[str, Any]
     obstacles: tuple[dict[str, Any], ...]
     params: dict[str, Any]
+    param_choices: dict[str, Any]  # allowed values of the string parameters
     capabilities: dict[str, bool]
     paused: bool
     finished: bool
@@ -293,7 +294,7 @@ class _Loop:
             tasks=self._task_list(st),
             distances={k: float(v) for k, v in st.distances.items()},
             extras=plain(st.extras), obstacles=tuple(plain(o) for o in sim.obstacles()),
-            params=plain(sim.params()),
+            params=plain(sim.params()), param_choices=plain(sim.param_choices()),
             capabilities={
                 "target": _overrides(sim, "set_target"),
                 "obstacles": _overrides(sim, "add_obstacle"),

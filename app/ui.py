@@ -35,11 +35,8 @@ PLOT_SECONDS = 15.0
 TRAIL_POINTS = 300
 ELLIPSOID_SCALE = 0.15  # m per unit singular value of the EE position Jacobian, for display only
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#7f7f7f")
-# option lists of the string parameters the scenarios have (params() gives only the current value)
-CHOICES = {"solver": ("srmtp", "recursive", "tpm"), "level": ("acceleration", "velocity"),
-           "controller": ("tpm-paper", "set-based"), "stack_policy": ("algorithm1", "user")}  # fmt: skip
-# the swimming manipulator's four cases of the set-based paper: (sigma_a enabled, sigma_b enabled)
 EPS_NAMES = ("eps1", "eps2", "eps_ee")
+# the swimming manipulator's four cases of the set-based paper: (sigma_a enabled, sigma_b enabled)
 PAPER_CASES = {"case 1": (False, False), "case 2": (False, True), "case 3": (True, False), "case 4": (True, True)}
 
 
@@ -366,7 +363,7 @@ class UI:
                 elif isinstance(value, int | float):
                     handle = gui.add_number(name, initial_value=float(value), step=0.001)
                 elif isinstance(value, str):
-                    options = tuple(dict.fromkeys((value, *CHOICES.get(name, ()))))
+                    options = tuple(dict.fromkeys((value, *snap.param_choices.get(name, ()))))
                     handle = gui.add_dropdown(name, options, initial_value=value)
                 else:
                     continue

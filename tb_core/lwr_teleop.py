@@ -379,10 +379,13 @@ class LWRTeleopSimulation(Simulation):
     def params(self) -> dict[str, Any]:
         return dict(self._p)
 
+    def param_choices(self) -> dict[str, tuple[str, ...]]:
+        return {"controller": CONTROLLERS, "solver": tuple(SOLVERS), "level": LEVELS,
+                "stack_policy": ("algorithm1", "user")}  # fmt: skip
+
     def set_params(self, values: Mapping[str, Any]) -> None:
         checked: dict[str, Any] = {}
-        choices = {"controller": CONTROLLERS, "solver": tuple(SOLVERS), "level": LEVELS,
-                   "stack_policy": ("algorithm1", "user")}  # fmt: skip
+        choices = self.param_choices()
         for key, value in values.items():
             if key not in self._p:
                 raise ValueError(f"unknown parameter {key!r}; parameters are {sorted(self._p)}")

@@ -131,6 +131,10 @@ class Simulation(ABC):
         """Parameters a viewer may change live (name -> current value)."""
         return {}
 
+    def param_choices(self) -> dict[str, tuple[str, ...]]:
+        """The allowed values of each parameter that takes a name rather than a number."""
+        return {}
+
     def set_params(self, values: Mapping[str, Any]) -> None:
         if values:
             raise ValueError(f"scenario {self.name!r} has no live parameter {next(iter(values))!r}")

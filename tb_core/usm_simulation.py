@@ -227,6 +227,9 @@ class USMSimulation(Simulation):
             "solver": self.solver_name,
         }
 
+    def param_choices(self) -> dict[str, tuple[str, ...]]:
+        return {"solver": tuple(SOLVERS)}
+
     def set_params(self, values: Mapping[str, Any]) -> None:
         unknown = [k for k in values if k not in self.params()]
         if unknown:
