@@ -127,7 +127,6 @@ class LWRTeleopSimulation(Simulation):
         self.order = list(config.get("stack", TASKS))
         self.enabled = dict.fromkeys(TASKS, True)
         super().__init__()
-        self.trace.max_rows = int(config.get("max_trace_rows", 600_000))
         self.reset()
 
     # ------------------------------------------------------------------ state
