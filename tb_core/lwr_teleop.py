@@ -104,9 +104,8 @@ class LWRTeleopSimulation(Simulation):
             bodies = [ControlPoint(f"c{i + 1}", r.frame_id(cp["frame"]), cp["offset"])
                       for i, cp in enumerate(config["fixed_control_points"])]  # fmt: skip
         self.bodies = bodies
-        self.ee_point = ControlPoint("ee", self.ee_frame)
-        self.field = DistanceField(bodies)
-        self.ee_field = DistanceField([self.ee_point])
+        # one field for the links and the EE point (its last row): one pass over the obstacles a step
+        self.field = DistanceField([*bodies, ControlPoint("ee", self.ee_frame)])
         self._next_obstacle = 0
         self._initial_obstacles = [(finite_array(o["position"], (3,), "obstacles.position"),
                                     finite_number(o["radius"], "obstacles.radius", low=0.0, high=1.0))
@@ -137,7 +136,6 @@ class LWRTeleopSimulation(Simulation):
         self.qddot = np.zeros(7)
         for ob in list(self.field.obstacles):
             self.field.remove_obstacle(ob.id)
-            self.ee_field.remove_obstacle(ob.id)
         self._next_obstacle = 0
         for pos, radius in self._initial_obstacles:
             self.add_obstacle(pos, radius)
@@ -156,15 +154,15 @@ class LWRTeleopSimulation(Simulation):
 
         # the critical body point: the witness point on the link nearest to any obstacle
         dist = self.field.compute(r)
-        d_body, nearest = dist.minimum()
+        d_all, nearest = dist.minimum()
+        d_body = d_all[:-1]
         # without obstacles every distance is inf and there is no critical point
         crit = int(np.argmin(d_body)) if len(d_body) and np.isfinite(d_body).any() else -1
         d_minimal = float(d_body[crit]) if crit >= 0 else math.inf
         has_critical = d_minimal < p["eps2"]
-        ee = self.ee_field.compute(r)
-        d_ee, ee_near = ee.minimum()
-        d_min_ee = float(d_ee[0])
+        d_min_ee = float(d_all[-1])
         ee_rep_on = d_min_ee < p["eps_ee"]
+        n_ee = dist.normal[-1, nearest[-1]] if ee_rep_on else None
         ev_ca = None
         if crit >= 0:
             # the relaxed avoidance task (TPM paper, eq. 29) on the witness point of the critical link
@@ -178,7 +176,7 @@ class LWRTeleopSimulation(Simulation):
 
         if p["controller"] == "tpm-paper":
             command, order, ca_priority, point_active = self._tpm_paper(
-                ev_pos, ev_pt, ev_ca, has_critical, d_minimal, d_min_ee, ee_rep_on, ee, ee_near, acc
+                ev_pos, ev_pt, ev_ca, has_critical, d_minimal, d_min_ee, n_ee, acc
             )
             self.mode, self.frozen = 0, ()
             w = math.nan
@@ -223,16 +221,17 @@ class LWRTeleopSimulation(Simulation):
             x = x + null_term - solvers.pinv(A) @ (A @ null_term)
         return x
 
-    def _tpm_paper(self, ev_pos, ev_pt, ev_ca, has_critical, d_minimal, d_min_ee, ee_rep_on, ee, ee_near, acc):
+    def _tpm_paper(self, ev_pos, ev_pt, ev_ca, has_critical, d_minimal, d_min_ee, n_ee, acc):
         """The TPM paper's stack (Algorithm 1) and references at the chosen level."""
         p, qdot = self._p, self.qdot
         if acc:
             b_pos = p["Kd"] * (-(ev_pos.jacobian @ qdot)) + p["Kp"] * ev_pos.error - ev_pos.jdot_v
         else:
             b_pos = p["K_velocity"] * ev_pos.error
+        ee_rep_on = n_ee is not None
         if ee_rep_on and self.enabled["avoidance"]:
             # TPM paper, eq. 30
-            b_pos = b_pos + repulsion_magnitude(d_min_ee, **self.ee_rep, cutoff=p["eps_ee"]) * ee.normal[0, ee_near[0]]
+            b_pos = b_pos + repulsion_magnitude(d_min_ee, **self.ee_rep, cutoff=p["eps_ee"]) * n_ee
         levels = {"position": (ev_pos.jacobian, b_pos)}
         point_active = self.pointing.is_active(ev_pt) and self.enabled["pointing"]
         if point_active:
@@ -350,9 +349,7 @@ class LWRTeleopSimulation(Simulation):
         rad = finite_number(radius, "obstacle.radius", low=0.0, high=1.0)
         oid = str(self._next_obstacle)
         self._next_obstacle += 1
-        # the body field and the EE field each keep their own fcl object
         self.field.add_obstacle(Obstacle("sphere", pos, radius=rad, id=oid))
-        self.ee_field.add_obstacle(Obstacle("sphere", pos, radius=rad, id=oid))
         return oid
 
     def move_obstacle(self, obstacle_id: str, position: np.ndarray | None, radius: float | None = None) -> None:
@@ -361,19 +358,17 @@ class LWRTeleopSimulation(Simulation):
             raise ValueError(f"unknown obstacle id {obstacle_id!r}; obstacles are {ids}")
         pos = None if position is None else finite_array(position, (3,), "obstacle.position")
         rad = None if radius is None else finite_number(radius, "obstacle.radius", low=0.0, high=1.0)
-        for field in (self.field, self.ee_field):
-            ob = field.obstacle(obstacle_id)
-            if pos is not None:
-                ob.set_pose(pos)
-            if rad is not None:
-                ob.set_radius(rad)
+        ob = self.field.obstacle(obstacle_id)
+        if pos is not None:
+            ob.set_pose(pos)
+        if rad is not None:
+            ob.set_radius(rad)
 
     def remove_obstacle(self, obstacle_id: str) -> None:
         ids = [str(o.id) for o in self.field.obstacles]
         if obstacle_id not in ids:
             raise ValueError(f"unknown obstacle id {obstacle_id!r}; obstacles are {ids}")
         self.field.remove_obstacle(obstacle_id)
-        self.ee_field.remove_obstacle(obstacle_id)
 
     def params(self) -> dict[str, Any]:
         return dict(self._p)
