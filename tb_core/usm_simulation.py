@@ -136,7 +136,7 @@ class USMSimulation(Simulation):
         solver = SOLVERS[self.solver_name]
         if solver is solvers.srmtp:
             # the modes share levels: reuse their pseudo-inverses and null spaces within this step
-            solver = partial(solvers.srmtp, cache={})
+            solver = partial(solvers.srmtp, cache={}, validate=False)
         result = select_mode(levels, solver) if levels else None
         zeta = np.zeros(7) if result is None else result.command
         if not np.all(np.isfinite(zeta)):

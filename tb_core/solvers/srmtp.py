@@ -21,15 +21,18 @@ def srmtp(
     *,
     rtol: float = RTOL,
     cache: dict[tuple, Any] | None = None,
+    validate: bool = True,
 ) -> np.ndarray:
     """Velocity (n,) from per-level Jacobians (m_i x n) and desired rates (m_i,) in priority order.
 
     `cache` (a dict kept for one control step) shares each level's factors and each stack's null space between
     calls on the same Jacobian arrays, as the set-based mode selection makes. Entries are keyed by array identity
     and hold their arrays, so an identity cannot be reused by another array while the cache lives: the same
-    array object must not be changed in place between calls that share a cache.
+    array object must not be changed in place between calls that share a cache. `validate=False` skips the shape
+    checks, for a control loop that assembles its stack itself.
     """
-    _check_stack(jacobians, rates)
+    if validate:
+        _check_stack(jacobians, rates)
     cache = {} if cache is None else cache
     zeta = np.zeros(jacobians[0].shape[1])
     stack_key: tuple = ("stack",)
