@@ -461,7 +461,6 @@ class Session:
         self.timeout = timeout
         self._snapshot: Snapshot | None = None
         self._ready = threading.Event()
-        self._listeners: list[Callable[[Snapshot], None]] = []
         if mode == "thread":
             self._inbox: queue.SimpleQueue[tuple[str, dict[str, Any], Any]] = queue.SimpleQueue()
             loop = _Loop(scenario, self._store, test_hooks)  # a bad scenario raises here, in the caller
@@ -493,8 +492,6 @@ class Session:
     def _store(self, snap: Snapshot) -> None:
         self._snapshot = snap  # one reference assignment: readers see the old or the new snapshot, whole
         self._ready.set()
-        for listener in list(self._listeners):
-            listener(snap)
 
     def _run_thread(self, loop: _Loop) -> None:
         def receive(timeout: float | None) -> tuple[str, dict[str, Any], Any] | None:
@@ -574,10 +571,6 @@ class Session:
         snap = self._snapshot
         assert snap is not None  # set before __init__ returns
         return snap
-
-    def add_listener(self, listener: Callable[[Snapshot], None]) -> None:
-        """Call listener(snapshot) from the loop's publishing thread; keep it short (e.g. set an event)."""
-        self._listeners.append(listener)
 
     def wait_for(self, predicate: Callable[[Snapshot], bool], timeout: float = 10.0) -> Snapshot:
         """The first snapshot that satisfies predicate (polls; for tests and scripts)."""
