@@ -60,8 +60,9 @@ class LWRSimulation(Simulation):
                 self.control_points[-1] = (fid, np.vstack((self.control_points[-1][1], offset)))
             else:
                 self.control_points.append((fid, offset[None, :]))
-        self._cp_index = [(g, offsets[i]) for g, (_, offsets) in enumerate(self.control_points)
-                          for i in range(len(offsets))]  # fmt: skip
+        # control point i -> (its frame group, its offset)
+        self._cp_index = [(group, offset) for group, (_, offsets) in enumerate(self.control_points)
+                          for offset in offsets]  # fmt: skip
         self.body_rep = {k: float(v) for k, v in config["body_repulsion"].items()}
         self.ee_rep = {k: float(v) for k, v in config["ee_repulsion"].items()}
         self.eps1, self.eps2 = float(config["eps1"]), float(config["eps2"])
