@@ -52,9 +52,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     overrides = list(args.overrides)
-    if args.duration is not None:
-        overrides.append(f"duration={args.duration}")
     try:
+        config = scenarios.load_config(args.name)
+        if args.duration is not None:
+            overrides.append(f"duration={args.duration}")
+        elif "run_duration" in config:
+            # a live scenario runs for a day on the server; headless it runs this long unless told otherwise
+            overrides.append(f"duration={config['run_duration']}")
         sim = scenarios.load(args.name, overrides)
     except (KeyError, ValueError) as exc:
         print(f"tb-demo run: {exc.args[0] if exc.args else exc}", file=sys.stderr)

@@ -34,7 +34,7 @@ def _shade(ax: plt.Axes, t: np.ndarray, on: np.ndarray, color: str, label: str) 
 def _usm_figure(sim: Simulation, tr: Trace) -> plt.Figure:
     t = tr.column("t")
     fig, axes = plt.subplots(5, 1, figsize=(9, 12), sharex=True, height_ratios=(3, 1, 3, 3, 2))
-    fig.suptitle(f"{sim.name}: {sim.description}", fontsize=9)
+    fig.suptitle(f"{sim.name}: {sim.description}", fontsize=9, wrap=True)
     ax = axes[0]
     ax.plot(t, tr.column("manipulability"), "k", lw=1.2, label=r"$\sigma = \det(J_M J_M^T)$")
     for name, color in (("sigma_a", "tab:red"), ("sigma_b", "tab:orange")):
