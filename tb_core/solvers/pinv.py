@@ -19,7 +19,7 @@ def well_conditioned_cholesky(G: np.ndarray, ratio: float = _CHOLESKY_RATIO) -> 
         L = np.linalg.cholesky(G)
     except np.linalg.LinAlgError:
         return None
-    d = np.diag(L)
+    d = L.diagonal()
     return L if d.min() > ratio * d.max() else None
 
 

@@ -10,7 +10,7 @@ The caller passes the right-hand sides already formed (rates for eq. 7, pdd - Jd
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -18,8 +18,7 @@ from tb_core.solvers.pinv import damped_pinv, pinv, well_conditioned_cholesky
 from tb_core.solvers.srmtp import _check_stack
 
 
-@dataclass(frozen=True)
-class TPMFactors:
+class TPMFactors(NamedTuple):
     """What the TPM keeps of a stack: Q, R of J^T = Q R and the task priority matrix F.
 
     Reorder the tasks and only F changes. `R_inv_T` is R^-T when R is invertible (J^# = Q R^-T, eq. 11), else
@@ -66,7 +65,8 @@ def tpm_factors(jacobians: Sequence[np.ndarray], *, eps: float = 0.1, lambda_max
         inverse = None if R_inv_T is None else R_inv_T[i:j, i:j].T
         P = damped_pinv(B[i:j, i:j], eps, lambda_max, inverse=inverse)
         B[i:j, i:] = P @ B[i:j, i:]  # step 2: pivot block row times the pivot's inverse
-        B[:i, i:] -= B[:i, i:j] @ B[i:j, i:]  # step 3: eliminate the block above the pivot
+        if i:
+            B[:i, i:] -= B[:i, i:j] @ B[i:j, i:]  # step 3: eliminate the block above the pivot
         i = j
     return TPMFactors(Q=Q, R=R, F=B.T, A=A, R_inv_T=R_inv_T)
 
