@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import multiprocessing as mp
 import os
 import queue
@@ -142,7 +141,6 @@ class _Loop:
         self.period_err_us = np.zeros(STATS_WINDOW)
         self.step_times = np.zeros(STATS_WINDOW)  # perf_counter of each step start, for the achieved rate
         self.stopping = False
-        self.kinds: dict[str, str] = {}  # task name -> kind, remembered for tasks a status leaves out
         self.sim = self._build(scenario)
         self._stats = LoopStats()
         self._stats_at = 0.0
@@ -305,26 +303,11 @@ class _Loop:
             loop=self._loop_stats(),
         )  # fmt: skip
 
-    def _task_list(self, st: Status) -> tuple[dict[str, Any], ...]:
-        """The stack top first, with the disabled tasks too (a scenario may leave them out of its status)."""
-        tasks = [{"name": ts.name, "kind": ts.kind, "active": bool(ts.active), "error": float(ts.error),
-                  "enabled": bool(ts.enabled)} for ts in st.tasks]  # fmt: skip
-        for t in tasks:
-            self.kinds[t["name"]] = t["kind"]
-        listed = {t["name"] for t in tasks}
-        enabled = st.extras.get("enabled")
-        if isinstance(enabled, Mapping):
-            # the status may be one step old: the enabled flags are the current ones
-            for t in tasks:
-                t["enabled"] = bool(enabled.get(t["name"], t["enabled"]))
-            for name, on in enabled.items():
-                if name not in listed and (not on or name in self.kinds):
-                    tasks.append({"name": name, "kind": self.kinds.get(name, "equality"), "active": False,
-                                  "error": math.nan, "enabled": bool(on)})  # fmt: skip
-        stack = st.extras.get("stack")
-        if isinstance(stack, list | tuple) and {t["name"] for t in tasks} <= set(stack):
-            tasks.sort(key=lambda t: list(stack).index(t["name"]))
-        return tuple(tasks)
+    @staticmethod
+    def _task_list(st: Status) -> tuple[dict[str, Any], ...]:
+        """The stack top first, disabled tasks included (every scenario's status lists them)."""
+        return tuple({"name": ts.name, "kind": ts.kind, "active": bool(ts.active), "error": float(ts.error),
+                      "enabled": bool(ts.enabled)} for ts in st.tasks)  # fmt: skip
 
     def _publish(self) -> None:
         try:

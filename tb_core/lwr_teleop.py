@@ -322,8 +322,7 @@ class LWRTeleopSimulation(Simulation):
             extras={"pointing_direction": self.pointing.direction.tolist(),
                     "half_angle_deg": self._p["half_angle_deg"], "witness": info.get("witness"),
                     "witness_obstacle": info.get("witness_obstacle"), "repulsion": info.get("repulsion"),
-                    "controller": self._p["controller"],
-                    "order": list(self.order), "enabled": dict(self.enabled)},
+                    "controller": self._p["controller"]},
         )  # fmt: skip
 
     # ------------------------------------------------------------------ interaction

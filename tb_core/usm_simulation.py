@@ -88,7 +88,7 @@ class USMSimulation(Simulation):
         self.mode_switches = 0
         self._last_mode: int | None = None
         self._next_setpoint = 0
-        self._last_levels: list[tuple[str, str, bool, float]] = []
+        self._last_step: dict[str, tuple[bool, float]] = {}
         self.trace.clear()
         if not self.interactive:
             self._apply_setpoints()
@@ -149,12 +149,8 @@ class USMSimulation(Simulation):
         if self._last_mode is not None and self.mode != self._last_mode:
             self.mode_switches += 1
         self._last_mode = self.mode
-        # every task of the stack, disabled ones too: (name, kind, active this step, error, enabled)
-        self._last_levels = [
-            (n, "set-based" if n in SET_BASED else "equality",
-             self.enabled[n] and (n not in SET_BASED or n in self.frozen), errors.get(n, math.nan), self.enabled[n])
-            for n in self.stack
-        ]  # fmt: skip
+        # task -> (in the stack this step, error), for status()
+        self._last_step = {n: (n not in SET_BASED or n in self.frozen, errors[n]) for n in errors}
         p = r.frame(self.ee_position.frame_id).position
         row = self.trace.new_row()
         row[0] = self.t
@@ -183,6 +179,12 @@ class USMSimulation(Simulation):
         r.update(planar_to_pin(self.xi))
         fk = r.frame(self.ee_position.frame_id)
         sigma = float(self.manipulability.evaluate(r).value[0])
+        # the stack as configured now (disabled tasks too), with the activity and error of the last step
+        tasks = []
+        for n in self.stack:
+            active, error = self._last_step.get(n, (False, math.nan))
+            kind = "set-based" if n in SET_BASED else "equality"
+            tasks.append(TaskStatus(n, kind, self.enabled[n] and active, error, self.enabled[n]))
         return Status(
             t=self.t,
             q=self.xi.copy(),
@@ -195,9 +197,9 @@ class USMSimulation(Simulation):
             manipulability_bounds=tuple(self.sigma_tasks[n].lower for n in SET_BASED if n in self.active_stack()),
             mode=self.mode,
             frozen=self.frozen,
-            tasks=[TaskStatus(*level) for level in self._last_levels],
+            tasks=tasks,
             distances={},
-            extras={"base_home": self.base.desired.tolist(), "stack": list(self.stack), "enabled": dict(self.enabled)},
+            extras={"base_home": self.base.desired.tolist()},
         )
 
     # ------------------------------------------------------------------ interaction
