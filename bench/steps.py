@@ -25,7 +25,7 @@ from bench.report import us_stats
 from tb_core import scenarios, solvers
 from tb_core.lwr_simulation import LWRSimulation
 from tb_core.repulsion import repulsion_magnitude
-from tb_core.robot import point_jacobians
+from tb_core.robot import point_jacobian
 from tb_core.robots import load_lwr, planar_to_pin
 from tb_core.solvers.set_based import EqualityLevel, SetBasedLevel, select_mode
 from tb_core.stack_policy import algorithm1_order
@@ -74,12 +74,12 @@ class LWRReplica:
 
     def geometry(self) -> None:
         s, O, C, p = self.sim, self.sim.obstacles_xyz, self.C, self.ev_pos.value
-        D = np.linalg.norm(C[:, None, :] - O[None, :, :], axis=2)
+        D_all = np.linalg.norm(np.vstack((C, p))[:, None, :] - O, axis=2)  # as the step: points and EE at once
+        D, d_ee_all = D_all[:-1], D_all[-1]
         d_cp = D.min(axis=1)
         self.crit = crit = int(np.argmin(d_cp))
         self.d_minimal = float(d_cp[crit])
         self.has_critical = self.d_minimal < s.eps2
-        d_ee_all = np.linalg.norm(p - O, axis=1)
         self.d_min_ee = float(d_ee_all.min())
         self.ee_rep_on = self.d_min_ee < s.eps_ee
         if self.ee_rep_on:
@@ -111,12 +111,12 @@ class LWRReplica:
         if self.has_critical:
             group, offset = self._cp_index[self.crit]
             fk = self.frames[group]
-            J_crit = point_jacobians(fk.jacobian, fk.rotation @ offset)[0]
+            J_crit = point_jacobian(fk.jacobian, fk.rotation @ offset)
             if prev is None:
                 jd_crit = np.zeros(3)
             else:
                 fk_prev = prev["frames"][group]
-                jd_crit = (J_crit - point_jacobians(fk_prev.jacobian, fk_prev.rotation @ offset)[0]) / dt @ qdot
+                jd_crit = (J_crit - point_jacobian(fk_prev.jacobian, fk_prev.rotation @ offset)) / dt @ qdot
             levels["avoidance"] = ((self.n @ J_crit)[None, :], np.array([self.rep - self.n @ jd_crit]))  # eq. 29
         d_ee_for_order = self.d_min_ee if self.ee_rep_on else s.d_ee_absent
         self.order, self.ca_priority = algorithm1_order(

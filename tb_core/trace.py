@@ -52,9 +52,6 @@ class Trace:
     def column(self, name: str) -> np.ndarray:
         return self.data[:, self._index[name]]
 
-    def tail(self, n_rows: int) -> np.ndarray:
-        return self.data[max(0, self.n_rows - n_rows) :].copy()
-
     def to_csv(self, path: str | Path | None = None) -> str:
         """Write (or return) the CSV; repr-precision floats read back to the same double."""
         text = rows_to_csv(self.columns, self.data)
