@@ -141,7 +141,7 @@ class LWRTeleopSimulation(Simulation):
             self.add_obstacle(pos, radius)
         self.position.set_desired(self.target0)
         self.mode, self.frozen = 0, ()
-        self._info: dict[str, Any] = {}
+        self._last: tuple | None = None
         self.trace.clear()
 
     def step(self) -> np.ndarray:
@@ -197,15 +197,11 @@ class LWRTeleopSimulation(Simulation):
             d_minimal if has_critical else math.nan, d_min_ee if ee_rep_on else math.nan,
             crit + 1 if has_critical else -1, ca_priority, ee_rep_on, w, self.mode,
         )  # fmt: skip
-        self._info = {
-            "order": order, "point_active": point_active, "d_minimal": d_minimal, "d_min_ee": d_min_ee,
-            "critical": crit if has_critical else -1, "errors": {
-                "position": e_norm, "pointing": float(ev_pt.error[0]),
-                "avoidance": d_minimal, "manipulability": w},
-            "witness": None if crit < 0 else dist.body_point[crit, nearest[crit]].tolist(),
-            "repulsion": None if ev_ca is None else (self.avoidance.magnitude * self.avoidance.direction).tolist(),
-            "witness_obstacle": None if crit < 0 else dist.obstacle_point[crit, nearest[crit]].tolist(),
-        }  # fmt: skip
+        # what status() reports, kept raw: its dictionaries and lists are built only when someone asks
+        witness = None if crit < 0 else (dist.body_point[crit, nearest[crit]], dist.obstacle_point[crit, nearest[crit]])
+        repulsion = None if ev_ca is None else self.avoidance.magnitude * self.avoidance.direction
+        self._last = (order, e_norm, float(ev_pt.error[0]), d_minimal, d_min_ee, w,
+                      crit if has_critical else -1, witness, repulsion)  # fmt: skip
         self.q, self.qdot, self.qddot = q_next, qdot_next, qddot
         self.k += 1
         return row
@@ -299,9 +295,12 @@ class LWRTeleopSimulation(Simulation):
         r = self.robot
         r.update(self.q)
         fk = r.frame(self.ee_frame)
-        info = self._info
-        order = info.get("order", [])
-        errors = info.get("errors", {})
+        if self._last is None:
+            order, errors, critical, witness, repulsion = [], {}, -1, None, None
+            d_minimal = d_min_ee = math.inf
+        else:
+            order, e_norm, e_pt, d_minimal, d_min_ee, w_last, critical, witness, repulsion = self._last
+            errors = {"position": e_norm, "pointing": e_pt, "avoidance": d_minimal, "manipulability": w_last}
         kinds = {"position": "equality"} | {
             n: ("set-based" if self._p["controller"] == "set-based" else "equality")
             for n in ("avoidance", "pointing", "manipulability")
@@ -316,12 +315,13 @@ class LWRTeleopSimulation(Simulation):
             ee_rotation=fk.rotation.copy(), target_position=self.position.desired.copy(), target_heading=None,
             manipulability=w, manipulability_bounds=(self._p["w_min"],), mode=self.mode, frozen=self.frozen,
             tasks=tasks,
-            distances={"d_minimal": float(info.get("d_minimal", math.inf)),
-                       "d_min_ee": float(info.get("d_min_ee", math.inf)),
-                       "active_cp": int(info.get("critical", -1)) + 1 if info.get("critical", -1) >= 0 else -1},
+            distances={"d_minimal": float(d_minimal), "d_min_ee": float(d_min_ee),
+                       "active_cp": critical + 1 if critical >= 0 else -1},
             extras={"pointing_direction": self.pointing.direction.tolist(),
-                    "half_angle_deg": self._p["half_angle_deg"], "witness": info.get("witness"),
-                    "witness_obstacle": info.get("witness_obstacle"), "repulsion": info.get("repulsion"),
+                    "half_angle_deg": self._p["half_angle_deg"],
+                    "witness": None if witness is None else witness[0].tolist(),
+                    "witness_obstacle": None if witness is None else witness[1].tolist(),
+                    "repulsion": None if repulsion is None else repulsion.tolist(),
                     "controller": self._p["controller"]},
         )  # fmt: skip
 
