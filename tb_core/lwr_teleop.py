@@ -22,6 +22,7 @@ import numpy as np
 from tb_core import solvers
 from tb_core.geometry import Capsule, ControlPoint, DistanceField, Obstacle, capsules_from_urdf
 from tb_core.repulsion import repulsion_magnitude
+from tb_core.robot import RobotModel
 from tb_core.robots import LWR_EE_FRAME, load_lwr
 from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number, integrate_joints
 from tb_core.solvers.set_based import EqualityLevel, SetBasedLevel, select_mode
@@ -43,18 +44,14 @@ TASKS = ("avoidance", "manipulability", "position", "pointing")
 MAX_OBSTACLES = 8
 
 
-class _ScalarTask(Task):
-    """A scalar measured elsewhere this step (a distance): its value and Jacobian are set, not computed."""
+class _MeasuredDistance(Task):
+    """The critical link's distance as a set-based task: the distance field measures its value and the relaxed
+    avoidance task's row n^T J_c is its gradient, so this task only carries the gain."""
 
     dim = 1
 
-    def __init__(self, name: str, gain: float) -> None:
-        super().__init__(name, gain=gain)
-        self.current: TaskEval | None = None
-
-    def evaluate(self, robot: Any) -> TaskEval:
-        assert self.current is not None
-        return self.current
+    def evaluate(self, robot: RobotModel) -> TaskEval:
+        raise NotImplementedError("the distance is measured by the distance field, not evaluated here")
 
 
 def _placement(order: list[str]) -> int:
@@ -87,9 +84,8 @@ class LWRTeleopSimulation(Simulation):
         self.pointing = PointingTask("pointing", r, LWR_EE_FRAME, pt["direction"], math.radians(pt["half_angle_deg"]))
         self.manipulability = ManipulabilityTask("manipulability", r, LWR_EE_FRAME, rows=(0, 1, 2), measure="w")
         self.avoidance = RelaxedAvoidanceTask("avoidance", r, LWR_EE_FRAME)
-        self.distance_task = _ScalarTask("avoidance", gain=1.0)
         self.sb = {
-            "avoidance": SetBasedTask(self.distance_task, lower=config["eps1"]),
+            "avoidance": SetBasedTask(_MeasuredDistance("avoidance", gain=1.0), lower=config["eps1"]),
             "manipulability": SetBasedTask(self.manipulability, lower=config["w_min"]),
             "pointing": SetBasedTask(self.pointing, lower=math.cos(math.radians(pt["half_angle_deg"]))),
         }
