@@ -18,10 +18,11 @@ import numpy as np
 from tb_core.repulsion import mean_direction, repulsion_magnitude
 from tb_core.robot import point_jacobian
 from tb_core.robots import LWR_EE_FRAME, load_lwr
-from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number, integrate_joints
+from tb_core.simulation import Simulation, Status, TaskStatus, integrate_joints
 from tb_core.solvers.tpm import tpm
 from tb_core.stack_policy import algorithm1_order
 from tb_core.tasks import FramePositionTask, PointingTask
+from tb_core.validation import finite_array, finite_number
 
 
 class LWRSimulation(Simulation):

@@ -24,7 +24,7 @@ from tb_core.geometry import Capsule, ControlPoint, DistanceField, Obstacle, cap
 from tb_core.repulsion import repulsion_magnitude
 from tb_core.robot import RobotModel
 from tb_core.robots import LWR_EE_FRAME, load_lwr
-from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number, integrate_joints
+from tb_core.simulation import Simulation, Status, TaskStatus, integrate_joints
 from tb_core.solvers.set_based import EqualityLevel, SetBasedLevel, select_mode
 from tb_core.stack_policy import (
     CA_ABOVE_POSITION,
@@ -36,6 +36,7 @@ from tb_core.stack_policy import (
 )
 from tb_core.tasks import FramePositionTask, ManipulabilityTask, PointingTask, RelaxedAvoidanceTask, SetBasedTask
 from tb_core.tasks.base import Task, TaskEval
+from tb_core.validation import finite_array, finite_number
 
 SOLVERS = {"tpm": solvers.tpm, "recursive": solvers.recursive, "srmtp": solvers.srmtp}
 CONTROLLERS = ("tpm-paper", "set-based")

@@ -7,7 +7,6 @@ its control loop, and publishes snapshots of `status()` from there.
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -17,6 +16,7 @@ import numpy as np
 
 from tb_core.robot import RobotModel
 from tb_core.trace import Trace
+from tb_core.validation import finite_number
 
 
 @dataclass
@@ -157,26 +157,3 @@ def integrate_joints(
     if acceleration:
         return q + qdot * dt + 0.5 * command * dt * dt, qdot + command * dt, command
     return q + command * dt, command, (command - qdot) / dt
-
-
-def finite_array(x: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
-    """x as a float array of the given shape, or a ValueError that names the bad value."""
-    try:
-        arr = np.asarray(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what} must be numbers, got {x!r}") from exc
-    if arr.shape != shape:
-        raise ValueError(f"{what} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what} must be finite, got {arr.tolist()}")
-    return arr
-
-
-def finite_number(x: Any, what: str, *, low: float = -math.inf, high: float = math.inf) -> float:
-    try:
-        v = float(x)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what} must be a number, got {x!r}") from exc
-    if not math.isfinite(v) or not low <= v <= high:
-        raise ValueError(f"{what} must be a finite number in [{low}, {high}], got {x!r}")
-    return v

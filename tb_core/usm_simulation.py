@@ -17,7 +17,7 @@ import numpy as np
 
 from tb_core import solvers
 from tb_core.robots import USM_EE_FRAME, load_usm, planar_to_pin
-from tb_core.simulation import Simulation, Status, TaskStatus, finite_array, finite_number
+from tb_core.simulation import Simulation, Status, TaskStatus
 from tb_core.solvers.set_based import EqualityLevel, SetBasedLevel, select_mode
 from tb_core.tasks import (
     BasePositionTask,
@@ -26,6 +26,7 @@ from tb_core.tasks import (
     PlanarHeadingTask,
     SetBasedTask,
 )
+from tb_core.validation import finite_array, finite_number
 
 SOLVERS = {"srmtp": solvers.srmtp, "recursive": solvers.recursive, "tpm": solvers.tpm}
 TASK_NAMES = ("ee", "base", "sigma_a", "sigma_b")

@@ -9,6 +9,7 @@ from typing import NamedTuple
 import numpy as np
 
 from tb_core.robot import RobotModel
+from tb_core.validation import finite_number, finite_vector
 
 
 class TaskEval(NamedTuple):
@@ -68,21 +69,8 @@ class Task(ABC):
             self.desired_acceleration = finite_vector(acceleration, self.dim, f"{self.name}.acceleration")
 
 
-def finite_vector(x: np.ndarray | float, dim: int, what: str) -> np.ndarray:
-    """x as a float vector of length dim, or a ValueError that names the bad value."""
-    arr = np.atleast_1d(np.asarray(x, dtype=float))
-    if arr.shape != (dim,):
-        raise ValueError(f"{what} must have {dim} elements, got {arr.shape[0] if arr.ndim == 1 else arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what} must be finite, got {arr.tolist()}")
-    return arr
-
-
 def _positive(x: float, what: str) -> float:
-    x = float(x)
-    if not np.isfinite(x) or x < 0:
-        raise ValueError(f"{what} must be a finite non-negative number, got {x}")
-    return x
+    return finite_number(x, what, low=0.0)
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:

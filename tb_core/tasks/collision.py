@@ -12,7 +12,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from tb_core.robot import RobotModel
-from tb_core.tasks.base import Task, TaskEval, finite_vector
+from tb_core.tasks.base import Task, TaskEval
+from tb_core.validation import finite_vector
 
 
 class _ControlPointTask(Task):

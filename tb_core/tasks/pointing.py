@@ -8,7 +8,8 @@ from typing import Literal
 import numpy as np
 
 from tb_core.robot import RobotModel, cross
-from tb_core.tasks.base import Task, TaskEval, finite_vector
+from tb_core.tasks.base import Task, TaskEval
+from tb_core.validation import finite_vector
 
 
 class PointingTask(Task):

@@ -8,7 +8,8 @@ import numpy as np
 import pinocchio as pin
 
 from tb_core.robot import RobotModel
-from tb_core.tasks.base import Task, TaskEval, finite_vector
+from tb_core.tasks.base import Task, TaskEval
+from tb_core.validation import finite_vector
 
 
 class PostureTask(Task):
