@@ -36,9 +36,12 @@ class Task(ABC):
 
     def __init__(self, name: str, *, gain: float = 1.0, damping: float | None = None) -> None:
         self.name = name
-        self.gain = _positive(gain, f"{name}.gain")
+        self.gain = finite_number(gain, f"{name}.gain", low=0.0)
         # critically damped by default at the acceleration level
-        self.damping = 2.0 * np.sqrt(self.gain) if damping is None else _positive(damping, f"{name}.damping")
+        if damping is None:
+            self.damping = 2.0 * np.sqrt(self.gain)
+        else:
+            self.damping = finite_number(damping, f"{name}.damping", low=0.0)
         self.desired_rate = np.zeros(self.dim)
         self.desired_acceleration = np.zeros(self.dim)
 
@@ -67,10 +70,6 @@ class Task(ABC):
             self.desired_rate = finite_vector(rate, self.dim, f"{self.name}.rate")
         if acceleration is not None:
             self.desired_acceleration = finite_vector(acceleration, self.dim, f"{self.name}.acceleration")
-
-
-def _positive(x: float, what: str) -> float:
-    return finite_number(x, what, low=0.0)
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
