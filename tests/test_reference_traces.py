@@ -1,0 +1,37 @@
+"""Every scenario's trace equals the committed reference (`tests/reference/`, recorded by its `record.py`).
+
+A refactor must not change what the papers show: continuous columns within 1e-10, discrete columns (flags, modes,
+the active control point, the stack placement) identical on every row.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from reference.record import run_columns
+
+from tb_core import scenarios
+
+REFERENCE = Path(__file__).resolve().parent / "reference"
+TOLERANCE = 1e-10
+# unstable as specified (its figure says so): chaotic from about t = 12 s, where rounding decides the peaks
+HELD_UNTIL = {"lwr-ellipse-3d": 11.0}
+
+
+@pytest.mark.parametrize("name", scenarios.scenario_names())
+def test_trace_equals_reference(name: str) -> None:
+    """Continuous columns within 1e-10 of the reference, discrete columns equal on every row, same row count."""
+    ref = np.load(REFERENCE / f"{name}.npz")
+    cols = run_columns(name)
+    t = cols["t"]
+    assert len(t) == int(ref["rows"])
+    rows = np.flatnonzero(t <= HELD_UNTIL.get(name, np.inf) + 1e-12)
+    stride = int(ref["stride"])
+    sampled = rows[rows % stride == 0]
+    for i, column in enumerate(ref["continuous_names"]):
+        expected = ref["continuous"][sampled // stride, i]
+        np.testing.assert_allclose(cols[str(column)][sampled], expected, rtol=0, atol=TOLERANCE, err_msg=str(column))
+    for i, column in enumerate(ref["discrete_names"]):
+        np.testing.assert_array_equal(cols[str(column)][rows], ref["discrete"][rows, i], err_msg=str(column))
