@@ -37,10 +37,10 @@ def _usm_figure(sim: Simulation, tr: Trace) -> plt.Figure:
     fig.suptitle(f"{sim.name}: {sim.description}", fontsize=9, wrap=True)
     ax = axes[0]
     ax.plot(t, tr.column("manipulability"), "k", lw=1.2, label=r"$\sigma = \det(J_M J_M^T)$")
-    for name, color in (("sigma_a", "tab:red"), ("sigma_b", "tab:orange")):
-        if name in getattr(sim, "stack", []):
-            bound = sim.sigma_tasks[name].lower
-            ax.axhline(bound, color=color, ls="--", lw=1, label=rf"$\sigma_{{{name[-1]},\min}} = {bound}$")
+    colors = iter(("tab:red", "tab:orange", "tab:brown", "tab:pink"))
+    for entry in sim.controller.config.stack:
+        if entry.kind == "manipulability" and entry.enabled:
+            ax.axhline(entry.lower, color=next(colors), ls="--", lw=1, label=f"{entry.name} >= {entry.lower}")
     ax.set_ylabel("manipulability")
     ax.set_ylim(bottom=0)
     ax.legend(loc="upper right", fontsize=8)
@@ -82,7 +82,8 @@ def _lwr_figure(sim: Simulation, tr: Trace) -> plt.Figure:
     if qd_max > UNSTABLE_QDOT:
         title = f"UNSTABLE AS SPECIFIED (max |qdot| = {qd_max:.0f} rad/s) - " + title
     fig.suptitle(title, fontsize=9, wrap=True)
-    eps1, eps2, eps_ee = (getattr(sim, k, np.nan) for k in ("eps1", "eps2", "eps_ee"))
+    avoid = sim.controller.avoidance
+    eps1, eps2, eps_ee = (np.nan,) * 3 if avoid is None else (avoid.entry.eps1, avoid.entry.eps2, avoid.entry.eps_ee)
     ax = axes[0]
     ax.plot(t, tr.column("d_min_ee"), "tab:purple", lw=1.2, label=r"$D_{min}(p_{c_{ee}})$")
     ax.axhline(eps_ee, color="k", ls="--", lw=1, label=rf"$\epsilon_{{ee}} = {eps_ee}$")
@@ -110,7 +111,9 @@ def _lwr_figure(sim: Simulation, tr: Trace) -> plt.Figure:
     ax.plot(t, alpha, "k", lw=1, label=r"$\alpha$ (angle of $z_e$ to $z_d$)")
     on = tr.column("point_active") > 0
     ax.plot(t, np.where(on, alpha, np.nan), "r", lw=1.5, label="pointing task in the stack")
-    ax.axhline(np.degrees(sim.pointing.half_angle), color="tab:red", ls="--", lw=1, label=r"$\alpha_d$")
+    pointing = next((e for e in sim.controller.config.stack if e.kind == "pointing"), None)
+    if pointing is not None:
+        ax.axhline(pointing.half_angle_deg, color="tab:red", ls="--", lw=1, label=r"$\alpha_d$")
     ax.set_ylabel("pointing [deg]")
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)

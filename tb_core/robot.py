@@ -117,8 +117,13 @@ class RobotModel:
         With r the offset in world axes, the point's velocity is v_o + w x r, so J_p = J_v - S(r) J_w, and its
         acceleration at zero joint acceleration is Jdot_v v + (Jdot_w v) x r + w x (w x r).
         """
-        p, J, jdot_v = self.points(frame_id, np.asarray(offset_local, dtype=float)[None, :])
-        return p[0], J[0], None if jdot_v is None else jdot_v[0]
+        fk = self.frame(frame_id)
+        r = fk.rotation @ np.asarray(offset_local, dtype=float)
+        jdot_v = None
+        if fk.jdot_v is not None:
+            w = fk.jacobian[3:] @ self.v
+            jdot_v = fk.jdot_v[:3] + cross(fk.jdot_v[3:], r) + cross(w, cross(w, r))
+        return fk.position + r, point_jacobian(fk.jacobian, r), jdot_v
 
     def points(
         self, frame_id: int, offsets_local: np.ndarray

@@ -32,6 +32,15 @@ def load_usm() -> RobotModel:
     return RobotModel.from_urdf(ROBOTS / "usm.urdf", root="planar")
 
 
+def load_robot(name: str) -> tuple[RobotModel, str]:
+    """A robot of the papers by its scenario name ("lwr", "usm") and its end-effector frame."""
+    if name == "lwr":
+        return load_lwr(), LWR_EE_FRAME
+    if name == "usm":
+        return load_usm(), USM_EE_FRAME
+    raise ValueError(f"unknown robot {name!r}; robots are 'lwr', 'usm'")
+
+
 def lwr_dh_transform(q: np.ndarray, upto: int = 7) -> np.ndarray:
     """T_0,upto as the product of T_{i-1,i} = Rz(q_i) Tz(d_i) Rx(alpha_i) (a_i = 0)."""
     T = np.eye(4)

@@ -5,10 +5,13 @@ from __future__ import annotations
 import copy
 import difflib
 import json
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from tb_core.config import ScenarioConfig, parse
 from tb_core.robots import ASSETS
-from tb_core.simulation import Simulation
+
+if TYPE_CHECKING:
+    from tb_core.simulation import Simulation
 
 SCENARIOS = ASSETS / "scenarios"
 
@@ -31,15 +34,39 @@ def describe() -> list[tuple[str, str]]:
     return [(n, load_config(n)["description"]) for n in scenario_names()]
 
 
+def _children(node: Any) -> list[tuple[str, Any]]:
+    """A node's (key, child) pairs; items of a list of named tables go by name (stack.sigma_a), others by index."""
+    if isinstance(node, dict):
+        return [(str(k), v) for k, v in node.items()]
+    if isinstance(node, list):
+        named = all(isinstance(v, dict) and isinstance(v.get("name"), str) for v in node) and node
+        return [(v["name"] if named else str(i), v) for i, v in enumerate(node)]
+    return []
+
+
 def flat_keys(config: Any, prefix: str = "") -> dict[str, Any]:
-    """Every overridable leaf as dotted path -> value (list items by index: setpoints.1.2)."""
-    out: dict[str, Any] = {}
-    items = config.items() if isinstance(config, dict) else enumerate(config) if isinstance(config, list) else None
-    if items is None:
+    """Every overridable leaf as dotted path -> value (list items by index: setpoints.1.2, or by name)."""
+    children = _children(config)
+    if not children and not isinstance(config, dict | list):
         return {prefix: config}
-    for key, value in items:
-        out.update(flat_keys(value, f"{prefix}.{key}" if prefix else str(key)))
+    out: dict[str, Any] = {}
+    for key, value in children:
+        out.update(flat_keys(value, f"{prefix}.{key}" if prefix else key))
     return out
+
+
+def set_path(config: Any, path: str, value: Any) -> None:
+    """Set the leaf at a dotted path (as `flat_keys` spells it) in place."""
+    parts = path.split(".")
+    node = config
+    for part in parts[:-1]:
+        node = dict(_children(node))[part]
+    last = parts[-1]
+    if isinstance(node, list):
+        index = next(i for i, (key, _) in enumerate(_children(node)) if key == last)
+        node[index] = value
+    else:
+        node[last] = value
 
 
 def apply_overrides(config: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
@@ -51,22 +78,12 @@ def apply_overrides(config: dict[str, Any], overrides: list[str]) -> dict[str, A
         key = key.strip()
         if not sep:
             raise ValueError(f"override {item!r} must be key=value")
-        if key in ("name", "kind"):
+        if key in ("name",):
             raise ValueError(f"override key {key!r} cannot be changed")
         if key not in leaves:
             close = difflib.get_close_matches(key, list(leaves), n=3)
             raise ValueError(f"unknown key {key!r}" + (f"; did you mean {', '.join(close)}?" if close else ""))
-        old = leaves[key]
-        value = _parse_like(old, text.strip(), key)
-        target: Any = config
-        parts = key.split(".")
-        for part in parts[:-1]:
-            target = target[int(part)] if isinstance(target, list) else target[part]
-        last = parts[-1]
-        if isinstance(target, list):
-            target[int(last)] = value
-        else:
-            target[last] = value
+        set_path(config, key, _parse_like(leaves[key], text.strip(), key))
     return config
 
 
@@ -87,20 +104,10 @@ def _parse_like(old: Any, text: str, key: str) -> Any:
 
 
 def build(config: dict[str, Any]) -> Simulation:
-    kind = config.get("kind")
-    if kind == "usm":
-        from tb_core.usm_simulation import USMSimulation
+    """The simulation of a scenario file's contents; a ValueError names each bad JSON path and value."""
+    from tb_core.simulation import Simulation
 
-        return USMSimulation(config)
-    if kind == "lwr-tpm":
-        from tb_core.lwr_simulation import LWRSimulation
-
-        return LWRSimulation(config)
-    if kind == "lwr-teleop":
-        from tb_core.lwr_teleop import LWRTeleopSimulation
-
-        return LWRTeleopSimulation(config)
-    raise ValueError(f"scenario {config.get('name')!r}: unknown kind {kind!r}")
+    return Simulation(parse(ScenarioConfig, config, f"scenario {config.get('name')!r}"))
 
 
 def load(name: str, overrides: list[str] | None = None) -> Simulation:

@@ -1,42 +1,50 @@
-"""The simulation interface shared by the headless runner, the live server and the tests.
+"""A scenario running: a robot, its controllers (one active), a schedule of targets, an integrator and a trace.
 
-A simulation owns a robot, a controller and its state; `step()` runs one control step and records one trace row.
-It is single-threaded: the server calls every method from the one thread (by default, the one process) that runs
-its control loop, and publishes snapshots of `status()` from there.
+Every scenario is a configuration (`tb_core.config.ScenarioConfig`) of this one class; the control step itself is
+the controller's (`tb_core.controller`). It is single-threaded: the server calls every method from the one thread
+(by default, the one process) that runs its control loop, and publishes snapshots of `status()` from there.
 """
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from tb_core.robot import RobotModel
+from tb_core import config as cfg
+from tb_core.controller import Controller, StepReport
+from tb_core.live_edits import LiveEdits
+from tb_core.obstacles import Obstacles
+from tb_core.robots import load_robot, planar_to_pin
 from tb_core.trace import Trace
-from tb_core.validation import finite_number
+from tb_core.trace_layout import layout_for
 
 
 @dataclass
 class TaskStatus:
-    """One level of the stack as it is now (top priority first in `Status.tasks`)."""
+    """One entry of the active controller's stack, in the user's order (top first)."""
 
     name: str
-    kind: str  # "equality" or "set-based"
+    kind: str
+    role: str  # "equality", "set-based" or "inequality"
     active: bool
     error: float
     enabled: bool = True
+    frozen: bool = False
+    value: float = math.nan
 
 
 @dataclass
 class Status:
-    """What a viewer shows of a simulation after a step. Every array is a copy."""
+    """What a viewer shows of a simulation after a step. Every array is a copy; None where it does not apply."""
 
     t: float
     q: np.ndarray
     qdot: np.ndarray
+    q_pin: np.ndarray  # pinocchio's configuration of q, for drawing the robot
     ee_position: np.ndarray
     ee_rotation: np.ndarray
     target_position: np.ndarray
@@ -45,105 +53,20 @@ class Status:
     manipulability_bounds: tuple[float, ...]
     mode: int
     frozen: tuple[str, ...]
+    order: tuple[str, ...]  # the solver's current order, top first
     tasks: list[TaskStatus]
-    distances: dict[str, float]
-    extras: dict[str, Any] = field(default_factory=dict)
-
-
-class Simulation(ABC):
-    """One scenario running: a robot, a controller, a clock and a trace."""
-
-    name: str
-    description: str
-    robot: RobotModel
-    dt: float
-    duration: float
-
-    def __init__(self) -> None:
-        self.k = 0
-        self.trace = Trace(self.columns, capacity=self.n_steps)
-
-    @property
-    def t(self) -> float:
-        return self.k * self.dt
-
-    @property
-    def n_steps(self) -> int:
-        """Rows t_k = k dt for every t_k <= duration (the end point included when it falls on a step)."""
-        return int(np.floor(self.duration / self.dt + 1e-9)) + 1
-
-    @property
-    @abstractmethod
-    def columns(self) -> tuple[str, ...]:
-        """Trace column names."""
-
-    @abstractmethod
-    def step(self) -> np.ndarray:
-        """Advance one control step; record and return the trace row (in `columns` order) of the state before it."""
-
-    @abstractmethod
-    def reset(self) -> None:
-        """Back to the initial state; the trace is cleared."""
-
-    @abstractmethod
-    def status(self) -> Status:
-        """A snapshot of the state after the last step."""
-
-    @abstractmethod
-    def safe_command(self) -> None:
-        """Hold the robot safely after a fault: zero velocity, or braking at the acceleration level, for one step."""
-
-    def _configure(self, config: Mapping[str, Any]) -> None:
-        """The fields every scenario file has: name, description, dt and duration."""
-        self.name = config["name"]
-        self.description = config["description"]
-        self.dt = finite_number(config["dt"], "dt", low=1e-6, high=1.0)
-        self.duration = finite_number(config["duration"], "duration", low=0.0)
-
-    def run(self, n_steps: int | None = None, progress: Callable[[int], None] | None = None) -> Trace:
-        """Step n_steps times (the scenario's duration by default)."""
-        n = self.n_steps if n_steps is None else n_steps
-        for _ in range(n):
-            self.step()
-            if progress is not None:
-                progress(1)
-        return self.trace
-
-    # interactive controls; scenarios that have no such thing raise ValueError with a message naming it
-    def set_target(
-        self, position: np.ndarray, heading: float | None = None, direction: np.ndarray | None = None
-    ) -> None:
-        raise ValueError(f"scenario {self.name!r} has no draggable target")
-
-    def obstacles(self) -> list[dict[str, Any]]:
-        return []
-
-    def add_obstacle(self, position: np.ndarray, radius: float) -> str:
-        raise ValueError(f"scenario {self.name!r} has no movable obstacles")
-
-    def move_obstacle(self, obstacle_id: str, position: np.ndarray | None, radius: float | None = None) -> None:
-        raise ValueError(f"scenario {self.name!r} has no movable obstacles")
-
-    def remove_obstacle(self, obstacle_id: str) -> None:
-        raise ValueError(f"scenario {self.name!r} has no movable obstacles")
-
-    def params(self) -> dict[str, Any]:
-        """Parameters a viewer may change live (name -> current value)."""
-        return {}
-
-    def param_choices(self) -> dict[str, tuple[str, ...]]:
-        """The allowed values of each parameter that takes a name rather than a number."""
-        return {}
-
-    def set_params(self, values: Mapping[str, Any]) -> None:
-        if values:
-            raise ValueError(f"scenario {self.name!r} has no live parameter {next(iter(values))!r}")
-
-    def configure_tasks(
-        self, order: list[str] | None = None, enabled: Mapping[str, bool] | None = None
-    ) -> None:
-        """Reorder the stack (names, top first) and enable or disable tasks."""
-        raise ValueError(f"scenario {self.name!r} has a fixed task stack")
+    controller: str
+    d_minimal: float = math.nan
+    d_min_ee: float = math.nan
+    active_cp: int = -1  # 1-based index of the critical control point or link, -1 without one
+    pointing_direction: np.ndarray | None = None
+    half_angle: float | None = None  # rad
+    witness: np.ndarray | None = None  # the critical point ...
+    witness_obstacle: np.ndarray | None = None  # ... and the nearest obstacle point
+    repulsion: np.ndarray | None = None  # the repulsion vector at the critical point (TPM paper, eq. 27)
+    control_points: np.ndarray | None = None  # fixed control points (TPM paper), k x 3
+    path: np.ndarray | None = None  # one turn of a scheduled path, n x 3
+    base_home: np.ndarray | None = None
 
 
 def integrate_joints(
@@ -157,3 +80,217 @@ def integrate_joints(
     if acceleration:
         return q + qdot * dt + 0.5 * command * dt * dt, qdot + command * dt, command
     return q + command * dt, command, (command - qdot) / dt
+
+
+def integrate_planar(xi: np.ndarray, zeta: np.ndarray, dt: float) -> np.ndarray:
+    """Explicit Euler on xi = (x_b, y_b, psi_b, q) through J_xi (set-based paper, eq. 1), (u, v) in the base frame:
+    x_b += dt (cos psi u - sin psi v), y_b += dt (sin psi u + cos psi v), psi_b += dt r, q += dt qd."""
+    psi = xi[2]
+    u, v, w = zeta[:3]
+    c, s = math.cos(psi), math.sin(psi)
+    return xi + dt * np.concatenate(([c * u - s * v, s * u + c * v, w], zeta[3:]))
+
+
+class Simulation(LiveEdits):
+    """One scenario running."""
+
+    def __init__(self, config: cfg.ScenarioConfig) -> None:
+        self.config = config
+        self.name, self.description = config.name, config.description
+        self.dt, self.duration = config.dt, config.duration
+        self.robot, self.ee_frame = load_robot(config.robot)
+        self.planar = self.robot.root == "planar"
+        n_state = self.robot.nv if self.planar else self.robot.nq
+        self.q0 = _vector(config.initial, n_state, "initial")
+        self.v0 = np.zeros(self.robot.nv) if config.initial_velocity is None else \
+            _vector(config.initial_velocity, self.robot.nv, "initial_velocity")  # fmt: skip
+        self.obstacles = Obstacles()
+        monitor = (self.ee_frame, [0, 1, 5], "w2") if self.planar else None
+        self.controllers = {name: Controller(self.robot, c, self.obstacles, ee_frame=self.ee_frame,
+                                             manipulability=monitor)
+                            for name, c in config.controllers.items()}  # fmt: skip
+        self._initial_configs = dict(config.controllers)
+        self.controller_name: str = config.controller  # type: ignore[assignment]
+        self.layout = layout_for(self)
+        self.k = 0
+        self.trace = Trace(self.layout.columns, capacity=self.n_steps)
+        self.path = self._path_points()
+        self.reset()
+
+    @property
+    def controller(self) -> Controller:
+        return self.controllers[self.controller_name]
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    @property
+    def n_steps(self) -> int:
+        """Rows t_k = k dt for every t_k <= duration (the end point included when it falls on a step)."""
+        return int(np.floor(self.duration / self.dt + 1e-9)) + 1
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return self.layout.columns
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to the initial state, targets, obstacles and stacks; the trace is cleared."""
+        self.k = 0
+        self.q, self.v = self.q0.copy(), self.v0.copy()
+        self.qddot = np.zeros(self.robot.nv)
+        self.obstacles.clear()
+        for ob in self.config.obstacles:
+            self.obstacles.add(ob.position, ob.radius)
+        for name, c in self._initial_configs.items():
+            self.controllers[name].configure(c)
+        self.controller_name = self.config.controller  # type: ignore[assignment]
+        self.mode_switches = 0
+        self._last_mode: int | None = None
+        self._next_setpoint = 0
+        self.last: StepReport | None = None
+        self.trace.clear()
+
+    def q_pin(self) -> np.ndarray:
+        return planar_to_pin(self.q) if self.planar else self.q
+
+    # ------------------------------------------------------------------ one step
+    def step(self) -> np.ndarray:
+        """Advance one control step; record and return the trace row of the state before it."""
+        self._apply_schedule()
+        report = self.controller.step(self.q_pin(), self.v, self.dt)
+        if self._last_mode is not None and report.mode != self._last_mode:
+            self.mode_switches += 1
+        self._last_mode = report.mode
+        self.last = report
+        row = self.trace.new_row()
+        self.layout.fill(row, self, report)
+        self._integrate(report.command)
+        return row
+
+    def _integrate(self, command: np.ndarray) -> None:
+        if self.planar:
+            self.q, self.v = integrate_planar(self.q, command, self.dt), command
+        else:
+            self.q, self.v, self.qddot = integrate_joints(self.q, self.v, command, self.dt,
+                                                          self.controller.acceleration)  # fmt: skip
+        self.k += 1
+
+    def safe_command(self) -> None:
+        """Hold the robot after a fault for one step: brake at the acceleration level, stop at the velocity level."""
+        self._integrate(self.controller.safe_command(self.v))
+
+    def run(self, n_steps: int | None = None, progress: Callable[[int], None] | None = None) -> Trace:
+        """Step n_steps times (the scenario's duration by default)."""
+        for _ in range(self.n_steps if n_steps is None else n_steps):
+            self.step()
+            if progress is not None:
+                progress(1)
+        return self.trace
+
+    # ------------------------------------------------------------------ schedule
+    def _apply_schedule(self) -> None:
+        sched = self.config.schedule
+        if sched is None:
+            return
+        task = self.controller.by_name.get(sched.task)
+        if task is None:
+            return
+        if isinstance(sched, cfg.EllipseSchedule):
+            p, pd, pdd = ellipse(sched, self.t)
+            # the task's own desired value, rate and acceleration: its reference follows (TPM paper, eq. 12)
+            task.task.desired, task.task.desired_rate, task.task.desired_acceleration = p, pd, pdd
+            return
+        # each setpoint applies from step round(t / dt)
+        while self._next_setpoint < len(sched.setpoints):
+            t_sp, *target = sched.setpoints[self._next_setpoint]
+            if self.k < round(t_sp / self.dt):
+                break
+            task.task.set_desired(target)  # type: ignore[attr-defined]
+            self._next_setpoint += 1
+
+    def _path_points(self) -> np.ndarray | None:
+        """One turn of a scheduled ellipse, for viewers."""
+        sched = self.config.schedule
+        if not isinstance(sched, cfg.EllipseSchedule):
+            return None
+        return np.array([ellipse(sched, t)[0] for t in np.linspace(0, 2 * np.pi / sched.omega, 120)])
+
+    # ------------------------------------------------------------------ viewing
+    def status(self) -> Status:
+        robot = self.robot
+        robot.update(self.q_pin())
+        fk = robot.frame(self.controller.ee_frame_id)
+        c = self.controller
+        report = self.last
+        reports = {} if report is None else {tr.name: tr for tr in report.tasks}
+        tasks = []
+        for t in c.tasks:
+            tr = reports.get(t.name)
+            tasks.append(TaskStatus(t.name, t.kind, t.role, bool(tr and tr.active and t.entry.enabled),
+                                    math.nan if tr is None else tr.error, t.entry.enabled,
+                                    bool(tr and tr.frozen), math.nan if tr is None else tr.value))  # fmt: skip
+        target_position, target_heading = self._target()
+        pointing = next((t for t in c.tasks if t.kind == "pointing"), None)
+        prox = None if report is None else report.proximity
+        avoid = c.avoidance
+        bounds = tuple(t.entry.lower for t in c.tasks if t.kind == "manipulability" and t.entry.enabled)
+        manipulability = report.manipulability if report is not None else math.nan
+        if report is None and c.monitor is not None:
+            manipulability = float(c.monitor[0].evaluate(robot).value[0])
+        status = Status(
+            t=self.t, q=self.q.copy(), qdot=self.v.copy(), q_pin=np.array(robot.q, dtype=float),
+            ee_position=fk.position.copy(), ee_rotation=fk.rotation.copy(),
+            target_position=target_position, target_heading=target_heading, manipulability=manipulability,
+            manipulability_bounds=bounds, mode=0 if report is None else report.mode,
+            frozen=() if report is None else report.frozen, order=() if report is None else report.order,
+            tasks=tasks, controller=self.controller_name, path=None if self.path is None else self.path.copy(),
+        )  # fmt: skip
+        if pointing is not None:
+            status.pointing_direction = pointing.task.direction.copy()  # type: ignore[attr-defined]
+            status.half_angle = pointing.task.half_angle  # type: ignore[attr-defined]
+        base = next((t for t in c.tasks if t.kind == "base_position"), None)
+        if base is not None:
+            status.base_home = base.task.desired.copy()
+        if prox is not None and avoid is not None:
+            has_critical = prox.critical >= 0 and prox.d_minimal < avoid.entry.eps2
+            status.d_minimal, status.d_min_ee = prox.d_minimal, prox.d_min_ee
+            status.active_cp = prox.critical + 1 if has_critical else -1
+            status.control_points = None if prox.control_points is None else prox.control_points.copy()
+            if prox.critical >= 0:
+                status.witness = prox.witness.copy()  # type: ignore[union-attr]
+                status.witness_obstacle = prox.witness_obstacle.copy()  # type: ignore[union-attr]
+                if report is not None and report.evaluations.get(avoid.name) is not None:
+                    status.repulsion = avoid.repulsion_vector()
+        return status
+
+    def _target(self) -> tuple[np.ndarray, float | None]:
+        """The target the viewer drags: the EE position task's, with the heading of a planar pose."""
+        task = self._target_task()
+        if task is None:
+            return self.robot.frame(self.controller.ee_frame_id).position.copy(), None
+        desired = np.asarray(task.task.desired, dtype=float)
+        if task.kind == "planar_pose":
+            return np.array([desired[0], desired[1], 0.0]), float(desired[2])
+        return desired.copy(), None
+
+    def _target_task(self) -> Any:
+        return next((t for t in self.controller.tasks if t.kind in ("position", "planar_pose")), None)
+
+
+def ellipse(sched: cfg.EllipseSchedule, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """p_d, pd_d and pdd_d of the ellipse at time t."""
+    w = sched.omega
+    c, s = math.cos(w * t), math.sin(w * t)
+    # per axis in plain floats: three small arrays instead of a dozen numpy operations
+    rows = [(p0 + a * c + b * s, w * (b * c - a * s), -w * w * (a * c + b * s))
+            for p0, a, b in zip(sched.center, sched.cos, sched.sin, strict=True)]  # fmt: skip
+    p, pd, pdd = (np.array(col) for col in zip(*rows, strict=True))
+    return p, pd, pdd
+
+
+def _vector(values: list[float], n: int, what: str) -> np.ndarray:
+    if len(values) != n:
+        raise ValueError(f"{what}: expected {n} numbers for this robot, got {len(values)}")
+    return np.array(values, dtype=float)

@@ -47,9 +47,11 @@ def test_run_writes_a_full_precision_trace_and_a_figure(tmp_path: Path) -> None:
 
 def test_run_rejects_an_unknown_key_and_a_bad_value(tmp_path: Path) -> None:
     """`--set` with an unknown key or a non-number exits with status 2 and a message naming it, writing nothing."""
-    out = _tb_demo("run", "lwr-ellipse", "--set", "gains.Kx=1", "--out", str(tmp_path / "x.csv"), cwd=tmp_path)
-    assert out.returncode == 2 and "gains.Kx" in out.stderr
-    out = _tb_demo("run", "lwr-ellipse", "--set", "eps1=near", "--out", str(tmp_path / "x.csv"), cwd=tmp_path)
+    kx = "controllers.tpm-paper.stack.position.gains.kx"
+    out = _tb_demo("run", "lwr-ellipse", "--set", f"{kx}=1", "--out", str(tmp_path / "x.csv"), cwd=tmp_path)
+    assert out.returncode == 2 and "gains.kx" in out.stderr
+    eps1 = "controllers.tpm-paper.stack.avoidance.eps1"
+    out = _tb_demo("run", "lwr-ellipse", "--set", f"{eps1}=near", "--out", str(tmp_path / "x.csv"), cwd=tmp_path)
     assert out.returncode == 2 and "eps1" in out.stderr and "near" in out.stderr
     out = _tb_demo("run", "no-such-scenario", cwd=tmp_path)
     assert out.returncode == 2 and "no-such-scenario" in out.stderr

@@ -201,23 +201,45 @@ def test_every_scenario_file_loads_and_steps(name: str) -> None:
     assert sim.trace.n_rows == 0 and sim.t == 0.0
 
 
+KP = "controllers.tpm-paper.stack.position.gains.kp"
+
+
 def test_overrides_reject_unknown_keys_and_bad_values() -> None:
     """--set names the unknown key or the bad value and changes nothing else."""
-    with pytest.raises(ValueError, match=r"unknown key 'gains\.Kq'"):
-        scenarios.load("lwr-ellipse", ["gains.Kq=3"])
-    with pytest.raises(ValueError, match=r"gains\.Kp must be a number"):
-        scenarios.load("lwr-ellipse", ["gains.Kp=fast"])
+    with pytest.raises(ValueError, match=r"unknown key 'controllers\.tpm-paper\.stack\.position\.gains\.kq'"):
+        scenarios.load("lwr-ellipse", [KP.replace("kp", "kq") + "=3"])
+    with pytest.raises(ValueError, match=r"gains\.kp must be a number"):
+        scenarios.load("lwr-ellipse", [f"{KP}=fast"])
     with pytest.raises(ValueError, match="must be finite"):
-        scenarios.load("lwr-ellipse", ["gains.Kp=nan"])
+        scenarios.load("lwr-ellipse", [f"{KP}=nan"])
     with pytest.raises(ValueError, match="key=value"):
-        scenarios.load("lwr-ellipse", ["gains.Kp"])
+        scenarios.load("lwr-ellipse", [KP])
+    with pytest.raises(ValueError, match=r"stack\.0\.gains\.kp: Input should be less than or equal to 1000"):
+        scenarios.load("lwr-ellipse", [f"{KP}=5000"])
     with pytest.raises(KeyError, match="unknown scenario"):
         scenarios.load("lwr-elipse")
 
 
+def test_scenario_file_errors_name_the_json_path_and_value() -> None:
+    """A bad value in a scenario file is reported with its JSON path and the value found there."""
+    config = scenarios.load_config("usm-case3")
+    config["schedule"]["setpoints"][1][2] = "x"
+    with pytest.raises(ValueError, match=r"schedule\.setpoints\.1\.2: Input should be a valid number.*got 'x'"):
+        scenarios.build(config)
+    config = scenarios.load_config("lwr-teleop")
+    config["controllers"]["set-based"]["stack"][1]["kind"] = "magic"
+    with pytest.raises(ValueError, match=r"controllers\.set-based\.stack\.1.*'magic'"):
+        scenarios.build(config)
+    config = scenarios.load_config("lwr-teleop")
+    config["controllers"]["tpm-paper"]["stack"].append({"name": "manipulability", "kind": "manipulability",
+                                                         "frame": "dh7", "lower": 0.01})
+    with pytest.raises(ValueError, match="set-based tasks run at the velocity level"):
+        scenarios.build(config)
+
+
 def test_overrides_change_the_run() -> None:
-    """An override of a number (a bound, a setpoint) reaches the simulation."""
-    sim = scenarios.load("usm-case3", ["bounds.sigma_a=0.9", "setpoints.0.1=2.0"])
-    assert sim.sigma_tasks["sigma_a"].lower == 0.9
+    """An override of a number (a bound, a setpoint) reaches the simulation; stack items go by name or index."""
+    sim = scenarios.load("usm-case3", ["controllers.set-based.stack.sigma_a.lower=0.9", "schedule.setpoints.0.1=2.0"])
+    assert sim.controller.by_name["sigma_a"].set_based[0].lower == 0.9
     sim.step()
-    assert sim.ee_position.desired[0] == 2.0
+    assert sim.controller.by_name["ee"].task.desired[0] == 2.0

@@ -545,17 +545,18 @@ REFERENCE_KINDS = ["position", "orientation", "heading", "posture", "pointing", 
 @pytest.mark.parametrize(("name", "kind"), cases(REFERENCE_KINDS))
 def test_velocity_and_acceleration_references(name, kind):
     """velocity_reference = rate + K e (set-based paper, eq. 7) and acceleration_reference =
-    acc + Kd (rate - J v) + Kp e - Jdot v (TPM paper, eqs. 12 and 30), with the feed-forward set by set_reference."""
+    acc + Kd (rate - J v) + Kp e - Jdot v (TPM paper, eqs. 12 and 30), with the feed-forward set by set_reference
+    and K (velocity_gain) apart from Kp (gain)."""
     rob = robot(name)
     rng = np.random.default_rng(50)
     task = make_task(name, kind)
-    task.gain, task.damping = 3.0, 1.7
+    task.gain, task.damping, task.velocity_gain = 3.0, 1.7, 2.2
     rate, acc = rng.normal(size=task.dim), rng.normal(size=task.dim)
     task.set_reference(rate, acc)
     v = rng.normal(size=rob.nv)
     rob.update(random_q(rob, rng), v, with_jdot=True)
     ev = task.evaluate(rob)
-    np.testing.assert_allclose(task.velocity_reference(ev), rate + 3.0 * ev.error, atol=1e-14)
+    np.testing.assert_allclose(task.velocity_reference(ev), rate + 2.2 * ev.error, atol=1e-14)
     expected = acc + 1.7 * (rate - ev.jacobian @ v) + 3.0 * ev.error - ev.jdot_v
     np.testing.assert_allclose(task.acceleration_reference(ev, v), expected, atol=1e-13)
 

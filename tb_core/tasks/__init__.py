@@ -8,6 +8,7 @@ from tb_core.tasks.frame_position import FramePositionTask
 from tb_core.tasks.joint_limits import JointPositionTask, joint_limit_tasks
 from tb_core.tasks.manipulability import ManipulabilityTask
 from tb_core.tasks.planar_heading import PlanarHeadingTask
+from tb_core.tasks.planar_pose import PlanarPoseTask
 from tb_core.tasks.pointing import PointingTask
 from tb_core.tasks.posture import PostureTask
 from tb_core.tasks.set_based import SetBasedTask
@@ -20,6 +21,7 @@ __all__ = [
     "JointPositionTask",
     "ManipulabilityTask",
     "PlanarHeadingTask",
+    "PlanarPoseTask",
     "PointingTask",
     "PostureTask",
     "RelaxedAvoidanceTask",

@@ -28,15 +28,20 @@ class TaskEval(NamedTuple):
 class Task(ABC):
     """An equality task sigma(q) -> sigma_d with reference rate and acceleration.
 
-    Velocity reference (set-based paper, eq. 7):        sigma_dot_d + K e.
-    Acceleration reference (TPM paper, eqs. 12 and 30):  sigma_ddot_d + Kd (sigma_dot_d - J v) + Kp e - Jdot v.
+    Velocity reference (set-based paper, eq. 7):        sigma_dot_d + K e, K = `velocity_gain`.
+    Acceleration reference (TPM paper, eqs. 12 and 30):  sigma_ddot_d + Kd (sigma_dot_d - J v) + Kp e - Jdot v,
+    Kp = `gain`, Kd = `damping`.
     """
 
     dim: int = 1
 
-    def __init__(self, name: str, *, gain: float = 1.0, damping: float | None = None) -> None:
+    def __init__(
+        self, name: str, *, gain: float = 1.0, damping: float | None = None, velocity_gain: float | None = None
+    ) -> None:
         self.name = name
         self.gain = finite_number(gain, f"{name}.gain", low=0.0)
+        # the two levels are tuned apart (a velocity loop has no damping to lean on), the same gain by default
+        self.velocity_gain = self.gain if velocity_gain is None else finite_number(velocity_gain, f"{name}.k", low=0.0)
         # critically damped by default at the acceleration level
         if damping is None:
             self.damping = 2.0 * np.sqrt(self.gain)
@@ -50,7 +55,7 @@ class Task(ABC):
         """Value, error (desired - value, wrapped where the task is an angle), Jacobian and Jdot v."""
 
     def velocity_reference(self, ev: TaskEval) -> np.ndarray:
-        return self.desired_rate + self.gain * ev.error
+        return self.desired_rate + self.velocity_gain * ev.error
 
     def acceleration_reference(self, ev: TaskEval, v: np.ndarray) -> np.ndarray:
         if ev.jdot_v is None:

@@ -34,7 +34,9 @@ class _ControlPointTask(Task):
         norm = np.linalg.norm(n)
         if not np.isfinite(norm) or norm < 1e-12 or not np.isfinite(magnitude):
             raise ValueError(f"{self.name}: bad repulsion direction {n.tolist()} or magnitude {magnitude}")
-        self.direction, self.magnitude = n / norm, float(magnitude)
+        # a unit vector (as the geometry gives it) is kept as it is: dividing it by its norm only adds rounding
+        self.direction = n if abs(norm - 1.0) <= 4e-16 else n / norm
+        self.magnitude = float(magnitude)
 
 
 class RelaxedAvoidanceTask(_ControlPointTask):

@@ -10,17 +10,24 @@ from tb_core.tasks.base import Task
 
 
 class SetBasedTask:
-    """A scalar task sigma(q) that is satisfied anywhere in [lower, upper] (either bound may be infinite).
+    """A scalar sigma(q) that is satisfied anywhere in [lower, upper] (either bound may be infinite).
 
     While sigma is inside, the task is off; at or beyond a bound it may be frozen: it then enters the stack as an
-    equality task holding sigma at that bound, with error (bound - sigma).
+    equality task holding sigma at that bound, with error (bound - sigma). `task` is the scalar task that measures
+    sigma, or None when something else does (the distance field measures the critical distance).
     """
 
-    def __init__(self, task: Task, lower: float = -math.inf, upper: float = math.inf) -> None:
-        if task.dim != 1:
+    def __init__(
+        self, task: Task | None, lower: float = -math.inf, upper: float = math.inf, *, name: str | None = None,
+        gain: float | None = None,
+    ) -> None:
+        if task is not None and task.dim != 1:
             raise ValueError(f"set-based task {task.name!r} must be scalar, got dimension {task.dim}")
+        if task is None and name is None:
+            raise ValueError("a set-based task without a measuring task needs a name")
         self.task = task
-        self.name = task.name
+        self.name = name if name is not None else task.name  # type: ignore[union-attr]
+        self.gain = gain if gain is not None else (task.velocity_gain if task is not None else 1.0)
         self.set_bounds(lower, upper)
 
     def set_bounds(self, lower: float, upper: float) -> None:
@@ -47,4 +54,4 @@ class SetBasedTask:
 
     def frozen_rate(self, value: float, bound: float) -> np.ndarray:
         """Velocity reference of the frozen task: gain * (bound - sigma)."""
-        return np.array([self.task.gain * (bound - value)])
+        return np.array([self.gain * (bound - value)])

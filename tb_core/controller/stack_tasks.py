@@ -1,0 +1,257 @@
+"""The live form of a task entry: the library task it builds, how it is measured and the levels it adds.
+
+One class per role family, one builder per kind (`build`). An entry is rebuilt whenever its configuration changes,
+so the entry (`config.py`) is the only source of its parameters.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from tb_core import config as cfg
+from tb_core.controller.proximity import Proximity
+from tb_core.repulsion import repulsion_magnitude
+from tb_core.robot import RobotModel, point_jacobian
+from tb_core.solvers.set_based import EqualityLevel, Level, SetBasedLevel
+from tb_core.tasks import (
+    AvoidanceTask3D,
+    BasePositionTask,
+    FrameOrientationTask,
+    FramePositionTask,
+    ManipulabilityTask,
+    PlanarPoseTask,
+    PointingTask,
+    RelaxedAvoidanceTask,
+    SetBasedTask,
+    Task,
+    TaskEval,
+    joint_limit_tasks,
+)
+
+
+def quaternion_matrix(wxyz: list[float]) -> np.ndarray:
+    w, x, y, z = np.asarray(wxyz, dtype=float) / np.linalg.norm(wxyz)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])  # fmt: skip
+
+
+class StackTask:
+    """An equality task of the stack: its reference at the controller's level (TPM paper, eq. 12; set-based eq. 7)."""
+
+    def __init__(self, entry: Any, task: Task) -> None:
+        self.entry = entry
+        self.name, self.kind, self.role = entry.name, entry.kind, entry.role
+        self.task = task
+        task.gain, task.damping, task.velocity_gain = entry.gains.kp, entry.gains.kd, entry.gains.k
+        # evaluations are shared between entries (and the manipulability monitor) with equal keys
+        self.key: tuple | None = None
+
+    def evaluate(self, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
+        """This step's value, error, Jacobian and Jdot v; None when the task cannot be measured now."""
+        return self.task.evaluate(robot)
+
+    def in_stack(self, ev: TaskEval) -> bool:
+        return True
+
+    def levels(self, ev: TaskEval, acceleration: bool, v: np.ndarray) -> list[Level]:
+        task = self.task
+        rate = task.acceleration_reference(ev, v) if acceleration else task.velocity_reference(ev)
+        return [EqualityLevel(self.name, ev.jacobian, rate)]
+
+    def summary(self, ev: TaskEval | None) -> tuple[float, float]:
+        """(value, error) as one number each, for reports: the norm of a vector."""
+        if ev is None:
+            return math.nan, math.nan
+        if len(ev.value) == 1:
+            return float(ev.value[0]), float(ev.error[0])
+        return float(np.linalg.norm(ev.value)), float(math.sqrt(float(ev.error @ ev.error)))
+
+    def backward_jdot_v(self, ev: TaskEval, v: np.ndarray, dt: float, previous: np.ndarray | None,
+                        previous_frames: dict[int, Any]) -> np.ndarray:  # fmt: skip
+        """Jdot v as (J_k - J_k-1) / dt v from the Jacobian recorded at the previous step (zero at the first)."""
+        if previous is None:
+            return np.zeros(ev.jacobian.shape[0])
+        return (ev.jacobian - previous) / dt @ v
+
+
+class PointingStackTask(StackTask):
+    """The pointing cone: an equality on its surface (eq. 16), an inequality in the stack only while the axis is
+    outside (eq. 21), or cos(alpha) >= cos(alpha_d) as a set-based task."""
+
+    def in_stack(self, ev: TaskEval) -> bool:
+        return self.role != "inequality" or self.task.is_active(ev)  # type: ignore[attr-defined]
+
+    def levels(self, ev: TaskEval, acceleration: bool, v: np.ndarray) -> list[Level]:
+        if self.role == "set-based":
+            sb = SetBasedTask(None, math.cos(self.task.half_angle), math.inf, name=self.name,  # type: ignore[attr-defined]
+                              gain=self.entry.gains.k)  # fmt: skip
+            return [SetBasedLevel(sb, float(ev.value[0]), ev.jacobian)]
+        return super().levels(ev, acceleration, v)
+
+
+class SetBasedStackTask(StackTask):
+    """Set-based tasks (set-based paper, eq. 8): one level per scalar task, frozen or free by the mode selection."""
+
+    def __init__(self, entry: Any, task: Task | None, set_based: list[SetBasedTask]) -> None:
+        self.entry = entry
+        self.name, self.kind, self.role = entry.name, entry.kind, entry.role
+        self.task = task  # type: ignore[assignment]
+        self.set_based = set_based
+        self.key = None
+
+    def evaluate(self, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
+        if self.task is not None:
+            return self.task.evaluate(robot)
+        # joint limits: every joint its own scalar task, stacked here in one evaluation
+        evs = [sb.task.evaluate(robot) for sb in self.set_based]  # type: ignore[union-attr]
+        return TaskEval(np.concatenate([e.value for e in evs]), np.zeros(len(evs)),
+                        np.vstack([e.jacobian for e in evs]), None)  # fmt: skip
+
+    def levels(self, ev: TaskEval, acceleration: bool, v: np.ndarray) -> list[Level]:
+        return [SetBasedLevel(sb, float(ev.value[i]), ev.jacobian[i : i + 1]) for i, sb in enumerate(self.set_based)]
+
+    def summary(self, ev: TaskEval | None) -> tuple[float, float]:
+        if ev is None:
+            return math.nan, math.nan
+        # how far outside the valid set (0 inside); the worst joint for joint limits
+        values = ev.value.tolist()
+        outside = [max(0.0, sb.lower - x, x - sb.upper) for sb, x in zip(self.set_based, values, strict=True)]
+        return (float(ev.value[0]) if self.task is not None else math.nan), max(outside)
+
+
+class AvoidanceStackTask(StackTask):
+    """The critical point's avoidance: the relaxed (eq. 29) or full (eq. 28) repulsion as an equality while the
+    critical distance is below eps2, or the distance in [eps1, inf) as a set-based task."""
+
+    def __init__(self, entry: cfg.AvoidanceEntry, robot: RobotModel, ee_frame: str) -> None:
+        form = RelaxedAvoidanceTask if entry.form == "relaxed" else AvoidanceTask3D
+        super().__init__(entry, form(entry.name, robot, ee_frame))
+        self.robot = robot
+        self.set_based = SetBasedTask(None, entry.eps1, math.inf, name=entry.name, gain=entry.gains.k)
+        self.d_ee_absent = entry.eps_ee + 0.01 if entry.d_ee_absent is None else entry.d_ee_absent
+        self._point: tuple[int, np.ndarray] | None = None
+
+    def evaluate(self, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
+        e = self.entry
+        if proximity is None or proximity.critical < 0:
+            return None
+        if self.role == "equality" and not proximity.d_minimal < e.eps2:
+            return None
+        task = self.task
+        task.set_point(proximity.frame_id, proximity.offset_local)  # type: ignore[attr-defined]
+        magnitude = repulsion_magnitude(proximity.d_minimal, **e.body_repulsion.model_dump(), cutoff=e.eps2)
+        task.set_repulsion(proximity.normal, magnitude)  # type: ignore[attr-defined]
+        self._point = (proximity.frame_id, proximity.offset_local)
+        ev = task.evaluate(robot)
+        if self.role == "set-based":
+            # d(distance)/dt = n . pdot of the critical point: the relaxed row n^T J_c is the distance's gradient
+            return ev._replace(value=np.array([proximity.d_minimal]))
+        return ev
+
+    def levels(self, ev: TaskEval, acceleration: bool, v: np.ndarray) -> list[Level]:
+        if self.role == "set-based":
+            return [SetBasedLevel(self.set_based, float(ev.value[0]), ev.jacobian)]
+        return super().levels(ev, acceleration, v)
+
+    def summary(self, ev: TaskEval | None) -> tuple[float, float]:
+        if ev is None:
+            return math.nan, math.nan
+        return (float(ev.value[0]), max(0.0, self.entry.eps1 - float(ev.value[0]))) if self.role == "set-based" \
+            else (math.nan, math.nan)
+
+    def ee_repulsion(self, proximity: Proximity) -> np.ndarray | None:
+        """TPM paper, eq. 30: the EE's repulsion r(D_min_ee) n_ee, added to the EE position task's reference."""
+        e = self.entry
+        if e.ee_repulsion is None or proximity.n_ee is None:
+            return None
+        return repulsion_magnitude(proximity.d_min_ee, **e.ee_repulsion.model_dump(), cutoff=e.eps_ee) * proximity.n_ee
+
+    def repulsion_vector(self) -> np.ndarray:
+        task = self.task
+        return task.magnitude * task.direction  # type: ignore[attr-defined]
+
+    def backward_jdot_v(self, ev: TaskEval, v: np.ndarray, dt: float, previous: np.ndarray | None,
+                        previous_frames: dict[int, Any]) -> np.ndarray:  # fmt: skip
+        """The point critical now, its Jacobian on this step's and on the previous step's frame (as the authors'
+        backward differences take it: the critical point may have changed since)."""
+        assert self._point is not None
+        frame_id, offset = self._point
+        fk_prev = previous_frames.get(frame_id)
+        if fk_prev is None:
+            return np.zeros(ev.jacobian.shape[0])
+        fk = self.robot.frame(frame_id)
+        J = point_jacobian(fk.jacobian, fk.rotation @ offset)
+        jdot_v = (J - point_jacobian(fk_prev.jacobian, fk_prev.rotation @ offset)) / dt @ v
+        return np.array([self.task.direction @ jdot_v]) if self.entry.form == "relaxed" else jdot_v  # type: ignore[attr-defined]
+
+
+def _position(entry: cfg.PositionEntry, robot: RobotModel, ee_frame: str) -> StackTask:
+    return StackTask(entry, FramePositionTask(entry.name, robot, entry.frame, entry.target, axes=entry.axes))
+
+
+def _planar_pose(entry: cfg.PlanarPoseEntry, robot: RobotModel, ee_frame: str) -> StackTask:
+    return StackTask(entry, PlanarPoseTask(entry.name, robot, entry.frame, entry.target))
+
+
+def _base_position(entry: cfg.BasePositionEntry, robot: RobotModel, ee_frame: str) -> StackTask:
+    return StackTask(entry, BasePositionTask(entry.name, robot, entry.target, axes=(0, 1)))
+
+
+def _orientation(entry: cfg.OrientationEntry, robot: RobotModel, ee_frame: str) -> StackTask:
+    return StackTask(entry, FrameOrientationTask(entry.name, robot, entry.frame, quaternion_matrix(entry.target)))
+
+
+def _pointing(entry: cfg.PointingEntry, robot: RobotModel, ee_frame: str) -> StackTask:
+    mode = "equality" if entry.role == "equality" else "inequality"
+    task = PointingTask(entry.name, robot, entry.frame, entry.direction, math.radians(entry.half_angle_deg),
+                        axis_local=entry.axis_local, mode=mode)  # fmt: skip
+    return PointingStackTask(entry, task)
+
+
+def _manipulability(entry: cfg.ManipulabilityEntry, robot: RobotModel, ee_frame: str) -> StackTask:
+    task = ManipulabilityTask(entry.name, robot, entry.frame, rows=entry.rows, measure=entry.measure)
+    live = SetBasedStackTask(entry, task, [SetBasedTask(task, entry.lower, entry.upper, gain=entry.gains.k)])
+    live.key = manipulability_key(entry.frame, entry.rows, entry.measure)
+    return live
+
+
+def manipulability_key(frame: str, rows: list[int] | tuple[int, ...], measure: str) -> tuple:
+    return ("manipulability", frame, tuple(rows), measure)
+
+
+def _joint_limits(entry: cfg.JointLimitsEntry, robot: RobotModel, ee_frame: str) -> StackTask:
+    limits = joint_limit_tasks(robot, margin=entry.margin, gain=entry.gains.k)
+    if not limits:
+        raise ValueError(f"{entry.name}: the robot has no joint with finite limits")
+    return SetBasedStackTask(entry, None, limits)
+
+
+def _avoidance(entry: cfg.AvoidanceEntry, robot: RobotModel, ee_frame: str) -> StackTask:
+    return AvoidanceStackTask(entry, robot, ee_frame)
+
+
+BUILDERS: dict[str, Callable[[Any, RobotModel, str], StackTask]] = {
+    "position": _position,
+    "planar_pose": _planar_pose,
+    "base_position": _base_position,
+    "orientation": _orientation,
+    "pointing": _pointing,
+    "manipulability": _manipulability,
+    "joint_limits": _joint_limits,
+    "avoidance": _avoidance,
+}
+
+
+def build(entry: Any, robot: RobotModel, ee_frame: str) -> StackTask:
+    """The live task of an entry; a frame the robot does not have is a ValueError naming it."""
+    try:
+        return BUILDERS[entry.kind](entry, robot, ee_frame)
+    except KeyError as exc:
+        raise ValueError(f"task {entry.name!r}: {exc.args[0]}") from None

@@ -1,0 +1,184 @@
+"""What a viewer may change while a simulation runs: the target, the obstacles, the controller's parameters and
+its whole task stack. Each edit is validated whole before anything changes, and a bad one raises a ValueError that
+names the bad value; which edits a scenario allows is declared in its file (`controls`)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from tb_core import config as cfg
+from tb_core.scenarios import flat_keys, set_path
+from tb_core.validation import finite_array, finite_number
+
+CONTROLLER_KEYS = ("solver", "level", "policy", "null_space_damping")
+
+if TYPE_CHECKING:
+    from tb_core.controller import Controller
+
+
+class LiveEdits:
+    """Mixed into `Simulation`: every method runs on the loop's thread, between two steps."""
+
+    config: cfg.ScenarioConfig
+    controllers: dict[str, Controller]
+    controller_name: str
+    obstacles: Any
+    name: str
+
+    @property
+    def controls(self) -> cfg.Controls:
+        return self.config.controls
+
+    def _allowed(self, control: str, what: str) -> None:
+        if not getattr(self.config.controls, control):
+            raise ValueError(f"scenario {self.name!r} has no {what}")
+
+    # ------------------------------------------------------------------ target
+    def set_target(self, position: Any, heading: float | None = None, direction: Any | None = None) -> None:
+        """Move the EE target (x, y, z, or x, y with a heading for a planar pose) and the pointing direction."""
+        self._allowed("target", "draggable target")
+        task = self._target_task()  # type: ignore[attr-defined]
+        if task is None:
+            raise ValueError("the stack has no position task to take the target")
+        pos = np.atleast_1d(np.asarray(position, dtype=float)) if position is not None else None
+        if task.kind == "planar_pose":
+            if direction is not None:
+                raise ValueError("target.direction does not apply to the planar robot: give a heading")
+            pos = finite_array(pos, (np.size(pos),), "target.position")
+            if pos.shape[0] not in (2, 3):
+                raise ValueError(f"target.position must have 2 or 3 numbers (x, y[, z]), got {pos.shape[0]}")
+            head = task.task.desired[2] if heading is None else finite_number(heading, "target.heading")
+            target = [float(pos[0]), float(pos[1]), float(head)]
+        else:
+            if heading is not None:
+                raise ValueError("target.heading does not apply to a 3-D arm: give a pointing direction instead")
+            target = finite_array(pos, (len(task.entry.target),), "target.position").tolist()
+        reach = self.config.target_range
+        if np.linalg.norm(target[:3] if task.kind == "position" else target[:2]) > reach:
+            raise ValueError(f"target.position {np.asarray(position).tolist()} is out of reach (> {reach} m)")
+        unit = None
+        if direction is not None:
+            d = finite_array(direction, (3,), "target.direction")
+            if np.linalg.norm(d) < 1e-12:
+                raise ValueError(f"target.direction must be a non-zero vector, got {d.tolist()}")
+            unit = (d / np.linalg.norm(d)).tolist()
+        for controller in self.controllers.values():
+            for live in controller.tasks:
+                if live.name == task.name:
+                    live.entry = _updated(live.entry, target=target)
+                    live.task.set_desired(target)  # type: ignore[attr-defined]
+                elif live.kind == "pointing" and unit is not None:
+                    live.entry = _updated(live.entry, direction=unit)
+                    live.task.set_direction(unit)  # type: ignore[attr-defined]
+            controller.config = _updated(controller.config, stack=[t.entry for t in controller.tasks])
+
+    # ------------------------------------------------------------------ obstacles
+    def obstacle_list(self) -> list[dict[str, Any]]:
+        return self.obstacles.as_dicts()
+
+    def add_obstacle(self, position: Any, radius: float) -> str:
+        self._allowed("obstacles", "movable obstacles")
+        return self.obstacles.add(position, radius)
+
+    def move_obstacle(self, obstacle_id: str, position: Any | None, radius: float | None = None) -> None:
+        self._allowed("obstacles", "movable obstacles")
+        self.obstacles.move(obstacle_id, position, radius)
+
+    def remove_obstacle(self, obstacle_id: str) -> None:
+        self._allowed("obstacles", "movable obstacles")
+        self.obstacles.remove(obstacle_id)
+
+    # ------------------------------------------------------------------ parameters
+    def params(self) -> dict[str, Any]:
+        """Live parameters: the controller choice, its solver, level, policy and damping, and each entry's live
+        numbers as `task.field` (for example `position.gains.kp`, `manipulability.lower`)."""
+        c = self.controllers[self.controller_name].config
+        out: dict[str, Any] = {"controller": self.controller_name} if len(self.controllers) > 1 else {}
+        out |= {k: getattr(c, k) for k in CONTROLLER_KEYS}
+        for entry in c.stack:
+            leaves = flat_keys(entry.model_dump())
+            out |= {f"{entry.name}.{path}": leaves[path] for path in entry.live if path in leaves}
+        return out
+
+    def param_choices(self) -> dict[str, tuple[str, ...]]:
+        choices = {"solver": ("tpm", "srmtp", "recursive"), "level": ("acceleration", "velocity"),
+                   "policy": ("fixed", "algorithm1")}  # fmt: skip
+        if len(self.controllers) > 1:
+            choices["controller"] = tuple(self.controllers)
+        return choices
+
+    def set_params(self, values: Mapping[str, Any]) -> None:
+        self._allowed("params", "live parameters")
+        known = self.params()
+        for key in values:
+            if key not in known:
+                raise ValueError(f"unknown parameter {key!r}; parameters are {sorted(known)}")
+        name = values.get("controller", self.controller_name)
+        if name not in self.controllers:
+            raise ValueError(f"controller must be one of {list(self.controllers)}, got {name!r}")
+        data = self.controllers[name].config.model_dump()
+        stack = {e["name"]: e for e in data["stack"]}
+        for key, value in values.items():
+            if key == "controller":
+                continue
+            if key in CONTROLLER_KEYS:
+                data[key] = value
+                continue
+            task, _, path = key.partition(".")
+            if task not in stack:  # a parameter of the other controller's stack
+                raise ValueError(f"parameter {key!r} is not one of controller {name!r}'s")
+            if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
+                raise ValueError(f"{key} must be a finite number, got {value!r}")
+            set_path(stack[task], path, value)
+        new = cfg.parse(cfg.ControllerConfig, data)
+        self.controllers[name].configure(new)
+        self.controller_name = name
+
+    # ------------------------------------------------------------------ the task stack
+    def tasks(self) -> list[dict[str, Any]]:
+        """The active controller's stack, top first: every entry with its kind, role and parameters."""
+        return [entry_dict(e) for e in self.controllers[self.controller_name].config.stack]
+
+    def set_tasks(self, entries: list[Any]) -> None:
+        """Make `entries` (dicts as `tasks()` gives them) the whole stack, from the next step on."""
+        self._allowed("tasks", "editable task stack")
+        controller = self.controllers[self.controller_name]
+        data = controller.config.model_dump()
+        data["stack"] = [e.model_dump() if isinstance(e, cfg.BaseModel) else e for e in entries]
+        controller.configure(cfg.parse(cfg.ControllerConfig, data))
+
+    def configure_tasks(self, order: list[str] | None = None, enabled: Mapping[str, bool] | None = None) -> None:
+        """Reorder the stack (names, top first) and enable or disable tasks."""
+        self._allowed("tasks", "editable task stack")
+        controller = self.controllers[self.controller_name]
+        stack = {e.name: e.model_dump() for e in controller.config.stack}
+        names = list(stack)
+        if order is not None and sorted(order) != sorted(names):
+            raise ValueError(f"order must be a permutation of {names}, got {order}")
+        for name, on in (enabled or {}).items():
+            if name not in stack:
+                raise ValueError(f"unknown task {name!r}; tasks are {names}")
+            stack[name]["enabled"] = bool(on)
+        data = controller.config.model_dump()
+        data["stack"] = [stack[n] for n in (order or names)]
+        if order is not None and data["policy"] == "algorithm1":
+            data["policy"] = "fixed"  # the user's order replaces Algorithm 1's
+        controller.configure(cfg.parse(cfg.ControllerConfig, data))
+
+
+def entry_dict(entry: Any) -> dict[str, Any]:
+    """An entry as JSON-able data; infinite bounds (no bound) are left out."""
+    data = entry.model_dump()
+    for bound in ("lower", "upper"):
+        if bound in data and not math.isfinite(data[bound]):
+            del data[bound]
+    return data
+
+
+def _updated(model: Any, **changes: Any) -> Any:
+    """A copy of a validated model with already-checked changes."""
+    return model.model_copy(update=changes)

@@ -1,0 +1,85 @@
+"""Trace columns and how one step fills them: the arm's (TPM paper's figures) and the planar base's (set-based
+paper's figures). Filled in place from the controller's report, in column order."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from tb_core.controller import StepReport
+
+if TYPE_CHECKING:
+    from tb_core.simulation import Simulation
+
+
+class ArmLayout:
+    def __init__(self, sim: Simulation) -> None:
+        n = sim.robot.nv
+        self.n = n
+        self.columns = (
+            "t", *(f"q{i}" for i in range(1, n + 1)), *(f"qd{i}" for i in range(1, n + 1)),
+            *(f"qdd{i}" for i in range(1, n + 1)), "px", "py", "pz", "e_norm", "alpha_deg", "point_active",
+            "d_minimal", "d_min_ee", "active_cp", "ca_priority", "ee_rep_active", "manipulability", "mode",
+        )  # fmt: skip
+
+    def fill(self, row: np.ndarray, sim: Simulation, report: StepReport) -> None:
+        n, c = self.n, sim.controller
+        acc = c.acceleration
+        row[0] = sim.t
+        row[1 : n + 1], row[n + 1 : 2 * n + 1] = sim.q, sim.v
+        row[2 * n + 1 : 3 * n + 1] = report.command if acc else (report.command - sim.v) / sim.dt
+        position = next((t.name for t in c.tasks if t.kind == "position"), None)
+        ev = None if position is None else report.evaluations[position]
+        if ev is not None and len(ev.value) == 3:
+            row[3 * n + 1 : 3 * n + 4] = ev.value
+            e_norm = math.hypot(*ev.error)
+        else:
+            row[3 * n + 1 : 3 * n + 4] = c.robot.frame(c.ee_frame_id).position
+            e_norm = math.nan
+        pointing = next((t.name for t in c.tasks if t.kind == "pointing"), None)
+        ev_pt = None if pointing is None else report.evaluations[pointing]
+        alpha = math.nan if ev_pt is None else math.degrees(math.acos(min(1.0, max(-1.0, float(ev_pt.value[0])))))
+        prox, avoid = report.proximity, c.avoidance
+        if prox is not None and avoid is not None:
+            has_critical = prox.critical >= 0 and prox.d_minimal < avoid.entry.eps2
+            ee_on = prox.n_ee is not None
+            d_minimal = prox.d_minimal if has_critical else math.nan
+            d_ee, cp = (prox.d_min_ee if ee_on else math.nan), (prox.critical + 1 if has_critical else -1)
+        else:
+            ee_on, d_minimal, d_ee, cp = False, math.nan, math.nan, -1
+        row[3 * n + 4 :] = (
+            e_norm, alpha, pointing is not None and pointing in report.order, d_minimal, d_ee, cp, report.placement,
+            ee_on, report.manipulability, report.mode,
+        )  # fmt: skip
+
+
+class PlanarLayout:
+    def __init__(self, sim: Simulation) -> None:
+        n = sim.robot.nv - 3
+        self.n = n
+        schedule = sim.config.schedule
+        c = sim.controller
+        self.pose = schedule.task if schedule is not None else next(t.name for t in c.tasks if t.kind == "planar_pose")
+        self.set_based = [t.name for t in c.tasks if t.role == "set-based"]
+        self.columns = (
+            "t", "x_b", "y_b", "psi_b", *(f"q{i}" for i in range(1, n + 1)), "x_e", "y_e", "psi_e", "e_pos",
+            "e_heading", "manipulability", "mode", "mode_switches", *(f"{name}_frozen" for name in self.set_based),
+        )  # fmt: skip
+
+    def fill(self, row: np.ndarray, sim: Simulation, report: StepReport) -> None:
+        n = self.n
+        row[0] = sim.t
+        row[1 : n + 4] = sim.q
+        ev = report.evaluations[self.pose]
+        assert ev is not None
+        value, error = ev.value, ev.error
+        row[n + 4 :] = (
+            value[0], value[1], value[2], math.hypot(error[0], error[1]), error[2], report.manipulability,
+            report.mode, sim.mode_switches, *(name in report.frozen for name in self.set_based),
+        )  # fmt: skip
+
+
+def layout_for(sim: Simulation) -> ArmLayout | PlanarLayout:
+    return PlanarLayout(sim) if sim.planar else ArmLayout(sim)
