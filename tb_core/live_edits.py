@@ -96,8 +96,11 @@ class LiveEdits:
     def params(self) -> dict[str, Any]:
         """Live parameters: the controller choice, its solver, level, policy and damping, and each entry's live
         numbers as `task.field` (for example `position.gains.kp`, `manipulability.lower`)."""
-        c = self.controllers[self.controller_name].config
-        out: dict[str, Any] = {"controller": self.controller_name} if len(self.controllers) > 1 else {}
+        return self._params_of(self.controller_name)
+
+    def _params_of(self, name: str) -> dict[str, Any]:
+        c = self.controllers[name].config
+        out: dict[str, Any] = {"controller": name} if len(self.controllers) > 1 else {}
         out |= {k: getattr(c, k) for k in CONTROLLER_KEYS}
         for entry in c.stack:
             leaves = flat_keys(entry.model_dump())
@@ -113,13 +116,13 @@ class LiveEdits:
 
     def set_params(self, values: Mapping[str, Any]) -> None:
         self._allowed("params", "live parameters")
-        known = self.params()
-        for key in values:
-            if key not in known:
-                raise ValueError(f"unknown parameter {key!r}; parameters are {sorted(known)}")
         name = values.get("controller", self.controller_name)
         if name not in self.controllers:
             raise ValueError(f"controller must be one of {list(self.controllers)}, got {name!r}")
+        known = self._params_of(name)
+        for key in values:
+            if key not in known:
+                raise ValueError(f"unknown parameter {key!r}; parameters are {sorted(known)}")
         data = self.controllers[name].config.model_dump()
         stack = {e["name"]: e for e in data["stack"]}
         for key, value in values.items():
@@ -129,8 +132,6 @@ class LiveEdits:
                 data[key] = value
                 continue
             task, _, path = key.partition(".")
-            if task not in stack:  # a parameter of the other controller's stack
-                raise ValueError(f"parameter {key!r} is not one of controller {name!r}'s")
             if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
                 raise ValueError(f"{key} must be a finite number, got {value!r}")
             set_path(stack[task], path, value)

@@ -9,14 +9,12 @@ import numpy as np
 import pytest
 
 from tb_core import scenarios
-from tb_core.lwr_teleop import LWRTeleopSimulation
+from tb_core.simulation import Simulation as LWRTeleopSimulation
 
 
 @pytest.fixture
 def sim() -> LWRTeleopSimulation:
-    s = scenarios.load("lwr-teleop")
-    assert isinstance(s, LWRTeleopSimulation)
-    return s
+    return scenarios.load("lwr-teleop")
 
 
 def _forearm_middle(sim: LWRTeleopSimulation) -> np.ndarray:
@@ -41,7 +39,7 @@ def test_link_moves_away_from_an_obstacle_brought_close(sim: LWRTeleopSimulation
     (relaxed eq. 29, or the set-based distance bound eps1) keeps the link clear and moves it back out: the 0.01 m
     left by the last push at least doubles within 0.7 s."""
     sim.set_params({"controller": controller})
-    for ob in sim.obstacles():
+    for ob in sim.obstacle_list():
         sim.remove_obstacle(ob["id"])
     mid = _forearm_middle(sim)
     oid = sim.add_obstacle(mid + np.array([0.0, 0.0, 0.2]), 0.03)
@@ -51,14 +49,14 @@ def test_link_moves_away_from_an_obstacle_brought_close(sim: LWRTeleopSimulation
         sim.run(700)
     d = sim.trace.column("d_minimal")
     assert np.nanmin(d) > 0.0
-    assert sim.status().distances["d_minimal"] > 0.02
+    assert sim.status().d_minimal > 0.02
 
 
 def test_set_based_manipulability_bound_holds(sim: LWRTeleopSimulation) -> None:
     """With the set-based controller and w >= w_min at high priority, a target at the edge of the workspace
     (which would stretch the arm straight) leaves w no more than one step's change below the bound."""
-    sim.set_params({"controller": "set-based", "w_min": 0.03})
-    for ob in sim.obstacles():
+    sim.set_params({"controller": "set-based", "manipulability.lower": 0.03})
+    for ob in sim.obstacle_list():
         sim.remove_obstacle(ob["id"])
     sim.configure_tasks(order=["manipulability", "avoidance", "position", "pointing"])
     sim.set_target([0.0, 0.85, 0.0])
@@ -74,7 +72,7 @@ def test_bad_input_is_rejected_and_changes_nothing(sim: LWRTeleopSimulation) -> 
     """NaN targets, wrong lengths, unknown obstacles and parameters, eps1 >= eps2: a ValueError naming the bad
     value, and the state, target, obstacles and parameters as they were."""
     sim.run(10)
-    before = (sim.q.copy(), sim.position.desired.copy(), sim.obstacles(), sim.params())
+    before = (sim.q.copy(), sim.status().target_position, sim.obstacle_list(), sim.params(), sim.tasks())
     bad = [
         lambda: sim.set_target([math.nan, 0.0, 0.3]),
         lambda: sim.set_target([0.1, 0.2]),
@@ -83,23 +81,60 @@ def test_bad_input_is_rejected_and_changes_nothing(sim: LWRTeleopSimulation) -> 
         lambda: sim.move_obstacle("99", [0.0, 0.0, 0.0]),
         lambda: sim.move_obstacle("0", [0.0, math.inf, 0.0]),
         lambda: sim.add_obstacle([0.0, 0.0, 0.0], -1.0),
-        lambda: sim.set_params({"Kp": "fast"}),
+        lambda: sim.set_params({"position.gains.kp": "fast"}),
         lambda: sim.set_params({"gain": 1.0}),
-        lambda: sim.set_params({"eps1": 0.2}),
+        lambda: sim.set_params({"avoidance.eps1": 0.2}),
         lambda: sim.set_params({"solver": "magic"}),
+        lambda: sim.set_params({"controller": "set-based", "level": "acceleration"}),
         lambda: sim.configure_tasks(order=["position"]),
+        lambda: sim.set_tasks([]),
+        lambda: sim.set_tasks([*sim.tasks(), sim.tasks()[0]]),
+        lambda: sim.set_tasks([{"name": "x", "kind": "teleport"}]),
+        lambda: sim.set_tasks([{"name": "w", "kind": "manipulability", "frame": "dh7", "lower": 0.01}]),
+        lambda: sim.set_tasks([{"name": "p", "kind": "position", "frame": "no_frame", "target": [0, 0, 0]}]),
     ]
     for call in bad:
         with pytest.raises(ValueError):
             call()
-    q, target, obstacles, params = before
+    q, target, obstacles, params, tasks = before
     np.testing.assert_array_equal(sim.q, q)
-    np.testing.assert_array_equal(sim.position.desired, target)
-    assert sim.obstacles() == obstacles and sim.params() == params
+    np.testing.assert_array_equal(sim.status().target_position, target)
+    assert sim.obstacle_list() == obstacles and sim.params() == params and sim.tasks() == tasks
 
 
 def test_fixed_control_points_option(sim: LWRTeleopSimulation) -> None:
     """The TPM paper's eight fixed control points can replace the witness points and still keep a clear arm."""
-    s = scenarios.load("lwr-teleop", ["control_points=fixed"])
+    config = scenarios.load_config("lwr-teleop")
+    fixed = scenarios.load_config("lwr-ellipse")["controllers"]["tpm-paper"]["stack"][2]["control_points"]
+    config["controllers"]["tpm-paper"]["stack"][2]["control_points"] = fixed
+    s = scenarios.build(config)
     s.run(2000)
     assert np.nanmin(s.trace.column("d_minimal")) > 0.0
+
+
+def test_stack_edits_take_effect_on_the_next_step(sim: LWRTeleopSimulation) -> None:
+    """A stack read with tasks(), edited (a task removed, one added, a role switched, gains changed, reordered) and
+    written back with set_tasks() is the stack of the next step, and the report lists it in that order."""
+    stack = sim.tasks()
+    assert [e["name"] for e in stack] == ["position", "pointing", "avoidance"]
+    assert {"name", "kind", "role", "gains"} <= set(stack[0])
+    sim.set_params({"level": "velocity"})
+    stack = sim.tasks()
+    pointing = next(e for e in stack if e["name"] == "pointing") | {"role": "set-based"}
+    position = stack[0] | {"gains": {"kp": 40.0, "kd": 20.0, "k": 8.0}}
+    limits = {"name": "limits", "kind": "joint_limits", "margin": 0.1}
+    sim.set_tasks([limits, position, pointing])
+    sim.step()
+    assert [t["name"] for t in sim.tasks()] == ["limits", "position", "pointing"]
+    status = sim.status()
+    assert [t.name for t in status.tasks] == ["limits", "position", "pointing"]
+    assert [t.role for t in status.tasks] == ["set-based", "equality", "set-based"]
+    assert sim.params()["position.gains.k"] == 8.0
+    assert "avoidance" not in status.order
+    # the joint limits hold: no joint further past its limit than one step's motion
+    sim.set_target([0.0, 0.0, 0.85])
+    sim.run(1500)
+    q = sim.trace.data[:, 1:8]
+    lower, upper = sim.robot.model.lowerPositionLimit + 0.1, sim.robot.model.upperPositionLimit - 0.1
+    step = np.abs(np.diff(q, axis=0)).max()
+    assert np.all(q >= lower - step - 1e-9) and np.all(q <= upper + step + 1e-9)
