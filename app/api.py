@@ -6,30 +6,26 @@ comes back as a 400 naming it, a malformed body as a 422 naming the field, and i
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import logging
 import math
 from collections.abc import Callable
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-import viser
-import websockets
-from fastapi import Body, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Body, Depends, FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.gzip import GZipMiddleware
-from fastapi.responses import HTMLResponse, JSONResponse, Response
+from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat
 
+from app import viser_proxy
 from app.session import Session, SessionError, Snapshot
+from app.viser_proxy import VISER_INDEX
 from tb_core import scenarios
 from tb_core.trace import rows_to_csv
 
 log = logging.getLogger(__name__)
 
-VISER_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 INTERACTIVE_KINDS = ("teleop",)
 
 
@@ -207,201 +203,199 @@ def placement_order(stack: list[dict[str, Any]], placement: dict[str, str]) -> l
     return order
 
 
+# ---------------------------------------------------------------------- routes
+# Module-level routers: a route gets its app's session through `SessionDep` and anything else from `app.state`,
+# which `create_app` fills, so that creating an app only assembles.
+router = APIRouter()
+test_hooks_router = APIRouter()  # included only with test_hooks
+
+
+async def get_session(request: Request) -> Session:
+    """The app's session (async: a plain lookup needs no worker thread)."""
+    return request.app.state.session
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
+
+
+def call(session: Session, op: str, **kwargs: Any) -> Any:
+    """`session.call`, with its errors as HTTP errors: rejected 400, unknown 404, loop gone or late 503."""
+    try:
+        return session.call(op, **kwargs)
+    except ValueError as exc:
+        raise HTTPException(400, str(exc)) from None
+    except KeyError as exc:
+        raise HTTPException(404, str(exc.args[0] if exc.args else exc)) from None
+    except SessionError as exc:
+        raise HTTPException(503, str(exc)) from None
+
+
+def state(session: Session) -> dict[str, Any]:
+    return state_of(session.snapshot)
+
+
+async def validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
+    """One readable message that names each bad field, plus the structured errors."""
+    parts = [f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
+    errors = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]
+    return JSONResponse({"detail": "; ".join(parts), "errors": errors}, status_code=422)
+
+
+@router.get("/api/health", response_model=HealthOut)
+def health(request: Request, session: SessionDep) -> dict[str, Any]:
+    snap = session.snapshot
+    fault = None if snap.fault is None else snap.fault.__dict__
+    return json_safe({"status": "ok", "clients": request.app.state.clients(), "scenario": snap.scenario,
+                      "paused": snap.paused, "loop": snap.loop.__dict__, "fault": fault})  # fmt: skip
+
+
+@router.get("/api/state", response_model=StateOut)
+def get_state(session: SessionDep) -> dict[str, Any]:
+    return state(session)
+
+
+@router.get("/api/scenarios", response_model=list[ScenarioOut])
+def list_scenarios() -> list[dict[str, Any]]:
+    return [{"name": n, "description": d, "interactive": is_interactive(n)} for n, d in scenarios.describe()]
+
+
+@router.post("/api/scenario", response_model=StateOut)
+def switch_scenario(body: ScenarioIn, session: SessionDep) -> dict[str, Any]:
+    names = scenarios.scenario_names()
+    if body.name not in names:
+        raise HTTPException(422, f"name: unknown scenario {body.name!r}; scenarios are {names}")
+    call(session, "scenario", timeout=30.0, name=body.name)
+    return state(session)
+
+
+@router.put("/api/target", response_model=StateOut)
+def put_target(body: TargetIn, session: SessionDep) -> dict[str, Any]:
+    direction = body.direction
+    if body.orientation is not None:
+        w, x, y, z = body.orientation
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        if norm < 1e-9:
+            raise HTTPException(422, "orientation: the quaternion must not be zero")
+        w, x, y, z = (c / norm for c in (w, x, y, z))
+        direction = [2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)]  # R e_z
+    if direction is not None and math.hypot(*direction) < 1e-9:
+        raise HTTPException(422, "direction: must not be the zero vector")
+    call(session, "set_target", position=list(body.position), heading=body.heading, direction=direction)
+    return state(session)
+
+
+@router.get("/api/obstacles")
+def get_obstacles(session: SessionDep) -> list[dict[str, Any]]:
+    return json_safe(list(session.snapshot.obstacles))
+
+
+@router.post("/api/obstacles", status_code=201)
+def post_obstacle(body: ObstacleIn, session: SessionDep) -> dict[str, Any]:
+    obstacle_id = call(session, "add_obstacle", position=list(body.position), radius=body.radius)
+    return {"id": obstacle_id, "obstacles": json_safe(list(session.snapshot.obstacles))}
+
+
+def known_obstacle(session: Session, obstacle_id: str) -> None:
+    ids = [str(o.get("id")) for o in session.snapshot.obstacles]
+    if obstacle_id not in ids:
+        raise HTTPException(404, f"id: unknown obstacle {obstacle_id!r}; obstacles are {ids}")
+
+
+@router.put("/api/obstacles/{obstacle_id}")
+def put_obstacle(obstacle_id: str, body: ObstacleMove, session: SessionDep) -> list[dict[str, Any]]:
+    known_obstacle(session, obstacle_id)
+    call(session, "move_obstacle", id=obstacle_id, position=body.position, radius=body.radius)
+    return json_safe(list(session.snapshot.obstacles))
+
+
+@router.delete("/api/obstacles/{obstacle_id}")
+def delete_obstacle(obstacle_id: str, session: SessionDep) -> list[dict[str, Any]]:
+    known_obstacle(session, obstacle_id)
+    call(session, "remove_obstacle", id=obstacle_id)
+    return json_safe(list(session.snapshot.obstacles))
+
+
+@router.put("/api/tasks", response_model=StateOut)
+def put_tasks(body: TasksIn, session: SessionDep) -> dict[str, Any]:
+    order = body.order
+    if body.placement:
+        if order is not None:
+            raise HTTPException(422, "placement: give either order or placement, not both")
+        try:
+            order = placement_order(list(session.snapshot.tasks), body.placement)
+        except ValueError as exc:
+            raise HTTPException(400, str(exc)) from None
+    call(session, "configure_tasks", order=order, enabled=body.enabled)
+    return state(session)
+
+
+@router.put("/api/params", response_model=StateOut)
+def put_params(
+    values: Annotated[dict[str, FiniteFloat | bool | str], Body(description="parameter name -> new value")],
+    session: SessionDep,
+) -> dict[str, Any]:
+    call(session, "set_params", values=values)
+    return state(session)
+
+
+@router.post("/api/pause", response_model=StateOut)
+def pause(session: SessionDep) -> dict[str, Any]:
+    call(session, "pause")
+    return state(session)
+
+
+@router.post("/api/resume", response_model=StateOut)
+def resume(session: SessionDep) -> dict[str, Any]:
+    call(session, "resume")
+    return state(session)
+
+
+@router.post("/api/reset", response_model=StateOut)
+def reset(session: SessionDep) -> dict[str, Any]:
+    call(session, "reset")
+    return state(session)
+
+
+@router.post("/api/step", response_model=StateOut)
+def step(session: SessionDep, body: StepIn | None = None) -> dict[str, Any]:
+    call(session, "step", timeout=30.0, n=1 if body is None else body.n)
+    return state(session)
+
+
+@router.put("/api/speed", response_model=StateOut)
+def speed(body: SpeedIn, session: SessionDep) -> dict[str, Any]:
+    call(session, "speed", factor=body.factor)
+    return state(session)
+
+
+@router.get("/api/trace.csv", response_class=Response)
+def get_trace(session: SessionDep) -> Response:
+    columns, data = call(session, "trace", timeout=30.0)
+    name = session.snapshot.scenario
+    return Response(rows_to_csv(columns, data), media_type="text/csv",
+                    headers={"Content-Disposition": f'attachment; filename="{name}.csv"'})  # fmt: skip
+
+
+@test_hooks_router.post("/api/test/fault", response_model=StateOut)
+def inject_fault(body: FaultIn, session: SessionDep) -> dict[str, Any]:
+    """Test hook (only with test_hooks): the next `steps` control steps raise inside the step."""
+    call(session, "inject_fault", steps=body.steps)
+    return state(session)
+
+
 # ---------------------------------------------------------------------- app
 def create_app(session: Session, viser_port: int, clients: Callable[[], int], *, test_hooks: bool = False) -> FastAPI:
     """The FastAPI app: `/api/*`, viser's page at `/` and its websocket forwarded to viser on loopback."""
     app = FastAPI(title="tb-demo", version="0.1.0",
                   description="Live task-priority control: state, targets, obstacles, tasks, parameters.")  # fmt: skip
+    app.state.session = session
+    app.state.clients = clients
+    app.state.viser_port = viser_port
+    app.state.index_html = VISER_INDEX.read_text(encoding="utf-8")
     app.add_middleware(GZipMiddleware, minimum_size=2048)
-    index_html = VISER_INDEX.read_text(encoding="utf-8")
-
-    def call(op: str, **kwargs: Any) -> Any:
-        try:
-            return session.call(op, **kwargs)
-        except ValueError as exc:
-            raise HTTPException(400, str(exc)) from None
-        except KeyError as exc:
-            raise HTTPException(404, str(exc.args[0] if exc.args else exc)) from None
-        except SessionError as exc:
-            raise HTTPException(503, str(exc)) from None
-
-    def state() -> dict[str, Any]:
-        return state_of(session.snapshot)
-
-    @app.exception_handler(RequestValidationError)
-    async def validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
-        # one readable message that names each bad field, plus the structured errors
-        parts = [f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
-        errors = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]
-        return JSONResponse({"detail": "; ".join(parts), "errors": errors}, status_code=422)
-
-    @app.get("/", include_in_schema=False)
-    def index() -> HTMLResponse:
-        return HTMLResponse(index_html)
-
-    @app.websocket("/")
-    async def viser_socket(ws: WebSocket) -> None:
-        """Forward the page's websocket to viser's own server on loopback, both ways, message by message."""
-        offered = ws.scope.get("subprotocols", [])
-        protocol = next((p for p in offered if p.startswith("viser-v")), None)
-        await ws.accept(subprotocol=protocol)
-        try:
-            async with websockets.connect(
-                f"ws://127.0.0.1:{viser_port}/", subprotocols=[protocol] if protocol else None,
-                max_size=None, compression=None, open_timeout=10,
-            ) as upstream:  # fmt: skip
-
-                async def to_browser() -> None:
-                    async for message in upstream:
-                        if isinstance(message, bytes):
-                            await ws.send_bytes(message)
-                        else:
-                            await ws.send_text(message)
-
-                async def to_viser() -> None:
-                    while True:
-                        message = await ws.receive()
-                        if message["type"] == "websocket.disconnect":
-                            return
-                        data = message.get("bytes")
-                        await upstream.send(data if data is not None else message.get("text", ""))
-
-                tasks = [asyncio.create_task(to_browser()), asyncio.create_task(to_viser())]
-                done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-                for task in pending:
-                    task.cancel()
-                for task in done:  # a closed socket on either side is the normal end
-                    exc = task.exception()
-                    if exc is not None and not isinstance(exc, WebSocketDisconnect | websockets.ConnectionClosed):
-                        log.warning("websocket forward failed: %r", exc)
-        except (WebSocketDisconnect, websockets.ConnectionClosed, OSError) as exc:
-            log.debug("websocket forward ended: %s", exc)
-        finally:
-            with contextlib.suppress(RuntimeError, WebSocketDisconnect):
-                await ws.close()
-
-    @app.get("/api/health", response_model=HealthOut)
-    def health() -> dict[str, Any]:
-        snap = session.snapshot
-        fault = None if snap.fault is None else snap.fault.__dict__
-        return json_safe({"status": "ok", "clients": clients(), "scenario": snap.scenario, "paused": snap.paused,
-                          "loop": snap.loop.__dict__, "fault": fault})
-
-    @app.get("/api/state", response_model=StateOut)
-    def get_state() -> dict[str, Any]:
-        return state()
-
-    @app.get("/api/scenarios", response_model=list[ScenarioOut])
-    def list_scenarios() -> list[dict[str, Any]]:
-        return [{"name": n, "description": d, "interactive": is_interactive(n)} for n, d in scenarios.describe()]
-
-    @app.post("/api/scenario", response_model=StateOut)
-    def switch_scenario(body: ScenarioIn) -> dict[str, Any]:
-        names = scenarios.scenario_names()
-        if body.name not in names:
-            raise HTTPException(422, f"name: unknown scenario {body.name!r}; scenarios are {names}")
-        call("scenario", timeout=30.0, name=body.name)
-        return state()
-
-    @app.put("/api/target", response_model=StateOut)
-    def put_target(body: TargetIn) -> dict[str, Any]:
-        direction = body.direction
-        if body.orientation is not None:
-            w, x, y, z = body.orientation
-            norm = math.sqrt(w * w + x * x + y * y + z * z)
-            if norm < 1e-9:
-                raise HTTPException(422, "orientation: the quaternion must not be zero")
-            w, x, y, z = (c / norm for c in (w, x, y, z))
-            direction = [2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)]  # R e_z
-        if direction is not None and math.hypot(*direction) < 1e-9:
-            raise HTTPException(422, "direction: must not be the zero vector")
-        call("set_target", position=list(body.position), heading=body.heading, direction=direction)
-        return state()
-
-    @app.get("/api/obstacles")
-    def get_obstacles() -> list[dict[str, Any]]:
-        return json_safe(list(session.snapshot.obstacles))
-
-    @app.post("/api/obstacles", status_code=201)
-    def post_obstacle(body: ObstacleIn) -> dict[str, Any]:
-        obstacle_id = call("add_obstacle", position=list(body.position), radius=body.radius)
-        return {"id": obstacle_id, "obstacles": json_safe(list(session.snapshot.obstacles))}
-
-    def known_obstacle(obstacle_id: str) -> None:
-        ids = [str(o.get("id")) for o in session.snapshot.obstacles]
-        if obstacle_id not in ids:
-            raise HTTPException(404, f"id: unknown obstacle {obstacle_id!r}; obstacles are {ids}")
-
-    @app.put("/api/obstacles/{obstacle_id}")
-    def put_obstacle(obstacle_id: str, body: ObstacleMove) -> list[dict[str, Any]]:
-        known_obstacle(obstacle_id)
-        call("move_obstacle", id=obstacle_id, position=body.position, radius=body.radius)
-        return json_safe(list(session.snapshot.obstacles))
-
-    @app.delete("/api/obstacles/{obstacle_id}")
-    def delete_obstacle(obstacle_id: str) -> list[dict[str, Any]]:
-        known_obstacle(obstacle_id)
-        call("remove_obstacle", id=obstacle_id)
-        return json_safe(list(session.snapshot.obstacles))
-
-    @app.put("/api/tasks", response_model=StateOut)
-    def put_tasks(body: TasksIn) -> dict[str, Any]:
-        order = body.order
-        if body.placement:
-            if order is not None:
-                raise HTTPException(422, "placement: give either order or placement, not both")
-            try:
-                order = placement_order(list(session.snapshot.tasks), body.placement)
-            except ValueError as exc:
-                raise HTTPException(400, str(exc)) from None
-        call("configure_tasks", order=order, enabled=body.enabled)
-        return state()
-
-    @app.put("/api/params", response_model=StateOut)
-    def put_params(
-        values: Annotated[dict[str, FiniteFloat | bool | str], Body(description="parameter name -> new value")],
-    ) -> dict[str, Any]:
-        call("set_params", values=values)
-        return state()
-
-    @app.post("/api/pause", response_model=StateOut)
-    def pause() -> dict[str, Any]:
-        call("pause")
-        return state()
-
-    @app.post("/api/resume", response_model=StateOut)
-    def resume() -> dict[str, Any]:
-        call("resume")
-        return state()
-
-    @app.post("/api/reset", response_model=StateOut)
-    def reset() -> dict[str, Any]:
-        call("reset")
-        return state()
-
-    @app.post("/api/step", response_model=StateOut)
-    def step(body: StepIn | None = None) -> dict[str, Any]:
-        call("step", timeout=30.0, n=1 if body is None else body.n)
-        return state()
-
-    @app.put("/api/speed", response_model=StateOut)
-    def speed(body: SpeedIn) -> dict[str, Any]:
-        call("speed", factor=body.factor)
-        return state()
-
-    @app.get("/api/trace.csv", response_class=Response)
-    def get_trace() -> Response:
-        columns, data = call("trace", timeout=30.0)
-        name = session.snapshot.scenario
-        return Response(rows_to_csv(columns, data), media_type="text/csv",
-                        headers={"Content-Disposition": f'attachment; filename="{name}.csv"'})  # fmt: skip
-
+    app.add_exception_handler(RequestValidationError, validation_error)
+    app.include_router(viser_proxy.router)
+    app.include_router(router)
     if test_hooks:
-
-        @app.post("/api/test/fault", response_model=StateOut)
-        def inject_fault(body: FaultIn) -> dict[str, Any]:
-            """Test hook (only with test_hooks): the next `steps` control steps raise inside the step."""
-            call("inject_fault", steps=body.steps)
-            return state()
-
+        app.include_router(test_hooks_router)
     return app

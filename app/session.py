@@ -5,21 +5,19 @@ two steps and wait for the result, so a bad value comes back to the caller as a 
 they read the immutable `Snapshot` the loop publishes (about 100 times a second, and after every command).
 
 The loop runs either in a thread of this process (`mode="thread"`) or in a child process (`mode="process"`,
-commands and snapshots over a pipe). Both run the same `_Loop`; `bench/loop_jitter.py` measures the two.
+commands and snapshots over a pipe). Both run the same `_Loop` behind a `Transport` (app/transport.py);
+`bench/loop_jitter.py` measures the two.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
-import multiprocessing as mp
 import os
-import queue
 import signal
 import threading
 import time
-from collections.abc import Callable, Mapping
-from concurrent.futures import Future
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field, replace
 from multiprocessing.connection import Connection
@@ -27,6 +25,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+# SessionError is defined with the transports, which raise it; callers import it from here
+from app.transport import ChildPipe, ProcessTransport, Receive, Reply, SessionError, ThreadTransport, Transport
 from tb_core import scenarios
 from tb_core.simulation import Simulation, Status
 
@@ -37,6 +37,7 @@ SNAPSHOT_PERIOD = 0.01  # s of simulated time between published snapshots while 
 TRACE_SECONDS = 60.0  # a live run keeps between half and all of this much trace (Trace.max_rows drops half)
 STATS_WINDOW = 2000  # steps in the rolling step-time and period statistics
 SPEED_RANGE = (0.05, 10.0)
+START_TIMEOUT = 60.0  # s for a new loop to publish its first snapshot
 
 
 @dataclass(frozen=True)
@@ -100,10 +101,6 @@ class Snapshot:
     loop: LoopStats = field(default_factory=LoopStats)
 
 
-class SessionError(RuntimeError):
-    """The loop did not answer in time or is gone."""
-
-
 def plain(x: Any) -> Any:
     """x with numpy arrays and scalars turned into lists and floats (JSON- and pickle-friendly)."""
     if isinstance(x, np.ndarray):
@@ -122,6 +119,73 @@ def _overrides(sim: Simulation, method: str) -> bool:
     return getattr(type(sim), method) is not getattr(Simulation, method)
 
 
+class LoopTimer:
+    """Rolling step times and period errors over the last `STATS_WINDOW` steps, and the overrun count.
+
+    The windows are ring buffers indexed by step number, so that recording a step costs a few stores; the percentiles
+    are computed only when a snapshot asks for them, and at most ten times a second.
+    """
+
+    def __init__(self) -> None:
+        self.steps = 0
+        self.overruns = 0
+        self.step_us = np.zeros(STATS_WINDOW)
+        self.period_err_us = np.zeros(STATS_WINDOW)
+        self.step_times = np.zeros(STATS_WINDOW)  # perf_counter of each step start, for the achieved rate
+        self._stats = LoopStats()
+        self._stats_at = 0.0
+
+    def reset(self) -> None:
+        """Empty windows and no overruns (a reset or a new scenario)."""
+        self.steps = 0
+        self.overruns = 0
+        self.step_us[:] = 0.0
+        self.period_err_us[:] = 0.0
+        self.step_times[:] = 0.0
+
+    def record_step(self, start: float, end: float) -> None:
+        i = self.steps % STATS_WINDOW
+        self.step_us[i] = (end - start) * 1e6
+        self.step_times[i] = start
+        self.steps += 1
+
+    def record_period(self, interval: float, period: float) -> None:
+        """The time since the previous paced step started, against the period it should have been."""
+        self.period_err_us[(self.steps - 1) % STATS_WINDOW] = abs(interval - period) * 1e6
+
+    def record_overrun(self) -> None:
+        self.overruns += 1
+
+    def stats(self, target_hz: float) -> LoopStats:
+        now = time.perf_counter()
+        if now - self._stats_at < 0.1:  # percentiles ten times a second are plenty
+            return replace(self._stats, overruns=self.overruns, steps=self.steps)
+        n = min(self.steps, STATS_WINDOW)
+        rate = 0.0
+        if n >= 2:
+            times = self.step_times[:n] if self.steps <= STATS_WINDOW else self.step_times
+            span = times.max() - times.min()
+            rate = (n - 1) / span if span > 0 else 0.0
+        step_us = self.step_us[:n]
+        err = self.period_err_us[: min(max(self.steps - 1, 0), STATS_WINDOW)]
+        self._stats = LoopStats(
+            rate_hz=float(rate),
+            target_hz=target_hz,
+            step_us_median=float(np.median(step_us)) if n else 0.0,
+            step_us_p99=float(np.percentile(step_us, 99)) if n else 0.0,
+            period_error_us_median=float(np.median(err)) if len(err) else 0.0,
+            period_error_us_p99=float(np.percentile(err, 99)) if len(err) else 0.0,
+            overruns=self.overruns,
+            steps=self.steps,
+        )
+        self._stats_at = now
+        return self._stats
+
+    def timings(self) -> tuple[int, int, np.ndarray, np.ndarray]:
+        """The raw windows: steps, overruns, period errors and step times (us), copied."""
+        return self.steps, self.overruns, self.period_err_us.copy(), self.step_us.copy()
+
+
 class _Loop:
     """The real-time loop. Only this object touches the simulation."""
 
@@ -135,15 +199,9 @@ class _Loop:
         self.fault_count = 0
         self.inject_steps = 0  # test hook: this many coming steps raise inside the step (-1: until reset)
         self.seq = 0
-        self.overruns = 0
-        self.steps = 0
-        self.step_us = np.zeros(STATS_WINDOW)
-        self.period_err_us = np.zeros(STATS_WINDOW)
-        self.step_times = np.zeros(STATS_WINDOW)  # perf_counter of each step start, for the achieved rate
+        self.timer = LoopTimer()
         self.stopping = False
         self.sim = self._build(scenario)
-        self._stats = LoopStats()
-        self._stats_at = 0.0
 
     # ------------------------------------------------------------------ scenario
     @staticmethod
@@ -159,64 +217,81 @@ class _Loop:
         self.fault = None
         self.inject_steps = 0
         self.finished = False
-        self.overruns = 0
-        self.steps = 0
-        self.step_us[:] = 0.0
-        self.period_err_us[:] = 0.0
-        self.step_times[:] = 0.0
+        self.timer.reset()
 
     # ------------------------------------------------------------------ commands
+    # Command "<op>" is the method `_cmd_<op>`, its keyword arguments are the method's: `_COMMANDS` (below the class)
+    # collects them, so adding a command is adding its method.
     def apply(self, op: str, kwargs: dict[str, Any]) -> Any:
         """Apply one command; ValueError for bad input (nothing changed), anything else is a bug reported back."""
-        sim = self.sim
-        if op == "pause":
-            self.paused = True
-        elif op == "resume":
-            self.paused = False
-            self.finished = sim.k >= sim.n_steps
-        elif op == "step":
-            self.paused = True
-            for _ in range(int(kwargs.get("n", 1))):
-                self._step_once(time.perf_counter())
-        elif op == "reset":
-            sim.reset()
-            self._reset_counters()
-        elif op == "speed":
-            factor = float(kwargs["factor"])
-            if not SPEED_RANGE[0] <= factor <= SPEED_RANGE[1]:
-                raise ValueError(f"speed must be in [{SPEED_RANGE[0]}, {SPEED_RANGE[1]}], got {factor}")
-            self.speed = factor
-        elif op == "scenario":
-            self.sim = self._build(kwargs["name"])
-            self._reset_counters()
-        elif op == "set_target":
-            sim.set_target(kwargs["position"], kwargs.get("heading"), kwargs.get("direction"))
-        elif op == "add_obstacle":
-            return sim.add_obstacle(np.asarray(kwargs["position"], dtype=float), kwargs["radius"])
-        elif op == "move_obstacle":
-            position = kwargs.get("position")
-            sim.move_obstacle(kwargs["id"], None if position is None else np.asarray(position, dtype=float),
-                              kwargs.get("radius"))  # fmt: skip
-        elif op == "remove_obstacle":
-            sim.remove_obstacle(kwargs["id"])
-        elif op == "set_params":
-            sim.set_params(kwargs["values"])
-        elif op == "configure_tasks":
-            sim.configure_tasks(kwargs.get("order"), kwargs.get("enabled"))
-        elif op == "trace":
-            return list(sim.trace.columns), sim.trace.data.copy()
-        elif op == "inject_fault":
-            if not self.test_hooks:
-                raise ValueError("fault injection is a test hook and is off in this session")
-            self.inject_steps = int(kwargs.get("steps", -1))
-        elif op == "timings":
-            # raw rolling windows, for bench/loop_jitter.py
-            return self.steps, self.overruns, self.period_err_us.copy(), self.step_us.copy()
-        elif op == "stop":
-            self.stopping = True
-        elif op != "snapshot":
+        command = _COMMANDS.get(op)
+        if command is None:
             raise ValueError(f"unknown command {op!r}")
-        return None
+        return command(self, **kwargs)
+
+    def _cmd_pause(self) -> None:
+        self.paused = True
+
+    def _cmd_resume(self) -> None:
+        self.paused = False
+        self.finished = self.sim.k >= self.sim.n_steps
+
+    def _cmd_step(self, n: int = 1) -> None:
+        """Pause, then n steps straight away (unpaced)."""
+        self.paused = True
+        for _ in range(int(n)):
+            self._step_once(time.perf_counter())
+
+    def _cmd_reset(self) -> None:
+        self.sim.reset()
+        self._reset_counters()
+
+    def _cmd_speed(self, factor: float) -> None:
+        factor = float(factor)
+        if not SPEED_RANGE[0] <= factor <= SPEED_RANGE[1]:
+            raise ValueError(f"speed must be in [{SPEED_RANGE[0]}, {SPEED_RANGE[1]}], got {factor}")
+        self.speed = factor
+
+    def _cmd_scenario(self, name: str) -> None:
+        self.sim = self._build(name)
+        self._reset_counters()
+
+    def _cmd_set_target(self, position: Sequence[float], heading: float | None = None,
+                        direction: Sequence[float] | None = None) -> None:  # fmt: skip
+        self.sim.set_target(position, heading, direction)  # type: ignore[arg-type]  # it checks and converts
+
+    def _cmd_add_obstacle(self, position: Sequence[float], radius: float) -> str:
+        return self.sim.add_obstacle(np.asarray(position, dtype=float), radius)
+
+    def _cmd_move_obstacle(self, id: str, position: Sequence[float] | None = None, radius: float | None = None) -> None:
+        self.sim.move_obstacle(id, None if position is None else np.asarray(position, dtype=float), radius)
+
+    def _cmd_remove_obstacle(self, id: str) -> None:
+        self.sim.remove_obstacle(id)
+
+    def _cmd_set_params(self, values: Mapping[str, Any]) -> None:
+        self.sim.set_params(values)
+
+    def _cmd_configure_tasks(self, order: list[str] | None = None, enabled: Mapping[str, bool] | None = None) -> None:
+        self.sim.configure_tasks(order, enabled)
+
+    def _cmd_trace(self) -> tuple[list[str], np.ndarray]:
+        return list(self.sim.trace.columns), self.sim.trace.data.copy()
+
+    def _cmd_inject_fault(self, steps: int = -1) -> None:
+        if not self.test_hooks:
+            raise ValueError("fault injection is a test hook and is off in this session")
+        self.inject_steps = int(steps)
+
+    def _cmd_timings(self) -> tuple[int, int, np.ndarray, np.ndarray]:
+        """The raw rolling windows, for bench/loop_jitter.py."""
+        return self.timer.timings()
+
+    def _cmd_stop(self) -> None:
+        self.stopping = True
+
+    def _cmd_snapshot(self) -> None:
+        """Nothing: every command is followed by a fresh snapshot, and that is what this one asks for."""
 
     # ------------------------------------------------------------------ stepping
     def _step_once(self, start: float) -> None:
@@ -242,38 +317,9 @@ class _Loop:
             if self.fault is not None and self.fault.active:
                 log.info("fault cleared at t=%.3f in %s", sim.t, sim.name)
                 self.fault = replace(self.fault, active=False)
-        end = time.perf_counter()
-        i = self.steps % STATS_WINDOW
-        self.step_us[i] = (end - start) * 1e6
-        self.step_times[i] = start
-        self.steps += 1
+        self.timer.record_step(start, time.perf_counter())
         if sim.k >= sim.n_steps:  # a headless scenario stops at its duration
             self.finished = self.paused = True
-
-    def _loop_stats(self) -> LoopStats:
-        now = time.perf_counter()
-        if now - self._stats_at < 0.1:  # percentiles ten times a second are plenty
-            return replace(self._stats, overruns=self.overruns, steps=self.steps)
-        n = min(self.steps, STATS_WINDOW)
-        rate = 0.0
-        if n >= 2:
-            times = self.step_times[:n] if self.steps <= STATS_WINDOW else self.step_times
-            span = times.max() - times.min()
-            rate = (n - 1) / span if span > 0 else 0.0
-        step_us = self.step_us[:n]
-        err = self.period_err_us[: min(max(self.steps - 1, 0), STATS_WINDOW)]
-        self._stats = LoopStats(
-            rate_hz=float(rate),
-            target_hz=self.speed / self.sim.dt,
-            step_us_median=float(np.median(step_us)) if n else 0.0,
-            step_us_p99=float(np.percentile(step_us, 99)) if n else 0.0,
-            period_error_us_median=float(np.median(err)) if len(err) else 0.0,
-            period_error_us_p99=float(np.percentile(err, 99)) if len(err) else 0.0,
-            overruns=self.overruns,
-            steps=self.steps,
-        )
-        self._stats_at = now
-        return self._stats
 
     def snapshot(self) -> Snapshot:
         sim = self.sim
@@ -300,7 +346,7 @@ class _Loop:
                 "params": _overrides(sim, "set_params"),
             },
             paused=self.paused, finished=self.finished, speed=self.speed, fault=self.fault,
-            loop=self._loop_stats(),
+            loop=self.timer.stats(self.speed / sim.dt),
         )  # fmt: skip
 
     @staticmethod
@@ -315,22 +361,32 @@ class _Loop:
         except Exception:  # a viewer problem must not stop the control loop
             log.exception("snapshot of %s failed", self.sim.name)
 
-    def run(self, receive: Callable[[float | None], tuple[str, dict[str, Any], Any] | None],
-            reply: Callable[[Any, Any, BaseException | None], None]) -> None:  # fmt: skip
+    def _handle(self, item: tuple[str, dict[str, Any], Any], reply: Reply) -> None:
+        op, kwargs, token = item
+        try:
+            result = self.apply(op, kwargs)
+        except Exception as exc:
+            if not isinstance(exc, ValueError | KeyError):
+                log.exception("command %s failed", op)
+            reply(token, None, exc)
+        else:
+            self._publish()  # the caller sees its change in the next read of the snapshot
+            reply(token, result, None)
+
+    def _serve_until(self, deadline: float, receive: Receive, reply: Reply) -> None:
+        """Apply commands as they come until the deadline, or until one pauses or stops the loop. Looks at least
+        once, so that commands still get through when every step overruns."""
+        now = time.perf_counter()
+        while True:
+            item = receive(max(0.0, deadline - now))
+            if item is not None:
+                self._handle(item, reply)
+            now = time.perf_counter()
+            if now >= deadline or self.paused or self.stopping:
+                return
+
+    def run(self, receive: Receive, reply: Reply) -> None:
         """Step in real time until a "stop" command; `receive(timeout)` waits for the next command."""
-
-        def handle(item: tuple[str, dict[str, Any], Any]) -> None:
-            op, kwargs, token = item
-            try:
-                result = self.apply(op, kwargs)
-            except Exception as exc:
-                if not isinstance(exc, ValueError | KeyError):
-                    log.exception("command %s failed", op)
-                reply(token, None, exc)
-            else:
-                self._publish()  # the caller sees its change in the next read of the snapshot
-                reply(token, result, None)
-
         self._publish()
         next_t = time.perf_counter()
         last_start: float | None = None
@@ -339,38 +395,35 @@ class _Loop:
             if self.paused:
                 item = receive(None)
                 if item is not None:
-                    handle(item)
+                    self._handle(item, reply)
                 next_t = time.perf_counter()
                 last_start = None
                 continue
-            # wait for the deadline, applying commands as they come (between steps, never during one); look at
-            # least once, so that commands still get through when every step overruns
-            now = time.perf_counter()
-            while True:
-                item = receive(max(0.0, next_t - now))
-                if item is not None:
-                    handle(item)
-                now = time.perf_counter()
-                if now >= next_t or self.paused or self.stopping:
-                    break
+            self._serve_until(next_t, receive, reply)  # commands between steps, never during one
             if self.paused or self.stopping:
                 continue
             period = self.sim.dt / self.speed
             start = time.perf_counter()
             if last_start is not None:
-                self.period_err_us[(self.steps - 1) % STATS_WINDOW] = abs(start - last_start - period) * 1e6
+                self.timer.record_period(start - last_start, period)
             last_start = start
             self._step_once(start)
             next_t += period
             end = time.perf_counter()
             if end > next_t:
                 # missed the next deadline: count it and start again from now, never a catch-up burst
-                self.overruns += 1
+                self.timer.record_overrun()
                 next_t = end
             since_publish += self.sim.dt
             if since_publish >= SNAPSHOT_PERIOD - 1e-12 or self.paused:
                 since_publish = 0.0
                 self._publish()
+
+
+# op -> handler, built once from the `_cmd_<op>` methods of `_Loop`
+_COMMANDS: dict[str, Callable[..., Any]] = {
+    name.removeprefix("_cmd_"): method for name, method in vars(_Loop).items() if name.startswith("_cmd_")
+}
 
 
 def raise_priority() -> str:
@@ -388,51 +441,21 @@ def raise_priority() -> str:
 
 
 def _child_main(conn: Connection, scenario: str, test_hooks: bool, realtime: bool) -> None:
-    """Body of the loop process: commands and snapshots over one duplex pipe."""
+    """Body of the loop process (the target of `ProcessTransport`): a `_Loop` behind the child's end of the pipe."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if realtime:
         # a 1 kHz deadline cannot wait for a browser's software renderer to give up a core
         log.info("loop process priority: %s", raise_priority())
-
     # Ctrl-C reaches the whole process group: the parent stops this loop with a "stop" command instead
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    parent_gone = False
-
-    def publish(snap: Snapshot) -> None:
-        nonlocal parent_gone
-        try:
-            conn.send(("snap", snap))
-        except OSError:
-            parent_gone = True
-
-    def receive(timeout: float | None) -> tuple[str, dict[str, Any], Any] | None:
-        try:
-            if parent_gone:
-                return ("stop", {}, None)
-            # poll() rounds its timeout up to whole milliseconds: wait whole ones, sleep the sub-millisecond rest
-            if timeout is not None and timeout < 0.002:
-                if not conn.poll(0):
-                    time.sleep(timeout)
-                    return None
-            elif not conn.poll(None if timeout is None else timeout - 0.001):
-                return None
-            return conn.recv()
-        except (EOFError, OSError):  # the parent is gone
-            return ("stop", {}, None)
-
-    def reply(token: Any, result: Any, error: BaseException | None) -> None:
-        if token is not None and not parent_gone:
-            with contextlib.suppress(OSError):
-                conn.send(("reply", token, result, None if error is None else (type(error).__name__, str(error))))
-
+    pipe = ChildPipe(conn)
     try:
-        loop = _Loop(scenario, publish, test_hooks)
+        loop = _Loop(scenario, pipe.publish, test_hooks)
     except Exception as exc:
-        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+        pipe.failed(f"{type(exc).__name__}: {exc}")
         return
-    loop.run(receive, reply)
-    with contextlib.suppress(OSError):
-        conn.send(("stopped",))
+    loop.run(pipe.receive, pipe.reply)
+    pipe.stopped()
 
 
 class Session:
@@ -443,109 +466,38 @@ class Session:
         self.mode = mode
         self.timeout = timeout
         self._snapshot: Snapshot | None = None
+        self._failed: str | None = None  # why the loop could not start, when it says so after starting
         self._ready = threading.Event()
-        if mode == "thread":
-            self._inbox: queue.SimpleQueue[tuple[str, dict[str, Any], Any]] = queue.SimpleQueue()
-            loop = _Loop(scenario, self._store, test_hooks)  # a bad scenario raises here, in the caller
-            self._thread = threading.Thread(target=self._run_thread, args=(loop,), name="tb-loop", daemon=True)
-            self._thread.start()
-        elif mode == "process":
-            self._futures: dict[int, Future[Any]] = {}
-            self._next_token = 0
-            self._send_lock = threading.Lock()
-            self._reader_done = False
-            # spawn, not fork: this process already runs viser's and uvicorn's threads
-            ctx = mp.get_context("spawn")
-            self._conn, child = ctx.Pipe(duplex=True)
-            self._proc = ctx.Process(target=_child_main, args=(child, scenario, test_hooks, realtime), name="tb-loop",
-                                     daemon=True)  # fmt: skip
-            self._proc.start()
-            child.close()
-            self._failed: str | None = None
-            self._thread = threading.Thread(target=self._read_pipe, name="tb-loop-reader", daemon=True)
-            self._thread.start()
-        else:
-            raise ValueError(f"mode must be 'thread' or 'process', got {mode!r}")
-        if not self._ready.wait(60.0):
-            raise SessionError("the session loop did not start within 60 s")
-        if mode == "process" and self._failed is not None:
+        self._transport = self._open(scenario, mode, test_hooks, realtime)
+        if not self._ready.wait(START_TIMEOUT):
+            raise SessionError(f"the session loop did not start within {START_TIMEOUT:.0f} s")
+        if self._failed is not None:
             raise ValueError(self._failed)
 
-    # ------------------------------------------------------------------ transport
+    def _open(self, scenario: str, mode: Mode, test_hooks: bool, realtime: bool) -> Transport:
+        """A started loop behind the transport of `mode`."""
+        if mode == "thread":
+            loop = _Loop(scenario, self._store, test_hooks)  # a bad scenario raises here, in the caller
+            return ThreadTransport(loop.run)
+        if mode == "process":
+            return ProcessTransport(_child_main, (scenario, test_hooks, realtime), self._store, self._fail)
+        raise ValueError(f"mode must be 'thread' or 'process', got {mode!r}")
+
     def _store(self, snap: Snapshot) -> None:
         self._snapshot = snap  # one reference assignment: readers see the old or the new snapshot, whole
         self._ready.set()
 
-    def _run_thread(self, loop: _Loop) -> None:
-        def receive(timeout: float | None) -> tuple[str, dict[str, Any], Any] | None:
-            try:
-                return self._inbox.get(timeout=timeout)
-            except queue.Empty:
-                return None
-
-        def reply(token: Any, result: Any, error: BaseException | None) -> None:
-            if token is not None:
-                if error is None:
-                    token.set_result(result)
-                else:
-                    token.set_exception(error)
-
-        loop.run(receive, reply)
-
-    def _read_pipe(self) -> None:
-        while True:
-            try:
-                msg = self._conn.recv()
-            except (EOFError, OSError):
-                break
-            kind = msg[0]
-            if kind == "snap":
-                self._store(msg[1])
-            elif kind == "reply":
-                _, token, result, error = msg
-                with self._send_lock:
-                    fut = self._futures.pop(token, None)
-                if fut is None:
-                    continue
-                if error is None:
-                    fut.set_result(result)
-                else:
-                    name, text = error
-                    fut.set_exception(ValueError(text) if name in ("ValueError", "KeyError") else SessionError(text))
-            elif kind == "failed":
-                self._failed = msg[1]
-                self._ready.set()
-                break
-            elif kind == "stopped":
-                break
-        with self._send_lock:
-            self._reader_done = True
-            pending = list(self._futures.values())
-            self._futures.clear()
-        for fut in pending:
-            fut.set_exception(SessionError("the session loop stopped"))
+    def _fail(self, message: str) -> None:
+        self._failed = message
+        self._ready.set()
 
     def call(self, op: str, timeout: float | None = None, **kwargs: Any) -> Any:
         """Queue a command for the loop and wait for its result; ValueError if the loop rejected it."""
-        fut: Future[Any] = Future()
-        if self.mode == "thread":
-            if not self._thread.is_alive():
-                raise SessionError("the session loop is not running")
-            self._inbox.put((op, kwargs, fut))
-        else:
-            with self._send_lock:
-                if self._reader_done or not self._proc.is_alive():
-                    raise SessionError("the session loop process is not running")
-                token = self._next_token
-                self._next_token += 1
-                self._futures[token] = fut
-                self._conn.send((op, kwargs, token))
+        fut = self._transport.send(op, kwargs)
         try:
             return fut.result(timeout=self.timeout if timeout is None else timeout)
         except FutureTimeout:
-            if self.mode != "thread":
-                with self._send_lock:  # a late reply finds no one waiting
-                    self._futures.pop(token, None)
+            fut.cancel()  # a late reply finds no one waiting
             raise SessionError(f"the loop did not answer {op!r} within {timeout or self.timeout} s") from None
 
     # ------------------------------------------------------------------ reading
@@ -570,11 +522,4 @@ class Session:
         """Stop the loop (and its process) and wait for it."""
         with contextlib.suppress(SessionError, ValueError):
             self.call("stop", timeout=2.0)
-        self._thread.join(timeout=2.0)
-        if self.mode == "process":
-            self._proc.join(timeout=2.0)
-            if self._proc.is_alive():
-                self._proc.terminate()
-                self._proc.join(timeout=2.0)
-            self._conn.close()
-
+        self._transport.close()

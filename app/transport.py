@@ -1,0 +1,217 @@
+"""How a `Session` reaches its loop: a thread of this process, or a child process over a pipe.
+
+Both transports carry the same traffic. Commands `(op, kwargs, token)` go to the loop, which answers each with
+`reply(token, result, error)`; snapshots come back. The caller side is the small `Transport` protocol (`send` gives
+a `Future` for the command's result); the loop side is `receive(timeout)` and `reply`, so `_Loop.run` never knows
+which transport it runs behind. Only the pipe's message format needs both ends, so both live here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import itertools
+import multiprocessing as mp
+import queue
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from multiprocessing.connection import Connection
+from typing import Any, Protocol
+
+Command = tuple[str, dict[str, Any], Any]  # op, its keyword arguments, the token its reply goes to
+Receive = Callable[[float | None], Command | None]  # the next command within timeout (None: wait for one), or None
+Reply = Callable[[Any, Any, BaseException | None], None]  # token, result, error
+STOP: Command = ("stop", {}, None)  # what the child's loop receives once its parent is gone
+
+
+class SessionError(RuntimeError):
+    """The loop did not answer in time or is gone."""
+
+
+class Transport(Protocol):
+    """The caller's side of a running loop."""
+
+    def send(self, op: str, kwargs: dict[str, Any]) -> Future[Any]:
+        """Queue a command; the Future gets its result or its error. SessionError if the loop is not running."""
+        ...
+
+    def is_alive(self) -> bool: ...
+
+    def close(self) -> None:
+        """Wait for the loop to end (after its "stop" command) and release what the transport holds."""
+        ...
+
+
+def _settle(fut: Future[Any], result: Any, error: BaseException | None) -> None:
+    """Complete fut, unless its caller stopped waiting and cancelled it: a late reply finds no one waiting."""
+    if not fut.set_running_or_notify_cancel():
+        return
+    if error is None:
+        fut.set_result(result)
+    else:
+        fut.set_exception(error)
+
+
+class ThreadTransport:
+    """The loop in a daemon thread of this process: commands through a queue, each reply straight into its Future."""
+
+    def __init__(self, run: Callable[[Receive, Reply], None]) -> None:
+        self._inbox: queue.SimpleQueue[Command] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=run, args=(self._receive, self._reply), name="tb-loop", daemon=True)
+        self._thread.start()
+
+    def send(self, op: str, kwargs: dict[str, Any]) -> Future[Any]:
+        if not self.is_alive():
+            raise SessionError("the session loop is not running")
+        fut: Future[Any] = Future()
+        self._inbox.put((op, kwargs, fut))  # the token is the Future itself
+        return fut
+
+    def is_alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def close(self) -> None:
+        self._thread.join(timeout=2.0)
+
+    def _receive(self, timeout: float | None) -> Command | None:
+        try:
+            return self._inbox.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    @staticmethod
+    def _reply(token: Any, result: Any, error: BaseException | None) -> None:
+        if token is not None:
+            _settle(token, result, error)
+
+
+class ProcessTransport:
+    """The loop in a child process, `target(conn, *args)`, with commands and snapshots over one duplex pipe.
+
+    The child is spawned, not forked: this process already runs viser's and uvicorn's threads. A reader thread hands
+    each snapshot to `on_snapshot` and each reply to the Future waiting for its token; `on_failed` gets the message
+    of a loop that could not start. The child's end of the pipe is `ChildPipe`.
+    """
+
+    def __init__(self, target: Callable[..., None], args: tuple[Any, ...], on_snapshot: Callable[[Any], None],
+                 on_failed: Callable[[str], None]) -> None:  # fmt: skip
+        self._on_snapshot = on_snapshot
+        self._on_failed = on_failed
+        self._lock = threading.Lock()  # sending, _futures and _reader_done
+        self._futures: dict[int, Future[Any]] = {}
+        self._tokens = itertools.count()
+        self._reader_done = False
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe(duplex=True)
+        self._proc = ctx.Process(target=target, args=(child, *args), name="tb-loop", daemon=True)
+        self._proc.start()
+        child.close()
+        self._reader = threading.Thread(target=self._read, name="tb-loop-reader", daemon=True)
+        self._reader.start()
+
+    def send(self, op: str, kwargs: dict[str, Any]) -> Future[Any]:
+        fut: Future[Any] = Future()
+        with self._lock:
+            if not self.is_alive():
+                raise SessionError("the session loop process is not running")
+            token = next(self._tokens)
+            self._futures[token] = fut
+            self._conn.send((op, kwargs, token))
+        fut.add_done_callback(functools.partial(self._forget, token))
+        return fut
+
+    def is_alive(self) -> bool:
+        return not self._reader_done and self._proc.is_alive()
+
+    def close(self) -> None:
+        self._reader.join(timeout=2.0)
+        self._proc.join(timeout=2.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        self._conn.close()
+
+    def _forget(self, token: int, fut: Future[Any]) -> None:
+        """Drop a cancelled (timed-out) command's Future; it runs outside `_lock`, as every Future callback here."""
+        if fut.cancelled():
+            with self._lock:
+                self._futures.pop(token, None)
+
+    def _read(self) -> None:
+        """Dispatch the child's messages until it stops or the pipe breaks; then fail every command still waiting."""
+        while True:
+            try:
+                msg = self._conn.recv()
+            except (EOFError, OSError):
+                break
+            kind = msg[0]
+            if kind == "snap":
+                self._on_snapshot(msg[1])
+            elif kind == "reply":
+                self._answer(*msg[1:])
+            elif kind == "failed":
+                self._on_failed(msg[1])
+                break
+            elif kind == "stopped":
+                break
+        with self._lock:
+            self._reader_done = True
+            pending = list(self._futures.values())
+            self._futures.clear()
+        for fut in pending:
+            _settle(fut, None, SessionError("the session loop stopped"))
+
+    def _answer(self, token: int, result: Any, error: tuple[str, str] | None) -> None:
+        with self._lock:
+            fut = self._futures.pop(token, None)
+        if fut is None:
+            return
+        if error is None:
+            _settle(fut, result, None)
+        else:
+            name, text = error
+            _settle(fut, None, ValueError(text) if name in ("ValueError", "KeyError") else SessionError(text))
+
+
+class ChildPipe:
+    """The loop's end of `ProcessTransport`'s pipe, in the child: `publish`, `receive` and `reply` for `_Loop`."""
+
+    def __init__(self, conn: Connection) -> None:
+        self._conn = conn
+        self._parent_gone = False
+
+    def publish(self, snap: Any) -> None:
+        try:
+            self._conn.send(("snap", snap))
+        except OSError:
+            self._parent_gone = True
+
+    def receive(self, timeout: float | None) -> Command | None:
+        try:
+            if self._parent_gone:
+                return STOP
+            # poll() rounds its timeout up to whole milliseconds: wait whole ones, sleep the sub-millisecond rest
+            if timeout is not None and timeout < 0.002:
+                if not self._conn.poll(0):
+                    time.sleep(timeout)
+                    return None
+            elif not self._conn.poll(None if timeout is None else timeout - 0.001):
+                return None
+            return self._conn.recv()
+        except (EOFError, OSError):  # the parent is gone
+            return STOP
+
+    def reply(self, token: Any, result: Any, error: BaseException | None) -> None:
+        if token is not None and not self._parent_gone:
+            with contextlib.suppress(OSError):
+                self._conn.send(("reply", token, result, None if error is None else (type(error).__name__, str(error))))
+
+    def failed(self, message: str) -> None:
+        """The loop could not start (the parent raises ValueError(message))."""
+        self._conn.send(("failed", message))
+
+    def stopped(self) -> None:
+        with contextlib.suppress(OSError):
+            self._conn.send(("stopped",))

@@ -1,0 +1,77 @@
+"""Viser's page and websocket on the API's port: `/` serves viser's client, its websocket goes to viser on loopback.
+
+Viser listens on a loopback port only, so that one public port (uvicorn's) carries the page, its websocket and
+`/api/*`. `create_app` puts the page's HTML in `app.state.index_html` and viser's port in `app.state.viser_port`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from pathlib import Path
+
+import viser
+import websockets
+from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import HTMLResponse
+from websockets.asyncio.client import ClientConnection
+
+log = logging.getLogger(__name__)
+
+VISER_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
+
+router = APIRouter()
+
+
+@router.get("/", include_in_schema=False)
+def index(request: Request) -> HTMLResponse:
+    return HTMLResponse(request.app.state.index_html)
+
+
+@router.websocket("/")
+async def viser_socket(ws: WebSocket) -> None:
+    """Forward the page's websocket to viser's own server on loopback, both ways, message by message."""
+    offered = ws.scope.get("subprotocols", [])
+    protocol = next((p for p in offered if p.startswith("viser-v")), None)
+    await ws.accept(subprotocol=protocol)
+    try:
+        async with websockets.connect(
+            f"ws://127.0.0.1:{ws.app.state.viser_port}/", subprotocols=[protocol] if protocol else None,
+            max_size=None, compression=None, open_timeout=10,
+        ) as upstream:  # fmt: skip
+            await _forward(ws, upstream)
+    except (WebSocketDisconnect, websockets.ConnectionClosed, OSError) as exc:
+        log.debug("websocket forward ended: %s", exc)
+    finally:
+        with contextlib.suppress(RuntimeError, WebSocketDisconnect):
+            await ws.close()
+
+
+async def _forward(ws: WebSocket, upstream: ClientConnection) -> None:
+    """Both directions at once, until either side closes."""
+    tasks = [asyncio.create_task(_to_browser(upstream, ws)), asyncio.create_task(_to_viser(ws, upstream))]
+    done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    for task in pending:
+        task.cancel()
+    for task in done:  # a closed socket on either side is the normal end
+        exc = task.exception()
+        if exc is not None and not isinstance(exc, WebSocketDisconnect | websockets.ConnectionClosed):
+            log.warning("websocket forward failed: %r", exc)
+
+
+async def _to_browser(upstream: ClientConnection, ws: WebSocket) -> None:
+    async for message in upstream:
+        if isinstance(message, bytes):
+            await ws.send_bytes(message)
+        else:
+            await ws.send_text(message)
+
+
+async def _to_viser(ws: WebSocket, upstream: ClientConnection) -> None:
+    while True:
+        message = await ws.receive()
+        if message["type"] == "websocket.disconnect":
+            return
+        data = message.get("bytes")
+        await upstream.send(data if data is not None else message.get("text", ""))
