@@ -6,8 +6,11 @@ comes back as a 400 naming it, a malformed body as a 422 naming the field, and i
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
+import sys
+import typing
 from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
@@ -16,17 +19,17 @@ from fastapi import APIRouter, Body, Depends, FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.gzip import GZipMiddleware
 from fastapi.responses import JSONResponse, Response
-from pydantic import BaseModel, ConfigDict, Field, FiniteFloat
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, create_model
 
 from app import viser_proxy
 from app.session import Session, SessionError, Snapshot
 from app.viser_proxy import VISER_INDEX
-from tb_core import scenarios
+from tb_core import scenarios, stack_policy
+from tb_core.simulation import Status
 from tb_core.trace import rows_to_csv
 
 log = logging.getLogger(__name__)
 
-INTERACTIVE_KINDS = ("teleop",)
 
 
 # ---------------------------------------------------------------------- models
@@ -97,14 +100,6 @@ class PoseOut(BaseModel):
     heading: float | None = None
 
 
-class TaskOut(BaseModel):
-    name: str
-    kind: str
-    active: bool
-    error: float | None
-    enabled: bool
-
-
 class FaultOut(BaseModel):
     message: str
     t: float
@@ -112,29 +107,55 @@ class FaultOut(BaseModel):
     active: bool
 
 
-class StateOut(BaseModel):
+def _out_type(tp: Any) -> Any:
+    """The JSON type of a `Status` field: arrays as lists, floats nullable (NaN and inf are null), tuples as lists."""
+    args = typing.get_args(tp)
+    if tp is np.ndarray or np.ndarray in args:
+        return list[Any] | None
+    if tp is float:
+        return float | None
+    if typing.get_origin(tp) is tuple:
+        return list[_out_type(args[0])]  # type: ignore[misc]
+    if typing.get_origin(tp) is list and dataclasses.is_dataclass(args[0]):
+        return list[_model_of(args[0])]  # type: ignore[misc]
+    return tp
+
+
+def _model_of(cls: type) -> type[BaseModel]:
+    """A response model generated from a dataclass of the library, so that the two cannot drift apart."""
+    hints = typing.get_type_hints(cls, vars(sys.modules[cls.__module__]))
+    return create_model(f"{cls.__name__}Out", __doc__=cls.__doc__,
+                        **{f.name: (_out_type(hints[f.name]), ...) for f in dataclasses.fields(cls)})  # fmt: skip
+
+
+class _LoopState(BaseModel):
     scenario: str
-    t: float
+    description: str
     dt: float
+    duration: float
     paused: bool
     finished: bool
     speed: float
-    q: list[float | None]
-    qdot: list[float | None]
-    ee: PoseOut
-    target: PoseOut
-    manipulability: float | None
-    manipulability_bounds: list[float | None]
-    mode: int
-    frozen: list[str]
-    tasks: list[TaskOut]
-    distances: dict[str, float | None]
     obstacles: list[dict[str, Any]]
     params: dict[str, Any]
-    capabilities: dict[str, bool]
+    controls: dict[str, bool]
     loop: LoopOut
     fault: FaultOut | None
-    extras: dict[str, Any]
+
+
+StatusOut = _model_of(Status)
+StateOut = create_model("StateOut", __base__=(_LoopState, StatusOut),
+                        __doc__="The loop's state and the simulation's status after the last step.")  # fmt: skip
+
+
+class TaskEntryOut(BaseModel):
+    """A task entry of the stack (`tb_core.config`): its name, kind, role, enabled flag, gains and parameters."""
+
+    model_config = ConfigDict(extra="allow")
+    name: str
+    kind: str
+    role: str
+    enabled: bool
 
 
 class HealthOut(BaseModel):
@@ -169,38 +190,19 @@ def json_safe(x: Any) -> Any:
 
 
 def state_of(snap: Snapshot) -> dict[str, Any]:
-    """The snapshot as the `/api/state` document."""
+    """The snapshot as the `/api/state` document: the loop's state and every field of the status."""
     return json_safe({
-        "scenario": snap.scenario, "t": snap.t, "dt": snap.dt, "paused": snap.paused, "finished": snap.finished,
-        "speed": snap.speed, "q": snap.q, "qdot": snap.qdot,
-        "ee": {"position": snap.ee_position, "rotation": snap.ee_rotation},
-        "target": {"position": snap.target_position, "heading": snap.target_heading},
-        "manipulability": snap.manipulability, "manipulability_bounds": list(snap.manipulability_bounds),
-        "mode": snap.mode, "frozen": list(snap.frozen), "tasks": list(snap.tasks), "distances": snap.distances,
-        "obstacles": list(snap.obstacles), "params": snap.params, "capabilities": snap.capabilities,
-        "loop": snap.loop.__dict__, "fault": None if snap.fault is None else snap.fault.__dict__,
-        "extras": snap.extras,
+        "scenario": snap.scenario, "description": snap.description, "dt": snap.dt, "duration": snap.duration,
+        "paused": snap.paused, "finished": snap.finished, "speed": snap.speed, "obstacles": list(snap.obstacles),
+        "params": snap.params, "controls": snap.controls, "loop": snap.loop.__dict__,
+        "fault": None if snap.fault is None else snap.fault.__dict__, **dataclasses.asdict(snap.status),
     })  # fmt: skip
 
 
-def is_interactive(name: str) -> bool:
-    return name.endswith(INTERACTIVE_KINDS)
-
-
-def placement_order(stack: list[dict[str, Any]], placement: dict[str, str]) -> list[str]:
-    """The stack order after moving set-based tasks to high (top) or low (below the first equality task)."""
-    order = [t["name"] for t in stack]
-    kinds = {t["name"]: t["kind"] for t in stack}
-    for name, where in placement.items():
-        if name not in order:
-            raise ValueError(f"placement: unknown task {name!r}; tasks are {order}")
-        order.remove(name)
-        if where == "high":
-            order.insert(0, name)
-        else:
-            first_eq = next((i for i, n in enumerate(order) if kinds[n] == "equality"), len(order) - 1)
-            order.insert(first_eq + 1, name)
-    return order
+def placement_order(snap: Snapshot, placement: dict[str, str]) -> list[str]:
+    """The stack's order after moving set-based tasks high or low (`tb_core.stack_policy.placement_order`)."""
+    return stack_policy.placement_order([e["name"] for e in snap.stack], {e["name"]: e["role"] for e in snap.stack},
+                                        placement)  # fmt: skip
 
 
 # ---------------------------------------------------------------------- routes
@@ -256,7 +258,7 @@ def get_state(session: SessionDep) -> dict[str, Any]:
 
 @router.get("/api/scenarios", response_model=list[ScenarioOut])
 def list_scenarios() -> list[dict[str, Any]]:
-    return [{"name": n, "description": d, "interactive": is_interactive(n)} for n, d in scenarios.describe()]
+    return [{"name": n, "description": d, "interactive": scenarios.is_interactive(n)} for n, d in scenarios.describe()]
 
 
 @router.post("/api/scenario", response_model=StateOut)
@@ -315,18 +317,29 @@ def delete_obstacle(obstacle_id: str, session: SessionDep) -> list[dict[str, Any
     return json_safe(list(session.snapshot.obstacles))
 
 
-@router.put("/api/tasks", response_model=StateOut)
-def put_tasks(body: TasksIn, session: SessionDep) -> dict[str, Any]:
+@router.put("/api/tasks", response_model=StateOut | list[TaskEntryOut])
+def put_tasks(body: list[dict[str, Any]] | TasksIn, session: SessionDep) -> Any:
+    """A list makes the whole stack (top first, entries as `GET /api/tasks` gives them) and answers the new stack;
+    an object reorders (`order`), enables (`enabled`) or moves set-based tasks (`placement`) and answers the state."""
+    if isinstance(body, list):
+        call(session, "set_tasks", stack=body)
+        return list(session.snapshot.stack)
     order = body.order
     if body.placement:
         if order is not None:
             raise HTTPException(422, "placement: give either order or placement, not both")
         try:
-            order = placement_order(list(session.snapshot.tasks), body.placement)
+            order = placement_order(session.snapshot, body.placement)
         except ValueError as exc:
             raise HTTPException(400, str(exc)) from None
     call(session, "configure_tasks", order=order, enabled=body.enabled)
     return state(session)
+
+
+@router.get("/api/tasks", response_model=list[TaskEntryOut])
+def get_tasks(session: SessionDep) -> list[dict[str, Any]]:
+    """The active controller's stack, top first."""
+    return json_safe(list(session.snapshot.stack))
 
 
 @router.put("/api/params", response_model=StateOut)

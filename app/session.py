@@ -66,39 +66,35 @@ class Fault:
 
 @dataclass(frozen=True)
 class Snapshot:
-    """What the loop publishes: plain values and copied arrays, never the simulation's own objects."""
+    """What the loop publishes: the simulation's typed `Status` (copies, never its own objects) and the loop's state.
+
+    The status fields read through: `snap.t` is `snap.status.t`, so that the state has one shape from the
+    controller's report to the page.
+    """
 
     seq: int
     scenario: str
     description: str
     dt: float
-    t: float
     duration: float
-    q: np.ndarray
-    qdot: np.ndarray
-    q_pin: np.ndarray  # pinocchio configuration of `q`, for drawing the robot
     urdf_path: str
     root: str
-    ee_position: np.ndarray
-    ee_rotation: np.ndarray
-    target_position: np.ndarray
-    target_heading: float | None
-    manipulability: float
-    manipulability_bounds: tuple[float, ...]
-    mode: int
-    frozen: tuple[str, ...]
-    tasks: tuple[dict[str, Any], ...]
-    distances: dict[str, float]
-    extras: dict[str, Any]
+    status: Status
+    stack: tuple[dict[str, Any], ...]  # the task entries, top first, as `GET /api/tasks` gives them
     obstacles: tuple[dict[str, Any], ...]
     params: dict[str, Any]
     param_choices: dict[str, Any]  # allowed values of the string parameters
-    capabilities: dict[str, bool]
+    controls: dict[str, bool]  # what this scenario lets a viewer change (declared in its file)
     paused: bool
     finished: bool
     speed: float
     fault: Fault | None
     loop: LoopStats = field(default_factory=LoopStats)
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "status":  # not set yet (unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.status, name)
 
 
 def plain(x: Any) -> Any:
@@ -112,11 +108,6 @@ def plain(x: Any) -> Any:
     if isinstance(x, list | tuple):
         return [plain(v) for v in x]
     return x
-
-
-def _overrides(sim: Simulation, method: str) -> bool:
-    """Whether the scenario implements an interactive control (the base class only raises ValueError)."""
-    return getattr(type(sim), method) is not getattr(Simulation, method)
 
 
 class LoopTimer:
@@ -275,6 +266,9 @@ class _Loop:
     def _cmd_configure_tasks(self, order: list[str] | None = None, enabled: Mapping[str, bool] | None = None) -> None:
         self.sim.configure_tasks(order, enabled)
 
+    def _cmd_set_tasks(self, stack: list[dict[str, Any]]) -> None:
+        self.sim.set_tasks(stack)
+
     def _cmd_trace(self) -> tuple[list[str], np.ndarray]:
         return list(self.sim.trace.columns), self.sim.trace.data.copy()
 
@@ -324,36 +318,14 @@ class _Loop:
     def snapshot(self) -> Snapshot:
         sim = self.sim
         self.seq += 1
-        st = sim.status()
-        # status() has just updated the robot model at the current state: its configuration is pinocchio's
-        q_pin = np.array(sim.robot.q, dtype=float)
         return Snapshot(
-            seq=self.seq, scenario=sim.name, description=sim.description, dt=sim.dt, t=st.t,
-            duration=sim.duration, q=st.q, qdot=st.qdot, q_pin=q_pin,
-            urdf_path=str(sim.robot.urdf_path or ""), root=sim.robot.root,
-            ee_position=st.ee_position, ee_rotation=st.ee_rotation, target_position=st.target_position,
-            target_heading=st.target_heading, manipulability=float(st.manipulability),
-            manipulability_bounds=tuple(float(b) for b in st.manipulability_bounds), mode=int(st.mode),
-            frozen=tuple(st.frozen),
-            tasks=self._task_list(st),
-            distances={k: float(v) for k, v in st.distances.items()},
-            extras=plain(st.extras), obstacles=tuple(plain(o) for o in sim.obstacles()),
+            seq=self.seq, scenario=sim.name, description=sim.description, dt=sim.dt, duration=sim.duration,
+            urdf_path=str(sim.robot.urdf_path or ""), root=sim.robot.root, status=sim.status(),
+            stack=tuple(plain(sim.tasks())), obstacles=tuple(plain(o) for o in sim.obstacle_list()),
             params=plain(sim.params()), param_choices=plain(sim.param_choices()),
-            capabilities={
-                "target": _overrides(sim, "set_target"),
-                "obstacles": _overrides(sim, "add_obstacle"),
-                "tasks": _overrides(sim, "configure_tasks"),
-                "params": _overrides(sim, "set_params"),
-            },
-            paused=self.paused, finished=self.finished, speed=self.speed, fault=self.fault,
-            loop=self.timer.stats(self.speed / sim.dt),
+            controls=sim.controls.model_dump(), paused=self.paused, finished=self.finished, speed=self.speed,
+            fault=self.fault, loop=self.timer.stats(self.speed / sim.dt),
         )  # fmt: skip
-
-    @staticmethod
-    def _task_list(st: Status) -> tuple[dict[str, Any], ...]:
-        """The stack top first, disabled tasks included (every scenario's status lists them)."""
-        return tuple({"name": ts.name, "kind": ts.kind, "active": bool(ts.active), "error": float(ts.error),
-                      "enabled": bool(ts.enabled)} for ts in st.tasks)  # fmt: skip
 
     def _publish(self) -> None:
         try:

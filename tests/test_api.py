@@ -41,10 +41,10 @@ def test_health_and_state_have_the_documented_keys(api: httpx.Client) -> None:
     assert health["status"] == "ok" and isinstance(health["clients"], int)
     assert {"rate_hz", "step_us_median", "step_us_p99", "overruns"} <= set(health["loop"])
     state = api.get("/api/state").json()
-    keys = {"scenario", "t", "q", "qdot", "ee", "target", "manipulability", "mode", "tasks", "distances", "loop",
-            "fault"}  # fmt: skip
+    keys = {"scenario", "t", "q", "qdot", "ee_position", "target_position", "manipulability", "mode", "tasks",
+            "order", "d_minimal", "controls", "loop", "fault"}  # fmt: skip
     assert keys <= set(state)
-    assert state["fault"] is None and len(state["ee"]["position"]) == 3
+    assert state["fault"] is None and len(state["ee_position"]) == 3
     assert [t["name"] for t in state["tasks"]] == ["sigma_a", "ee", "sigma_b", "base"]
     assert {"name", "kind", "active", "error"} <= set(state["tasks"][0])
 
@@ -61,9 +61,9 @@ def test_target_put_is_reached_by_the_end_effector(api: httpx.Client) -> None:
     goal = [2.1, 2.2]
     r = api.put("/api/target", json={"position": goal, "heading": 0.6})
     assert r.status_code == 200, r.text
-    assert r.json()["target"]["position"][:2] == pytest.approx(goal)
-    state = wait_state(api, lambda s: np.linalg.norm(np.subtract(s["ee"]["position"][:2], goal)) < 0.02)
-    assert state["target"]["heading"] == pytest.approx(0.6)
+    assert r.json()["target_position"][:2] == pytest.approx(goal)
+    state = wait_state(api, lambda s: np.linalg.norm(np.subtract(s["ee_position"][:2], goal)) < 0.02)
+    assert state["target_heading"] == pytest.approx(0.6)
 
 
 def test_pause_step_resume_and_reset(api: httpx.Client) -> None:
@@ -125,9 +125,30 @@ def test_tasks_make_the_four_paper_cases_and_placement(api: httpx.Client) -> Non
 
 
 def test_params_change_live(api: httpx.Client) -> None:
-    """PUT /api/params changes a parameter and the base home (base_x) in the running loop."""
-    state = api.put("/api/params", json={"sigma_b_min": 0.7, "base_x": 0.1}).json()
-    assert state["params"]["sigma_b_min"] == 0.7 and state["params"]["base_x"] == 0.1
+    """PUT /api/params changes a bound and the base home in the running loop."""
+    state = api.put("/api/params", json={"sigma_b.lower": 0.7, "base.target.0": 0.1}).json()
+    assert state["params"]["sigma_b.lower"] == 0.7 and state["params"]["base.target.0"] == 0.1
+    assert state["base_home"][0] == 0.1
+
+
+def test_tasks_read_edit_write_back(api: httpx.Client) -> None:
+    """GET /api/tasks gives the stack top first; PUT of an edited list (a task removed, a bound and a gain changed,
+    reordered) makes it the stack; a bad list (duplicate name, unknown kind, bound out of range, empty) is a 4xx
+    naming the field and changes nothing."""
+    stack = api.get("/api/tasks").json()
+    assert [e["name"] for e in stack] == ["sigma_a", "ee", "sigma_b", "base"]
+    assert {"name", "kind", "role", "enabled", "gains"} <= set(stack[0]) and stack[0]["role"] == "set-based"
+    edited = [stack[1] | {"gains": {"kp": 1.0, "kd": 2.0, "k": 2.0}}, stack[0] | {"lower": 0.3}, stack[3]]
+    r = api.put("/api/tasks", json=edited)
+    assert r.status_code == 200, r.text
+    assert [e["name"] for e in r.json()] == ["ee", "sigma_a", "base"]
+    assert api.get("/api/state").json()["params"]["sigma_a.lower"] == 0.3
+    for bad, field in (([*edited, edited[0]], "more than once"), ([{"name": "x", "kind": "teleport"}], "teleport"),
+                       ([edited[0], edited[1] | {"lower": "low"}], "stack.1.lower"), ([], "no task")):
+        r = api.put("/api/tasks", json=bad)
+        assert 400 <= r.status_code < 500 and field in r.text, (r.status_code, r.text)
+    assert [e["name"] for e in api.get("/api/tasks").json()] == ["ee", "sigma_a", "base"]
+    api.put("/api/tasks", json=stack)
 
 
 BAD_BODIES = [
@@ -138,8 +159,8 @@ BAD_BODIES = [
     ("PUT", "/api/target", b'{"position": [1.0, 2.0, 3.0, 4.0]}', "position"),
     ("PUT", "/api/target", b'{"position": [1.0, 2.0], "colour": 1}', "colour"),
     ("PUT", "/api/target", b'{"position": [1.0, 2.0', "JSON"),
-    ("PUT", "/api/params", b'{"sigma_a_min": NaN}', "sigma_a_min"),
-    ("PUT", "/api/params", b'{"sigma_a_min": -1.0}', "sigma_a_min"),
+    ("PUT", "/api/params", b'{"sigma_a.lower": NaN}', "sigma_a.lower"),
+    ("PUT", "/api/params", b'{"sigma_a.gains.k": -1.0}', "gains.k"),
     ("PUT", "/api/params", b'{"no_such_param": 1.0}', "no_such_param"),
     ("PUT", "/api/params", b'{"solver": "magic"}', "solver"),
     ("PUT", "/api/tasks", b'{"enabled": {"no_such_task": true}}', "no_such_task"),
@@ -164,7 +185,7 @@ def test_bad_input_is_rejected_and_changes_nothing(api: httpx.Client, method: st
     assert 400 <= r.status_code < 500, r.text
     assert field in r.json()["detail"], r.text
     after = api.get("/api/state").json()
-    for key in ("scenario", "target", "params", "tasks", "obstacles", "t", "speed"):
+    for key in ("scenario", "target_position", "target_heading", "params", "tasks", "obstacles", "t", "speed"):
         assert after[key] == before[key], key
 
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from app.server import App, free_port
-from app.ui import quat_to_matrix
+from app.ui.geometry import quat_to_matrix
 from tb_core import scenarios
 
 pytestmark = pytest.mark.browser

@@ -1,0 +1,40 @@
+"""The one way the page changes anything: a command to the session, whose rejection the asking browser sees."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any
+
+import viser
+
+from app.session import Session, SessionError, Snapshot
+
+log = logging.getLogger(__name__)
+
+SLOW_TIMEOUT = 30.0  # s: loading a scenario or copying the trace can take this long on a busy machine
+
+
+class Commands:
+    """Sends commands to the session from the widgets' callbacks (viser runs them in a thread pool)."""
+
+    def __init__(self, session: Session) -> None:
+        self.session = session
+        self._lock = threading.Lock()
+
+    @property
+    def snapshot(self) -> Snapshot:
+        """The latest snapshot: what the callbacks compare a widget's new value with."""
+        return self.session.snapshot
+
+    def send(self, client: viser.ClientHandle | None, op: str, **kwargs: Any) -> bool:
+        """Send a command; show a rejection to the browser that asked. True when the session accepted it."""
+        try:
+            with self._lock:
+                self.session.call(op, timeout=SLOW_TIMEOUT if op == "scenario" else None, **kwargs)
+            return True
+        except (ValueError, SessionError) as exc:
+            log.info("UI command %s rejected: %s", op, exc)
+            if client is not None:
+                client.add_notification(title=f"{op} rejected", body=str(exc), color="red", auto_close_seconds=6.0)
+            return False

@@ -1,0 +1,66 @@
+"""The run controls at the top of the panel: scenario, Run/Pause/Step/Reset, speed and the trace download."""
+
+from __future__ import annotations
+
+import logging
+
+import viser
+
+from app.session import SessionError, Snapshot
+from app.ui.commands import SLOW_TIMEOUT, Commands
+from tb_core import scenarios
+from tb_core.scenarios import is_interactive
+from tb_core.trace import rows_to_csv
+
+log = logging.getLogger(__name__)
+
+SPEED_MIN, SPEED_MAX = 0.1, 4.0  # the slider's range, inside the session's own limits
+
+
+class Controls:
+    """Widgets that drive the session loop itself, whatever the scenario."""
+
+    def __init__(self, gui: viser.GuiApi, commands: Commands) -> None:
+        self.commands = commands
+        snap = commands.snapshot
+        names = scenarios.scenario_names()
+        ordered = [n for n in names if is_interactive(n)] + [n for n in names if not is_interactive(n)]
+        self.scenario = gui.add_dropdown("Scenario", ordered, initial_value=snap.scenario)
+
+        @self.scenario.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if self.scenario.value != commands.snapshot.scenario:
+                commands.send(event.client, "scenario", name=self.scenario.value)
+
+        for label, op in (("Run", "resume"), ("Pause", "pause"), ("Step", "step"), ("Reset", "reset")):
+            gui.add_button(label).on_click(lambda event, op=op: commands.send(event.client, op))
+        self.speed = gui.add_slider("Speed", min=SPEED_MIN, max=SPEED_MAX, step=0.1, initial_value=1.0)
+
+        @self.speed.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if abs(self.speed.value - commands.snapshot.speed) > 1e-9:
+                commands.send(event.client, "speed", factor=float(self.speed.value))
+
+        self.download = gui.add_button("Download trace (CSV)")
+        self.download.on_click(self._download)
+
+    def _download(self, event: viser.GuiEvent) -> None:
+        """Send the run's trace as CSV to the browser that asked."""
+        session = self.commands.session
+        try:
+            columns, data = session.call("trace", timeout=SLOW_TIMEOUT)
+        except (ValueError, SessionError) as exc:
+            log.warning("trace download failed: %s", exc)
+            return
+        if event.client is not None:
+            event.client.send_file_download(f"{session.snapshot.scenario}.csv", rows_to_csv(columns, data).encode())
+
+    def show_scenario(self, snap: Snapshot) -> None:
+        """A new scenario, chosen here or elsewhere; the callback then sees it equal to the snapshot: no command."""
+        if self.scenario.value != snap.scenario:
+            self.scenario.value = snap.scenario
+
+    def update(self, snap: Snapshot) -> None:
+        """Show a speed set elsewhere (API, other browsers), when the slider can show it."""
+        if abs(self.speed.value - snap.speed) > 1e-9 and SPEED_MIN <= snap.speed <= SPEED_MAX:
+            self.speed.value = snap.speed

@@ -1,0 +1,102 @@
+"""Obstacles: a sphere and a gizmo per obstacle in the scene, and the Obstacles folder to add, resize and remove."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import viser
+
+from app.session import Snapshot
+from app.ui.commands import Commands
+
+NEW_OBSTACLE_OFFSET = np.array([0.0, 0.0, 0.25])  # m above the target: near the robot, not on the target
+MIN_DRAWN_RADIUS = 0.015  # m: point obstacles (radius 0) stay visible
+
+
+class ObstaclePanel:
+    """The folder is visible only where obstacles are movable; elsewhere the gizmos are fixed markers."""
+
+    def __init__(self, gui: viser.GuiApi, scene: viser.SceneApi, commands: Commands) -> None:
+        self.scene = scene
+        self.commands = commands
+        self.folder = gui.add_folder("Obstacles", expand_by_default=False)
+        with self.folder:
+            self.radius = gui.add_number("Radius (m)", initial_value=0.05, min=0.005, max=1.0, step=0.005)
+            self.select = gui.add_dropdown("Selected obstacle", ("none",))
+            add, remove = gui.add_button("Add obstacle"), gui.add_button("Remove obstacle")
+        add.on_click(self._add)
+        remove.on_click(self._remove)
+        self.radius.on_update(self._resize)
+        self._gizmos: dict[str, viser.TransformControlsHandle] = {}
+        self._handles: list[Any] = []
+        self._dragging: set[str] = set()
+
+    @staticmethod
+    def key(snap: Snapshot) -> tuple[str, ...]:
+        return tuple(str(o.get("id")) for o in snap.obstacles)
+
+    def rebuild(self, snap: Snapshot) -> None:
+        self._clear()
+        movable = snap.controls.get("obstacles", False)
+        for obs in snap.obstacles:
+            oid = str(obs.get("id"))
+            gizmo = self.scene.add_transform_controls(f"/obstacles/{oid}", scale=0.15, disable_rotations=True,
+                                                      disable_sliders=True, visible=True,
+                                                      position=np.asarray(obs["position"], dtype=float),
+                                                      fixed=not movable)  # fmt: skip
+            radius = max(float(obs.get("radius", 0.0)), MIN_DRAWN_RADIUS)
+            sphere = self.scene.add_icosphere(f"/obstacles/{oid}/sphere", radius=radius, color=(120, 120, 230),
+                                              opacity=0.6, cast_shadow=False)  # fmt: skip
+            if movable:
+                gizmo.on_update(lambda event, oid=oid: self._on_drag(event, oid))
+            self._gizmos[oid] = gizmo
+            self._handles += [sphere, gizmo]
+        self.select.options = tuple(self._gizmos) or ("none",)
+        self.folder.visible = movable
+
+    def update(self, snap: Snapshot) -> None:
+        """Follow obstacles moved elsewhere (API, other browsers), except the ones being dragged here."""
+        for obs in snap.obstacles:
+            oid = str(obs.get("id"))
+            gizmo = self._gizmos.get(oid)
+            if gizmo is not None and oid not in self._dragging:
+                p = np.asarray(obs["position"], dtype=float)
+                if np.linalg.norm(np.asarray(gizmo.position) - p) > 1e-6:
+                    gizmo.position = p
+
+    def remove(self) -> None:
+        self._clear()
+        self.folder.remove()
+
+    def _clear(self) -> None:
+        for handle in self._handles:
+            handle.remove()
+        self._handles = []
+        self._gizmos = {}
+
+    def _on_drag(self, event: viser.TransformControlsEvent, oid: str) -> None:
+        phase = getattr(event, "phase", "update")
+        if phase == "start":
+            self._dragging.add(oid)
+        gizmo = self._gizmos.get(oid)
+        if gizmo is not None:
+            self.select.value = oid
+            self.commands.send(event.client, "move_obstacle", id=oid, position=np.asarray(gizmo.position).tolist())
+        if phase == "end":
+            self._dragging.discard(oid)
+
+    def _resize(self, event: viser.GuiEvent) -> None:
+        chosen = self.select.value
+        current = {str(o.get("id")): o for o in self.commands.snapshot.obstacles}
+        if chosen in current and abs(float(current[chosen].get("radius", 0.0)) - self.radius.value) > 1e-9:
+            self.commands.send(event.client, "move_obstacle", id=chosen, position=None, radius=float(self.radius.value))
+
+    def _add(self, event: viser.GuiEvent) -> None:
+        position = np.asarray(self.commands.snapshot.target_position, dtype=float) + NEW_OBSTACLE_OFFSET
+        self.commands.send(event.client, "add_obstacle", position=position.tolist(), radius=float(self.radius.value))
+
+    def _remove(self, event: viser.GuiEvent) -> None:
+        chosen = self.select.value
+        if chosen in self._gizmos:
+            self.commands.send(event.client, "remove_obstacle", id=chosen)

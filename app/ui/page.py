@@ -1,0 +1,125 @@
+"""The composition root: builds the panel and the scene, and redraws them from the session's snapshots."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any, Protocol
+
+import viser
+
+from app.session import Session, Snapshot
+from app.ui.commands import Commands
+from app.ui.controls import Controls
+from app.ui.obstacles import ObstaclePanel
+from app.ui.params_panel import ParamsPanel
+from app.ui.plots import LivePlots
+from app.ui.scene import SceneDrawing, frame_camera
+from app.ui.status import StatusPanel
+from app.ui.task_panel import TaskPanel
+
+log = logging.getLogger(__name__)
+
+FRAME_HZ = 30.0
+PLOT_EVERY = 3  # frames between panel and plot updates (10 Hz)
+
+
+class _Rebuilt(Protocol):
+    """A scenario-dependent part: rebuilt when its key changes, and for every new scenario."""
+
+    def key(self, snap: Snapshot) -> Any: ...
+    def rebuild(self, snap: Snapshot) -> None: ...
+
+
+class UI:
+    """The page of one session, drawn at FRAME_HZ from the latest snapshot in a thread of its own."""
+
+    def __init__(self, server: viser.ViserServer, session: Session) -> None:
+        self.server = server
+        self.session = session
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        commands = Commands(session)
+        gui, scene = server.gui, server.scene
+        gui.configure_theme(show_share_button=False, control_width="large")
+        scene.set_up_direction("+z")
+        scene.add_grid("/grid", width=6.0, height=6.0, cell_size=0.25, section_size=1.0)
+        # the panel, top to bottom
+        self.controls = Controls(gui, commands)
+        self.status = StatusPanel(gui)
+        self.tasks = TaskPanel(gui, commands)
+        self.params = ParamsPanel(gui, commands)
+        self.obstacles = ObstaclePanel(gui, scene, commands)
+        self.plots = LivePlots(gui)
+        self.drawing = SceneDrawing(scene, commands)
+        self._rebuilt: tuple[_Rebuilt, ...] = (self.tasks, self.params, self.obstacles, self.plots)
+        self._keys: dict[_Rebuilt, Any] = {}  # the key each part was last built for
+        self._scenario: str | None = None
+        self._last_t = -1.0
+        self._frame_count = 0
+
+    @property
+    def target(self) -> viser.TransformControlsHandle:
+        """The target gizmo (the browser test drags it)."""
+        return self.drawing.target.handle
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="tb-ui", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        period = 1.0 / FRAME_HZ
+        next_t = time.perf_counter()
+        last_seq = -1
+        while not self._stop.is_set():
+            snap = self.session.snapshot
+            if snap.seq != last_seq:
+                last_seq = snap.seq
+                try:
+                    self._frame(snap)
+                except Exception:  # a drawing problem must not stop the page
+                    log.exception("UI frame failed")
+            next_t = max(next_t + period, time.perf_counter())
+            self._stop.wait(max(0.0, next_t - time.perf_counter()))
+
+    # ------------------------------------------------------------------ one display frame
+    def _frame(self, snap: Snapshot) -> None:
+        self._rebuild(snap)
+        if snap.t < self._last_t:  # reset: start the plots and trails again
+            self.plots.clear()
+            self.drawing.trails.clear()
+        self._last_t = snap.t
+        self._frame_count += 1
+        self.plots.record(snap)
+        self.drawing.record(snap)
+        with self.server.atomic():
+            self.drawing.update(snap)
+            self.obstacles.update(snap)
+            if self._frame_count % PLOT_EVERY == 0:
+                self.status.update(snap)
+                self.tasks.update(snap)
+                self.controls.update(snap)
+                self.params.update(snap)
+                self.plots.update()
+
+    def _rebuild(self, snap: Snapshot) -> None:
+        """Rebuild the scenario-dependent parts whose key changed; all of them for a new scenario."""
+        new_scenario = snap.scenario != self._scenario
+        if new_scenario:
+            self._scenario = snap.scenario
+            robot = self.drawing.new_scenario(snap)
+            frame_camera(self.server, robot.base_position, snap.ee_position)
+            self.plots.clear()
+            self.controls.show_scenario(snap)
+        for part in self._rebuilt:
+            key = part.key(snap)
+            if new_scenario or self._keys.get(part) != key:
+                part.rebuild(snap)
+                self._keys[part] = key
