@@ -29,6 +29,11 @@ def load_config(name: str) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
+def is_interactive(name: str) -> bool:
+    """Whether a viewer may change anything in the scenario (its file's `controls`)."""
+    return any(load_config(name).get("controls", {}).values())
+
+
 def describe() -> list[tuple[str, str]]:
     """(name, one-line description) of every scenario."""
     return [(n, load_config(n)["description"]) for n in scenario_names()]

@@ -158,8 +158,11 @@ class Simulation(LiveEdits):
     # ------------------------------------------------------------------ one step
     def step(self) -> np.ndarray:
         """Advance one control step; record and return the trace row of the state before it."""
-        self._apply_schedule()
-        report = self.controller.step(self.q_pin(), self.v, self.dt)
+        self.apply_schedule()
+        return self.record_and_integrate(self.controller.step(self.q_pin(), self.v, self.dt))
+
+    def record_and_integrate(self, report: StepReport) -> np.ndarray:
+        """The trace row of the state before the step and its report, then the state after it."""
         if self._last_mode is not None and report.mode != self._last_mode:
             self.mode_switches += 1
         self._last_mode = report.mode
@@ -190,7 +193,7 @@ class Simulation(LiveEdits):
         return self.trace
 
     # ------------------------------------------------------------------ schedule
-    def _apply_schedule(self) -> None:
+    def apply_schedule(self) -> None:
         sched = self.config.schedule
         if sched is None:
             return

@@ -136,6 +136,9 @@ class AvoidanceStackTask(StackTask):
         self.robot = robot
         self.set_based = SetBasedTask(None, entry.eps1, math.inf, name=entry.name, gain=entry.gains.k)
         self.d_ee_absent = entry.eps_ee + 0.01 if entry.d_ee_absent is None else entry.d_ee_absent
+        # plain dicts, read every step (a pydantic dump each step costs more than the repulsion itself)
+        self.body_repulsion = entry.body_repulsion.model_dump()
+        self.ee_repulsion_params = None if entry.ee_repulsion is None else entry.ee_repulsion.model_dump()
         self._point: tuple[int, np.ndarray] | None = None
 
     def evaluate(self, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
@@ -146,7 +149,7 @@ class AvoidanceStackTask(StackTask):
             return None
         task = self.task
         task.set_point(proximity.frame_id, proximity.offset_local)  # type: ignore[attr-defined]
-        magnitude = repulsion_magnitude(proximity.d_minimal, **e.body_repulsion.model_dump(), cutoff=e.eps2)
+        magnitude = repulsion_magnitude(proximity.d_minimal, **self.body_repulsion, cutoff=e.eps2)
         task.set_repulsion(proximity.normal, magnitude)  # type: ignore[attr-defined]
         self._point = (proximity.frame_id, proximity.offset_local)
         ev = task.evaluate(robot)
@@ -169,9 +172,9 @@ class AvoidanceStackTask(StackTask):
     def ee_repulsion(self, proximity: Proximity) -> np.ndarray | None:
         """TPM paper, eq. 30: the EE's repulsion r(D_min_ee) n_ee, added to the EE position task's reference."""
         e = self.entry
-        if e.ee_repulsion is None or proximity.n_ee is None:
+        if self.ee_repulsion_params is None or proximity.n_ee is None:
             return None
-        return repulsion_magnitude(proximity.d_min_ee, **e.ee_repulsion.model_dump(), cutoff=e.eps_ee) * proximity.n_ee
+        return repulsion_magnitude(proximity.d_min_ee, **self.ee_repulsion_params, cutoff=e.eps_ee) * proximity.n_ee
 
     def repulsion_vector(self) -> np.ndarray:
         task = self.task
