@@ -30,16 +30,15 @@ class ArmLayout:
         row[0] = sim.t
         row[1 : n + 1], row[n + 1 : 2 * n + 1] = sim.q, sim.v
         row[2 * n + 1 : 3 * n + 1] = report.command if acc else (report.command - sim.v) / sim.dt
-        position = next((t.name for t in c.tasks if t.kind == "position"), None)
-        ev = None if position is None else report.evaluations[position]
+        ev = report.evaluations.get(c.position_name)
         if ev is not None and len(ev.value) == 3:
             row[3 * n + 1 : 3 * n + 4] = ev.value
             e_norm = math.hypot(*ev.error)
         else:
             row[3 * n + 1 : 3 * n + 4] = c.robot.frame(c.ee_frame_id).position
             e_norm = math.nan
-        pointing = next((t.name for t in c.tasks if t.kind == "pointing"), None)
-        ev_pt = None if pointing is None else report.evaluations[pointing]
+        pointing = c.pointing_name
+        ev_pt = report.evaluations.get(pointing)
         alpha = math.nan if ev_pt is None else math.degrees(math.acos(min(1.0, max(-1.0, float(ev_pt.value[0])))))
         prox, avoid = report.proximity, c.avoidance
         if prox is not None and avoid is not None:
@@ -50,7 +49,7 @@ class ArmLayout:
         else:
             ee_on, d_minimal, d_ee, cp = False, math.nan, math.nan, -1
         row[3 * n + 4 :] = (
-            e_norm, alpha, pointing is not None and pointing in report.order, d_minimal, d_ee, cp, report.placement,
+            e_norm, alpha, pointing in report.order, d_minimal, d_ee, cp, report.placement,
             ee_on, report.manipulability, report.mode,
         )  # fmt: skip
 

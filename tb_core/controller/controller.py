@@ -20,7 +20,7 @@ import numpy as np
 from tb_core import config as cfg
 from tb_core import solvers
 from tb_core.controller.proximity import Proximity, make_proximity
-from tb_core.controller.report import StepReport, TaskReport
+from tb_core.controller.report import StepReport
 from tb_core.controller.stack_tasks import AvoidanceStackTask, StackTask, build, manipulability_key
 from tb_core.obstacles import Obstacles
 from tb_core.robot import RobotModel
@@ -41,7 +41,7 @@ class Ordered(NamedTuple):
     """What the policy phase decided: the levels top first and where the avoidance task went (Algorithm 1's code)."""
 
     levels: list[Level]
-    placement: int
+    placement: int | None  # None: read off the solved order
 
 
 class Controller:
@@ -77,6 +77,11 @@ class Controller:
         self.tasks: list[StackTask] = tasks
         self.by_name = {t.name: t for t in tasks}
         self.avoidance = avoidance
+        # the tasks Algorithm 1, the EE repulsion and the reports single out, by name ("" when absent)
+        first = {kind: next((t.name for t in tasks if t.kind == kind), "") for kind in ("position", "pointing",
+                                                                                       "manipulability")}  # fmt: skip
+        self.position_name = avoidance.entry.ee_task if avoidance is not None else first["position"]
+        self.pointing_name, self.manipulability_name = first["pointing"], first["manipulability"]
         self._proximity = proximity
         self.acceleration = config.level == "acceleration"
         self.with_jdot = self.acceleration and config.jdot == "analytic"
@@ -114,15 +119,12 @@ class Controller:
             evaluations[task.name] = ev
         if self.acceleration and c.jdot == "backward":
             evaluations = self._backward_differences(evaluations, v, dt)
-        manipulability = math.nan
         if self.monitor is not None:
             monitor, key = self.monitor
             ev = shared.get(key) or monitor.evaluate(robot)
-            manipulability = float(ev.value[0])
-        else:
-            # else the stack's own manipulability task, if any
-            ev = next((evaluations[t.name] for t in self.tasks if t.kind == "manipulability"), None)
-            manipulability = math.nan if ev is None else float(ev.value[0])
+        else:  # the stack's own manipulability task, if any
+            ev = evaluations.get(self.manipulability_name)
+        manipulability = math.nan if ev is None else float(ev.value[0])
         return Sensed(evaluations, proximity, manipulability)
 
     def _backward_differences(self, evaluations: dict[str, TaskEval | None], v: np.ndarray,
@@ -159,10 +161,8 @@ class Controller:
     def policy(self, sensed: Sensed, levels: dict[str, list[Level]]) -> Ordered:
         """The levels top first: Algorithm 1 (TPM paper) over position, avoidance and pointing, the other tasks
         after them in the user's order; or the user's order."""
-        avoidance = self.avoidance
-        position = avoidance.entry.ee_task if avoidance is not None else "position"
+        avoidance, position, pointing = self.avoidance, self.position_name, self.pointing_name
         if self.config.policy == "algorithm1" and avoidance is not None and position in levels:
-            pointing = next((t.name for t in self.tasks if t.kind == "pointing"), "")
             prox = sensed.proximity
             assert prox is not None
             d_ee = prox.d_min_ee if prox.n_ee is not None else avoidance.d_ee_absent
@@ -170,8 +170,9 @@ class Controller:
                                                 avoidance.entry.eps1, (position, avoidance.name, pointing))  # fmt: skip
             names += [t.name for t in self.tasks if t.name in levels and t.name not in names]
         else:
-            names = [t.name for t in self.tasks if t.name in levels]
-            placement = CA_NONE if avoidance is None else avoidance_placement(names, avoidance.name, position)
+            # the user's order: where avoidance sits is read off the solved stack (a set-based task is in it only
+            # while frozen)
+            names, placement = [t.name for t in self.tasks if t.name in levels], None
         return Ordered([lv for name in names for lv in levels[name]], placement)
 
     def solve(self, levels: list[Level], v: np.ndarray) -> tuple[np.ndarray, int, tuple[str, ...]]:
@@ -219,18 +220,13 @@ class Controller:
 
     def report(self, sensed: Sensed, ordered: Ordered, command: np.ndarray, mode: int,
                frozen: tuple[str, ...]) -> StepReport:  # fmt: skip
-        in_stack = {lv.name for lv in ordered.levels if isinstance(lv, EqualityLevel)} | set(frozen)
-        # joint limits freeze per joint: the entry is active when any of its joints is
-        in_stack |= {t.name for t in self.tasks if t.kind == "joint_limits"
-                     and any(sb.name in frozen for sb in t.set_based)}  # type: ignore[attr-defined]  # fmt: skip
         order = tuple(lv.name for lv in ordered.levels if isinstance(lv, EqualityLevel) or lv.name in frozen)
-        tasks = []
-        for t in self.tasks:
-            value, error = t.summary(sensed.evaluations[t.name])
-            tasks.append(TaskReport(t.name, t.kind, t.role, t.entry.enabled, t.name in in_stack,
-                                    t.name in frozen, value, error))  # fmt: skip
-        return StepReport(command, order, mode, frozen, tuple(tasks), sensed.proximity, ordered.placement,
-                          sensed.manipulability, sensed.evaluations)  # fmt: skip
+        placement = ordered.placement
+        if placement is None:
+            placement = CA_NONE if self.avoidance is None else \
+                avoidance_placement(order, self.avoidance.name, self.position_name)  # fmt: skip
+        return StepReport(command, order, mode, frozen, sensed.proximity, placement, sensed.manipulability,
+                          sensed.evaluations, self.tasks)  # fmt: skip
 
     # ------------------------------------------------------------------ after a fault
     def safe_command(self, v: np.ndarray) -> np.ndarray:

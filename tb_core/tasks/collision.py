@@ -7,6 +7,7 @@ either along n only (1 row, leaving the point free in the plane orthogonal to n)
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -31,7 +32,7 @@ class _ControlPointTask(Task):
 
     def set_repulsion(self, direction: np.ndarray, magnitude: float) -> None:
         n = np.asarray(direction, dtype=float)
-        norm = np.linalg.norm(n)
+        norm = math.hypot(*n) if n.shape == (3,) else math.inf
         if not np.isfinite(norm) or norm < 1e-12 or not np.isfinite(magnitude):
             raise ValueError(f"{self.name}: bad repulsion direction {n.tolist()} or magnitude {magnitude}")
         # a unit vector (as the geometry gives it) is kept as it is: dividing it by its norm only adds rounding
