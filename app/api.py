@@ -351,22 +351,20 @@ def put_params(
     return state(session)
 
 
-@router.post("/api/pause", response_model=StateOut)
-def pause(session: SessionDep) -> dict[str, Any]:
-    call(session, "pause")
-    return state(session)
+def _bodiless_command(op: str, doc: str) -> None:
+    """`POST /api/{op}`: a loop command without arguments, answered with the state."""
+
+    def route(session: SessionDep) -> dict[str, Any]:
+        call(session, op)
+        return state(session)
+
+    route.__name__, route.__doc__ = op, doc
+    router.post(f"/api/{op}", response_model=StateOut)(route)
 
 
-@router.post("/api/resume", response_model=StateOut)
-def resume(session: SessionDep) -> dict[str, Any]:
-    call(session, "resume")
-    return state(session)
-
-
-@router.post("/api/reset", response_model=StateOut)
-def reset(session: SessionDep) -> dict[str, Any]:
-    call(session, "reset")
-    return state(session)
+for _op, _doc in (("pause", "Hold the simulation between steps."), ("resume", "Run in real time again."),
+                  ("reset", "Back to the scenario's initial state; the trace is cleared.")):  # fmt: skip
+    _bodiless_command(_op, _doc)
 
 
 @router.post("/api/step", response_model=StateOut)
