@@ -81,6 +81,7 @@ class Snapshot:
     root: str
     status: Status
     stack: tuple[dict[str, Any], ...]  # the task entries, top first, as `GET /api/tasks` gives them
+    task_kinds: tuple[str, ...]  # the kinds of task this robot supports
     obstacles: tuple[dict[str, Any], ...]
     params: dict[str, Any]
     param_choices: dict[str, Any]  # allowed values of the string parameters
@@ -269,6 +270,15 @@ class _Loop:
     def _cmd_set_tasks(self, stack: list[dict[str, Any]]) -> None:
         self.sim.set_tasks(stack)
 
+    def _cmd_add_task(self, kind: str) -> str:
+        return self.sim.add_task(kind)
+
+    def _cmd_remove_task(self, name: str) -> None:
+        self.sim.remove_task(name)
+
+    def _cmd_set_task_role(self, name: str, role: str) -> None:
+        self.sim.set_task_role(name, role)
+
     def _cmd_trace(self) -> tuple[list[str], np.ndarray]:
         return list(self.sim.trace.columns), self.sim.trace.data.copy()
 
@@ -321,8 +331,9 @@ class _Loop:
         return Snapshot(
             seq=self.seq, scenario=sim.name, description=sim.description, dt=sim.dt, duration=sim.duration,
             urdf_path=str(sim.robot.urdf_path or ""), root=sim.robot.root, status=sim.status(),
-            stack=tuple(plain(sim.tasks())), obstacles=tuple(plain(o) for o in sim.obstacle_list()),
-            params=plain(sim.params()), param_choices=plain(sim.param_choices()),
+            stack=tuple(plain(sim.tasks())), task_kinds=sim.task_kinds(),
+            obstacles=tuple(plain(o) for o in sim.obstacle_list()), params=plain(sim.params()),
+            param_choices=plain(sim.param_choices()),
             controls=sim.controls.model_dump(), paused=self.paused, finished=self.finished, speed=self.speed,
             fault=self.fault, loop=self.timer.stats(self.speed / sim.dt),
         )  # fmt: skip

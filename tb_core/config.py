@@ -324,11 +324,10 @@ def describe_errors(exc: ValidationError, data: Any = None) -> str:
                 node = node[part]  # type: ignore[index]
             except (KeyError, IndexError, TypeError):
                 node = None
-        where = ".".join(loc) or "(top level)"
         msg = err["msg"].removeprefix("Value error, ")
         got = err.get("input")
         tail = "" if err["type"] == "missing" or isinstance(got, Mapping | list) else f", got {got!r}"
-        lines.append(f"{where}: {msg}{tail}")
+        lines.append(f"{'.'.join(loc)}: {msg}{tail}" if loc else f"{msg}{tail}")
     return "; ".join(lines)
 
 

@@ -9,6 +9,7 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pinocchio as pin
 
 from tb_core import config as cfg
 from tb_core.scenarios import flat_keys, set_path
@@ -169,6 +170,68 @@ class LiveEdits:
         if order is not None and data["policy"] == "algorithm1":
             data["policy"] = "fixed"  # the user's order replaces Algorithm 1's
         controller.configure(cfg.parse(cfg.ControllerConfig, data))
+
+
+    # ------------------------------------------------------------------ one task at a time (the page's buttons)
+    def task_kinds(self) -> tuple[str, ...]:
+        """The task kinds this robot supports."""
+        if self.robot.root == "planar":  # type: ignore[attr-defined]
+            return ("planar_pose", "base_position", "manipulability", "joint_limits")
+        return ("position", "orientation", "pointing", "manipulability", "joint_limits", "avoidance")
+
+    def add_task(self, kind: str) -> str:
+        """Append a task of `kind` at the bottom of the stack, with defaults taken from the robot's current pose."""
+        if kind not in self.task_kinds():
+            raise ValueError(f"kind must be one of {list(self.task_kinds())}, got {kind!r}")
+        stack = self.tasks()
+        names = {e["name"] for e in stack}
+        name = next(n for n in (kind, *(f"{kind}_{i}" for i in range(2, 100))) if n not in names)
+        self.set_tasks([*stack, {"name": name, **self._new_entry(kind)}])
+        return name
+
+    def remove_task(self, name: str) -> None:
+        stack = self.tasks()
+        if name not in [e["name"] for e in stack]:
+            raise ValueError(f"unknown task {name!r}; tasks are {[e['name'] for e in stack]}")
+        self.set_tasks([e for e in stack if e["name"] != name])
+
+    def set_task_role(self, name: str, role: str) -> None:
+        """Switch a task between equality, set-based and inequality, where its kind has that role."""
+        stack = self.tasks()
+        if name not in [e["name"] for e in stack]:
+            raise ValueError(f"unknown task {name!r}; tasks are {[e['name'] for e in stack]}")
+        self.set_tasks([e | {"role": role} if e["name"] == name else e for e in stack])
+
+    def _new_entry(self, kind: str) -> dict[str, Any]:
+        """A task of `kind` that holds the robot where it is now (targets from the current pose)."""
+        robot = self.robot  # type: ignore[attr-defined]
+        controller = self.controllers[self.controller_name]
+        robot.update(self.q_pin())  # type: ignore[attr-defined]
+        ee = robot.frame(controller.ee_frame_id)
+        frame = controller.ee_frame
+        gains = {"kp": 40.0, "kd": 20.0, "k": 5.0}
+        planar = robot.root == "planar"
+        if kind == "position":
+            return {"kind": kind, "frame": frame, "target": ee.position.tolist(), "gains": gains}
+        if kind == "planar_pose":
+            heading = math.atan2(ee.rotation[1, 0], ee.rotation[0, 0])
+            return {"kind": kind, "frame": frame, "target": [*ee.position[:2].tolist(), heading], "gains": gains}
+        if kind == "base_position":
+            return {"kind": kind, "target": robot.data.oMi[1].translation[:2].tolist(), "gains": {"k": 1.0}}
+        if kind == "orientation":
+            q = pin.Quaternion(ee.rotation)
+            return {"kind": kind, "frame": frame, "target": [q.w, q.x, q.y, q.z], "gains": gains}
+        if kind == "pointing":
+            return {"kind": kind, "frame": frame, "direction": ee.rotation[:, 2].tolist(), "half_angle_deg": 20.0,
+                    "gains": {"kp": 5.0, "kd": 2.0, "k": 5.0}}  # fmt: skip
+        if kind == "manipulability":
+            # the planar robot's measure is the set-based paper's (eq. 13, rows vx, vy, wz)
+            return {"kind": kind, "frame": frame, "measure": "w2" if planar else "w",
+                    "rows": [0, 1, 5] if planar else [0, 1, 2], "lower": 0.4 if planar else 0.01}  # fmt: skip
+        if kind == "joint_limits":
+            return {"kind": kind}
+        return {"kind": kind, "role": "set-based" if controller.config.level == "velocity" else "equality",
+                "body_repulsion": {"r_max": 1.0, "rho": 0.1, "gamma": 2.0}}  # fmt: skip
 
 
 def entry_dict(entry: Any) -> dict[str, Any]:

@@ -160,3 +160,31 @@ def test_scenario_dropdown_switches_the_server(page_app: tuple[App, Any]) -> Non
         page.get_by_role("combobox", name="Scenario").click()
         page.get_by_role("option", name="lwr-teleop").click()
         wait(lambda: app.session.snapshot.scenario == "lwr-teleop", what="scenario lwr-teleop")
+
+
+def _names(app: App) -> list[str]:
+    return [e["name"] for e in app.session.snapshot.stack]
+
+
+def _choose(page: Any, box: str, option: str) -> None:
+    page.get_by_role("combobox", name=box, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+@pytest.mark.parametrize(("scenario", "kind"), [("usm-teleop", "joint_limits"), ("lwr-teleop", "orientation")])
+def test_task_panel_adds_reorders_and_removes_a_task(page_app: tuple[App, Any], scenario: str, kind: str) -> None:
+    """In both live scenarios the task panel adds a task of a chosen kind at the bottom of the server's stack, moves
+    it up one place and removes it again."""
+    app, page = page_app
+    app.session.call("scenario", timeout=30.0, name=scenario)
+    wait(lambda: app.session.snapshot.scenario == scenario, what=scenario)
+    before = _names(app)
+    _choose(page, "New task", kind)
+    page.get_by_role("button", name="Add task", exact=True).click()
+    wait(lambda: _names(app) == [*before, kind], what=f"{kind} added")
+    _choose(page, "Selected task", kind)
+    page.get_by_role("button", name="up", exact=True).click()
+    wait(lambda: _names(app) == [*before[:-1], kind, before[-1]], what=f"{kind} moved up")
+    _choose(page, "Selected task", kind)
+    page.get_by_role("button", name="Remove task", exact=True).click()
+    wait(lambda: _names(app) == before, what=f"{kind} removed")

@@ -138,3 +138,30 @@ def test_stack_edits_take_effect_on_the_next_step(sim: LWRTeleopSimulation) -> N
     lower, upper = sim.robot.model.lowerPositionLimit + 0.1, sim.robot.model.upperPositionLimit - 0.1
     step = np.abs(np.diff(q, axis=0)).max()
     assert np.all(q >= lower - step - 1e-9) and np.all(q <= upper + step + 1e-9)
+
+
+@pytest.mark.parametrize("scenario", ["lwr-teleop", "usm-teleop"])
+def test_every_supported_kind_can_be_added_and_removed(scenario: str) -> None:
+    """At the velocity level every task kind the robot supports is added with defaults from the current pose (one
+    avoidance task at most), enters the next steps without a fault, can switch role where its kind allows, and
+    removing the added tasks gives back the original stack."""
+    sim = scenarios.load(scenario)
+    if scenario == "lwr-teleop":
+        sim.set_params({"controller": "set-based"})
+    original = sim.tasks()
+    added = []
+    for kind in sim.task_kinds():
+        if kind == "avoidance":
+            with pytest.raises(ValueError, match="one avoidance task"):
+                sim.add_task(kind)
+            continue
+        added.append(sim.add_task(kind))
+    for _ in range(50):
+        sim.step()  # a fault would raise here
+        assert np.all(np.isfinite(sim.v))
+    assert [t.name for t in sim.status().tasks][-len(added):] == added
+    with pytest.raises(ValueError, match="role 'inequality' is not one of"):
+        sim.set_task_role(added[-1], "inequality")  # joint limits are set-based only
+    for name in added:
+        sim.remove_task(name)
+    assert sim.tasks() == original

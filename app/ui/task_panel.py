@@ -12,10 +12,12 @@ from app.ui.commands import Commands
 
 # the swimming manipulator's four cases of the set-based paper: (sigma_a enabled, sigma_b enabled)
 PAPER_CASES = {"case 1": (False, False), "case 2": (False, True), "case 3": (True, False), "case 4": (True, True)}
+ROLES = ("equality", "set-based", "inequality")
 
 
 class TaskPanel:
-    """The stack's markdown table, always; checkboxes, a task selector and move buttons when tasks are configurable."""
+    """The stack's markdown table, always; when the stack is editable, checkboxes, a task selector, move and role
+    buttons, and adding or removing a task."""
 
     def __init__(self, gui: viser.GuiApi, commands: Commands) -> None:
         self.gui = gui
@@ -26,9 +28,9 @@ class TaskPanel:
         self._widgets: list[Any] = []
 
     @staticmethod
-    def key(snap: Snapshot) -> tuple[str, ...]:
-        """The widgets depend on the task names and their order only."""
-        return tuple(t.name for t in snap.tasks)
+    def key(snap: Snapshot) -> tuple[tuple[str, str], ...]:
+        """The widgets depend on the task names, their order and their roles only."""
+        return tuple((t.name, t.role) for t in snap.tasks)
 
     def rebuild(self, snap: Snapshot) -> None:
         self._clear()
@@ -47,14 +49,23 @@ class TaskPanel:
             select = gui.add_dropdown("Selected task", tuple(names))
             moves = gui.add_button_group("Move", ("up", "down", "high", "low"))
             moves.on_click(lambda event: self._move(event, select.value, event.target.value))
-            self._widgets += [select, moves]
+            roles = gui.add_button_group("Role", ROLES)
+            roles.on_click(lambda event: self.commands.send(event.client, "set_task_role", name=select.value,
+                                                            role=event.target.value))  # fmt: skip
+            remove = gui.add_button("Remove task")
+            remove.on_click(lambda event: self.commands.send(event.client, "remove_task", name=select.value))
+            kind = gui.add_dropdown("New task", snap.task_kinds)
+            add = gui.add_button("Add task")
+            add.on_click(lambda event: self.commands.send(event.client, "add_task", kind=kind.value))
+            self._widgets += [select, moves, roles, remove, kind, add]
 
     def update(self, snap: Snapshot) -> None:
-        rows = ["| # | task | kind | active | error |", "|---|---|---|---|---|"]
+        rows = ["| # | task | kind | role | active | error |", "|---|---|---|---|---|---|"]
         for i, t in enumerate(snap.tasks):
             enabled = "" if t.enabled else " (disabled)"
-            rows.append(f"| {i + 1} | {t.name}{enabled} | {t.role} | {'yes' if t.active else 'no'} | "
+            rows.append(f"| {i + 1} | {t.name}{enabled} | {t.kind} | {t.role} | {'yes' if t.active else 'no'} | "
                         f"{t.error:.4g} |")  # fmt: skip
+        rows.append(f"\nsolved this step, top first: {' > '.join(snap.order) or 'nothing'}")
         self.markdown.content = "\n".join(rows)
 
     def remove(self) -> None:

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from tb_core import config as cfg
 from tb_core.controller.proximity import Proximity
@@ -31,15 +32,6 @@ from tb_core.tasks import (
     TaskEval,
     joint_limit_tasks,
 )
-
-
-def quaternion_matrix(wxyz: list[float]) -> np.ndarray:
-    w, x, y, z = np.asarray(wxyz, dtype=float) / np.linalg.norm(wxyz)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])  # fmt: skip
 
 
 class StackTask:
@@ -208,7 +200,12 @@ def _base_position(entry: cfg.BasePositionEntry, robot: RobotModel, ee_frame: st
 
 
 def _orientation(entry: cfg.OrientationEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    return StackTask(entry, FrameOrientationTask(entry.name, robot, entry.frame, quaternion_matrix(entry.target)))
+    return StackTask(entry, FrameOrientationTask(entry.name, robot, entry.frame, _rotation(entry.target)))
+
+
+def _rotation(wxyz: list[float]) -> np.ndarray:
+    w, x, y, z = wxyz
+    return pin.Quaternion(w, x, y, z).normalized().matrix()
 
 
 def _pointing(entry: cfg.PointingEntry, robot: RobotModel, ee_frame: str) -> StackTask:
