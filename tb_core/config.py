@@ -280,6 +280,14 @@ class Controls(Strict):
     params: bool = False
 
 
+class ManipulabilityMonitor(Strict):
+    """A manipulability measure recorded and shown every step, whatever the stack holds."""
+
+    frame: str
+    measure: Literal["w2", "w", "condition", "smin"] = "w"
+    rows: list[Annotated[int, Field(ge=0, le=5)]] = [0, 1, 2]
+
+
 class ScenarioConfig(Strict):
     name: str
     description: str
@@ -296,6 +304,7 @@ class ScenarioConfig(Strict):
     controllers: dict[str, ControllerConfig] = Field(min_length=1)
     controller: str | None = None
     controls: Controls = Controls()
+    manipulability: ManipulabilityMonitor | None = None
     # |target| beyond this (m, from the base frame's origin) is a typo rather than a destination
     target_range: Annotated[float, Field(gt=0.0)] = 1.5
 

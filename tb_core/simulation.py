@@ -105,7 +105,8 @@ class Simulation(LiveEdits):
         self.v0 = np.zeros(self.robot.nv) if config.initial_velocity is None else \
             _vector(config.initial_velocity, self.robot.nv, "initial_velocity")  # fmt: skip
         self.obstacles = Obstacles()
-        monitor = (self.ee_frame, [0, 1, 5], "w2") if self.planar else None
+        m = config.manipulability
+        monitor = None if m is None else (m.frame, m.rows, m.measure)
         self.controllers = {name: Controller(self.robot, c, self.obstacles, ee_frame=self.ee_frame,
                                              manipulability=monitor)
                             for name, c in config.controllers.items()}  # fmt: skip
