@@ -138,7 +138,7 @@ class Controller:
                 out[task.name] = None
                 continue
             jdot_v = task.backward_jdot_v(ev, v, dt, self._previous_jacobians.get(task.name), self._previous_frames)
-            out[task.name] = ev._replace(jdot_v=jdot_v)
+            out[task.name] = TaskEval(ev.value, ev.error, ev.jacobian, jdot_v)
             self._previous_jacobians[task.name] = ev.jacobian
         self._previous_frames = dict(self.robot._frame_cache)
         return out

@@ -59,35 +59,38 @@ class PointProximity:
 
     def measure(self, robot: RobotModel, obstacles: Obstacles, eps2: float, eps_ee: float,
                 always_normal: bool) -> Proximity:  # fmt: skip
-        frames = [robot.frame(fid) for fid, _ in self.groups]
-        C = np.concatenate([fk.position + offsets @ fk.rotation.T
-                            for fk, (_, offsets) in zip(frames, self.groups, strict=True)])  # fmt: skip
+        # the control points and the EE (last row), placed in one call
+        placed = [robot.frame(fid) for fid, _ in self.groups]
+        points = np.concatenate([*(fk.position + offsets @ fk.rotation.T
+                                   for fk, (_, offsets) in zip(placed, self.groups, strict=True)),
+                                 robot.frame(self.ee_frame_id).position[None, :]])  # fmt: skip
+        C = points[:-1]
         O, radii = obstacles.centres, obstacles.radii
         if not len(O):
             return NO_OBSTACLE._replace(control_points=C)
-        # the control points and the EE (last row) against every obstacle at once
-        points = np.vstack((C, robot.frame(self.ee_frame_id).position))
+        # every point against every obstacle at once
         centre = np.linalg.norm(points[:, None, :] - O, axis=2)
         D_all = centre - radii
         D, d_ee_all = D_all[:-1], D_all[-1]
         d_cp = D.min(axis=1)
         crit = int(np.argmin(d_cp))  # lowest index on a tie
         d_minimal = float(d_cp[crit])
+        nearest = int(np.argmin(D[crit]))
         normal = None
         if d_minimal < eps2 or always_normal:
-            normal = self._direction(C[crit], D[crit], centre[crit], O, eps2)
+            normal = self._direction(C[crit], D[crit], centre[crit], O, nearest, eps2)
         d_min_ee = float(d_ee_all.min())
-        n_ee = self._direction(points[-1], d_ee_all, centre[-1], O, eps_ee) if d_min_ee < eps_ee else None
+        n_ee = None
+        if d_min_ee < eps_ee:
+            n_ee = self._direction(points[-1], d_ee_all, centre[-1], O, int(np.argmin(d_ee_all)), eps_ee)
         fid, offset = self.index[crit]
-        nearest = int(np.argmin(D[crit]))
         return Proximity(crit, d_minimal, fid, offset, normal, C[crit], O[nearest], d_min_ee, n_ee, C)
 
     def _direction(self, point: np.ndarray, distances: np.ndarray, centre: np.ndarray, O: np.ndarray,
-                   surveillance: float) -> np.ndarray:  # fmt: skip
+                   nearest: int, surveillance: float) -> np.ndarray:  # fmt: skip
         """Unit direction away from the nearest obstacle's centre, or the mean of eqs. 25-26."""
         if self.rule == "nearest":
-            i = int(np.argmin(distances))
-            return (point - O[i]) / centre[i]
+            return (point - O[nearest]) / centre[nearest]
         return mean_direction(distances, (point - O) / centre[:, None], surveillance)
 
 

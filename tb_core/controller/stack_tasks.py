@@ -125,7 +125,6 @@ class AvoidanceStackTask(StackTask):
     def __init__(self, entry: cfg.AvoidanceEntry, robot: RobotModel, ee_frame: str) -> None:
         form = RelaxedAvoidanceTask if entry.form == "relaxed" else AvoidanceTask3D
         super().__init__(entry, form(entry.name, robot, ee_frame))
-        self.robot = robot
         self.set_based = SetBasedTask(None, entry.eps1, math.inf, name=entry.name, gain=entry.gains.k)
         self.d_ee_absent = entry.eps_ee + 0.01 if entry.d_ee_absent is None else entry.d_ee_absent
         # plain dicts, read every step (a pydantic dump each step costs more than the repulsion itself)
@@ -181,8 +180,7 @@ class AvoidanceStackTask(StackTask):
         fk_prev = previous_frames.get(frame_id)
         if fk_prev is None:
             return np.zeros(ev.jacobian.shape[0])
-        fk = self.robot.frame(frame_id)
-        J = point_jacobian(fk.jacobian, fk.rotation @ offset)
+        J = self.task.point_jacobian  # type: ignore[attr-defined]  # this step's, from the evaluation
         jdot_v = (J - point_jacobian(fk_prev.jacobian, fk_prev.rotation @ offset)) / dt @ v
         return np.array([self.task.direction @ jdot_v]) if self.entry.form == "relaxed" else jdot_v  # type: ignore[attr-defined]
 

@@ -24,6 +24,8 @@ class _ControlPointTask(Task):
         self.offset_local = finite_vector(offset_local, 3, f"{name}.offset_local")
         self.direction = np.array([1.0, 0.0, 0.0])
         self.magnitude = 0.0
+        # the control point's 3 x nv Jacobian at the last evaluation (a backward difference reuses it)
+        self.point_jacobian: np.ndarray | None = None
 
     def set_point(self, frame_id: int, offset_local: np.ndarray) -> None:
         """Move the control point (for example to the witness point of the link nearest to an obstacle)."""
@@ -33,7 +35,7 @@ class _ControlPointTask(Task):
     def set_repulsion(self, direction: np.ndarray, magnitude: float) -> None:
         n = np.asarray(direction, dtype=float)
         norm = math.hypot(*n) if n.shape == (3,) else math.inf
-        if not np.isfinite(norm) or norm < 1e-12 or not np.isfinite(magnitude):
+        if not math.isfinite(norm) or norm < 1e-12 or not math.isfinite(magnitude):
             raise ValueError(f"{self.name}: bad repulsion direction {n.tolist()} or magnitude {magnitude}")
         # a unit vector (as the geometry gives it) is kept as it is: dividing it by its norm only adds rounding
         self.direction = n if abs(norm - 1.0) <= 4e-16 else n / norm
@@ -47,6 +49,7 @@ class RelaxedAvoidanceTask(_ControlPointTask):
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
         p, J, jdot_v = robot.point(self.frame_id, self.offset_local)
+        self.point_jacobian = J
         n = self.direction
         return TaskEval(
             np.array([n @ p]), np.zeros(1), (n @ J)[None, :], None if jdot_v is None else np.array([n @ jdot_v])
@@ -66,6 +69,7 @@ class AvoidanceTask3D(_ControlPointTask):
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
         p, J, jdot_v = robot.point(self.frame_id, self.offset_local)
+        self.point_jacobian = J
         return TaskEval(p, np.zeros(3), J, jdot_v)
 
     def velocity_reference(self, ev: TaskEval) -> np.ndarray:
