@@ -45,11 +45,10 @@ class LiveEdits:
         task = self._target_task()  # type: ignore[attr-defined]
         if task is None:
             raise ValueError("the stack has no position task to take the target")
-        pos = np.atleast_1d(np.asarray(position, dtype=float)) if position is not None else None
         if task.kind == "planar_pose":
             if direction is not None:
                 raise ValueError("target.direction does not apply to the planar robot: give a heading")
-            pos = finite_array(pos, (np.size(pos),), "target.position")
+            pos = finite_array(position, (np.size(position),), "target.position")
             if pos.shape[0] not in (2, 3):
                 raise ValueError(f"target.position must have 2 or 3 numbers (x, y[, z]), got {pos.shape[0]}")
             head = task.task.desired[2] if heading is None else finite_number(heading, "target.heading")
@@ -57,7 +56,7 @@ class LiveEdits:
         else:
             if heading is not None:
                 raise ValueError("target.heading does not apply to a 3-D arm: give a pointing direction instead")
-            target = finite_array(pos, (len(task.entry.target),), "target.position").tolist()
+            target = finite_array(position, (len(task.entry.target),), "target.position").tolist()
         reach = self.config.target_range
         if np.linalg.norm(target[:3] if task.kind == "position" else target[:2]) > reach:
             raise ValueError(f"target.position {np.asarray(position).tolist()} is out of reach (> {reach} m)")
@@ -70,12 +69,13 @@ class LiveEdits:
         for controller in self.controllers.values():
             for live in controller.tasks:
                 if live.name == task.name:
-                    live.entry = _updated(live.entry, target=target)
+                    live.entry = live.entry.model_copy(update={"target": target})
                     live.task.set_desired(target)  # type: ignore[attr-defined]
                 elif live.kind == "pointing" and unit is not None:
-                    live.entry = _updated(live.entry, direction=unit)
+                    live.entry = live.entry.model_copy(update={"direction": unit})
                     live.task.set_direction(unit)  # type: ignore[attr-defined]
-            controller.config = _updated(controller.config, stack=[t.entry for t in controller.tasks])
+            # the entries stay the stack's only source: a rebuild or a read of the stack sees the new target
+            controller.config = controller.config.model_copy(update={"stack": [t.entry for t in controller.tasks]})
 
     # ------------------------------------------------------------------ obstacles
     def obstacle_list(self) -> list[dict[str, Any]]:
@@ -241,8 +241,3 @@ def entry_dict(entry: Any) -> dict[str, Any]:
         if bound in data and not math.isfinite(data[bound]):
             del data[bound]
     return data
-
-
-def _updated(model: Any, **changes: Any) -> Any:
-    """A copy of a validated model with already-checked changes."""
-    return model.model_copy(update=changes)

@@ -16,25 +16,12 @@ import numpy as np
 
 from tb_core import config as cfg
 from tb_core.controller import Controller, StepReport
+from tb_core.controller.report import TaskReport, task_reports
 from tb_core.live_edits import LiveEdits
 from tb_core.obstacles import Obstacles
 from tb_core.robots import load_robot, planar_to_pin
 from tb_core.trace import Trace
 from tb_core.trace_layout import layout_for
-
-
-@dataclass
-class TaskStatus:
-    """One entry of the active controller's stack, in the user's order (top first)."""
-
-    name: str
-    kind: str
-    role: str  # "equality", "set-based" or "inequality"
-    active: bool
-    error: float
-    enabled: bool = True
-    frozen: bool = False
-    value: float = math.nan
 
 
 @dataclass
@@ -54,7 +41,7 @@ class Status:
     mode: int
     frozen: tuple[str, ...]
     order: tuple[str, ...]  # the solver's current order, top first
-    tasks: list[TaskStatus]
+    tasks: list[TaskReport]
     controller: str
     d_minimal: float = math.nan
     d_min_ee: float = math.nan
@@ -228,15 +215,11 @@ class Simulation(LiveEdits):
         fk = robot.frame(self.controller.ee_frame_id)
         c = self.controller
         report = self.last
-        reports = {} if report is None else {tr.name: tr for tr in report.tasks}
-        tasks = []
-        for t in c.tasks:
-            tr = reports.get(t.name)
-            tasks.append(TaskStatus(t.name, t.kind, t.role, bool(tr and tr.active and t.entry.enabled),
-                                    math.nan if tr is None else tr.error, t.entry.enabled,
-                                    bool(tr and tr.frozen), math.nan if tr is None else tr.value))  # fmt: skip
+        # the stack as it is now (an edit since the last step shows at once), with what the last step measured
+        tasks = list(task_reports(c.tasks, {}) if report is None else
+                     task_reports(c.tasks, report.evaluations, report.order, report.frozen))  # fmt: skip
         target_position, target_heading = self._target()
-        pointing = next((t for t in c.tasks if t.kind == "pointing"), None)
+        pointing = c.by_name.get(c.pointing_name)
         prox = None if report is None else report.proximity
         avoid = c.avoidance
         bounds = tuple(t.entry.lower for t in c.tasks if t.kind == "manipulability" and t.entry.enabled)

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -14,8 +15,9 @@ if TYPE_CHECKING:
     from tb_core.controller.stack_tasks import StackTask
 
 
-class TaskReport(NamedTuple):
-    """One entry of the stack after a step (in the stack's listed order)."""
+@dataclass(frozen=True)
+class TaskReport:
+    """One entry of the stack after a step (in the stack's listed order), as reports, statuses and the API give it."""
 
     name: str
     kind: str
@@ -46,13 +48,18 @@ class StepReport:
     @cached_property
     def tasks(self) -> tuple[TaskReport, ...]:
         """Every entry of the stack, in its listed order."""
-        in_stack = set(self.order)
-        reports = []
-        for t in self._stack:
-            # joint limits freeze per joint: the entry is active when any of its joints is
-            active = t.name in in_stack or (t.kind == "joint_limits" and any(sb.name in in_stack
-                                                                            for sb in t.set_based))  # type: ignore[attr-defined]  # fmt: skip
-            value, error = t.summary(self.evaluations[t.name])
-            reports.append(TaskReport(t.name, t.kind, t.role, t.entry.enabled, active, t.name in self.frozen,
-                                      value, error))  # fmt: skip
-        return tuple(reports)
+        return task_reports(self._stack, self.evaluations, self.order, self.frozen)
+
+
+def task_reports(stack: list[StackTask], evaluations: dict[str, TaskEval | None], order: tuple[str, ...] = (),
+                 frozen: tuple[str, ...] = ()) -> tuple[TaskReport, ...]:  # fmt: skip
+    """The entries' reports after a step (before the first step: nothing measured, nothing in the stack)."""
+    in_stack = set(order)
+    reports = []
+    for t in stack:
+        # joint limits freeze per joint: the entry is active when any of its joints is
+        active = t.name in in_stack or (t.kind == "joint_limits" and any(sb.name in in_stack
+                                                                        for sb in t.set_based))  # type: ignore[attr-defined]  # fmt: skip
+        value, error = t.summary(evaluations.get(t.name))
+        reports.append(TaskReport(t.name, t.kind, t.role, t.entry.enabled, active, t.name in frozen, value, error))
+    return tuple(reports)
