@@ -98,19 +98,6 @@ class Snapshot:
         return getattr(self.status, name)
 
 
-def plain(x: Any) -> Any:
-    """x with numpy arrays and scalars turned into lists and floats (JSON- and pickle-friendly)."""
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, Mapping):
-        return {str(k): plain(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [plain(v) for v in x]
-    return x
-
-
 class LoopTimer:
     """Rolling step times and period errors over the last `STATS_WINDOW` steps, and the overrun count.
 
@@ -328,12 +315,12 @@ class _Loop:
     def snapshot(self) -> Snapshot:
         sim = self.sim
         self.seq += 1
+        params, stack = sim.described()  # shared, read-only: the snapshot is immutable too
         return Snapshot(
             seq=self.seq, scenario=sim.name, description=sim.description, dt=sim.dt, duration=sim.duration,
             urdf_path=str(sim.robot.urdf_path or ""), root=sim.robot.root, status=sim.status(),
-            stack=tuple(plain(sim.tasks())), task_kinds=sim.task_kinds(),
-            obstacles=tuple(plain(o) for o in sim.obstacle_list()), params=plain(sim.params()),
-            param_choices=plain(sim.param_choices()),
+            stack=tuple(stack), task_kinds=sim.task_kinds(), obstacles=tuple(sim.obstacle_list()),
+            params=params, param_choices=sim.param_choices(),
             controls=sim.controls.model_dump(), paused=self.paused, finished=self.finished, speed=self.speed,
             fault=self.fault, loop=self.timer.stats(self.speed / sim.dt),
         )  # fmt: skip

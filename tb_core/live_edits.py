@@ -4,6 +4,7 @@ names the bad value; which edits a scenario allows is declared in its file (`con
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
@@ -100,13 +101,29 @@ class LiveEdits:
         return self._params_of(self.controller_name)
 
     def _params_of(self, name: str) -> dict[str, Any]:
+        return copy.deepcopy(self.described(name)[0])
+
+    def described(self, name: str | None = None) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+        """(params, stack entries) of a controller (the active one by default) as plain data, dumped once per
+        configuration: the loop publishes them a hundred times a second, and a configuration changes only by being
+        replaced. Shared between calls: read them, never change them (`params()` and `tasks()` give copies)."""
+        name = self.controller_name if name is None else name
         c = self.controllers[name].config
-        out: dict[str, Any] = {"controller": name} if len(self.controllers) > 1 else {}
-        out |= {k: getattr(c, k) for k in CONTROLLER_KEYS}
+        cache = self.__dict__.setdefault("_description_cache", {})
+        cached = cache.get(name)
+        if cached is not None and cached[0] is c:
+            return cached[1]
+        params: dict[str, Any] = {"controller": name} if len(self.controllers) > 1 else {}
+        params |= {k: getattr(c, k) for k in CONTROLLER_KEYS}
+        entries = []
         for entry in c.stack:
-            leaves = flat_keys(entry.model_dump())
-            out |= {f"{entry.name}.{path}": leaves[path] for path in entry.live if path in leaves}
-        return out
+            data = entry.model_dump()
+            leaves = flat_keys(data)
+            params |= {f"{entry.name}.{path}": leaves[path] for path in entry.live if path in leaves}
+            # infinite bounds (no bound) are left out: JSON has no infinity
+            entries.append({k: v for k, v in data.items() if not (k in ("lower", "upper") and not math.isfinite(v))})
+        cache[name] = (c, (params, entries))
+        return params, entries
 
     def param_choices(self) -> dict[str, tuple[str, ...]]:
         choices = {"solver": ("tpm", "srmtp", "recursive"), "level": ("acceleration", "velocity"),
@@ -143,7 +160,7 @@ class LiveEdits:
     # ------------------------------------------------------------------ the task stack
     def tasks(self) -> list[dict[str, Any]]:
         """The active controller's stack, top first: every entry with its kind, role and parameters."""
-        return [entry_dict(e) for e in self.controllers[self.controller_name].config.stack]
+        return copy.deepcopy(self.described()[1])
 
     def set_tasks(self, entries: list[Any]) -> None:
         """Make `entries` (dicts as `tasks()` gives them) the whole stack, from the next step on."""
@@ -232,12 +249,3 @@ class LiveEdits:
             return {"kind": kind}
         return {"kind": kind, "role": "set-based" if controller.config.level == "velocity" else "equality",
                 "body_repulsion": {"r_max": 1.0, "rho": 0.1, "gamma": 2.0}}  # fmt: skip
-
-
-def entry_dict(entry: Any) -> dict[str, Any]:
-    """An entry as JSON-able data; infinite bounds (no bound) are left out."""
-    data = entry.model_dump()
-    for bound in ("lower", "upper"):
-        if bound in data and not math.isfinite(data[bound]):
-            del data[bound]
-    return data

@@ -118,7 +118,7 @@ class RobotModel:
         acceleration at zero joint acceleration is Jdot_v v + (Jdot_w v) x r + w x (w x r).
         """
         fk = self.frame(frame_id)
-        r = fk.rotation @ np.asarray(offset_local, dtype=float)
+        r = fk.rotation @ offset_local
         jdot_v = None
         if fk.jdot_v is not None:
             w = fk.jacobian[3:] @ self.v

@@ -147,7 +147,7 @@ class Simulation(LiveEdits):
     def step(self) -> np.ndarray:
         """Advance one control step; record and return the trace row of the state before it."""
         self.apply_schedule()
-        return self.record_and_integrate(self.controller.step(self.q_pin(), self.v, self.dt))
+        return self.record_and_integrate(self.controllers[self.controller_name].step(self.q_pin(), self.v, self.dt))
 
     def record_and_integrate(self, report: StepReport) -> np.ndarray:
         """The trace row of the state before the step and its report, then the state after it."""

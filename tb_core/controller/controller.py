@@ -130,18 +130,17 @@ class Controller:
     def _backward_differences(self, evaluations: dict[str, TaskEval | None], v: np.ndarray,
                               dt: float) -> dict[str, TaskEval | None]:  # fmt: skip
         """Jdot v as (J_k - J_k-1) / dt v, the discretisation of the TPM paper's authors' simulation; zero at the
-        first step. A task whose point moved (the critical point) takes its Jacobian on the previous frames."""
-        out: dict[str, TaskEval | None] = {}
+        first step. A task whose point moved (the critical point) takes its Jacobian on the previous frames.
+        The evaluations are updated in place."""
+        previous = self._previous_jacobians
         for task in self.tasks:
             ev = evaluations[task.name]
-            if ev is None:
-                out[task.name] = None
-                continue
-            jdot_v = task.backward_jdot_v(ev, v, dt, self._previous_jacobians.get(task.name), self._previous_frames)
-            out[task.name] = TaskEval(ev.value, ev.error, ev.jacobian, jdot_v)
-            self._previous_jacobians[task.name] = ev.jacobian
+            if ev is not None:
+                jdot_v = task.backward_jdot_v(ev, v, dt, previous.get(task.name), self._previous_frames)
+                evaluations[task.name] = TaskEval(ev.value, ev.error, ev.jacobian, jdot_v)
+                previous[task.name] = ev.jacobian
         self._previous_frames = dict(self.robot._frame_cache)
-        return out
+        return evaluations
 
     def references(self, sensed: Sensed, v: np.ndarray) -> dict[str, list[Level]]:
         """Each enabled task's levels this step: its reference at the controller's level, or its set-based form."""
