@@ -80,11 +80,13 @@ class PointingStackTask(StackTask):
     def in_stack(self, ev: TaskEval) -> bool:
         return self.role != "inequality" or self.task.is_active(ev)  # type: ignore[attr-defined]
 
+    def __init__(self, entry: cfg.PointingEntry, task: PointingTask) -> None:
+        super().__init__(entry, task)
+        self.set_based = SetBasedTask(None, math.cos(task.half_angle), math.inf, name=entry.name, gain=entry.gains.k)
+
     def levels(self, ev: TaskEval, acceleration: bool, v: np.ndarray) -> list[Level]:
         if self.role == "set-based":
-            sb = SetBasedTask(None, math.cos(self.task.half_angle), math.inf, name=self.name,  # type: ignore[attr-defined]
-                              gain=self.entry.gains.k)  # fmt: skip
-            return [SetBasedLevel(sb, float(ev.value[0]), ev.jacobian)]
+            return [SetBasedLevel(self.set_based, float(ev.value[0]), ev.jacobian)]
         return super().levels(ev, acceleration, v)
 
 
@@ -155,10 +157,11 @@ class AvoidanceStackTask(StackTask):
         return super().levels(ev, acceleration, v)
 
     def summary(self, ev: TaskEval | None) -> tuple[float, float]:
-        if ev is None:
+        """The critical distance and how far it is below eps1 (as a set-based task; an equality has no error)."""
+        if ev is None or self.role != "set-based":
             return math.nan, math.nan
-        return (float(ev.value[0]), max(0.0, self.entry.eps1 - float(ev.value[0]))) if self.role == "set-based" \
-            else (math.nan, math.nan)
+        d = float(ev.value[0])
+        return d, max(0.0, self.entry.eps1 - d)
 
     def ee_repulsion(self, proximity: Proximity) -> np.ndarray | None:
         """TPM paper, eq. 30: the EE's repulsion r(D_min_ee) n_ee, added to the EE position task's reference."""
