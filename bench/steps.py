@@ -60,18 +60,18 @@ class ControllerPhases:
 
 
 def lockstep(
-    whole: Callable[[], object], replica: Phased, state_diff: Callable[[], float], n_steps: int, warmup: int
+    whole: Callable[[], object], phased: Phased, state_diff: Callable[[], float], n_steps: int, warmup: int
 ) -> dict[str, Any]:
-    """Time `whole()` and the replica's phases step by step, alternating which runs first; stats after warm-up."""
+    """Time `whole()` and the phased run step by step, alternating which runs first; stats after warm-up."""
     clock = time.perf_counter_ns
-    calls = [getattr(replica, name) for name in replica.phases]
+    calls = [getattr(phased, name) for name in phased.phases]
     n = n_steps - warmup
     whole_ns = np.empty(n, dtype=np.int64)
     phase_ns = np.empty((n, len(calls)), dtype=np.int64)
     row = np.empty(len(calls), dtype=np.int64)
     max_diff = 0.0
 
-    def run_replica() -> None:
+    def run_phased() -> None:
         t = clock()
         for i, call in enumerate(calls):
             call()
@@ -83,57 +83,57 @@ def lockstep(
     cpu0, wall0 = time.process_time_ns(), clock()
     for k in range(n_steps):
         if k % 2:
-            run_replica()
+            run_phased()
         t0 = clock()
         whole()
         t_whole = clock() - t0
         if not k % 2:
-            run_replica()
+            run_phased()
         max_diff = max(max_diff, state_diff())
         if k >= warmup:
             whole_ns[k - warmup] = t_whole
             phase_ns[k - warmup] = row
     cpu_share = (time.process_time_ns() - cpu0) / (clock() - wall0)
     step_med, step_p99 = us_stats(whole_ns)
-    replica_med, replica_p99 = us_stats(phase_ns.sum(axis=1))
+    phased_med, phased_p99 = us_stats(phase_ns.sum(axis=1))
     stats = [us_stats(phase_ns[:, i]) for i in range(len(calls))]
     return {
         "steps": n,
         "warmup": warmup,
         "step_us_median": step_med,
         "step_us_p99": step_p99,
-        "phases_us_median": {name: s[0] for name, s in zip(replica.phases, stats, strict=True)},
-        "phases_us_p99": {name: s[1] for name, s in zip(replica.phases, stats, strict=True)},
-        "replica_us_median": replica_med,
-        "replica_us_p99": replica_p99,
-        "replica_over_step": replica_med / step_med,
-        "replica_max_state_diff": max_diff,
+        "phases_us_median": {name: s[0] for name, s in zip(phased.phases, stats, strict=True)},
+        "phases_us_p99": {name: s[1] for name, s in zip(phased.phases, stats, strict=True)},
+        "phased_us_median": phased_med,
+        "phased_us_p99": phased_p99,
+        "phased_over_step": phased_med / step_med,
+        "phased_max_state_diff": max_diff,
         "cpu_share": cpu_share,
     }
 
 
 def _scenario_pair(name: str, n_steps: int, warmup: int) -> dict[str, Any]:
     whole, twin = scenarios.load(name), scenarios.load(name)
-    replica = ControllerPhases(twin)
+    phased = ControllerPhases(twin)
 
     def state_diff() -> float:
         return float(np.abs(whole.q - twin.q).max())
 
     n = min(n_steps, whole.n_steps)  # past n_steps the trace would grow: an allocation the run never makes
-    log.info("%s: %d steps in lockstep with the replica", name, n)
-    return lockstep(whole.step, replica, state_diff, n, min(warmup, n // 10))
+    log.info("%s: %d steps, whole and phase by phase in lockstep", name, n)
+    return lockstep(whole.step, phased, state_diff, n, min(warmup, n // 10))
 
 
 def _pose_posture_pair(n_steps: int, warmup: int) -> dict[str, Any]:
     robots = load_lwr(), load_lwr()
     rotation_d = target_rotation(robots[0].model)
-    whole, replica = (SrmtpPosePosture(r, rotation_d) for r in robots)
+    whole, phased = (SrmtpPosePosture(r, rotation_d) for r in robots)
 
     def state_diff() -> float:
-        return float(np.abs(whole.q - replica.q).max())
+        return float(np.abs(whole.q - phased.q).max())
 
     log.info("lwr-pose-posture: %d steps in lockstep", n_steps)
-    return lockstep(whole.step, replica, state_diff, n_steps, warmup)
+    return lockstep(whole.step, phased, state_diff, n_steps, warmup)
 
 
 STEP_NAMES = ("lwr-ellipse", "usm-case4", "lwr-pose-posture")
