@@ -1,7 +1,9 @@
 """Every scenario's trace equals the committed reference (`tests/reference/`, recorded by its `record.py`).
 
-A refactor must not change what the papers show: continuous columns within 1e-10, discrete columns (flags, modes,
-the active control point, the stack placement) identical on every row.
+A refactor must not change what the papers show: continuous columns within 1e-9 (joint accelerations within 1e-8
+rad/s^2: the solver's raw output, where a last-bit difference in a factorisation is amplified by the gains and the
+damped pivots), discrete columns (flags, modes, the active control point, the stack placement) identical on every
+row. The compiled solvers reach the references, recorded with numpy's LAPACK, within these bounds.
 """
 
 from __future__ import annotations
@@ -15,14 +17,16 @@ from reference.record import run_columns
 from tb_core import scenarios
 
 REFERENCE = Path(__file__).resolve().parent / "reference"
-TOLERANCE = 1e-10
+TOLERANCE = 1e-9
+ACCELERATION_TOLERANCE = 1e-8
 # unstable as specified (its figure says so): chaotic from about t = 12 s, where rounding decides the peaks
 HELD_UNTIL = {"lwr-ellipse-3d": 11.0}
 
 
 @pytest.mark.parametrize("name", scenarios.scenario_names())
 def test_trace_equals_reference(name: str) -> None:
-    """Continuous columns within 1e-10 of the reference, discrete columns equal on every row, same row count."""
+    """Continuous columns within 1e-9 of the reference (accelerations 1e-8), discrete columns equal on every row,
+    same row count."""
     ref = np.load(REFERENCE / f"{name}.npz")
     cols = run_columns(name)
     t = cols["t"]
@@ -32,6 +36,7 @@ def test_trace_equals_reference(name: str) -> None:
     sampled = rows[rows % stride == 0]
     for i, column in enumerate(ref["continuous_names"]):
         expected = ref["continuous"][sampled // stride, i]
-        np.testing.assert_allclose(cols[str(column)][sampled], expected, rtol=0, atol=TOLERANCE, err_msg=str(column))
+        atol = ACCELERATION_TOLERANCE if str(column).startswith("qdd") else TOLERANCE
+        np.testing.assert_allclose(cols[str(column)][sampled], expected, rtol=0, atol=atol, err_msg=str(column))
     for i, column in enumerate(ref["discrete_names"]):
         np.testing.assert_array_equal(cols[str(column)][rows], ref["discrete"][rows, i], err_msg=str(column))

@@ -27,6 +27,7 @@ from tb_core.tasks import JointPositionTask, SetBasedTask
 SEEDS = [0, 1, 2]
 N = 7
 EPS, LAMBDA_MAX = 0.1, 0.05  # tpm's defaults (TPM paper, section II)
+SOLVERS = {"srmtp": srmtp, "recursive": recursive, "tpm": tpm}
 
 
 def random_matrix_with_singular_values(rng, m: int, n: int, s: np.ndarray) -> np.ndarray:
@@ -447,7 +448,7 @@ def stack_of_mode(levels, frozen):
     for lv in levels:
         if isinstance(lv, SetBasedLevel):
             if frozen[k]:
-                bound = lv.task.bound_reached(lv.value)
+                bound = lv.task.lower if lv.value <= lv.task.lower else lv.task.upper
                 Js.append(lv.jacobian)
                 rs.append(np.array([lv.task.task.gain * (bound - lv.value)]))
             k += 1
@@ -483,14 +484,14 @@ def mode_succeeds(levels, frozen, solver) -> bool:
     x = solver(Js, rs) if Js else np.zeros(N)
     return free_tasks_in_cone(levels, frozen, x)
 
-
-@pytest.mark.parametrize("solver", [srmtp, recursive, tpm], ids=["srmtp", "recursive", "tpm"])
+@pytest.mark.parametrize("name", SOLVERS)
 @pytest.mark.parametrize("seed", SEEDS)
-def test_select_mode_properties(solver, seed):
+def test_select_mode_properties(name, seed):
     """On random stacks with set-based tasks at, beyond and inside their bounds: the chosen mode is the first
     allowed one whose free set-based tasks stay in their tangent cones (or the last one tried if none does), it
     never freezes a task strictly inside its set, its command is the solver on that mode's stack, and a frozen
     top-level task's rate J x equals gain * (bound - value)."""
+    solver = SOLVERS[name]
     rng = np.random.default_rng(seed)
     frozen_top_checked = 0
     freezes_seen = 0
@@ -498,7 +499,7 @@ def test_select_mode_properties(solver, seed):
         # m > n stacks break tpm (see test_tpm_finite_and_bounded_when_m_exceeds_n): keep them to the others
         levels = random_levels(rng, max_rows=N if solver is tpm else None)
         sbs = [lv for lv in levels if isinstance(lv, SetBasedLevel)]
-        result = select_mode(levels, solver)
+        result = select_mode(levels, name)
         frozen = frozen_set(result.mode, len(sbs))
         assert result.frozen == tuple(lv.name for lv, f in zip(sbs, frozen, strict=True) if f)
         for lv, f in zip(sbs, frozen, strict=True):
@@ -518,7 +519,7 @@ def test_select_mode_properties(solver, seed):
         freezes_seen += any(frozen)
         if isinstance(levels[0], SetBasedLevel) and frozen[0]:
             lv = levels[0]
-            bound = lv.task.bound_reached(lv.value)
+            bound = lv.task.lower if lv.value <= lv.task.lower else lv.task.upper
             assert float(lv.jacobian[0] @ result.command) == pytest.approx(
                 lv.task.task.gain * (bound - lv.value), abs=1e-9
             )
@@ -536,25 +537,26 @@ def test_select_mode_high_priority_task_is_frozen_at_its_bound():
     r_down = J1 @ (-Ja[0] / np.linalg.norm(Ja) ** 2)  # a rate that moves sigma_a downward along Ja^T
     # J1^+ J1 projects d onto J1's row space P, so Ja . (P d) = -|P Ja^T|^2 / |Ja|^2 < 0: the free mode pushes down
     assert float(Ja[0] @ srmtp([J1], [r_down])) < 0
-    res = select_mode([SetBasedLevel(sb, 0.35, Ja), EqualityLevel("ee", J1, r_down)], srmtp)
+    res = select_mode([SetBasedLevel(sb, 0.35, Ja), EqualityLevel("ee", J1, r_down)], "srmtp")
     assert res.frozen == ("a",) and res.mode == 1
     assert float(Ja[0] @ res.command) == pytest.approx(2.0 * (0.4 - 0.35))
-    res_up = select_mode([SetBasedLevel(sb, 0.4, Ja), EqualityLevel("ee", J1, -r_down)], srmtp)
+    res_up = select_mode([SetBasedLevel(sb, 0.4, Ja), EqualityLevel("ee", J1, -r_down)], "srmtp")
     assert res_up.mode == 0 and res_up.frozen == ()
     assert float(Ja[0] @ res_up.command) >= 0.0
     # inside the set it is never frozen, whatever the other task does
-    res_in = select_mode([SetBasedLevel(sb, 1.0, Ja), EqualityLevel("ee", J1, r_down)], srmtp)
+    res_in = select_mode([SetBasedLevel(sb, 1.0, Ja), EqualityLevel("ee", J1, r_down)], "srmtp")
     assert res_in.mode == 0 and res_in.frozen == ()
 
 
-@pytest.mark.parametrize("solver", [srmtp, recursive, tpm], ids=["srmtp", "recursive", "tpm"])
-def test_select_mode_without_set_based_tasks_is_the_plain_solver(solver):
+@pytest.mark.parametrize("name", SOLVERS)
+def test_select_mode_without_set_based_tasks_is_the_plain_solver(name):
     """With only equality levels there is one mode (0), nothing frozen, and the command is the solver's."""
+    solver = SOLVERS[name]
     rng = np.random.default_rng(9)
     for _ in range(10):
         Js = random_stack(rng, [2, 3, 1])
         rs = random_rates(rng, Js)
-        res = select_mode([EqualityLevel(f"l{i}", J, r) for i, (J, r) in enumerate(zip(Js, rs, strict=True))], solver)
+        res = select_mode([EqualityLevel(f"l{i}", J, r) for i, (J, r) in enumerate(zip(Js, rs, strict=True))], name)
         assert (res.mode, res.frozen, res.modes_tried) == (0, (), 1)
         np.testing.assert_array_equal(res.command, solver(Js, rs))
 
@@ -563,7 +565,7 @@ def test_select_mode_only_set_based_inside():
     """Only set-based tasks, all inside: nothing to solve, the command is zero in mode 0."""
     rng = np.random.default_rng(10)
     level = SetBasedLevel(set_based("a", -1.0, 1.0, 1.0), 0.0, rng.normal(size=(1, N)))
-    res = select_mode([level], srmtp)
+    res = select_mode([level], "srmtp")
     assert res.mode == 0 and res.frozen == ()
     np.testing.assert_array_equal(res.command, np.zeros(N))
 

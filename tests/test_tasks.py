@@ -17,6 +17,7 @@ from models import random_q, robot
 
 from tb_core.robot import RobotModel
 from tb_core.robots import ROBOTS, USM_LINKS, planar_to_pin
+from tb_core.solvers.set_based import frozen_rate, in_tangent_cone
 from tb_core.tasks import (
     AvoidanceTask3D,
     BasePositionTask,
@@ -601,28 +602,24 @@ def scalar_task(gain: float = 1.0):
 @pytest.mark.parametrize(("lower", "upper"), [(-1.0, 2.0), (-math.inf, 0.5), (0.3, math.inf)])
 def test_tangent_cone_eq_8(lower, upper):
     """in_tangent_cone (set-based paper, eq. 8): at or below lower only rate >= 0; strictly inside any rate;
-    at or above upper only rate <= 0; bound_reached gives that bound, None inside."""
-    sb = SetBasedTask(scalar_task(), lower, upper)
+    at or above upper only rate <= 0."""
     rng = np.random.default_rng(60)
     for rate in [*rng.normal(size=5), 0.0, -0.0, 1e-300, -1e-300]:
         for value in (lower, lower - 0.1):
             if math.isfinite(value):
-                assert sb.in_tangent_cone(value, rate) == (rate >= 0.0)
-                assert sb.bound_reached(value) == lower
+                assert in_tangent_cone(value, rate, lower, upper) == (rate >= 0.0)
         for value in (upper, upper + 0.1):
             if math.isfinite(value):
-                assert sb.in_tangent_cone(value, rate) == (rate <= 0.0)
-                assert sb.bound_reached(value) == upper
+                assert in_tangent_cone(value, rate, lower, upper) == (rate <= 0.0)
         for value in np.linspace(max(lower, -5), min(upper, 5), 7)[1:-1]:
-            assert sb.in_tangent_cone(value, rate)
-            assert sb.bound_reached(value) is None
+            assert in_tangent_cone(value, rate, lower, upper)
 
 
 def test_frozen_rate():
-    """A frozen task's velocity reference is gain * (bound - sigma)."""
-    sb = SetBasedTask(scalar_task(gain=2.5), -1.0, 1.0)
-    np.testing.assert_allclose(sb.frozen_rate(-1.2, -1.0), [2.5 * 0.2])
-    np.testing.assert_allclose(sb.frozen_rate(1.0, 1.0), [0.0])
+    """A frozen task's velocity reference is gain * (bound - sigma), at the bound it reached."""
+    assert frozen_rate(-1.2, -1.0, 1.0, 2.5) == pytest.approx(2.5 * 0.2)
+    assert frozen_rate(1.3, -1.0, 1.0, 2.5) == pytest.approx(2.5 * -0.3)
+    assert frozen_rate(1.0, -1.0, 1.0, 2.5) == 0.0
 
 
 @pytest.mark.parametrize(
@@ -672,7 +669,7 @@ def test_joint_limit_tasks(name):
         expected = np.zeros((1, rob.nv))
         expected[0, rob.n_base + k] = 1.0
         np.testing.assert_array_equal(ev.jacobian, expected)
-        assert sb.bound_reached(ev.value[0]) is None  # random_configuration stays inside the limits
+        assert sb.lower < ev.value[0] < sb.upper  # random_configuration stays inside the limits
     shrunk = joint_limit_tasks(rob, margin=0.1, gain=4.0)
     for sb, (lo, hi) in zip(shrunk, limits, strict=True):
         assert (sb.lower, sb.upper) == pytest.approx((lo + 0.1, hi - 0.1), abs=1e-12)

@@ -12,19 +12,17 @@
 from __future__ import annotations
 
 import math
-from functools import partial
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from tb_core import config as cfg
-from tb_core import solvers
 from tb_core.controller.proximity import Proximity, make_proximity
 from tb_core.controller.report import StepReport
 from tb_core.controller.stack_tasks import AvoidanceStackTask, StackTask, build, manipulability_key
 from tb_core.obstacles import Obstacles
 from tb_core.robot import RobotModel
-from tb_core.solvers.set_based import EqualityLevel, Level, select_mode
+from tb_core.solvers.set_based import EqualityLevel, Level, select_mode, solve_equalities
 from tb_core.stack_policy import CA_NONE, algorithm1_order, avoidance_placement
 from tb_core.tasks import ManipulabilityTask, TaskEval
 
@@ -182,12 +180,13 @@ class Controller:
             null_term = -c.null_space_damping * v
             if not levels:
                 return null_term, 0, ()
-            command = self._solve_equalities(levels, null_term)  # type: ignore[arg-type]
+            command = solve_equalities(levels, c.solver, null_term, eps=c.tpm.eps,  # type: ignore[arg-type]
+                                       lambda_max=c.tpm.lambda_max)  # fmt: skip
             mode, frozen = 0, ()
         elif not levels:
             return np.zeros(self.robot.nv), 0, ()
         else:
-            result = select_mode(levels, self._solver())
+            result = select_mode(levels, c.solver, eps=c.tpm.eps, lambda_max=c.tpm.lambda_max)
             command, mode, frozen = result.command, result.mode, result.frozen
             if c.smoothing > 0:
                 # first-order filter against mode chattering (set-based paper, section V-B)
@@ -195,27 +194,6 @@ class Controller:
         if not math.isfinite(float(command.sum())):  # a NaN or an inf anywhere makes the sum non-finite
             raise FloatingPointError(f"{c.solver} returned a non-finite command {command.tolist()}")
         return command, mode, frozen
-
-    def _solver(self) -> Any:
-        c = self.config
-        if c.solver == "srmtp":
-            # the modes share levels: reuse their pseudo-inverses and null spaces within this step
-            return partial(solvers.srmtp, cache={}, validate=False)
-        if c.solver == "tpm":
-            return partial(solvers.tpm, eps=c.tpm.eps, lambda_max=c.tpm.lambda_max, validate=False)
-        return solvers.recursive
-
-    def _solve_equalities(self, levels: list[EqualityLevel], null_term: np.ndarray) -> np.ndarray:
-        c = self.config
-        jac = [lv.jacobian for lv in levels]
-        rhs = [lv.rate for lv in levels]
-        if c.solver == "tpm":
-            return solvers.tpm(jac, rhs, null_space_term=null_term, eps=c.tpm.eps, lambda_max=c.tpm.lambda_max,
-                               validate=False)  # fmt: skip
-        x = self._solver()(jac, rhs)
-        # (I - J^+ J) qdd_0 (TPM paper, eq. 14) for the other solvers too
-        A = np.vstack(jac)
-        return x + null_term - solvers.pinv(A) @ (A @ null_term)
 
     def report(self, sensed: Sensed, ordered: Ordered, command: np.ndarray, mode: int,
                frozen: tuple[str, ...]) -> StepReport:  # fmt: skip

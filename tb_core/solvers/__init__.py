@@ -1,8 +1,15 @@
-"""Hierarchical solvers of both papers and the set-based mode selection layered over them."""
+"""Hierarchical solvers of both papers and the set-based mode selection layered over them, compiled with numba."""
 
 from tb_core.solvers.pinv import damped_pinv, pinv
 from tb_core.solvers.recursive import recursive
-from tb_core.solvers.set_based import EqualityLevel, ModeResult, SetBasedLevel, frozen_set, select_mode
+from tb_core.solvers.set_based import (
+    EqualityLevel,
+    ModeResult,
+    SetBasedLevel,
+    frozen_set,
+    select_mode,
+    solve_equalities,
+)
 from tb_core.solvers.srmtp import srmtp
 from tb_core.solvers.tpm import TPMFactors, tpm, tpm_factors
 
@@ -16,6 +23,7 @@ __all__ = [
     "pinv",
     "recursive",
     "select_mode",
+    "solve_equalities",
     "srmtp",
     "tpm",
     "tpm_factors",

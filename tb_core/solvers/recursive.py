@@ -1,39 +1,42 @@
-"""Recursive task priority with null-space projections (TPM paper, eqs. 5-6; Siciliano and Slotine 1991)."""
+"""Recursive task priority with null-space projections (TPM paper, eqs. 5-6; Siciliano and Slotine 1991), compiled."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import math
+from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
-from tb_core.solvers.pinv import RTOL, pinv
-from tb_core.solvers.srmtp import _check_stack
-
-
-def _projected_pinv(JP: np.ndarray, J: np.ndarray) -> np.ndarray:
-    """(J P)^+ with the rank tolerance taken relative to J itself (|J|_F bounds its largest singular value)."""
-    return pinv(JP, RTOL, atol=RTOL * float(np.sqrt(np.sum(J * J))))
+from tb_core.solvers.pack import NO_VECTOR, check_stack, pack
+from tb_core.solvers.pinv import RTOL, pinv_kernel
 
 
-def recursive(
-    jacobians: Sequence[np.ndarray],
-    rates: Sequence[np.ndarray],
-    *,
-    pseudo_inverse: Callable[[np.ndarray, np.ndarray], np.ndarray] = _projected_pinv,
-    initial: np.ndarray | None = None,
-) -> np.ndarray:
+@njit(cache=True)
+def recursive_kernel(A: np.ndarray, ends: np.ndarray, b: np.ndarray, initial: np.ndarray) -> np.ndarray:
     """qdot_i = qdot_{i-1} + (J_i P_{i-1})^# (rate_i - J_i qdot_{i-1}), P_i = P_{i-1} - (J_i P_{i-1})^# J_i P_{i-1}.
 
-    At the acceleration level (eq. 13) pass the rates pdd_i - Jdot_i qdot; `initial` is qdot_0 (zero by default).
-    `pseudo_inverse(J P, J)` inverts a projected level; by default a level that depends on higher ones is dropped.
+    A level that depends on higher ones is dropped: (J P)^+ takes its rank tolerance relative to J itself
+    (|J|_F bounds its largest singular value). `initial` is qdot_0 (zero when empty).
     """
-    _check_stack(jacobians, rates)
-    n = jacobians[0].shape[1]
-    x = np.zeros(n) if initial is None else np.asarray(initial, dtype=float).copy()
+    n = A.shape[1]
+    x = np.zeros(n) if initial.shape[0] == 0 else initial.copy()
     P = np.eye(n)
-    for J, rate in zip(jacobians, rates, strict=True):
+    start = 0
+    for end in ends:
+        J = A[start:end]
         JP = J @ P
-        JP_pinv = pseudo_inverse(JP, J)
-        x = x + JP_pinv @ (rate - J @ x)
+        JP_pinv = pinv_kernel(JP, RTOL, RTOL * math.sqrt(np.sum(J * J)))
+        x = x + JP_pinv @ (b[start:end] - J @ x)
         P = P - JP_pinv @ JP
+        start = end
     return x
+
+
+def recursive(jacobians: Sequence[np.ndarray], rates: Sequence[np.ndarray], *,
+              initial: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """The recursive solution; at the acceleration level (eq. 13) pass the rates pdd_i - Jdot_i qdot, and
+    `initial` qdot_0 (zero by default)."""
+    check_stack(jacobians, rates)
+    x0 = NO_VECTOR if initial is None else np.ascontiguousarray(initial, dtype=float)
+    return recursive_kernel(*pack(jacobians, rates), x0)

@@ -1,4 +1,4 @@
-"""Set-based mode selection over any hierarchical solver (set-based paper, section III-B; Moe et al. 2016).
+"""Set-based mode selection over any hierarchical solver (set-based paper, section III-B; Moe et al. 2016), compiled.
 
 Each set-based task is off or frozen. Mode m = 0 .. 2^j - 1 freezes the k-th set-based task (k = 1..j in priority
 order) when bit (j - k) of m is set, so higher-priority tasks are the more significant bits: for two tasks a above b
@@ -9,14 +9,22 @@ that is not frozen has its rate in the tangent cone (eq. 8) wins; if none does, 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import Literal, NamedTuple
 
 import numpy as np
+from numba import njit
 
+from tb_core.solvers.pack import pack
+from tb_core.solvers.pinv import RTOL, pinv_kernel
+from tb_core.solvers.recursive import recursive_kernel
+from tb_core.solvers.srmtp import srmtp_kernel
+from tb_core.solvers.tpm import tpm_kernel
 from tb_core.tasks.set_based import SetBasedTask
 
-Solver = Callable[[Sequence[np.ndarray], Sequence[np.ndarray]], np.ndarray]
+SolverName = Literal["tpm", "srmtp", "recursive"]
+SOLVER_CODES: dict[str, int] = {"tpm": 0, "srmtp": 1, "recursive": 2}
+_ZERO_RATE = np.zeros(1)
 
 
 class EqualityLevel(NamedTuple):
@@ -51,43 +59,151 @@ class ModeResult(NamedTuple):
     modes_tried: int
 
 
+class PackedLevels(NamedTuple):
+    """Levels packed for the compiled solvers: the rows of every level top first (`ends` after each), the rates
+    of the equality levels, and for each level whether it is set-based with its value, interval and gain."""
+
+    A: np.ndarray
+    ends: np.ndarray
+    b: np.ndarray
+    set_based: np.ndarray
+    value: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    gain: np.ndarray
+
+
 def frozen_set(mode: int, n_set_based: int) -> list[bool]:
     """Which of the j set-based tasks (priority order) mode m freezes: task k when bit (j - k) is set."""
     return [bool((mode >> (n_set_based - 1 - k)) & 1) for k in range(n_set_based)]
 
 
-def select_mode(levels: Sequence[Level], solver: Solver) -> ModeResult:
-    """Try the modes in order and return the first whose free set-based tasks stay in their tangent cones."""
+def pack_levels(levels: Sequence[Level]) -> PackedLevels:
+    """The levels as arrays; a set-based level's rate is zero here (the mode decides it)."""
+    L = len(levels)
+    set_based = np.zeros(L, dtype=np.bool_)
+    value, lower, upper, gain = np.zeros(L), np.zeros(L), np.zeros(L), np.zeros(L)
+    rates = []
+    for k, lv in enumerate(levels):
+        if isinstance(lv, SetBasedLevel):
+            t = lv.task
+            set_based[k] = True
+            value[k], lower[k], upper[k], gain[k] = lv.value, t.lower, t.upper, t.gain
+            rates.append(_ZERO_RATE)
+        else:
+            rates.append(lv.rate)
+    A, ends, b = pack([lv.jacobian for lv in levels], rates)
+    return PackedLevels(A, ends, b, set_based, value, lower, upper, gain)
+
+
+@njit(cache=True)
+def in_tangent_cone(value: float, rate: float, lower: float, upper: float) -> bool:
+    """Set-based paper, eq. 8: [0, inf) at or below the lower bound, R inside, (-inf, 0] at or above the upper."""
+    if value <= lower:
+        return rate >= 0.0
+    if value >= upper:
+        return rate <= 0.0
+    return True
+
+
+@njit(cache=True)
+def frozen_rate(value: float, lower: float, upper: float, gain: float) -> float:
+    """Velocity reference of a task frozen at the bound it reached: gain * (bound - sigma)."""
+    return gain * ((lower if value <= lower else upper) - value)
+
+
+@njit(cache=True)
+def solve_kernel(A: np.ndarray, ends: np.ndarray, b: np.ndarray, solver: int, eps: float, lambda_max: float,
+                 null_space_term: np.ndarray) -> np.ndarray:  # fmt: skip
+    """The solver's answer for a packed stack of equality levels, with (I - J^+ J) z added when z is not empty
+    (TPM paper, eq. 14; the TPM's own J^# for the TPM)."""
+    if solver == 0:
+        return tpm_kernel(A, ends, b, null_space_term, eps, lambda_max)
+    x = srmtp_kernel(A, ends, b, RTOL) if solver == 1 else recursive_kernel(A, ends, b, np.zeros(0))
+    z = null_space_term
+    if z.shape[0] != 0:
+        x = x + z - pinv_kernel(A, RTOL, 0.0) @ (A @ z)
+    return x
+
+
+@njit(cache=True)
+def select_mode_kernel(A: np.ndarray, ends: np.ndarray, b: np.ndarray, set_based: np.ndarray, value: np.ndarray,
+                       lower: np.ndarray, upper: np.ndarray, gain: np.ndarray, solver: int, eps: float,
+                       lambda_max: float) -> tuple[np.ndarray, int, np.ndarray, int]:  # fmt: skip
+    """(command, mode, frozen per level, modes tried): the first mode whose free set-based tasks stay in their
+    tangent cones (set-based paper, eq. 8), else the last mode tried."""
+    n_levels, n = len(ends), A.shape[1]
+    starts = np.zeros(n_levels, dtype=np.int64)
+    starts[1:] = ends[:-1]
+    j = 0
+    for k in range(n_levels):
+        j += set_based[k]
+    frozen = np.zeros(n_levels, dtype=np.bool_)
+    best_x, best_mode, best_frozen, tried = np.zeros(n), 0, frozen.copy(), 0
+    for mode in range(2**j):
+        # which levels this mode freezes; a task inside its set cannot be frozen
+        allowed = True
+        bit = j - 1
+        rows = 0
+        for k in range(n_levels):
+            frozen[k] = False
+            if set_based[k]:
+                frozen[k] = (mode >> bit) & 1 == 1
+                bit -= 1
+                if frozen[k] and lower[k] < value[k] < upper[k]:
+                    allowed = False
+                if frozen[k]:
+                    rows += 1
+            else:
+                rows += ends[k] - starts[k]
+        if not allowed:
+            continue
+        A_m, b_m = np.empty((rows, n)), np.empty(rows)
+        ends_m = np.empty(n_levels, dtype=np.int64)
+        r, n_m = 0, 0
+        for k in range(n_levels):
+            if set_based[k] and not frozen[k]:
+                continue
+            for i in range(starts[k], ends[k]):
+                A_m[r] = A[i]
+                b_m[r] = b[i]
+                r += 1
+            if set_based[k]:
+                b_m[r - 1] = frozen_rate(value[k], lower[k], upper[k], gain[k])
+            ends_m[n_m] = r
+            n_m += 1
+        x = solve_kernel(A_m, ends_m[:n_m], b_m, solver, eps, lambda_max, np.zeros(0)) if rows else np.zeros(n)
+        tried += 1
+        best_x, best_mode, best_frozen = x, mode, frozen.copy()
+        in_cones = True
+        for k in range(n_levels):
+            if set_based[k] and not frozen[k]:
+                rate = np.dot(A[starts[k]], x)
+                in_cones = in_cones and in_tangent_cone(value[k], rate, lower[k], upper[k])
+        if in_cones:
+            break
+    return best_x, best_mode, best_frozen, tried
+
+
+def select_mode(levels: Sequence[Level], solver: SolverName = "srmtp", *, eps: float = 0.1,
+                lambda_max: float = 0.05) -> ModeResult:  # fmt: skip
+    """Try the modes in order and return the first whose free set-based tasks stay in their tangent cones.
+
+    `eps` and `lambda_max` are the TPM's damping (TPM paper, section II), used by solver "tpm" only.
+    """
     if not levels:
         raise ValueError("empty task stack: no level to solve")
-    set_based = [lv for lv in levels if isinstance(lv, SetBasedLevel)]
-    j = len(set_based)
-    bounds = [lv.task.bound_reached(lv.value) for lv in set_based]
-    last: ModeResult | None = None
-    tried = 0
-    for mode in range(2**j):
-        frozen = frozen_set(mode, j)
-        if any(f and b is None for f, b in zip(frozen, bounds, strict=True)):
-            continue  # a task inside its set cannot be frozen
-        jacobians, rates = [], []
-        k = 0
-        for lv in levels:
-            if isinstance(lv, SetBasedLevel):
-                if frozen[k]:
-                    jacobians.append(lv.jacobian)
-                    rates.append(lv.task.frozen_rate(lv.value, bounds[k]))
-                k += 1
-            else:
-                jacobians.append(lv.jacobian)
-                rates.append(lv.rate)
-        tried += 1
-        names = tuple(lv.name for lv, f in zip(set_based, frozen, strict=True) if f)
-        command = solver(jacobians, rates) if jacobians else np.zeros(levels[0].jacobian.shape[1])
-        last = ModeResult(command, mode, names, tried)
-        if all(
-            f or lv.task.in_tangent_cone(lv.value, float(lv.jacobian[0] @ command))
-            for lv, f in zip(set_based, frozen, strict=True)
-        ):
-            return last
-    assert last is not None  # mode 0 freezes nothing and is never skipped
-    return last
+    if solver not in SOLVER_CODES:
+        raise ValueError(f"solver must be one of {sorted(SOLVER_CODES)}, got {solver!r}")
+    p = pack_levels(levels)
+    x, mode, frozen, tried = select_mode_kernel(*p, SOLVER_CODES[solver], eps, lambda_max)
+    names = tuple(lv.name for lv, f in zip(levels, frozen, strict=True) if f)
+    return ModeResult(x, int(mode), names, int(tried))
+
+
+def solve_equalities(levels: Sequence[EqualityLevel], solver: SolverName, null_space_term: np.ndarray, *,
+                     eps: float = 0.1, lambda_max: float = 0.05) -> np.ndarray:  # fmt: skip
+    """The solver's answer for equality levels plus (I - J^+ J) null_space_term (TPM paper, eqs. 14-15)."""
+    p = pack_levels(levels)
+    return solve_kernel(p.A, p.ends, p.b, SOLVER_CODES[solver], eps, lambda_max, null_space_term)
+

@@ -1,10 +1,9 @@
-"""Set-based tasks: a scalar task with a valid interval and the tangent cone of the set-based paper (eq. 8)."""
+"""Set-based tasks: a scalar task with a valid interval (set-based paper, section III); its tangent cone (eq. 8) and
+frozen rate are compiled with the mode selection (`tb_core.solvers.set_based`)."""
 
 from __future__ import annotations
 
 import math
-
-import numpy as np
 
 from tb_core.tasks.base import Task
 
@@ -35,23 +34,3 @@ class SetBasedTask:
         if math.isnan(lower) or math.isnan(upper) or lower >= upper:
             raise ValueError(f"{self.name}: valid set needs lower < upper, got [{lower}, {upper}]")
         self.lower, self.upper = lower, upper
-
-    def bound_reached(self, value: float) -> float | None:
-        """The bound sigma is at or beyond, or None in the interior (only then is freezing not allowed)."""
-        if value <= self.lower:
-            return self.lower
-        if value >= self.upper:
-            return self.upper
-        return None
-
-    def in_tangent_cone(self, value: float, rate: float) -> bool:
-        """Set-based paper, eq. 8: [0, inf) at the lower bound, R inside, (-inf, 0] at the upper bound."""
-        if value <= self.lower:
-            return rate >= 0.0
-        if value >= self.upper:
-            return rate <= 0.0
-        return True
-
-    def frozen_rate(self, value: float, bound: float) -> np.ndarray:
-        """Velocity reference of the frozen task: gain * (bound - sigma)."""
-        return np.array([self.gain * (bound - value)])
