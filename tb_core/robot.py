@@ -8,6 +8,7 @@ is the body-fixed base velocity followed by the joint rates (the set-based paper
 
 from __future__ import annotations
 
+import ctypes
 import logging
 from pathlib import Path
 from typing import Literal, NamedTuple
@@ -51,6 +52,8 @@ class RobotModel:
         self.v = np.zeros(self.nv)
         self._with_jdot = False
         self._frame_cache: dict[int, FrameKinematics] = {}
+        # every frame's placement at the last update, read in place from pinocchio's data (no copy, no wrapper)
+        self.placements = placements_view(model, self.data)
 
     # ------------------------------------------------------------------ loading
     @classmethod
@@ -100,14 +103,15 @@ class RobotModel:
         cached = self._frame_cache.get(frame_id)
         if cached is not None:
             return cached
-        placement = self.data.oMf[frame_id]
+        row = self.placements[frame_id]
         J = pin.getFrameJacobian(self.model, self.data, frame_id, LWA)
         jdot_v = None
         if self._with_jdot:
             dJ = pin.getFrameJacobianTimeVariation(self.model, self.data, frame_id, LWA)
             jdot_v = dJ @ self.v
-        # copies: pinocchio returns views into data, which the next update overwrites
-        fk = FrameKinematics(placement.translation.copy(), placement.rotation.copy(), J, jdot_v)
+        # copies: the placements are a view of data, which the next update overwrites; the rotation is stored
+        # column-major, so the row-major reshape is its transpose
+        fk = FrameKinematics(row[9:].copy(), row[:9].reshape(3, 3).T.copy(), J, jdot_v)
         self._frame_cache[frame_id] = fk
         return fk
 
@@ -164,6 +168,29 @@ class RobotModel:
             quat = rng.normal(size=4)
             q[:7] = (*rng.uniform(-1, 1, 3), *(quat / np.linalg.norm(quat)))
         return q
+
+
+def placements_view(model: pin.Model, data: pin.Data) -> np.ndarray:
+    """(nframes, 12) live view of data.oMf: each row a rotation (9 doubles, column-major) then a translation.
+
+    Pinocchio keeps the frames' SE3 placements in one contiguous vector of that layout; the view is checked
+    against pinocchio's own accessors at a random configuration, so another layout fails here, loudly.
+    """
+    n = model.nframes
+    start = data.oMf[0].rotation.__array_interface__["data"][0]
+    view = np.ctypeslib.as_array((ctypes.c_double * (12 * n)).from_address(start)).reshape(n, 12)
+    q = pin.randomConfiguration(model, *_finite_limits(model))
+    pin.framesForwardKinematics(model, data, q)
+    for i in range(n):
+        M = data.oMf[i]
+        if not (np.array_equal(view[i, 9:], M.translation) and np.array_equal(view[i, :9], M.rotation.T.ravel())):
+            raise RuntimeError(f"pinocchio {pin.__version__}: data.oMf is not laid out as 12 doubles a frame")
+    return view
+
+
+def _finite_limits(model: pin.Model) -> tuple[np.ndarray, np.ndarray]:
+    # a floating root's limits are +-max float, which randomConfiguration cannot sample
+    return np.clip(model.lowerPositionLimit, -3.0, 3.0), np.clip(model.upperPositionLimit, -3.0, 3.0)
 
 
 def point_jacobian(frame_jacobian: np.ndarray, r_world: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ import pytest
 import trimesh
 
 from tb_core.geometry import Capsule, ControlPoint, DistanceField, Obstacle, capsules_from_urdf
-from tb_core.repulsion import mean_direction, nearest_direction, repulsion_magnitude, repulsion_vectors
+from tb_core.repulsion import mean_direction, nearest_direction, repulsion_magnitude, repulsion_vector
 from tb_core.robot import RobotModel
 from tb_core.robots import load_lwr, load_usm, planar_to_pin
 
@@ -434,10 +434,9 @@ def test_repulsion_magnitude_shape():
     assert repulsion_magnitude(0.0, r_max, rho, gamma) == pytest.approx(r_max, rel=1e-15)
     assert repulsion_magnitude(rho / 2, r_max, rho, gamma) == r_max / 2
     d = np.linspace(0.0, rho, 400, endpoint=False)
-    r = repulsion_magnitude(d, r_max, rho, 5.0)
+    r = [repulsion_magnitude(x, r_max, rho, 5.0) for x in d]
     assert np.all(np.diff(r) < 0)
-    beyond = repulsion_magnitude(np.array([rho, rho + 1e-9, 3.0]), r_max, rho, gamma)
-    np.testing.assert_array_equal(beyond, 0.0)
+    assert [repulsion_magnitude(x, r_max, rho, gamma) for x in (rho, rho + 1e-9, 3.0)] == [0.0, 0.0, 0.0]
     assert repulsion_magnitude(0.3, r_max, rho, gamma, cutoff=0.25) == 0.0
     assert isinstance(repulsion_magnitude(0.1, r_max, rho, gamma), float)
 
@@ -446,8 +445,8 @@ def test_repulsion_magnitude_never_overflows():
     """A huge gamma gives r_max, r_max/2 and 0 without floating point warnings."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        r = repulsion_magnitude(np.array([-0.1, 0.0, 0.2, 0.39]), 1.0, 0.4, 1e6)
-    np.testing.assert_array_equal(r, [1.0, 1.0, 0.5, 0.0])
+        r = [repulsion_magnitude(x, 1.0, 0.4, 1e6) for x in (-0.1, 0.0, 0.2, 0.39)]
+    assert r == [1.0, 1.0, 0.5, 0.0]
 
 
 def test_repulsion_magnitude_rejects_bad_parameters():
@@ -480,17 +479,17 @@ def test_mean_direction_between_opposite_obstacles():
     np.testing.assert_allclose(mean_direction(d, u, 1.0), [1.0, 0.0, 0.0])
 
 
-def test_repulsion_vectors_per_body(lwr):
+def test_repulsion_vector_per_body(lwr):
     """Eq. 27 on a field's output: r(D_min) along the mean direction, zero out of the surveillance area."""
     bodies = [ControlPoint("near", UNIVERSE, (0.0, 0.0, 0.0)), ControlPoint("far", UNIVERSE, (5.0, 0.0, 0.0))]
     obstacles = [Obstacle("point", (0.1, 0.0, 0.0), id=0), Obstacle("point", (0.0, 0.2, 0.0), id=1)]
     res = distances(lwr, bodies, obstacles)
-    r = repulsion_vectors(res.distance, res.normal, 0.15, 0.4, 5.0)
+    r = [repulsion_vector(res.distance[i], res.normal[i], 0.15, 0.4, 5.0) for i in range(2)]
     direction = np.array([-1.0, -1.0, 0.0]) / np.sqrt(2)
     np.testing.assert_allclose(r[0], repulsion_magnitude(0.1, 0.15, 0.4, 5.0) * direction, atol=1e-15)
     np.testing.assert_array_equal(r[1], 0.0)
-    nearest = repulsion_vectors(res.distance, res.normal, 0.15, 0.4, 5.0, rule="nearest")
-    np.testing.assert_allclose(nearest[0], [-repulsion_magnitude(0.1, 0.15, 0.4, 5.0), 0.0, 0.0], atol=1e-15)
+    nearest = repulsion_vector(res.distance[0], res.normal[0], 0.15, 0.4, 5.0, rule="nearest")
+    np.testing.assert_allclose(nearest, [-repulsion_magnitude(0.1, 0.15, 0.4, 5.0), 0.0, 0.0], atol=1e-15)
 
 
 # ------------------------------------------------------------------ validation

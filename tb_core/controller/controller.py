@@ -137,6 +137,9 @@ class Controller:
                 jdot_v = task.backward_jdot_v(ev, v, dt, previous.get(task.name), self._previous_frames)
                 evaluations[task.name] = TaskEval(ev.value, ev.error, ev.jacobian, jdot_v)
                 previous[task.name] = ev.jacobian
+        # the next step's critical point may sit on any control point's frame: keep them all
+        for frame_id in getattr(self._proximity, "frame_ids", ()):
+            self.robot.frame(int(frame_id))
         self._previous_frames = dict(self.robot._frame_cache)
         return evaluations
 

@@ -14,6 +14,7 @@ import math
 from typing import Any, NamedTuple
 
 import numpy as np
+from numba import njit
 
 from tb_core.config import AvoidanceEntry
 from tb_core.obstacles import Obstacles
@@ -44,54 +45,73 @@ class PointProximity:
 
     def __init__(self, robot: RobotModel, entry: AvoidanceEntry, ee_frame_id: int) -> None:
         assert not isinstance(entry.control_points, str)
-        # control points grouped by frame (in order), so that each frame's points are placed at once
-        self.groups: list[tuple[int, np.ndarray]] = []
-        for cp in entry.control_points:
-            fid = robot.frame_id(cp.frame)
-            offset = np.array(cp.offset, dtype=float)
-            if self.groups and self.groups[-1][0] == fid:
-                self.groups[-1] = (fid, np.vstack((self.groups[-1][1], offset)))
-            else:
-                self.groups.append((fid, offset[None, :]))
-        self.index = [(fid, offset) for fid, offsets in self.groups for offset in offsets]
-        self.ee_frame_id = ee_frame_id
-        self.rule = entry.direction_rule
+        # the control points, then the EE point (last row), each a frame and an offset in it
+        self.frame_ids = np.array([*(robot.frame_id(cp.frame) for cp in entry.control_points), ee_frame_id],
+                                  dtype=np.int64)  # fmt: skip
+        self.offsets = np.array([*(cp.offset for cp in entry.control_points), (0.0, 0.0, 0.0)], dtype=float)
+        self.mean_rule = entry.direction_rule == "mean"
 
     def measure(self, robot: RobotModel, obstacles: Obstacles, eps2: float, eps_ee: float,
                 always_normal: bool) -> Proximity:  # fmt: skip
-        # the control points and the EE (last row), placed in one call
-        placed = [robot.frame(fid) for fid, _ in self.groups]
-        points = np.concatenate([*(fk.position + offsets @ fk.rotation.T
-                                   for fk, (_, offsets) in zip(placed, self.groups, strict=True)),
-                                 robot.frame(self.ee_frame_id).position[None, :]])  # fmt: skip
-        C = points[:-1]
         O, radii = obstacles.centres, obstacles.radii
-        if not len(O):
+        points, crit, d_minimal, nearest, normal, d_min_ee, n_ee = point_proximity(
+            robot.placements, self.frame_ids, self.offsets, O, radii, eps2, eps_ee, always_normal, self.mean_rule)
+        C = points[:-1]
+        if crit < 0:
             return NO_OBSTACLE._replace(control_points=C)
-        # every point against every obstacle at once
-        centre = np.linalg.norm(points[:, None, :] - O, axis=2)
-        D_all = centre - radii
-        D, d_ee_all = D_all[:-1], D_all[-1]
-        d_cp = D.min(axis=1)
-        crit = int(np.argmin(d_cp))  # lowest index on a tie
-        d_minimal = float(d_cp[crit])
-        nearest = int(np.argmin(D[crit]))
-        normal = None
-        if d_minimal < eps2 or always_normal:
-            normal = self._direction(C[crit], D[crit], centre[crit], O, nearest, eps2)
-        d_min_ee = float(d_ee_all.min())
-        n_ee = None
-        if d_min_ee < eps_ee:
-            n_ee = self._direction(points[-1], d_ee_all, centre[-1], O, int(np.argmin(d_ee_all)), eps_ee)
-        fid, offset = self.index[crit]
-        return Proximity(crit, d_minimal, fid, offset, normal, C[crit], O[nearest], d_min_ee, n_ee, C)
+        return Proximity(crit, d_minimal, int(self.frame_ids[crit]), self.offsets[crit],
+                         normal if normal.shape[0] else None, C[crit], O[nearest], d_min_ee,
+                         n_ee if n_ee.shape[0] else None, C)  # fmt: skip
 
-    def _direction(self, point: np.ndarray, distances: np.ndarray, centre: np.ndarray, O: np.ndarray,
-                   nearest: int, surveillance: float) -> np.ndarray:  # fmt: skip
-        """Unit direction away from the nearest obstacle's centre, or the mean of eqs. 25-26."""
-        if self.rule == "nearest":
-            return (point - O[nearest]) / centre[nearest]
-        return mean_direction(distances, (point - O) / centre[:, None], surveillance)
+
+@njit(cache=True)
+def point_proximity(placements: np.ndarray, frame_ids: np.ndarray, offsets: np.ndarray, O: np.ndarray,
+                    radii: np.ndarray, eps2: float, eps_ee: float, always_normal: bool,
+                    mean_rule: bool) -> tuple[np.ndarray, int, float, int, np.ndarray, float, np.ndarray]:  # fmt: skip
+    """The points placed in the world (the EE last), the critical one (TPM paper, eq. 22; -1 without obstacles)
+    with its distance, nearest obstacle and repulsion direction (empty unless below eps2 or asked for), and the
+    EE's distance (eq. 31) with its direction (empty unless below eps_ee)."""
+    k1, h = frame_ids.shape[0], O.shape[0]
+    points = np.empty((k1, 3))
+    for i in range(k1):
+        row, off = placements[frame_ids[i]], offsets[i]
+        for r in range(3):  # p + R off, R stored column-major
+            points[i, r] = row[9 + r] + (row[r] * off[0] + row[3 + r] * off[1] + row[6 + r] * off[2])
+    if h == 0:
+        return points, -1, math.inf, -1, np.zeros(0), math.inf, np.zeros(0)
+    # every point against every obstacle: centre distance, then surface distance
+    centre = np.empty((k1, h))
+    for i in range(k1):
+        for j in range(h):
+            dx, dy, dz = points[i, 0] - O[j, 0], points[i, 1] - O[j, 1], points[i, 2] - O[j, 2]
+            centre[i, j] = math.sqrt(dx * dx + dy * dy + dz * dz)
+    D = centre - radii
+    crit, d_minimal = 0, math.inf
+    for i in range(k1 - 1):  # lowest index on a tie
+        d = D[i].min()
+        if d < d_minimal:
+            crit, d_minimal = i, d
+    nearest = int(np.argmin(D[crit]))
+    normal = np.zeros(0)
+    if d_minimal < eps2 or always_normal:
+        normal = _direction(points[crit], D[crit], centre[crit], O, nearest, eps2, mean_rule)
+    d_min_ee = D[k1 - 1].min()
+    n_ee = np.zeros(0)
+    if d_min_ee < eps_ee:
+        n_ee = _direction(points[k1 - 1], D[k1 - 1], centre[k1 - 1], O, int(np.argmin(D[k1 - 1])), eps_ee, mean_rule)
+    return points, crit, d_minimal, nearest, normal, d_min_ee, n_ee
+
+
+@njit(cache=True)
+def _direction(point: np.ndarray, distances: np.ndarray, centre: np.ndarray, O: np.ndarray, nearest: int,
+               surveillance: float, mean_rule: bool) -> np.ndarray:  # fmt: skip
+    """Unit direction away from the nearest obstacle's centre, or the mean of eqs. 25-26."""
+    if not mean_rule:
+        return (point - O[nearest]) / centre[nearest]
+    directions = np.empty((O.shape[0], 3))
+    for j in range(O.shape[0]):
+        directions[j] = (point - O[j]) / centre[j]
+    return mean_direction(distances, directions, surveillance)
 
 
 def make_proximity(robot: RobotModel, entry: AvoidanceEntry, ee_frame_id: int) -> Any:
