@@ -67,13 +67,15 @@ class Target:
         return value <= self.limit if self.upper else value >= self.limit
 
 
+# the compiled-step issue's targets, for this 2-core machine when it is quiet
 TARGETS = (
-    Target("lwr-ellipse step median", ("lwr-ellipse", "step_us_median"), 150.0, "us"),
-    Target("lwr-ellipse step p99", ("lwr-ellipse", "step_us_p99"), 400.0, "us"),
-    Target("usm-case4 step median", ("usm-case4", "step_us_median"), 150.0, "us"),
-    Target("pink / srmtp step time", ("pink", "ratio"), 2.0, "x", upper=False),
+    Target("lwr-ellipse step median", ("lwr-ellipse", "step_us_median"), 20.0, "us"),
+    Target("lwr-ellipse step p99", ("lwr-ellipse", "step_us_p99"), 60.0, "us"),
+    Target("usm-case4 step median", ("usm-case4", "step_us_median"), 20.0, "us"),
+    Target("lwr-teleop step median", ("lwr-teleop", "step_us_median"), 40.0, "us"),
+    Target("pink / srmtp step time", ("pink", "ratio"), 5.0, "x", upper=False),
     Target("srmtp / pink EE error max", ("pink", "err_max_ratio"), 1.0, "x"),
-    Target("tb-demo run lwr-ellipse wall", ("runs", "lwr-ellipse", "wall_s"), 5.0, "s"),
+    Target("tb-demo run lwr-ellipse wall", ("runs", "lwr-ellipse", "wall_s"), 2.0, "s"),
 )
 
 
