@@ -15,6 +15,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +30,21 @@ class FrameKinematics(NamedTuple):
     rotation: np.ndarray
     jacobian: np.ndarray
     jdot_v: np.ndarray | None
+
+
+class KinematicsSnapshot(NamedTuple):
+    """Placements and joint Jacobians of one update, kept past the next one (backward differences need them)."""
+
+    placements: np.ndarray
+    joint_jacobians: np.ndarray
+    supports: np.ndarray
+
+    def frame(self, frame_id: int) -> FrameKinematics:
+        """A frame's pose and Jacobian at that update (no Jdot v)."""
+        J = self.joint_jacobians
+        p, R, jacobian, _ = frame_kinematics(self.placements[frame_id], J, J, np.zeros(J.shape[1]),
+                                             self.supports[frame_id], False)  # fmt: skip
+        return FrameKinematics(p, R, jacobian, None)
 
 
 class RobotModel:
@@ -54,6 +70,8 @@ class RobotModel:
         self._frame_cache: dict[int, FrameKinematics] = {}
         # every frame's placement at the last update, read in place from pinocchio's data (no copy, no wrapper)
         self.placements = placements_view(model, self.data)
+        # which velocity columns move each frame (the support of its parent joint)
+        self._supports = support_masks(model)
 
     # ------------------------------------------------------------------ loading
     @classmethod
@@ -103,17 +121,16 @@ class RobotModel:
         cached = self._frame_cache.get(frame_id)
         if cached is not None:
             return cached
-        row = self.placements[frame_id]
-        J = pin.getFrameJacobian(self.model, self.data, frame_id, LWA)
-        jdot_v = None
-        if self._with_jdot:
-            dJ = pin.getFrameJacobianTimeVariation(self.model, self.data, frame_id, LWA)
-            jdot_v = dJ @ self.v
-        # copies: the placements are a view of data, which the next update overwrites; the rotation is stored
-        # column-major, so the row-major reshape is its transpose
-        fk = FrameKinematics(row[9:].copy(), row[:9].reshape(3, 3).T.copy(), J, jdot_v)
+        # the frame's Jacobian and Jdot v from pinocchio's joint Jacobians (data.J, data.dJ) in one compiled call
+        p, R, J, jdot_v = frame_kinematics(self.placements[frame_id], self.data.J, self.data.dJ, self.v,
+                                           self._supports[frame_id], self._with_jdot)  # fmt: skip
+        fk = FrameKinematics(p, R, J, jdot_v if self._with_jdot else None)
         self._frame_cache[frame_id] = fk
         return fk
+
+    def snapshot(self) -> KinematicsSnapshot:
+        """A copy of this update's placements and joint Jacobians, to read any frame of this step later."""
+        return KinematicsSnapshot(self.placements.copy(), np.asfortranarray(self.data.J).copy(), self._supports)
 
     def point(self, frame_id: int, offset_local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Position, 3 x nv linear Jacobian and linear `Jdot v` of a point fixed in a frame.
@@ -168,6 +185,53 @@ class RobotModel:
             quat = rng.normal(size=4)
             q[:7] = (*rng.uniform(-1, 1, 3), *(quat / np.linalg.norm(quat)))
         return q
+
+
+def support_masks(model: pin.Model) -> np.ndarray:
+    """(nframes, nv) booleans: column k of frame f's Jacobian is non-zero only where [f, k] is set."""
+    masks = np.zeros((model.nframes, model.nv), dtype=np.bool_)
+    for f, frame in enumerate(model.frames):
+        for joint_id in model.supports[frame.parentJoint]:
+            joint = model.joints[joint_id]
+            if joint_id > 0:
+                masks[f, joint.idx_v : joint.idx_v + joint.nv] = True
+    return masks
+
+
+@njit(cache=True)
+def frame_kinematics(row: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarray, v: np.ndarray, support: np.ndarray,
+                     with_jdot: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Position, rotation, Jacobian (6 x nv, world-aligned axes at the frame's origin) and Jdot v of a frame.
+
+    Pinocchio's joint Jacobians (data.J) give, per joint column, the world-frame twist at the world origin:
+    the frame's origin p moves at v_O + w x p. With pdot = J_lin v and w = J_w v, the time variation along v
+    is dJ_v v + (dJ_w v) x p + w x pdot (data.dJ the time variation of data.J).
+    """
+    nv = v.shape[0]
+    p = row[9:12].copy()
+    R = row[:9].reshape(3, 3).T.copy()  # stored column-major
+    J = np.zeros((6, nv))
+    for k in range(nv):
+        if support[k]:
+            wx, wy, wz = J_world[3, k], J_world[4, k], J_world[5, k]
+            J[0, k] = J_world[0, k] + (wy * p[2] - wz * p[1])
+            J[1, k] = J_world[1, k] + (wz * p[0] - wx * p[2])
+            J[2, k] = J_world[2, k] + (wx * p[1] - wy * p[0])
+            J[3, k], J[4, k], J[5, k] = wx, wy, wz
+    jdot_v = np.zeros(6)
+    if with_jdot:
+        a = np.zeros(6)  # dJ v over the support
+        for k in range(nv):
+            if support[k]:
+                for i in range(6):
+                    a[i] += dJ_world[i, k] * v[k]
+        pdot = J[:3] @ v
+        w = J[3:] @ v
+        jdot_v[0] = a[0] + (a[4] * p[2] - a[5] * p[1]) + (w[1] * pdot[2] - w[2] * pdot[1])
+        jdot_v[1] = a[1] + (a[5] * p[0] - a[3] * p[2]) + (w[2] * pdot[0] - w[0] * pdot[2])
+        jdot_v[2] = a[2] + (a[3] * p[1] - a[4] * p[0]) + (w[0] * pdot[1] - w[1] * pdot[0])
+        jdot_v[3:] = a[3:]
+    return p, R, J, jdot_v
 
 
 def placements_view(model: pin.Model, data: pin.Data) -> np.ndarray:

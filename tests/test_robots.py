@@ -21,6 +21,7 @@ from tb_core.robots import (
     USM_BASE_FRAME,
     USM_EE_FRAME,
     USM_LINKS,
+    load_robot,
     lwr_dh_transform,
     pin_to_planar,
     planar_to_pin,
@@ -277,3 +278,22 @@ def test_unknown_frame_is_a_key_error():
     """frame_id of a frame the model does not have raises KeyError naming it."""
     with pytest.raises(KeyError, match="no_such_frame"):
         robot("lwr").frame_id("no_such_frame")
+
+
+@pytest.mark.parametrize("name", ["lwr", "usm"])
+def test_frame_kinematics_equal_pinocchios_frame_jacobians(name):
+    """RobotModel.frame (the Jacobian shifted from pinocchio's joint Jacobians, compiled) equals pinocchio's own
+    getFrameJacobian and getFrameJacobianTimeVariation (world-aligned axes) on every frame at random states."""
+    robot, _ = load_robot(name)
+    rng = np.random.default_rng(11)
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    for _ in range(10):
+        q, v = robot.random_configuration(rng), rng.normal(size=robot.nv)
+        robot.update(q, v, with_jdot=True)
+        for f in range(robot.model.nframes):
+            fk = robot.frame(f)
+            np.testing.assert_allclose(fk.jacobian, pin.getFrameJacobian(robot.model, robot.data, f, lwa), atol=1e-14)
+            dJ = pin.getFrameJacobianTimeVariation(robot.model, robot.data, f, lwa)
+            np.testing.assert_allclose(fk.jdot_v, dJ @ v, atol=1e-12)
+            np.testing.assert_array_equal(fk.position, robot.data.oMf[f].translation)
+            np.testing.assert_array_equal(fk.rotation, robot.data.oMf[f].rotation)

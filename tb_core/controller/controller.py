@@ -12,7 +12,7 @@
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -21,7 +21,7 @@ from tb_core.controller.proximity import Proximity, make_proximity
 from tb_core.controller.report import StepReport
 from tb_core.controller.stack_tasks import AvoidanceStackTask, StackTask, build, manipulability_key
 from tb_core.obstacles import Obstacles
-from tb_core.robot import RobotModel
+from tb_core.robot import KinematicsSnapshot, RobotModel
 from tb_core.solvers.set_based import EqualityLevel, Level, select_mode, solve_equalities
 from tb_core.stack_policy import CA_NONE, algorithm1_order, avoidance_placement
 from tb_core.tasks import ManipulabilityTask, TaskEval
@@ -88,7 +88,7 @@ class Controller:
     def reset(self) -> None:
         """Forget the previous step (the backward differences start again from zero)."""
         self._previous_jacobians: dict[str, np.ndarray] = {}
-        self._previous_frames: dict[int, Any] = {}
+        self._previous_kinematics: KinematicsSnapshot | None = None
 
     # ------------------------------------------------------------------ one step
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
@@ -134,13 +134,11 @@ class Controller:
         for task in self.tasks:
             ev = evaluations[task.name]
             if ev is not None:
-                jdot_v = task.backward_jdot_v(ev, v, dt, previous.get(task.name), self._previous_frames)
+                jdot_v = task.backward_jdot_v(ev, v, dt, previous.get(task.name), self._previous_kinematics)
                 evaluations[task.name] = TaskEval(ev.value, ev.error, ev.jacobian, jdot_v)
                 previous[task.name] = ev.jacobian
-        # the next step's critical point may sit on any control point's frame: keep them all
-        for frame_id in getattr(self._proximity, "frame_ids", ()):
-            self.robot.frame(int(frame_id))
-        self._previous_frames = dict(self.robot._frame_cache)
+        # the next step's critical point may sit on any frame: keep this step's kinematics whole
+        self._previous_kinematics = self.robot.snapshot()
         return evaluations
 
     def references(self, sensed: Sensed, v: np.ndarray) -> dict[str, list[Level]]:

@@ -16,7 +16,7 @@ import pinocchio as pin
 from tb_core import config as cfg
 from tb_core.controller.proximity import Proximity
 from tb_core.repulsion import repulsion_magnitude
-from tb_core.robot import RobotModel, point_jacobian
+from tb_core.robot import KinematicsSnapshot, RobotModel, point_jacobian
 from tb_core.solvers.set_based import EqualityLevel, Level, SetBasedLevel
 from tb_core.tasks import (
     AvoidanceTask3D,
@@ -66,7 +66,7 @@ class StackTask:
         return float(np.linalg.norm(ev.value)), float(math.sqrt(float(ev.error @ ev.error)))
 
     def backward_jdot_v(self, ev: TaskEval, v: np.ndarray, dt: float, previous: np.ndarray | None,
-                        previous_frames: dict[int, Any]) -> np.ndarray:  # fmt: skip
+                        previous_kinematics: KinematicsSnapshot | None) -> np.ndarray:  # fmt: skip
         """Jdot v as (J_k - J_k-1) / dt v from the Jacobian recorded at the previous step (zero at the first)."""
         if previous is None:
             return np.zeros(ev.jacobian.shape[0])
@@ -175,14 +175,14 @@ class AvoidanceStackTask(StackTask):
         return task.magnitude * task.direction  # type: ignore[attr-defined]
 
     def backward_jdot_v(self, ev: TaskEval, v: np.ndarray, dt: float, previous: np.ndarray | None,
-                        previous_frames: dict[int, Any]) -> np.ndarray:  # fmt: skip
+                        previous_kinematics: KinematicsSnapshot | None) -> np.ndarray:  # fmt: skip
         """The point critical now, its Jacobian on this step's and on the previous step's frame (as the authors'
         backward differences take it: the critical point may have changed since)."""
         assert self._point is not None
         frame_id, offset = self._point
-        fk_prev = previous_frames.get(frame_id)
-        if fk_prev is None:
+        if previous_kinematics is None:
             return np.zeros(ev.jacobian.shape[0])
+        fk_prev = previous_kinematics.frame(frame_id)
         J = self.task.point_jacobian  # type: ignore[attr-defined]  # this step's, from the evaluation
         jdot_v = (J - point_jacobian(fk_prev.jacobian, fk_prev.rotation @ offset)) / dt @ v
         return np.array([self.task.direction @ jdot_v]) if self.entry.form == "relaxed" else jdot_v  # type: ignore[attr-defined]

@@ -25,6 +25,7 @@ from tb_core.tasks.set_based import SetBasedTask
 SolverName = Literal["tpm", "srmtp", "recursive"]
 SOLVER_CODES: dict[str, int] = {"tpm": 0, "srmtp": 1, "recursive": 2}
 _ZERO_RATE = np.zeros(1)
+_EQUALITY = (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 class EqualityLevel(NamedTuple):
@@ -61,16 +62,12 @@ class ModeResult(NamedTuple):
 
 class PackedLevels(NamedTuple):
     """Levels packed for the compiled solvers: the rows of every level top first (`ends` after each), the rates
-    of the equality levels, and for each level whether it is set-based with its value, interval and gain."""
+    of the equality levels, and per level (is set-based, value, lower, upper, gain)."""
 
     A: np.ndarray
     ends: np.ndarray
     b: np.ndarray
     set_based: np.ndarray
-    value: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
-    gain: np.ndarray
 
 
 def frozen_set(mode: int, n_set_based: int) -> list[bool]:
@@ -80,20 +77,17 @@ def frozen_set(mode: int, n_set_based: int) -> list[bool]:
 
 def pack_levels(levels: Sequence[Level]) -> PackedLevels:
     """The levels as arrays; a set-based level's rate is zero here (the mode decides it)."""
-    L = len(levels)
-    set_based = np.zeros(L, dtype=np.bool_)
-    value, lower, upper, gain = np.zeros(L), np.zeros(L), np.zeros(L), np.zeros(L)
-    rates = []
-    for k, lv in enumerate(levels):
-        if isinstance(lv, SetBasedLevel):
+    rates, set_based = [], []
+    for lv in levels:
+        if type(lv) is SetBasedLevel:
             t = lv.task
-            set_based[k] = True
-            value[k], lower[k], upper[k], gain[k] = lv.value, t.lower, t.upper, t.gain
             rates.append(_ZERO_RATE)
+            set_based.append((1.0, lv.value, t.lower, t.upper, t.gain))
         else:
             rates.append(lv.rate)
+            set_based.append(_EQUALITY)
     A, ends, b = pack([lv.jacobian for lv in levels], rates)
-    return PackedLevels(A, ends, b, set_based, value, lower, upper, gain)
+    return PackedLevels(A, ends, b, np.array(set_based))
 
 
 @njit(cache=True)
@@ -127,11 +121,13 @@ def solve_kernel(A: np.ndarray, ends: np.ndarray, b: np.ndarray, solver: int, ep
 
 
 @njit(cache=True)
-def select_mode_kernel(A: np.ndarray, ends: np.ndarray, b: np.ndarray, set_based: np.ndarray, value: np.ndarray,
-                       lower: np.ndarray, upper: np.ndarray, gain: np.ndarray, solver: int, eps: float,
+def select_mode_kernel(A: np.ndarray, ends: np.ndarray, b: np.ndarray, sb: np.ndarray, solver: int, eps: float,
                        lambda_max: float) -> tuple[np.ndarray, int, np.ndarray, int]:  # fmt: skip
     """(command, mode, frozen per level, modes tried): the first mode whose free set-based tasks stay in their
-    tangent cones (set-based paper, eq. 8), else the last mode tried."""
+    tangent cones (set-based paper, eq. 8), else the last mode tried. `sb` holds per level (is set-based, value,
+    lower, upper, gain)."""
+    set_based = sb[:, 0] != 0.0
+    value, lower, upper, gain = sb[:, 1], sb[:, 2], sb[:, 3], sb[:, 4]
     n_levels, n = len(ends), A.shape[1]
     starts = np.zeros(n_levels, dtype=np.int64)
     starts[1:] = ends[:-1]
@@ -204,6 +200,6 @@ def select_mode(levels: Sequence[Level], solver: SolverName = "srmtp", *, eps: f
 def solve_equalities(levels: Sequence[EqualityLevel], solver: SolverName, null_space_term: np.ndarray, *,
                      eps: float = 0.1, lambda_max: float = 0.05) -> np.ndarray:  # fmt: skip
     """The solver's answer for equality levels plus (I - J^+ J) null_space_term (TPM paper, eqs. 14-15)."""
-    p = pack_levels(levels)
-    return solve_kernel(p.A, p.ends, p.b, SOLVER_CODES[solver], eps, lambda_max, null_space_term)
+    A, ends, b = pack([lv.jacobian for lv in levels], [lv.rate for lv in levels])
+    return solve_kernel(A, ends, b, SOLVER_CODES[solver], eps, lambda_max, null_space_term)
 
