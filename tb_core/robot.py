@@ -41,10 +41,20 @@ class KinematicsSnapshot(NamedTuple):
 
     def frame(self, frame_id: int) -> FrameKinematics:
         """A frame's pose and Jacobian at that update (no Jdot v)."""
-        J = self.joint_jacobians
-        p, R, jacobian, _ = frame_kinematics(self.placements[frame_id], J, J, np.zeros(J.shape[1]),
-                                             self.supports[frame_id], False)  # fmt: skip
+        p, R, jacobian, _ = self._kinematics(frame_id, _ORIGIN)
         return FrameKinematics(p, R, jacobian, None)
+
+    def point_jacobian(self, frame_id: int, offset_local: np.ndarray) -> np.ndarray:
+        """The 3 x nv linear Jacobian, at that update, of a point fixed in a frame."""
+        return self._kinematics(frame_id, offset_local)[2][:3]
+
+    def _kinematics(self, frame_id: int, offset_local: np.ndarray) -> tuple[np.ndarray, ...]:
+        J = self.joint_jacobians
+        return point_kinematics(self.placements[frame_id], J, J, np.zeros(J.shape[1]), self.supports[frame_id],
+                                np.asarray(offset_local, dtype=float), False)  # fmt: skip
+
+
+_ORIGIN = np.zeros(3)
 
 
 class RobotModel:
@@ -122,8 +132,8 @@ class RobotModel:
         if cached is not None:
             return cached
         # the frame's Jacobian and Jdot v from pinocchio's joint Jacobians (data.J, data.dJ) in one compiled call
-        p, R, J, jdot_v = frame_kinematics(self.placements[frame_id], self.data.J, self.data.dJ, self.v,
-                                           self._supports[frame_id], self._with_jdot)  # fmt: skip
+        p, R, J, jdot_v = point_kinematics(self.placements[frame_id], self.data.J, self.data.dJ, self.v,
+                                           self._supports[frame_id], _ORIGIN, self._with_jdot)  # fmt: skip
         fk = FrameKinematics(p, R, J, jdot_v if self._with_jdot else None)
         self._frame_cache[frame_id] = fk
         return fk
@@ -133,32 +143,12 @@ class RobotModel:
         return KinematicsSnapshot(self.placements.copy(), np.asfortranarray(self.data.J).copy(), self._supports)
 
     def point(self, frame_id: int, offset_local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """Position, 3 x nv linear Jacobian and linear `Jdot v` of a point fixed in a frame.
-
-        With r the offset in world axes, the point's velocity is v_o + w x r, so J_p = J_v - S(r) J_w, and its
-        acceleration at zero joint acceleration is Jdot_v v + (Jdot_w v) x r + w x (w x r).
-        """
-        fk = self.frame(frame_id)
-        r = fk.rotation @ offset_local
-        jdot_v = None
-        if fk.jdot_v is not None:
-            w = fk.jacobian[3:] @ self.v
-            jdot_v = fk.jdot_v[:3] + cross(fk.jdot_v[3:], r) + cross(w, cross(w, r))
-        return fk.position + r, point_jacobian(fk.jacobian, r), jdot_v
-
-    def points(
-        self, frame_id: int, offsets_local: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """`point` for k points of one frame at once: positions (k, 3), Jacobians (k, 3, nv), Jdot v (k, 3)."""
-        fk = self.frame(frame_id)
-        r = offsets_local @ fk.rotation.T  # (k, 3) world offsets
-        J = point_jacobians(fk.jacobian, r)
-        jdot_v = None
-        if fk.jdot_v is not None:
-            w = fk.jacobian[3:] @ self.v
-            wdot = fk.jdot_v[3:]
-            jdot_v = fk.jdot_v[:3] + cross_rows(wdot, r) + cross_rows(w, cross_rows(w, r))
-        return fk.position + r, J, jdot_v
+        """Position, 3 x nv linear Jacobian and linear `Jdot v` of a point fixed in a frame (see
+        `point_kinematics`)."""
+        p, _, J, jdot_v = point_kinematics(self.placements[frame_id], self.data.J, self.data.dJ, self.v,
+                                           self._supports[frame_id], np.asarray(offset_local, dtype=float),
+                                           self._with_jdot)  # fmt: skip
+        return p, J[:3], jdot_v[:3] if self._with_jdot else None
 
     def base_rotation(self) -> np.ndarray:
         """Rotation of the root body in the world (identity for a fixed base)."""
@@ -199,17 +189,19 @@ def support_masks(model: pin.Model) -> np.ndarray:
 
 
 @njit(cache=True)
-def frame_kinematics(row: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarray, v: np.ndarray, support: np.ndarray,
+def point_kinematics(row: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarray, v: np.ndarray, support: np.ndarray,
+                     offset_local: np.ndarray,
                      with_jdot: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """Position, rotation, Jacobian (6 x nv, world-aligned axes at the frame's origin) and Jdot v of a frame.
+    """Position, frame rotation, Jacobian (6 x nv, world-aligned axes) and Jdot v of a point fixed in a frame.
 
-    Pinocchio's joint Jacobians (data.J) give, per joint column, the world-frame twist at the world origin:
-    the frame's origin p moves at v_O + w x p. With pdot = J_lin v and w = J_w v, the time variation along v
-    is dJ_v v + (dJ_w v) x p + w x pdot (data.dJ the time variation of data.J).
+    Pinocchio's joint Jacobians (data.J) give, per joint column, the world-frame twist at the world origin: a
+    point p moves at v_O + w x p. With pdot = J_lin v and w = J_w v, its time variation along v is
+    dJ_v v + (dJ_w v) x p + w x pdot (data.dJ the time variation of data.J). `row` is the frame's placement
+    (rotation column-major, then translation); a zero offset gives the frame's own origin.
     """
     nv = v.shape[0]
-    p = row[9:12].copy()
     R = row[:9].reshape(3, 3).T.copy()  # stored column-major
+    p = row[9:12] + R @ offset_local
     J = np.zeros((6, nv))
     for k in range(nv):
         if support[k]:
@@ -255,24 +247,6 @@ def placements_view(model: pin.Model, data: pin.Data) -> np.ndarray:
 def _finite_limits(model: pin.Model) -> tuple[np.ndarray, np.ndarray]:
     # a floating root's limits are +-max float, which randomConfiguration cannot sample
     return np.clip(model.lowerPositionLimit, -3.0, 3.0), np.clip(model.upperPositionLimit, -3.0, 3.0)
-
-
-def point_jacobian(frame_jacobian: np.ndarray, r_world: np.ndarray) -> np.ndarray:
-    """Linear Jacobian (3, nv) of the point at world offset r from a frame: J_v - S(r) J_w."""
-    x, y, z = r_world
-    return frame_jacobian[:3] - np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]) @ frame_jacobian[3:]
-
-
-def point_jacobians(frame_jacobian: np.ndarray, r_world: np.ndarray) -> np.ndarray:
-    """Linear Jacobians (k, 3, nv) of points at world offsets r (k, 3) from a frame: J_v - S(r) J_w."""
-    Jv, Jw = frame_jacobian[:3], frame_jacobian[3:]
-    r = np.atleast_2d(r_world)
-    J = np.empty((len(r), 3, frame_jacobian.shape[1]))
-    # S(r) J_w row by row: (r x J_w column)
-    J[:, 0] = Jv[0] - (r[:, 1, None] * Jw[2] - r[:, 2, None] * Jw[1])
-    J[:, 1] = Jv[1] - (r[:, 2, None] * Jw[0] - r[:, 0, None] * Jw[2])
-    J[:, 2] = Jv[2] - (r[:, 0, None] * Jw[1] - r[:, 1, None] * Jw[0])
-    return J
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -205,22 +205,6 @@ def test_point_without_time_variation_has_no_jdot(name):
 
 
 @pytest.mark.parametrize("name", ROBOT_NAMES)
-def test_points_equals_point_row_by_row(name):
-    """points(frame, offsets) gives, row by row, what point(frame, offset) gives for each offset (Jdot v included)."""
-    rob = robot(name)
-    rng = np.random.default_rng(12)
-    rob.update(random_q(rob, rng), rng.normal(size=rob.nv), with_jdot=True)
-    fid = point_frames(rob)[len(point_frames(rob)) // 2]
-    offsets = rng.uniform(-0.3, 0.3, (4, 3))
-    P, J, Jd = rob.points(fid, offsets)
-    for k, offset in enumerate(offsets):
-        p, j, jd = rob.point(fid, offset)
-        np.testing.assert_allclose(P[k], p, atol=1e-15)
-        np.testing.assert_allclose(J[k], j, atol=1e-15)
-        np.testing.assert_allclose(Jd[k], jd, atol=1e-14)
-
-
-@pytest.mark.parametrize("name", ROBOT_NAMES)
 def test_random_configuration_is_valid(name):
     """random_configuration stays inside the joint limits and gives a unit complex number / quaternion for the root."""
     rob = robot(name)

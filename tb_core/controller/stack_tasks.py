@@ -16,7 +16,7 @@ import pinocchio as pin
 from tb_core import config as cfg
 from tb_core.controller.proximity import Proximity
 from tb_core.repulsion import repulsion_magnitude
-from tb_core.robot import KinematicsSnapshot, RobotModel, point_jacobian
+from tb_core.robot import KinematicsSnapshot, RobotModel
 from tb_core.solvers.set_based import EqualityLevel, Level, SetBasedLevel
 from tb_core.tasks import (
     AvoidanceTask3D,
@@ -182,9 +182,8 @@ class AvoidanceStackTask(StackTask):
         frame_id, offset = self._point
         if previous_kinematics is None:
             return np.zeros(ev.jacobian.shape[0])
-        fk_prev = previous_kinematics.frame(frame_id)
         J = self.task.point_jacobian  # type: ignore[attr-defined]  # this step's, from the evaluation
-        jdot_v = (J - point_jacobian(fk_prev.jacobian, fk_prev.rotation @ offset)) / dt @ v
+        jdot_v = (J - previous_kinematics.point_jacobian(frame_id, offset)) / dt @ v
         return np.array([self.task.direction @ jdot_v]) if self.entry.form == "relaxed" else jdot_v  # type: ignore[attr-defined]
 
 
