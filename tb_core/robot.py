@@ -254,13 +254,6 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
-def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b_i for each row b_i of a (k, 3) array; a is a 3-vector or (k, 3)."""
-    a0, a1, a2 = (a[0], a[1], a[2]) if a.ndim == 1 else (a[:, 0], a[:, 1], a[:, 2])
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=1)
-
-
 def _root_kind(model: pin.Model) -> RootJoint:
     if model.njoints < 2:
         return "fixed"

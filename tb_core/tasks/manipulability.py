@@ -12,8 +12,9 @@ from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
-from tb_core.robot import RobotModel, cross_rows
+from tb_core.robot import RobotModel
 from tb_core.tasks.base import Task, TaskEval
 
 Measure = Literal["w2", "w", "condition", "smin"]
@@ -51,25 +52,44 @@ class ManipulabilityTask(Task):
         self.joints = robot.joint_velocity_slice
         self.desired = np.array([float(desired)])
 
-    def jacobian_m(self, robot: RobotModel) -> np.ndarray:
-        """The 6 x n Jacobian of the frame relative to the base, in base axes, joint columns only."""
-        J = robot.frame(self.frame_id).jacobian[:, self.joints]
-        Rb = robot.base_rotation()
-        return np.vstack((Rb.T @ J[:3], Rb.T @ J[3:]))
-
     def evaluate(self, robot: RobotModel) -> TaskEval:
-        J6 = self.jacobian_m(robot)
-        value, weights = _measure_and_weights(self.measure, J6[self.rows])
-        G6 = np.zeros_like(J6)
-        G6[self.rows] = weights
+        J = robot.frame(self.frame_id).jacobian
+        value, gradient = manipulability_kernel(J, self.joints.start, np.ascontiguousarray(robot.base_rotation()),
+                                                self.rows, MEASURES[self.measure])  # fmt: skip
         task_J = np.zeros((1, robot.nv))
-        task_J[0, self.joints] = _contract_with_hessian(J6, G6)
+        task_J[0, self.joints] = gradient
         return TaskEval(np.array([value]), self.desired - value, task_J, None)
 
     def acceleration_reference(self, ev: TaskEval, v: np.ndarray) -> np.ndarray:
         raise NotImplementedError(f"{self.name}: manipulability tasks are velocity-level only")
 
 
+MEASURES: dict[str, int] = {"w2": 0, "w": 1, "condition": 2, "smin": 3}
+
+
+@njit(cache=True)
+def manipulability_kernel(J_frame: np.ndarray, first_joint: int, Rb: np.ndarray, rows: np.ndarray,
+                          measure: int) -> tuple[float, np.ndarray]:  # fmt: skip
+    """The measure (`MEASURES` code) of J_M on `rows` and its gradient with respect to the actuated joints.
+
+    J_M is the frame's Jacobian relative to the base, in base axes, joint columns only (from `first_joint` on).
+    """
+    J = J_frame[:, first_joint:]
+    n = J.shape[1]
+    J6 = np.empty((6, n))
+    J6[:3] = Rb.T @ np.ascontiguousarray(J[:3])
+    J6[3:] = Rb.T @ np.ascontiguousarray(J[3:])
+    Jr = np.empty((rows.shape[0], n))
+    for i in range(rows.shape[0]):
+        Jr[i] = J6[rows[i]]
+    value, weights = _measure_and_weights(measure, Jr)
+    G6 = np.zeros((6, n))
+    for i in range(rows.shape[0]):
+        G6[rows[i]] = weights[i]
+    return value, _contract_with_hessian(J6, G6)
+
+
+@njit(cache=True)
 def _contract_with_hessian(J6: np.ndarray, G6: np.ndarray) -> np.ndarray:
     """g_k = <G, dJ/dq_k> for k = 0..n-1, without forming the n x 6 x n kinematic Hessian.
 
@@ -78,64 +98,88 @@ def _contract_with_hessian(J6: np.ndarray, G6: np.ndarray) -> np.ndarray:
       k >  j: d col_j / dq_k = (ang_j x lin_k ; 0)          (joint k moves only the frame's point)
     so by the triple product g_k = w_k . sum_{j >= k} (lin_j x Gl_j + ang_j x Ga_j) + lin_k . sum_{j < k} Gl_j x ang_j.
     """
-    lin, ang = J6[:3].T, J6[3:].T  # n x 3
-    Gl, Ga = G6[:3].T, G6[3:].T
-    n = len(lin)
-    # the three families of cross products in one call over 3n rows
-    c = cross_rows(np.vstack((lin, ang, Gl)), np.vstack((Gl, Ga, ang)))
-    u = c[:n] + c[n : 2 * n]
-    v = c[2 * n :]
-    U = np.cumsum(u[::-1], axis=0)[::-1]  # sum over j >= k
-    V = np.cumsum(v, axis=0) - v  # sum over j < k
-    return np.einsum("ij,ij->i", ang, U) + np.einsum("ij,ij->i", lin, V)
+    n = J6.shape[1]
+    u = np.empty((n, 3))
+    v = np.empty((n, 3))
+    for j in range(n):
+        lin, ang, Gl, Ga = J6[:3, j], J6[3:, j], G6[:3, j], G6[3:, j]
+        u[j] = _cross(lin, Gl) + _cross(ang, Ga)
+        v[j] = _cross(Gl, ang)
+    g = np.empty(n)
+    U = np.zeros(3)  # sum over j >= k, filled from the last joint
+    for k in range(n - 1, -1, -1):
+        U += u[k]
+        g[k] = J6[3, k] * U[0] + J6[4, k] * U[1] + J6[5, k] * U[2]
+    V = np.zeros(3)  # sum over j < k
+    for k in range(n):
+        g[k] += J6[0, k] * V[0] + J6[1, k] * V[1] + J6[2, k] * V[2]
+        V += v[k]
+    return g
 
 
-def _measure_and_weights(measure: Measure, J: np.ndarray) -> tuple[float, np.ndarray]:
+@njit(cache=True)
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+@njit(cache=True)
+def _measure_and_weights(measure: int, J: np.ndarray) -> tuple[float, np.ndarray]:
     """The measure of J and the matrix G with d(measure)/dq_k = <G, dJ/dq_k>."""
-    if measure in ("w2", "w"):
+    if measure <= 1:  # w2, w
         A = J @ J.T
         # d det(A) = det(A) tr(A^-1 dA) with dA = dJ J^T + J dJ^T, i.e. <2 adj(A) J, dJ>;
         # the adjugate keeps the gradient finite at a singularity
         adjA, w2 = _adjugate_and_det(A)
         G = 2.0 * adjA @ J
-        if measure == "w2":
+        if measure == 0:
             return w2, G
         # at a singularity w = sqrt(w2) has no gradient; w2 there is zero up to rounding of the determinant
-        if w2 <= 1e-12 * (np.trace(A) / len(A)) ** len(A):
+        m = A.shape[0]
+        if w2 <= 1e-12 * (np.trace(A) / m) ** m:
             return 0.0, np.zeros_like(J)
-        w = float(np.sqrt(w2))
+        w = np.sqrt(w2)
         return w, G / (2.0 * w)
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     # ds_i = u_i^T dJ v_i for a simple singular value
     G_min = np.outer(U[:, -1], Vt[-1])
-    if measure == "smin":
-        return float(s[-1]), G_min
+    if measure == 3:  # smin
+        return s[-1], G_min
     if s[-1] <= 1e-12 * s[0]:
         # singular: a large finite value (inf would turn a frozen set-based bound into inf - inf)
         return 1e12, np.zeros_like(J)
     G_max = np.outer(U[:, 0], Vt[0])
-    return float(s[0] / s[-1]), (G_max * s[-1] - s[0] * G_min) / s[-1] ** 2
+    return s[0] / s[-1], (G_max * s[-1] - s[0] * G_min) / s[-1] ** 2
 
 
+@njit(cache=True)
 def _adjugate_and_det(A: np.ndarray) -> tuple[np.ndarray, float]:
     """adj(A) = det(A) A^-1 and det(A) of a symmetric A, finite when A is singular.
 
     Closed forms up to 3 x 3; otherwise from the SVD.
     """
     m = A.shape[0]
+    adj = np.empty((m, m))
     if m == 1:
-        return np.ones((1, 1)), float(A[0, 0])
+        adj[0, 0] = 1.0
+        return adj, A[0, 0]
     if m == 2:
-        return np.array([[A[1, 1], -A[0, 1]], [-A[1, 0], A[0, 0]]]), float(A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0])
+        adj[0, 0], adj[0, 1], adj[1, 0], adj[1, 1] = A[1, 1], -A[0, 1], -A[1, 0], A[0, 0]
+        return adj, A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
     if m == 3:
-        # cofactors of the symmetric A = J J^T, written out (plain floats beat nine small numpy calls)
-        (a, b, c), (_, d, e), (_, _, f) = A.tolist()
+        # cofactors of the symmetric A = J J^T
+        a, b, c, d, e, f = A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2]
         c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
         c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
-        adj = np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]])
+        adj[0, 0], adj[0, 1], adj[0, 2] = c00, c01, c02
+        adj[1, 0], adj[1, 1], adj[1, 2] = c01, c11, c12
+        adj[2, 0], adj[2, 1], adj[2, 2] = c02, c12, c22
         return adj, a * c00 + b * c01 + c * c02
     U, s, Vt = np.linalg.svd(A)
     # prod_{j != i} s_j on the diagonal
-    prods = np.array([np.prod(np.delete(s, i)) for i in range(m)])
+    prods = np.ones(m)
+    for i in range(m):
+        for j in range(m):
+            if j != i:
+                prods[i] *= s[j]
     sign = np.linalg.det(U) * np.linalg.det(Vt)
-    return sign * (Vt.T * prods) @ U.T, float(sign * np.prod(s))
+    return sign * (Vt.T * prods) @ U.T, sign * np.prod(s)
