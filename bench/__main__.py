@@ -1,4 +1,5 @@
-"""python -m bench [--quick] [--json PATH] [--only FAMILY ...]: step costs, srmtp against Pink, headless runs.
+"""python -m bench [--quick] [--json PATH] [--only FAMILY ...]: step costs, srmtp against Pink, headless runs,
+the live loop with browsers watching.
 
 Every figure is a median over many steps after a warm-up, with its p99; the compared controllers run interleaved
 in one process. The table shows each figure against its target; the benchmark never fails on a missed target.
@@ -18,7 +19,7 @@ from bench import report, runs, steps
 
 log = logging.getLogger("bench")
 
-FAMILIES = ("steps", "pink", "runs")
+FAMILIES = ("steps", "pink", "runs", "live")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,6 +40,10 @@ def main(argv: list[str] | None = None) -> int:
         results["pink"] = pink_compare.run(args.quick)
     if "runs" in args.only:
         results["runs"] = runs.run(args.quick)
+    if "live" in args.only:
+        from bench import loop_jitter  # needs Debian's chromium and playwright (the test set-up installs both)
+
+        results["live"] = loop_jitter.run(args.quick)
     results["bench_wall_s"] = time.perf_counter() - t0
 
     print(report.render(results, steps.STEP_NAMES))

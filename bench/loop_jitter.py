@@ -1,4 +1,4 @@
-"""Period jitter of the session loop under load: two headless browsers on the page, the API polled at 50 Hz.
+"""Period jitter of the session loop under load: headless browsers on the page, the API polled at 50 Hz.
 
     PYTHONPATH=. python bench/loop_jitter.py --mode process --seconds 20
     PYTHONPATH=. python bench/loop_jitter.py --mode thread --switch-interval 0.0005
@@ -12,6 +12,7 @@ import argparse
 import subprocess
 import sys
 import time
+from typing import Any
 
 import numpy as np
 
@@ -54,6 +55,49 @@ def collect(app: App, seconds: float) -> tuple[np.ndarray, np.ndarray, int, int,
     return np.concatenate(errors), np.concatenate(steps_us), seen - first, overruns - overruns0, wall
 
 
+def measure(scenario: str = "lwr-teleop", *, mode: str = "process", seconds: float = 20.0, browsers: int = 2,
+            poll_hz: float = 50.0, realtime: bool = True) -> dict[str, Any]:  # fmt: skip
+    """The loop's period error, step time and overruns over `seconds` with `browsers` pages on it and the API
+    polled at `poll_hz`."""
+    port = free_port()
+    app = App("127.0.0.1", port, scenario, mode=mode, realtime=realtime)
+    app.start()
+    from playwright.sync_api import sync_playwright
+
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=FLAGS)
+            for _ in range(browsers):
+                browser.new_context(viewport={"width": 960, "height": 640}).new_page().goto(app.url)
+            deadline = time.monotonic() + 60
+            while len(app.viser.get_clients()) < browsers and time.monotonic() < deadline:
+                time.sleep(0.2)
+            time.sleep(3.0)  # let the pages build the scene before measuring
+            poller = subprocess.Popen([sys.executable, "-c", POLLER, app.url + "api/state", str(poll_hz),
+                                       str(seconds + 2)], stdout=subprocess.PIPE, text=True)  # fmt: skip
+            time.sleep(1.0)
+            err, step_us, n, overruns, wall = collect(app, seconds)
+            polls = int(poller.communicate(timeout=60)[0].strip() or 0)
+            viewers = len(app.viser.get_clients())
+            browser.close()
+        rate = 1.0 / app.session.snapshot.dt
+    finally:
+        app.stop()
+    return {
+        "scenario": scenario, "mode": mode, "seconds": wall, "viewers": viewers, "api_polls": polls,
+        "steps": n, "rate_hz": n / wall, "target_hz": rate, "overruns": overruns,
+        "overrun_fraction": overruns / max(n, 1),
+        "period_error_us_p50": float(np.percentile(err, 50)), "period_error_us_p99": float(np.percentile(err, 99)),
+        "period_error_us_max": float(err.max()),
+        "step_us_p50": float(np.percentile(step_us, 50)), "step_us_p99": float(np.percentile(step_us, 99)),
+    }  # fmt: skip
+
+
+def run(quick: bool) -> dict[str, Any]:
+    """The bench's live figure: lwr-teleop at 1 kHz with 3 headless browsers for 60 s (15 s when quick)."""
+    return measure("lwr-teleop", seconds=15.0 if quick else 60.0, browsers=3)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default="lwr-teleop")
@@ -66,40 +110,15 @@ def main() -> int:
     args = parser.parse_args()
     if args.switch_interval:
         sys.setswitchinterval(args.switch_interval)
-    port = free_port()
-    app = App("127.0.0.1", port, args.scenario, mode=args.mode, realtime=not args.no_realtime)
-    app.start()
-    url = app.url
-    from playwright.sync_api import sync_playwright
-
-    poller = None
-    with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=FLAGS)
-        pages = []
-        for _ in range(args.browsers):
-            page = browser.new_context(viewport={"width": 960, "height": 640}).new_page()
-            page.goto(url)
-            pages.append(page)
-        deadline = time.monotonic() + 60
-        while len(app.viser.get_clients()) < args.browsers and time.monotonic() < deadline:
-            time.sleep(0.2)
-        time.sleep(3.0)  # let the pages build the scene before measuring
-        poller = subprocess.Popen([sys.executable, "-c", POLLER, url + "api/state", str(args.poll_hz),
-                                   str(args.seconds + 2)], stdout=subprocess.PIPE, text=True)  # fmt: skip
-        time.sleep(1.0)
-        err, step_us, n, overruns, wall = collect(app, args.seconds)
-        polls = poller.communicate(timeout=60)[0].strip()
-        clients = len(app.viser.get_clients())
-        browser.close()
-    app.stop()
-    print(f"scenario={args.scenario} mode={args.mode} switchinterval={sys.getswitchinterval()} "
-          f"realtime={not args.no_realtime and args.mode == 'process'} browsers={clients} api_polls={polls}")
-    print(f"steps={n} in {wall:.1f} s -> {n / wall:.0f} Hz (target {1.0 / app.session.snapshot.dt:.0f} Hz); "
-          f"overruns={overruns} ({100 * overruns / max(n, 1):.1f} %)")
-    print(f"period error us: p50={np.percentile(err, 50):.0f} p99={np.percentile(err, 99):.0f} "
-          f"max={err.max():.0f} (samples {len(err)})")
-    print(f"step time us:    p50={np.percentile(step_us, 50):.0f} p99={np.percentile(step_us, 99):.0f} "
-          f"max={step_us.max():.0f}")  # fmt: skip
+    r = measure(args.scenario, mode=args.mode, seconds=args.seconds, browsers=args.browsers, poll_hz=args.poll_hz,
+                realtime=not args.no_realtime)  # fmt: skip
+    print(f"scenario={r['scenario']} mode={r['mode']} switchinterval={sys.getswitchinterval()} "
+          f"browsers={r['viewers']} api_polls={r['api_polls']}")
+    print(f"steps={r['steps']} in {r['seconds']:.1f} s -> {r['rate_hz']:.0f} Hz (target {r['target_hz']:.0f} Hz); "
+          f"overruns={r['overruns']} ({100 * r['overrun_fraction']:.2f} %)")
+    print(f"period error us: p50={r['period_error_us_p50']:.0f} p99={r['period_error_us_p99']:.0f} "
+          f"max={r['period_error_us_max']:.0f}")
+    print(f"step time us:    p50={r['step_us_p50']:.0f} p99={r['step_us_p99']:.0f}")
     return 0
 
 

@@ -76,6 +76,8 @@ TARGETS = (
     Target("pink / srmtp step time", ("pink", "ratio"), 5.0, "x", upper=False),
     Target("srmtp / pink EE error max", ("pink", "err_max_ratio"), 1.0, "x"),
     Target("tb-demo run lwr-ellipse wall", ("runs", "lwr-ellipse", "wall_s"), 2.0, "s"),
+    Target("live lwr-teleop overruns (3 browsers)", ("live", "overrun_fraction"), 0.005, ""),
+    Target("live lwr-teleop period error p99", ("live", "period_error_us_p99"), 300.0, "us"),
 )
 
 
@@ -142,7 +144,7 @@ def targets_table(results: dict[str, Any]) -> str:
     for t in TARGETS:
         v = t.value(results)
         status = "-" if v is None else ("met" if t.met(v) else "MISSED")
-        rows.append((t.label, _fmt(v, ".2f"), f"{'<=' if t.upper else '>='} {t.limit:g} {t.unit}", status))
+        rows.append((t.label, _fmt(v, ".4g"), f"{'<=' if t.upper else '>='} {t.limit:g} {t.unit}", status))
     return _table(("target", "value", "limit", "status"), rows)
 
 
