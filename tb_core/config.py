@@ -65,6 +65,10 @@ class _Entry(Strict):
     role: Role = "equality"
     enabled: bool = True
     gains: Gains = Gains()
+    # set-based role only: while frozen, the bound is held this far inside the set (task units), so that the task
+    # unfreezes only when its free rate points inward (a Schmitt trigger on eq. 8 of the set-based paper); 0 = the
+    # paper's rule, which may chatter (its Fig. 3b)
+    hysteresis: NonNegative = 0.0
 
     @model_validator(mode="after")
     def _role_of_kind(self) -> _Entry:
@@ -85,6 +89,20 @@ class _Interval(Strict):
         return self
 
 
+class Reach(Strict):
+    """The shell r_min <= |p - center| <= r_max (m, world frame) a frame can reach."""
+
+    center: Vector3 = [0.0, 0.0, 0.0]
+    r_min: NonNegative = 0.0
+    r_max: Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Reach:
+        if not self.r_min < self.r_max:
+            raise ValueError(f"reach needs r_min < r_max, got [{self.r_min}, {self.r_max}]")
+        return self
+
+
 class PositionEntry(_Entry):
     """A frame's position on some world axes."""
 
@@ -92,6 +110,8 @@ class PositionEntry(_Entry):
     frame: str
     target: list[FiniteFloat] = Field(min_length=1, max_length=3)
     axes: list[Annotated[int, Field(ge=0, le=2)]] = [0, 1, 2]
+    # a target outside the reach is followed to the nearest point of it (all three axes only)
+    reach: Reach | None = None
 
     @model_validator(mode="after")
     def _target_matches_axes(self) -> PositionEntry:
@@ -201,6 +221,20 @@ TASK_KINDS = ("position", "planar_pose", "base_position", "orientation", "pointi
               "joint_limits", "avoidance")  # fmt: skip
 
 
+class Saturation(Strict):
+    """The last stage of a step: the command clipped joint by joint so that the robot stays within its position,
+    velocity and acceleration limits and can always brake before a position limit (tb_core/controller/saturation.py).
+    None in a ControllerConfig: no stage (the papers' scenarios)."""
+
+    # per velocity coordinate (rad/s or m/s); None: the URDF's <limit velocity> of each joint (a floating base has
+    # none there, so a planar robot lists all nv)
+    velocity: list[Annotated[float, Field(gt=0.0, allow_inf_nan=False)]] | None = None
+    # rad/s^2 (m/s^2), one for every coordinate or one per velocity coordinate
+    acceleration: list[Annotated[float, Field(gt=0.0, allow_inf_nan=False)]] = Field(min_length=1)
+    # the URDF's position limits shrunk by this (rad or m)
+    position_margin: NonNegative = 0.02
+
+
 class TPMConfig(Strict):
     """The TPM's damped pivot inverse (TPM paper, eq. 9): damping up to lambda_max below singular value eps."""
 
@@ -222,6 +256,7 @@ class ControllerConfig(Strict):
     tpm: TPMConfig = TPMConfig()
     # first-order filter of the command against mode chattering (set-based paper, section V-B), 0 = off
     smoothing: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
+    saturation: Saturation | None = None
     stack: list[TaskEntry]
 
     @model_validator(mode="after")

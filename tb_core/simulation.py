@@ -161,16 +161,25 @@ class Simulation(LiveEdits):
         return row
 
     def _integrate(self, command: np.ndarray) -> None:
+        """The state after the command; a state that would overflow raises and stays as it was (a fault the next
+        finite step clears, instead of a NaN that every later step inherits)."""
         if self.planar:
-            self.q, self.v = integrate_planar(self.q, command, self.dt), command
+            q, v, qddot = integrate_planar(self.q, command, self.dt), command, self.qddot
         else:
-            self.q, self.v, self.qddot = integrate_joints(self.q, self.v, command, self.dt,
-                                                          self.controller.acceleration)  # fmt: skip
+            q, v, qddot = integrate_joints(self.q, self.v, command, self.dt, self.controller.acceleration)
+        if not math.isfinite(float(q.sum() + v.sum())):
+            raise FloatingPointError(f"the state would leave the floats: q {q.tolist()}, qdot {v.tolist()}")
+        self.q, self.v, self.qddot = q, v, qddot
         self.k += 1
 
     def safe_command(self) -> None:
-        """Hold the robot after a fault for one step: brake at the acceleration level, stop at the velocity level."""
-        self._integrate(self.controller.safe_command(self.v))
+        """Hold the robot after a fault for one step: stop within the limits of a saturation stage, or brake at the
+        acceleration level and stop at the velocity level; a state that cannot even brake finitely stops dead."""
+        try:
+            self._integrate(self.controller.safe_command(self.v, self.q_pin(), self.dt))
+        except FloatingPointError:
+            self.v, self.qddot = np.zeros(self.robot.nv), np.zeros(self.robot.nv)
+            self.k += 1
 
     def run(self, n_steps: int | None = None, progress: Callable[[int], None] | None = None) -> Trace:
         """Step n_steps times (the scenario's duration by default)."""

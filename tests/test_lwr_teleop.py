@@ -131,13 +131,15 @@ def test_stack_edits_take_effect_on_the_next_step(sim: LWRTeleopSimulation) -> N
     assert [t.role for t in status.tasks] == ["set-based", "equality", "set-based"]
     assert sim.params()["position.gains.k"] == 8.0
     assert "avoidance" not in status.order
-    # the joint limits hold: no joint further past its limit than one step's motion
+    # the joint limits hold: no joint further past its limit than it takes to brake from the fastest speed reached
+    # at the saturation stage's acceleration (the set-based task freezes at the bound, the stage cannot stop dead)
     sim.set_target([0.0, 0.0, 0.85])
     sim.run(1500)
     q = sim.trace.data[:, 1:8]
     lower, upper = sim.robot.model.lowerPositionLimit + 0.1, sim.robot.model.upperPositionLimit - 0.1
-    step = np.abs(np.diff(q, axis=0)).max()
-    assert np.all(q >= lower - step - 1e-9) and np.all(q <= upper + step + 1e-9)
+    speed = np.abs(np.diff(q, axis=0)).max() / sim.dt
+    brake = speed**2 / (2 * sim.controller.saturation.acceleration.min()) + speed * sim.dt
+    assert np.all(q >= lower - brake) and np.all(q <= upper + brake)
 
 
 @pytest.mark.parametrize("scenario", ["lwr-teleop", "usm-teleop"])

@@ -4,7 +4,11 @@
      alpha = (+pi/2, -pi/2, -pi/2, +pi/2, +pi/2, -pi/2, 0), d = (0, 0, 0.4, 0, 0.39, 0, 0.078) m.
      Link "link_i" is DH frame i-1 turned by q_i; frame "dh_i" = link_i * Tz(d_i) Rx(alpha_i) is DH frame i.
      The root link "dh0" is DH frame 0 at the shoulder; the end-effector is "dh7", pointing axis its z axis.
-     Collision geometry: each cylinder is read as a capsule of the same radius and length. -->
+     Collision geometry: each cylinder is read as a capsule of the same radius and length.
+     Limits (KUKA LWR 4+ data sheet): ranges +-170 deg (A1, A3, A5, A7), +-120 deg (A2, A4, A6); speeds
+     110, 110, 128, 128, 204, 184, 184 deg/s; torques 176, 176, 100, 100, 100 Nm (A1-A5) and 30 Nm for A6, A7
+     (the lower of the figures published for them). The data sheet gives no joint acceleration: the live scenario
+     chooses one (assets/scenarios/lwr-teleop.json, saturation). -->
 <robot name="kuka_lwr4">
   <material name="orange"><color rgba="1.0 0.5 0.1 1"/></material>
   <material name="grey"><color rgba="0.6 0.6 0.65 1"/></material>
@@ -17,7 +21,7 @@
     <parent link="dh0"/><child link="link1"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="176" velocity="1.9"/>
+    <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="176" velocity="1.9198"/>
   </joint>
   <link name="link1">
     <inertial><mass value="1.0"/><origin xyz="0 0 0"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
@@ -31,7 +35,7 @@
     <parent link="link1"/><child link="link2"/>
     <origin xyz="0 0 0.0" rpy="1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="176" velocity="1.9"/>
+    <limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="176" velocity="1.9198"/>
   </joint>
   <link name="link2">
     <inertial><mass value="1.0"/><origin xyz="0 0 0"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
@@ -45,7 +49,7 @@
     <parent link="link2"/><child link="link3"/>
     <origin xyz="0 0 0.0" rpy="-1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="176" velocity="1.9"/>
+    <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="100" velocity="2.2340"/>
   </joint>
   <link name="link3">
     <inertial><mass value="1.0"/><origin xyz="0 0 0"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
@@ -61,7 +65,7 @@
     <parent link="link3"/><child link="link4"/>
     <origin xyz="0 0 0.4" rpy="-1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="176" velocity="1.9"/>
+    <limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="100" velocity="2.2340"/>
   </joint>
   <link name="link4">
     <inertial><mass value="1.0"/><origin xyz="0 0 0"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
@@ -75,7 +79,7 @@
     <parent link="link4"/><child link="link5"/>
     <origin xyz="0 0 0.0" rpy="1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="176" velocity="1.9"/>
+    <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="100" velocity="3.5604"/>
   </joint>
   <link name="link5">
     <inertial><mass value="1.0"/><origin xyz="0 0 0"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
@@ -91,7 +95,7 @@
     <parent link="link5"/><child link="link6"/>
     <origin xyz="0 0 0.39" rpy="1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="176" velocity="1.9"/>
+    <limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="30" velocity="3.2114"/>
   </joint>
   <link name="link6">
     <inertial><mass value="1.0"/><origin xyz="0 0 0"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
@@ -105,7 +109,7 @@
     <parent link="link6"/><child link="link7"/>
     <origin xyz="0 0 0.0" rpy="-1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="176" velocity="1.9"/>
+    <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="30" velocity="3.2114"/>
   </joint>
   <link name="link7">
     <inertial><mass value="1.0"/><origin xyz="0 0 0"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>

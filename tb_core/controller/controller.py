@@ -4,6 +4,7 @@
     references  each task's desired rate or acceleration, the EE repulsion (TPM paper, eq. 30)
     policy      which levels are in the stack and in what order (the user's, or the TPM paper's Algorithm 1)
     solve       the hierarchical solver, with set-based mode selection at the velocity level
+    saturate    the command clipped to the joints' position, velocity and acceleration limits (when configured)
     report      a typed record of the step
 
 `step(q, v, dt)` runs them top to bottom; integration and trace recording stay in the simulation.
@@ -19,12 +20,13 @@ import numpy as np
 from tb_core import config as cfg
 from tb_core.controller.proximity import Proximity, make_proximity
 from tb_core.controller.report import StepReport
+from tb_core.controller.saturation import Saturation
 from tb_core.controller.stack_tasks import AvoidanceStackTask, StackTask, build, manipulability_key
 from tb_core.obstacles import Obstacles
 from tb_core.robot import KinematicsSnapshot, RobotModel
-from tb_core.solvers.set_based import EqualityLevel, Level, select_mode, solve_equalities
+from tb_core.solvers.set_based import EqualityLevel, Level, SetBasedLevel, select_mode, solve_equalities
 from tb_core.stack_policy import CA_NONE, algorithm1_order, avoidance_placement
-from tb_core.tasks import ManipulabilityTask, TaskEval
+from tb_core.tasks import ManipulabilityTask, SetBasedTask, TaskEval
 
 
 class Sensed(NamedTuple):
@@ -81,6 +83,8 @@ class Controller:
         self.position_name = avoidance.entry.ee_task if avoidance is not None else first["position"]
         self.pointing_name, self.manipulability_name = first["pointing"], first["manipulability"]
         self._proximity = proximity
+        self.saturation = None if config.saturation is None else Saturation(self.robot, config.saturation)
+        self.held = held_bounds(tasks)
         self.acceleration = config.level == "acceleration"
         self.with_jdot = self.acceleration and config.jdot == "analytic"
         self.reset()
@@ -89,6 +93,7 @@ class Controller:
         """Forget the previous step (the backward differences start again from zero)."""
         self._previous_jacobians: dict[str, np.ndarray] = {}
         self._previous_kinematics: KinematicsSnapshot | None = None
+        self._frozen: tuple[str, ...] = ()  # last step's frozen set-based tasks, for the hysteresis
 
     # ------------------------------------------------------------------ one step
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
@@ -96,6 +101,8 @@ class Controller:
         levels = self.references(sensed, v)
         ordered = self.policy(sensed, levels)
         command, mode, frozen = self.solve(ordered.levels, v)
+        if self.saturation is not None:
+            command = self.saturation.clip(command, q, v, dt, self.acceleration)
         return self.report(sensed, ordered, command, mode, frozen)
 
     def sense(self, q: np.ndarray, v: np.ndarray, dt: float) -> Sensed:
@@ -187,8 +194,13 @@ class Controller:
         elif not levels:
             return np.zeros(self.robot.nv), 0, ()
         else:
+            if self._frozen and self.held:
+                held = self.held
+                levels = [lv._replace(task=held[lv.name]) if type(lv) is SetBasedLevel and lv.name in self._frozen
+                          and lv.name in held else lv for lv in levels]  # fmt: skip
             result = select_mode(levels, c.solver, eps=c.tpm.eps, lambda_max=c.tpm.lambda_max)
             command, mode, frozen = result.command, result.mode, result.frozen
+            self._frozen = frozen
             if c.smoothing > 0:
                 # first-order filter against mode chattering (set-based paper, section V-B)
                 command = c.smoothing * v + (1.0 - c.smoothing) * command
@@ -207,9 +219,27 @@ class Controller:
                           sensed.evaluations, self.tasks)  # fmt: skip
 
     # ------------------------------------------------------------------ after a fault
-    def safe_command(self, v: np.ndarray) -> np.ndarray:
-        """Hold the robot: brake with the null-space damping at the acceleration level, stop at the velocity level."""
+    def safe_command(self, v: np.ndarray, q: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:
+        """Hold the robot: with a saturation stage (and q, dt), stop as fast as the limits allow; else brake with the
+        null-space damping at the acceleration level, stop at the velocity level."""
         self.reset()
+        if self.saturation is not None and q is not None and dt is not None:
+            return self.saturation.stop(q, v, dt, self.acceleration)
         if self.acceleration:
             return -self.config.null_space_damping * v
         return np.zeros(self.robot.nv)
+
+
+def held_bounds(tasks: list[StackTask]) -> dict[str, SetBasedTask]:
+    """Per set-based task with a hysteresis h, its twin with the bounds moved h inside the set: the bounds the mode
+    selection uses while the task is frozen (config._Entry.hysteresis)."""
+    held = {}
+    for t in tasks:
+        h = t.entry.hysteresis
+        if t.role != "set-based" or h <= 0:
+            continue
+        for sb in t.set_based_tasks():
+            if not sb.lower + h < sb.upper - h:
+                raise ValueError(f"{t.name}: hysteresis {h} leaves no set inside [{sb.lower}, {sb.upper}]")
+            held[sb.name] = SetBasedTask(sb.task, sb.lower + h, sb.upper - h, name=sb.name, gain=sb.gain)
+    return held

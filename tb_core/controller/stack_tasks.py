@@ -52,6 +52,13 @@ class StackTask:
     def in_stack(self, ev: TaskEval) -> bool:
         return True
 
+    def set_based_tasks(self) -> list[SetBasedTask]:
+        """The scalar set-based tasks of this entry in its set-based role (none for an equality)."""
+        set_based = getattr(self, "set_based", None)
+        if set_based is None:
+            return []
+        return set_based if isinstance(set_based, list) else [set_based]
+
     def levels(self, ev: TaskEval, acceleration: bool, v: np.ndarray) -> list[Level]:
         task = self.task
         rate = task.acceleration_reference(ev, v) if acceleration else task.velocity_reference(ev)
@@ -188,7 +195,10 @@ class AvoidanceStackTask(StackTask):
 
 
 def _position(entry: cfg.PositionEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    return StackTask(entry, FramePositionTask(entry.name, robot, entry.frame, entry.target, axes=entry.axes))
+    r = entry.reach
+    reach = None if r is None else (r.center, r.r_min, r.r_max)
+    return StackTask(entry, FramePositionTask(entry.name, robot, entry.frame, entry.target, axes=entry.axes,
+                                              reach=reach))  # fmt: skip
 
 
 def _planar_pose(entry: cfg.PlanarPoseEntry, robot: RobotModel, ee_frame: str) -> StackTask:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -24,6 +25,7 @@ class FramePositionTask(Task):
         axes: Sequence[int] = (0, 1, 2),
         gain: float = 1.0,
         damping: float | None = None,
+        reach: tuple[Sequence[float], float, float] | None = None,
     ) -> None:
         self.axes = np.array(axes, dtype=int)
         if self.axes.ndim != 1 or len(self.axes) == 0 or np.any((self.axes < 0) | (self.axes > 2)):
@@ -34,14 +36,33 @@ class FramePositionTask(Task):
         super().__init__(name, gain=gain, damping=damping)
         self.frame = frame
         self.frame_id = robot.frame_id(frame)
+        if reach is not None and self.dim != 3:
+            raise ValueError(f"{name}: a reach needs all three axes, got {list(axes)}")
+        # (center, r_min, r_max): the shell the frame can reach; a target outside it is followed to its nearest point
+        self.reach = None if reach is None else (np.array(reach[0], dtype=float), float(reach[1]), float(reach[2]))
         self.set_desired(desired)
 
     def set_desired(self, desired: Sequence[float]) -> None:
         self.desired = finite_vector(desired, self.dim, f"{self.name}.desired")
+
+    def reachable(self, value: np.ndarray) -> np.ndarray:
+        """The nearest point of the reach to the desired position (the desired position itself without a reach, or
+        inside it); a desired point at the reach's centre is pushed out along the frame's current direction."""
+        if self.reach is None:
+            return self.desired
+        center, r_min, r_max = self.reach
+        d = self.desired - center
+        r = math.sqrt(float(d @ d))
+        if r_min <= r <= r_max:
+            return self.desired
+        if r < 1e-9:
+            d = value - center
+            r = max(math.sqrt(float(d @ d)), 1e-9)
+        return center + d * (min(max(r, r_min), r_max) / r)
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
         fk = robot.frame(self.frame_id)
         rows = self._rows
         value = fk.position[rows]
         jdot_v = None if fk.jdot_v is None else fk.jdot_v[rows]
-        return TaskEval(value, self.desired - value, fk.jacobian[rows], jdot_v)
+        return TaskEval(value, self.reachable(value) - value, fk.jacobian[rows], jdot_v)
