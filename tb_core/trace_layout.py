@@ -1,5 +1,9 @@
 """Trace columns and how one step fills them: the arm's (TPM paper's figures) and the planar base's (set-based
-paper's figures). Filled in place from the controller's report, in column order."""
+paper's figures). Filled in place from the controller's report, in column order.
+
+Both also record what a viewer changes (the target, the pointing direction, the obstacles: the first
+TRACE_OBSTACLES of them, NaN for the absent ones), so that a live run can be replayed from its trace.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +17,9 @@ from tb_core.controller import StepReport
 if TYPE_CHECKING:
     from tb_core.simulation import Simulation
 
+TRACE_OBSTACLES = 8  # obstacle slots in the arm's trace (a live run may add more; those are not recorded)
+OBSTACLE_COLUMNS = tuple(f"obs{i}_{k}" for i in range(1, TRACE_OBSTACLES + 1) for k in ("x", "y", "z", "r"))
+
 
 class ArmLayout:
     def __init__(self, sim: Simulation) -> None:
@@ -22,7 +29,10 @@ class ArmLayout:
             "t", *(f"q{i}" for i in range(1, n + 1)), *(f"qd{i}" for i in range(1, n + 1)),
             *(f"qdd{i}" for i in range(1, n + 1)), "px", "py", "pz", "e_norm", "alpha_deg", "point_active",
             "d_minimal", "d_min_ee", "active_cp", "ca_priority", "ee_rep_active", "manipulability", "mode",
+            # d_min_ee is the paper's (NaN while the EE repulsion is off); d_ee is the EE's distance on every row
+            "d_ee", "target_x", "target_y", "target_z", "dir_x", "dir_y", "dir_z", *OBSTACLE_COLUMNS,
         )  # fmt: skip
+        self._viewer = len(self.columns) - 7 - len(OBSTACLE_COLUMNS)  # where the viewer's columns start
 
     def fill(self, row: np.ndarray, sim: Simulation, report: StepReport) -> None:
         n, c = self.n, sim.controller
@@ -48,10 +58,17 @@ class ArmLayout:
             d_ee, cp = (prox.d_min_ee if ee_on else math.nan), (prox.critical + 1 if has_critical else -1)
         else:
             ee_on, d_minimal, d_ee, cp = False, math.nan, math.nan, -1
-        row[3 * n + 4 :] = (
+        v = self._viewer
+        row[3 * n + 4 : v] = (
             e_norm, alpha, pointing in report.order, d_minimal, d_ee, cp, report.placement,
             ee_on, report.manipulability, report.mode,
         )  # fmt: skip
+        row[v] = prox.d_min_ee if prox is not None else math.nan
+        target = c.by_name.get(c.position_name)
+        row[v + 1 : v + 4] = target.task.desired[:3] if target is not None else math.nan  # type: ignore[attr-defined]
+        pointing_task = c.by_name.get(pointing)
+        row[v + 4 : v + 7] = pointing_task.task.direction if pointing_task is not None else math.nan  # type: ignore[attr-defined]
+        _fill_obstacles(row[v + 7 :], sim)
 
 
 class PlanarLayout:
@@ -65,6 +82,7 @@ class PlanarLayout:
         self.columns = (
             "t", "x_b", "y_b", "psi_b", *(f"q{i}" for i in range(1, n + 1)), "x_e", "y_e", "psi_e", "e_pos",
             "e_heading", "manipulability", "mode", "mode_switches", *(f"{name}_frozen" for name in self.set_based),
+            "target_x", "target_y", "target_heading",
         )  # fmt: skip
 
     def fill(self, row: np.ndarray, sim: Simulation, report: StepReport) -> None:
@@ -74,10 +92,21 @@ class PlanarLayout:
         ev = report.evaluations[self.pose]
         assert ev is not None
         value, error = ev.value, ev.error
-        row[n + 4 :] = (
+        row[n + 4 : -3] = (
             value[0], value[1], value[2], math.hypot(error[0], error[1]), error[2], report.manipulability,
             report.mode, sim.mode_switches, *(name in report.frozen for name in self.set_based),
         )  # fmt: skip
+        row[-3:] = sim.controller.by_name[self.pose].task.desired[:3]  # type: ignore[attr-defined]
+
+
+def _fill_obstacles(cells: np.ndarray, sim: Simulation) -> None:
+    """x, y, z, r of the first TRACE_OBSTACLES obstacles, NaN in the slots left."""
+    obstacles = sim.obstacles
+    k = min(len(obstacles), TRACE_OBSTACLES)
+    slots = cells.reshape(TRACE_OBSTACLES, 4)
+    slots[:k, :3] = obstacles.centres[:k]
+    slots[:k, 3] = obstacles.radii[:k]
+    slots[k:] = math.nan
 
 
 def layout_for(sim: Simulation) -> ArmLayout | PlanarLayout:
