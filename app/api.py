@@ -6,25 +6,32 @@ comes back as a 400 naming it, a malformed body as a 422 naming the field, and i
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import html
 import logging
 import math
 import sys
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Annotated, Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, Body, Depends, FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.middleware.gzip import GZipMiddleware
-from fastapi.responses import JSONResponse, Response
-from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, create_model
+from fastapi.responses import HTMLResponse, JSONResponse, StreamingResponse
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, TypeAdapter, ValidationError, create_model
 
 from app import viser_proxy
-from app.session import Session, SessionError, Snapshot
+from app.access import MAX_BODY, AccessMiddleware, AccessPolicy
+from app.session import SPEED_RANGE, LoopHealth, Session, SessionError, Snapshot
 from app.viser_proxy import VISER_INDEX
+from tb_core import config as cfg
 from tb_core import scenarios, stack_policy
+from tb_core.obstacles import MAX_OBSTACLES, MAX_RADIUS
+from tb_core.scenarios import set_path
 from tb_core.simulation import Status
 from tb_core.trace import rows_to_csv
 
@@ -40,7 +47,8 @@ class Strict(BaseModel):
 
 
 class TargetIn(Strict):
-    position: list[FiniteFloat] = Field(min_length=2, max_length=3, description="x, y[, z] in metres")
+    position: list[FiniteFloat] = Field(min_length=2, max_length=3, description=(
+        "x, y[, z] in metres, at most `target_range` (GET /api/state) from the base frame's origin: 422 beyond"))
     heading: FiniteFloat | None = Field(None, description="planar heading in radians (swimming manipulator)")
     direction: list[FiniteFloat] | None = Field(None, min_length=3, max_length=3,
                                                 description="pointing direction (LWR), need not be unit")  # fmt: skip
@@ -50,13 +58,67 @@ class TargetIn(Strict):
 
 
 class ObstacleIn(Strict):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "description": f"A new sphere obstacle; a scene holds at most {MAX_OBSTACLES} (422 beyond)."})
+
     position: list[FiniteFloat] = Field(min_length=3, max_length=3)
-    radius: FiniteFloat = Field(0.05, ge=0.0, le=10.0)
+    radius: FiniteFloat = Field(0.05, ge=0.0, le=MAX_RADIUS)
 
 
 class ObstacleMove(Strict):
     position: list[FiniteFloat] | None = Field(None, min_length=3, max_length=3)
-    radius: FiniteFloat | None = Field(None, ge=0.0, le=10.0)
+    radius: FiniteFloat | None = Field(None, ge=0.0, le=MAX_RADIUS)
+
+
+class ObstacleOut(BaseModel):
+    id: str
+    position: list[float]
+    radius: float
+
+
+class ObstacleCreated(BaseModel):
+    id: str
+    obstacles: list[ObstacleOut]
+
+
+class ErrorOut(BaseModel):
+    """What was wrong, naming the field or the value."""
+
+    detail: str
+
+
+class FieldErrorOut(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class ValidationErrorOut(BaseModel):
+    """A malformed or out-of-bounds request: `detail` names every bad field, `errors` says the same, structured."""
+
+    detail: str
+    errors: list[FieldErrorOut] = []
+
+
+_ERRORS = {
+    400: "rejected by the simulation (the value is named), or a Host this server does not answer to",
+    401: "no token or a wrong one (a server that asks one)",
+    403: "an Origin header that is not the server's own (nor one given with --allow-origin)",
+    404: "no such obstacle",
+    413: f"a body over {MAX_BODY} bytes",
+    415: "a body that is not application/json",
+    422: "a malformed or out-of-bounds value (the field is named); nothing changed",
+    503: "the loop is not running, or did not answer in time; the command was not applied",
+}
+
+
+def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """The `responses` of a route: each error status it can answer, with its body's schema."""
+    return {c: {"model": ValidationErrorOut if c == 422 else ErrorOut, "description": _ERRORS[c]} for c in codes}
+
+
+READ = errors(400, 401)  # served from the latest snapshot
+COMMAND = errors(400, 401, 403, 413, 415, 422, 503)  # goes through the loop
 
 
 class TasksIn(Strict):
@@ -68,7 +130,7 @@ class TasksIn(Strict):
 
 
 class ScenarioIn(Strict):
-    name: str
+    name: Literal[tuple(scenarios.scenario_names())]  # type: ignore[valid-type]  # the files, listed in the schema
 
 
 class StepIn(Strict):
@@ -76,7 +138,7 @@ class StepIn(Strict):
 
 
 class SpeedIn(Strict):
-    factor: FiniteFloat = Field(gt=0.0)
+    factor: FiniteFloat = Field(ge=SPEED_RANGE[0], le=SPEED_RANGE[1], description="times real time")
 
 
 class FaultIn(Strict):
@@ -129,6 +191,7 @@ def _model_of(cls: type) -> type[BaseModel]:
 
 
 class _LoopState(BaseModel):
+    supervisor: LoopHealthOut  # type: ignore[valid-type]
     scenario: str
     description: str
     dt: float
@@ -158,13 +221,20 @@ class TaskEntryOut(BaseModel):
     enabled: bool
 
 
+LoopHealthOut = _model_of(LoopHealth)
+
+
 class HealthOut(BaseModel):
-    status: str
+    """`ok` (200) while a loop runs; `error` (503) with the reason while none does."""
+
+    status: Literal["ok", "error"]
+    reason: str | None
     clients: int
     scenario: str
     paused: bool
     loop: LoopOut
     fault: FaultOut | None
+    supervisor: LoopHealthOut  # type: ignore[valid-type]
 
 
 class ScenarioOut(BaseModel):
@@ -197,6 +267,37 @@ def state_of(snap: Snapshot) -> dict[str, Any]:
         "params": snap.params, "controls": snap.controls, "loop": snap.loop.__dict__,
         "fault": None if snap.fault is None else snap.fault.__dict__, **dataclasses.asdict(snap.status),
     })  # fmt: skip
+
+
+_TASK_ENTRY: TypeAdapter[Any] = TypeAdapter(cfg.TaskEntry)
+
+
+def check_params(snap: Snapshot, values: dict[str, Any]) -> None:
+    """Each new value against its field in the scenario schema (`tb_core.config`, where the bounds are declared),
+    so that a bad one is a 422 naming it before it reaches the loop."""
+    entries = {e["name"]: e for e in snap.stack}
+    bad = []
+    for key, value in values.items():
+        if key not in snap.params:
+            bad.append(f"{key}: unknown parameter; parameters are {sorted(snap.params)}")
+            continue
+        name, _, path = key.partition(".")
+        field = cfg.ControllerConfig.model_fields.get(key)
+        try:
+            if field is not None:
+                TypeAdapter(Annotated[field.annotation, field]).validate_python(value)
+            elif name in entries:
+                if isinstance(value, bool | str):
+                    raise ValueError("must be a number")
+                entry = copy.deepcopy(entries[name])
+                set_path(entry, path, value)
+                _TASK_ENTRY.validate_python(entry)
+        except ValidationError as exc:
+            bad.append(f"{key}: {exc.errors()[0]['msg']}, got {value!r}")
+        except ValueError as exc:
+            bad.append(f"{key}: {exc}, got {value!r}")
+    if bad:
+        raise HTTPException(422, "; ".join(bad))
 
 
 def placement_order(snap: Snapshot, placement: dict[str, str]) -> list[str]:
@@ -233,7 +334,7 @@ def call(session: Session, op: str, **kwargs: Any) -> Any:
 
 
 def state(session: Session) -> dict[str, Any]:
-    return state_of(session.snapshot)
+    return state_of(session.snapshot) | {"supervisor": dataclasses.asdict(session.health)}
 
 
 async def validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -243,56 +344,67 @@ async def validation_error(_: Request, exc: RequestValidationError) -> JSONRespo
     return JSONResponse({"detail": "; ".join(parts), "errors": errors}, status_code=422)
 
 
-@router.get("/api/health", response_model=HealthOut)
-def health(request: Request, session: SessionDep) -> dict[str, Any]:
-    snap = session.snapshot
+@router.get("/api/health", response_model=HealthOut, responses={503: {"model": HealthOut}, **errors(400)})
+def health(request: Request, session: SessionDep) -> Any:
+    """200 while the loop runs; 503 while none does (being restarted, or given up after dying too often)."""
+    snap, supervisor = session.snapshot, session.health
     fault = None if snap.fault is None else snap.fault.__dict__
-    return json_safe({"status": "ok", "clients": request.app.state.clients(), "scenario": snap.scenario,
-                      "paused": snap.paused, "loop": snap.loop.__dict__, "fault": fault})  # fmt: skip
+    body = json_safe({"status": "ok" if supervisor.running else "error", "reason": supervisor.reason,
+                      "clients": request.app.state.clients(), "scenario": snap.scenario, "paused": snap.paused,
+                      "loop": snap.loop.__dict__, "fault": fault,
+                      "supervisor": dataclasses.asdict(supervisor)})  # fmt: skip
+    return body if supervisor.running else JSONResponse(body, status_code=503)
 
 
-@router.get("/api/state", response_model=StateOut)
+@router.get("/api/state", response_model=StateOut, responses=READ)
 def get_state(session: SessionDep) -> dict[str, Any]:
     return state(session)
 
 
-@router.get("/api/scenarios", response_model=list[ScenarioOut])
+@router.get("/api/scenarios", response_model=list[ScenarioOut], responses=READ)
 def list_scenarios() -> list[dict[str, Any]]:
     return [{"name": n, "description": d, "interactive": scenarios.is_interactive(n)} for n, d in scenarios.describe()]
 
 
-@router.post("/api/scenario", response_model=StateOut)
+@router.post("/api/scenario", response_model=StateOut, responses=COMMAND)
 def switch_scenario(body: ScenarioIn, session: SessionDep) -> dict[str, Any]:
-    names = scenarios.scenario_names()
-    if body.name not in names:
-        raise HTTPException(422, f"name: unknown scenario {body.name!r}; scenarios are {names}")
     call(session, "scenario", timeout=30.0, name=body.name)
     return state(session)
 
 
-@router.put("/api/target", response_model=StateOut)
-def put_target(body: TargetIn, session: SessionDep) -> dict[str, Any]:
+def target_command(body: TargetIn, snap: Snapshot) -> dict[str, Any]:
+    """The `set_target` arguments of a target, or a 422 naming what is out of bounds (also the stream's check)."""
+    position = body.position[:2] if snap.root == "planar" else body.position
+    if math.hypot(*position) > snap.target_range:
+        raise HTTPException(422, f"position: {body.position} is out of reach (> {snap.target_range} m from the base "
+                                 f"frame's origin in {snap.scenario})")  # fmt: skip
     direction = body.direction
     if body.orientation is not None:
-        w, x, y, z = body.orientation
-        norm = math.sqrt(w * w + x * x + y * y + z * z)
-        if norm < 1e-9:
-            raise HTTPException(422, "orientation: the quaternion must not be zero")
-        w, x, y, z = (c / norm for c in (w, x, y, z))
+        norm = math.hypot(*body.orientation)  # hypot: no overflow of the squares
+        if not 1e-9 < norm < math.inf:
+            raise HTTPException(422, f"orientation: the quaternion's norm must be finite and non-zero, got {norm}")
+        w, x, y, z = (c / norm for c in body.orientation)
         direction = [2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)]  # R e_z
     if direction is not None and math.hypot(*direction) < 1e-9:
         raise HTTPException(422, "direction: must not be the zero vector")
-    call(session, "set_target", position=list(body.position), heading=body.heading, direction=direction)
+    return {"position": list(body.position), "heading": body.heading, "direction": direction}
+
+
+@router.put("/api/target", response_model=StateOut, responses=COMMAND)
+def put_target(body: TargetIn, session: SessionDep) -> dict[str, Any]:
+    call(session, "set_target", **target_command(body, session.snapshot))
     return state(session)
 
 
-@router.get("/api/obstacles")
+@router.get("/api/obstacles", response_model=list[ObstacleOut], responses=READ)
 def get_obstacles(session: SessionDep) -> list[dict[str, Any]]:
     return json_safe(list(session.snapshot.obstacles))
 
 
-@router.post("/api/obstacles", status_code=201)
+@router.post("/api/obstacles", status_code=201, response_model=ObstacleCreated, responses=COMMAND)
 def post_obstacle(body: ObstacleIn, session: SessionDep) -> dict[str, Any]:
+    if len(session.snapshot.obstacles) >= MAX_OBSTACLES:
+        raise HTTPException(422, f"obstacles: a scene holds at most {MAX_OBSTACLES}; remove one first")
     obstacle_id = call(session, "add_obstacle", position=list(body.position), radius=body.radius)
     return {"id": obstacle_id, "obstacles": json_safe(list(session.snapshot.obstacles))}
 
@@ -303,21 +415,22 @@ def known_obstacle(session: Session, obstacle_id: str) -> None:
         raise HTTPException(404, f"id: unknown obstacle {obstacle_id!r}; obstacles are {ids}")
 
 
-@router.put("/api/obstacles/{obstacle_id}")
+@router.put("/api/obstacles/{obstacle_id}", response_model=list[ObstacleOut], responses={**COMMAND, **errors(404)})
 def put_obstacle(obstacle_id: str, body: ObstacleMove, session: SessionDep) -> list[dict[str, Any]]:
     known_obstacle(session, obstacle_id)
     call(session, "move_obstacle", id=obstacle_id, position=body.position, radius=body.radius)
     return json_safe(list(session.snapshot.obstacles))
 
 
-@router.delete("/api/obstacles/{obstacle_id}")
+@router.delete("/api/obstacles/{obstacle_id}", response_model=list[ObstacleOut],
+                responses={**COMMAND, **errors(404)})
 def delete_obstacle(obstacle_id: str, session: SessionDep) -> list[dict[str, Any]]:
     known_obstacle(session, obstacle_id)
     call(session, "remove_obstacle", id=obstacle_id)
     return json_safe(list(session.snapshot.obstacles))
 
 
-@router.put("/api/tasks", response_model=StateOut | list[TaskEntryOut])
+@router.put("/api/tasks", response_model=StateOut | list[TaskEntryOut], responses=COMMAND)
 def put_tasks(body: list[dict[str, Any]] | TasksIn, session: SessionDep) -> Any:
     """A list makes the whole stack (top first, entries as `GET /api/tasks` gives them) and answers the new stack;
     an object reorders (`order`), enables (`enabled`) or moves set-based tasks (`placement`) and answers the state."""
@@ -336,17 +449,20 @@ def put_tasks(body: list[dict[str, Any]] | TasksIn, session: SessionDep) -> Any:
     return state(session)
 
 
-@router.get("/api/tasks", response_model=list[TaskEntryOut])
+@router.get("/api/tasks", response_model=list[TaskEntryOut], responses=READ)
 def get_tasks(session: SessionDep) -> list[dict[str, Any]]:
     """The active controller's stack, top first."""
     return json_safe(list(session.snapshot.stack))
 
 
-@router.put("/api/params", response_model=StateOut)
+@router.put("/api/params", response_model=StateOut, responses=COMMAND)
 def put_params(
-    values: Annotated[dict[str, FiniteFloat | bool | str], Body(description="parameter name -> new value")],
+    values: Annotated[dict[str, FiniteFloat | bool | str], Body(description=(
+        "parameter name (GET /api/state: params) -> new value; each is checked against its field's bounds in the "
+        "scenario schema (tb_core.config: gains in [0, 1000], bounds, eps...), 422 naming it otherwise"))],
     session: SessionDep,
 ) -> dict[str, Any]:
+    check_params(session.snapshot, values)
     call(session, "set_params", values=values)
     return state(session)
 
@@ -359,7 +475,7 @@ def _bodiless_command(op: str, doc: str) -> None:
         return state(session)
 
     route.__name__, route.__doc__ = op, doc
-    router.post(f"/api/{op}", response_model=StateOut)(route)
+    router.post(f"/api/{op}", response_model=StateOut, responses=COMMAND)(route)
 
 
 for _op, _doc in (("pause", "Hold the simulation between steps."), ("resume", "Run in real time again."),
@@ -367,27 +483,40 @@ for _op, _doc in (("pause", "Hold the simulation between steps."), ("resume", "R
     _bodiless_command(_op, _doc)
 
 
-@router.post("/api/step", response_model=StateOut)
+@router.post("/api/step", response_model=StateOut, responses=COMMAND)
 def step(session: SessionDep, body: StepIn | None = None) -> dict[str, Any]:
     call(session, "step", timeout=30.0, n=1 if body is None else body.n)
     return state(session)
 
 
-@router.put("/api/speed", response_model=StateOut)
+@router.put("/api/speed", response_model=StateOut, responses=COMMAND)
 def speed(body: SpeedIn, session: SessionDep) -> dict[str, Any]:
     call(session, "speed", factor=body.factor)
     return state(session)
 
 
-@router.get("/api/trace.csv", response_class=Response)
-def get_trace(session: SessionDep) -> Response:
+CSV_CHUNK_ROWS = 2000  # rows formatted at a time: the first bytes leave at once, memory stays small
+
+
+def csv_chunks(columns: list[str], data: np.ndarray) -> Iterator[str]:
+    """The header, then the rows a chunk at a time (Starlette runs a sync iterator in a worker thread)."""
+    yield ",".join(columns) + "\n"
+    for start in range(0, len(data), CSV_CHUNK_ROWS):
+        yield rows_to_csv(columns, data[start : start + CSV_CHUNK_ROWS]).split("\n", 1)[1]
+
+
+@router.get("/api/trace.csv", response_class=StreamingResponse,
+            responses={200: {"content": {"text/csv": {}}, "description": "the trace, one row a step"}, **READ,
+                       **errors(503)})  # fmt: skip
+def get_trace(session: SessionDep) -> StreamingResponse:
+    """The recorded trace, streamed as it is written."""
     columns, data = call(session, "trace", timeout=30.0)
     name = session.snapshot.scenario
-    return Response(rows_to_csv(columns, data), media_type="text/csv",
-                    headers={"Content-Disposition": f'attachment; filename="{name}.csv"'})  # fmt: skip
+    return StreamingResponse(csv_chunks(columns, data), media_type="text/csv",
+                             headers={"Content-Disposition": f'attachment; filename="{name}.csv"'})  # fmt: skip
 
 
-@test_hooks_router.post("/api/test/fault", response_model=StateOut)
+@test_hooks_router.post("/api/test/fault", response_model=StateOut, responses=COMMAND)
 def inject_fault(body: FaultIn, session: SessionDep) -> dict[str, Any]:
     """Test hook (only with test_hooks): the next `steps` control steps raise inside the step."""
     call(session, "inject_fault", steps=body.steps)
@@ -395,9 +524,33 @@ def inject_fault(body: FaultIn, session: SessionDep) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- app
-def create_app(session: Session, viser_port: int, clients: Callable[[], int], *, test_hooks: bool = False) -> FastAPI:
-    """The FastAPI app: `/api/*`, viser's page at `/` and its websocket forwarded to viser on loopback."""
-    app = FastAPI(title="tb-demo", version="0.1.0",
+def docs_page(openapi: dict[str, Any]) -> str:
+    """The API reference as one self-contained page (Swagger UI and ReDoc would load their scripts from a CDN)."""
+    rows = []
+    for path, item in openapi["paths"].items():
+        for method, op in item.items():
+            codes = ", ".join(op.get("responses", {}))
+            doc = html.escape(op.get("description") or op.get("summary", ""))
+            rows.append(f"<tr><td><code>{method.upper()} {html.escape(path)}</code></td><td>{doc}</td>"
+                        f"<td>{codes}</td></tr>")  # fmt: skip
+    return (f"<!doctype html><meta charset=utf-8><title>{openapi['info']['title']} API</title>"
+            f"<h1>{openapi['info']['title']} API</h1><p>{html.escape(openapi['info'].get('description', ''))} "
+            "The schema of every body: <a href=openapi.json>openapi.json</a>.</p>"
+            f"<table border=1 cellpadding=4><tr><th>route</th><th>what</th><th>status codes</th></tr>{''.join(rows)}"
+            "</table>")  # fmt: skip
+
+
+@router.get("/docs", include_in_schema=False)
+def docs(request: Request) -> HTMLResponse:
+    return HTMLResponse(docs_page(request.app.openapi()))
+
+
+def create_app(session: Session, viser_port: int, clients: Callable[[], int], *, test_hooks: bool = False,
+               policy: AccessPolicy | None = None) -> FastAPI:
+    """The FastAPI app: `/api/*`, viser's page at `/` and its websocket forwarded to viser on loopback, behind the
+    access checks of `policy` (app/access.py; loopback defaults without one)."""
+    policy = policy or AccessPolicy()
+    app = FastAPI(title="tb-demo", version="0.1.0", docs_url=None, redoc_url=None,
                   description="Live task-priority control: state, targets, obstacles, tasks, parameters.")  # fmt: skip
     app.state.session = session
     app.state.clients = clients
@@ -409,4 +562,8 @@ def create_app(session: Session, viser_port: int, clients: Callable[[], int], *,
     app.include_router(router)
     if test_hooks:
         app.include_router(test_hooks_router)
+    if policy.allow_origins:  # no CORS headers at all unless an origin is named
+        app.add_middleware(CORSMiddleware, allow_origins=list(policy.allow_origins), allow_methods=["*"],
+                           allow_headers=["authorization", "content-type"])  # fmt: skip
+    app.add_middleware(AccessMiddleware, policy=policy)  # outermost: before anything reads the request
     return app

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -33,6 +34,12 @@ def main(argv: list[str] | None = None) -> int:
     serve.add_argument("--host", default="127.0.0.1", help="interface to bind (default: loopback only)")
     serve.add_argument("--port", type=int, default=8080)
     serve.add_argument("--scenario", default="lwr-teleop")
+    serve.add_argument("--token", help="the token clients must send (default: none on loopback, else generated)")
+    serve.add_argument("--no-token", action="store_true", help="ask no token even off loopback (warns)")
+    serve.add_argument("--allowed-host", dest="allowed_hosts", action="append", default=[], metavar="NAME",
+                       help="a Host name the server answers to besides its address and localhost (repeatable)")
+    serve.add_argument("--allow-origin", dest="allow_origins", action="append", default=[], metavar="ORIGIN",
+                       help="a web origin (https://example.org) that may call the API, with CORS (repeatable)")
 
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
@@ -47,7 +54,15 @@ def main(argv: list[str] | None = None) -> int:
         return _run(args)
     from app.server import serve as serve_main
 
-    return serve_main(host=args.host, port=args.port, scenario=args.scenario)
+    code = serve_main(host=args.host, port=args.port, scenario=args.scenario, token=args.token,
+                      no_token=args.no_token, allowed_hosts=tuple(args.allowed_hosts),
+                      allow_origins=tuple(args.allow_origins))  # fmt: skip
+    # the server and its loop processes are stopped; the interpreter's teardown (joining viser's callback threads,
+    # one of which may wait on the loop) can take seconds that SIGTERM does not have
+    sys.stdout.flush()
+    sys.stderr.flush()
+    logging.shutdown()
+    os._exit(code)
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -15,10 +15,14 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
+from types import FrameType
 
 import uvicorn
 import viser
 
+from app import stream
+from app.access import WILDCARD_HOSTS, AccessPolicy, is_loopback
 from app.api import create_app
 from app.session import Mode, Session
 from app.ui import UI
@@ -28,6 +32,8 @@ log = logging.getLogger(__name__)
 
 # The loop runs in its own process by default: see bench/loop_jitter.py and the issue note for the figures.
 DEFAULT_MODE: Mode = "process"
+SHUTDOWN_GRACE = 0.5  # s that open connections get to finish when the server stops
+EXIT_DEADLINE = 1.6  # s after a shutdown signal at which the process ends, whatever is still running
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -41,8 +47,10 @@ class App:
     """Everything `serve` runs, startable and stoppable in-process (the tests use it on a free port)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, scenario: str = "lwr-teleop", *,
-                 mode: Mode | None = None, test_hooks: bool = False, realtime: bool = True) -> None:  # fmt: skip
+                 mode: Mode | None = None, test_hooks: bool = False, realtime: bool = True,
+                 policy: AccessPolicy | None = None) -> None:  # fmt: skip
         self.host, self.port = host, port
+        self.policy = policy or AccessPolicy.for_bind(host, port)
         mode = mode or os.environ.get("TB_LOOP_MODE", DEFAULT_MODE)  # type: ignore[assignment]
         self.session = Session(scenario, mode=mode, test_hooks=test_hooks, realtime=realtime)
         try:
@@ -51,10 +59,12 @@ class App:
                 self.viser = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
             self.ui = UI(self.viser, self.session)
             api = create_app(self.session, self.viser.get_port(), lambda: len(self.viser.get_clients()),
-                             test_hooks=test_hooks)  # fmt: skip
+                             test_hooks=test_hooks, policy=self.policy)  # fmt: skip
+            api.include_router(stream.router)
+            # open websockets (browsers) and slow requests get half a second, so that SIGTERM exits within 2 s
             config = uvicorn.Config(api, host=host, port=port, log_level="warning", ws_per_message_deflate=False,
-                                    lifespan="off")  # fmt: skip
-            self.uvicorn = uvicorn.Server(config)
+                                    lifespan="off", timeout_graceful_shutdown=SHUTDOWN_GRACE)  # fmt: skip
+            self.uvicorn = _Server(config, on_exit=self._stop_loop_soon)
         except BaseException:
             self.session.close()
             raise
@@ -62,7 +72,14 @@ class App:
 
     @property
     def url(self) -> str:
-        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
+        """The page's URL, with the token in it when one is asked (as Jupyter prints it)."""
+        token = "" if self.policy.token is None else f"?token={self.policy.token}"
+        return f"{self.base_url}{token}"
+
+    @property
+    def base_url(self) -> str:
+        host = "127.0.0.1" if self.host in WILDCARD_HOSTS else self.host
+        host = f"[{host}]" if ":" in host else host
         return f"http://{host}:{self.port}/"
 
     def start(self) -> None:
@@ -97,6 +114,21 @@ class App:
             self.stop()
         return code
 
+    def _stop_loop_soon(self) -> None:
+        """On SIGTERM or Ctrl-C: stop the loop while uvicorn lets connections finish, not after; and if a starved
+        machine makes the graceful stop late, end the process at EXIT_DEADLINE all the same (Docker's grace is
+        10 s, an orchestrator's may be less): SIGKILL the loop processes, then exit 0."""
+        threading.Thread(target=self.session.close, name="tb-close", daemon=True).start()
+        watchdog = threading.Timer(EXIT_DEADLINE, self._exit_now)
+        watchdog.daemon = True
+        watchdog.start()
+
+    def _exit_now(self) -> None:
+        log.warning("graceful stop still running after %.1f s: ending the process", EXIT_DEADLINE)
+        self.session.kill()
+        logging.shutdown()
+        os._exit(0)
+
     def stop(self) -> None:
         self.uvicorn.should_exit = True
         if self._thread is not None:
@@ -104,6 +136,20 @@ class App:
         self.ui.stop()
         self.viser.stop()
         self.session.close()
+
+
+class _Server(uvicorn.Server):
+    """uvicorn's server, telling `on_exit` as soon as a shutdown signal arrives."""
+
+    def __init__(self, config: uvicorn.Config, on_exit: Callable[[], None]) -> None:
+        super().__init__(config)
+        self._on_exit = on_exit
+
+    def handle_exit(self, sig: int, frame: FrameType | None) -> None:
+        first = not self.should_exit
+        super().handle_exit(sig, frame)
+        if first:
+            self._on_exit()
 
 
 class _ShutdownSignalError(Exception):
@@ -114,16 +160,25 @@ def _raise_stop(signum: int, _frame: object) -> None:
     raise _ShutdownSignalError(signal.Signals(signum).name)
 
 
-def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str = "lwr-teleop") -> int:
+def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str = "lwr-teleop", *, token: str | None = None,
+          no_token: bool = False, allowed_hosts: tuple[str, ...] = (), allow_origins: tuple[str, ...] = ()) -> int:
     """Run the live server; the exit code of `tb-demo serve`."""
     if scenario not in scenarios.scenario_names():
         print(f"tb-demo serve: unknown scenario {scenario!r}; scenarios are {', '.join(scenarios.scenario_names())}",
               file=sys.stderr)  # fmt: skip
         return 2
     try:
-        app = App(host, port, scenario)
+        policy = AccessPolicy.for_bind(host, port, token=token, no_token=no_token, allowed_hosts=allowed_hosts,
+                                       allow_origins=allow_origins)  # fmt: skip
+    except ValueError as exc:
+        print(f"tb-demo serve: {exc}", file=sys.stderr)
+        return 2
+    if no_token and not is_loopback(host):
+        log.warning("--no-token on %s: anyone who can reach port %d can drive the robot", host, port)
+    try:
+        app = App(host, port, scenario, policy=policy)
     except (ValueError, OSError) as exc:
         print(f"tb-demo serve: {exc}", file=sys.stderr)
         return 1
-    print(f"tb-demo: serving {scenario} at {app.url} (API docs at {app.url}docs); Ctrl-C to stop", flush=True)
+    print(f"tb-demo: serving {scenario} at {app.url} (API docs at {app.base_url}docs); Ctrl-C to stop", flush=True)
     return app.run()

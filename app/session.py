@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import signal
 import threading
@@ -26,7 +27,16 @@ from typing import Any, Literal
 import numpy as np
 
 # SessionError is defined with the transports, which raise it; callers import it from here
-from app.transport import ChildPipe, ProcessTransport, Receive, Reply, SessionError, ThreadTransport, Transport
+from app.transport import (
+    ChildPipe,
+    Command,
+    ProcessTransport,
+    Receive,
+    Reply,
+    SessionError,
+    ThreadTransport,
+    Transport,  # fmt: skip
+)
 from tb_core import scenarios
 from tb_core.simulation import Simulation, Status
 
@@ -38,6 +48,27 @@ TRACE_SECONDS = 60.0  # a live run keeps between half and all of this much trace
 STATS_WINDOW = 2000  # steps in the rolling step-time and period statistics
 SPEED_RANGE = (0.05, 10.0)
 START_TIMEOUT = 60.0  # s for a new loop to publish its first snapshot
+MAX_DEATHS, DEATH_WINDOW = 5, 60.0  # a loop that dies this often within this many seconds is not restarted
+REFUSAL_GRACE = 0.5  # s a caller waits past its timeout for the loop's refusal of the late command
+STREAM_TARGET = "stream_target"  # the op of a streamed target (`Session.stream_target`)
+
+
+class RateLimitedLog:
+    """Warn about a repeated event at most once per `period` seconds, with the count of those not logged."""
+
+    def __init__(self, logger: logging.Logger, what: str, period: float = 5.0) -> None:
+        self.logger, self.what, self.period = logger, what, period
+        self._last = -math.inf
+        self._silenced = 0
+
+    def log(self, detail: str) -> None:
+        now = time.monotonic()
+        if now - self._last < self.period:
+            self._silenced += 1
+            return
+        more = f" ({self._silenced} more since the last report)" if self._silenced else ""
+        self.logger.warning("%s: %s%s", self.what, detail, more)
+        self._last, self._silenced = now, 0
 
 
 @dataclass(frozen=True)
@@ -86,11 +117,14 @@ class Snapshot:
     params: dict[str, Any]
     param_choices: dict[str, Any]  # allowed values of the string parameters
     controls: dict[str, bool]  # what this scenario lets a viewer change (declared in its file)
+    target_range: float  # m: a target farther from the base frame's origin is refused (the scenario's reach)
     paused: bool
     finished: bool
     speed: float
     fault: Fault | None
     loop: LoopStats = field(default_factory=LoopStats)
+    teleop_seq: int | None = None  # the `seq` of the streamed target the loop steps towards (app/stream.py)
+    wall: float = 0.0  # time.monotonic() when the loop took this snapshot (one clock for every process here)
 
     def __getattr__(self, name: str) -> Any:
         if name == "status":  # not set yet (unpickling): no recursion
@@ -180,6 +214,9 @@ class _Loop:
         self.seq = 0
         self.timer = LoopTimer()
         self.stopping = False
+        self.pending_target: dict[str, Any] | None = None  # the newest streamed target, applied before the next step
+        self.teleop_seq: int | None = None
+        self.teleop_refused = RateLimitedLog(log, "streamed target refused")
         self.sim = self._build(scenario)
 
     # ------------------------------------------------------------------ scenario
@@ -190,6 +227,10 @@ class _Loop:
         sim = scenarios.load(name)
         if sim.trace.max_rows is None:  # bounded memory for a run that lasts hours, unless the scenario chose
             sim.trace.max_rows = max(1000, int(TRACE_SECONDS / sim.dt))
+        # one step, undone: the first step compiles (numba) for a second or more, which must not stall a live loop
+        with contextlib.suppress(Exception):  # a step that fails fails again live, as a fault
+            sim.step()
+        sim.reset()
         return sim
 
     def _reset_counters(self) -> None:
@@ -321,8 +362,9 @@ class _Loop:
             urdf_path=str(sim.robot.urdf_path or ""), root=sim.robot.root, status=sim.status(),
             stack=tuple(stack), task_kinds=sim.task_kinds(), obstacles=tuple(sim.obstacle_list()),
             params=params, param_choices=sim.param_choices(),
-            controls=sim.controls.model_dump(), paused=self.paused, finished=self.finished, speed=self.speed,
-            fault=self.fault, loop=self.timer.stats(self.speed / sim.dt),
+            controls=sim.controls.model_dump(), target_range=sim.config.target_range, paused=self.paused,
+            finished=self.finished, speed=self.speed, fault=self.fault, loop=self.timer.stats(self.speed / sim.dt),
+            teleop_seq=self.teleop_seq, wall=time.monotonic(),
         )  # fmt: skip
 
     def _publish(self) -> None:
@@ -331,12 +373,31 @@ class _Loop:
         except Exception:  # a viewer problem must not stop the control loop
             log.exception("snapshot of %s failed", self.sim.name)
 
-    def _handle(self, item: tuple[str, dict[str, Any], Any], reply: Reply) -> None:
-        op, kwargs, token = item
+    def _apply_streamed_target(self) -> None:
+        """The newest streamed target, once per step whatever the rate it came at; a refusal is logged (limited)."""
+        kwargs, self.pending_target = self.pending_target, None
+        assert kwargs is not None
+        seq = kwargs.pop("seq", None)
         try:
+            self.sim.set_target(**kwargs)
+        except ValueError as exc:
+            self.teleop_refused.log(str(exc))
+            return
+        self.teleop_seq = seq
+
+    def _handle(self, item: Command, reply: Reply) -> None:
+        op, kwargs, token, deadline = item
+        if op == STREAM_TARGET:  # newest wins: no reply, no snapshot, no queue
+            self.pending_target = kwargs
+            if self.paused:
+                self._apply_streamed_target()
+            return
+        try:
+            if deadline is not None and time.monotonic() > deadline:  # its caller was told it failed: keep it so
+                raise SessionError(f"{op!r} was not applied: the loop reached it after its caller gave up")
             result = self.apply(op, kwargs)
         except Exception as exc:
-            if not isinstance(exc, ValueError | KeyError):
+            if not isinstance(exc, ValueError | KeyError | SessionError):
                 log.exception("command %s failed", op)
             reply(token, None, exc)
         else:
@@ -377,6 +438,8 @@ class _Loop:
             if last_start is not None:
                 self.timer.record_period(start - last_start, period)
             last_start = start
+            if self.pending_target is not None:
+                self._apply_streamed_target()
             self._step_once(start)
             next_t += period
             end = time.perf_counter()
@@ -411,49 +474,106 @@ def raise_priority() -> str:
 
 
 def _child_main(conn: Connection, scenario: str, test_hooks: bool, realtime: bool) -> None:
-    """Body of the loop process (the target of `ProcessTransport`): a `_Loop` behind the child's end of the pipe."""
+    """Body of the loop process (the target of `ProcessTransport`): a `_Loop` behind the child's end of the pipe.
+
+    It builds `scenario` at once, then waits for the parent's start (`ProcessTransport.start(scenario=...)`), so that
+    a spare started ahead takes over a dead loop's scenario in milliseconds; another name is built then."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    if realtime:
-        # a 1 kHz deadline cannot wait for a browser's software renderer to give up a core
-        log.info("loop process priority: %s", raise_priority())
     # Ctrl-C reaches the whole process group: the parent stops this loop with a "stop" command instead
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     pipe = ChildPipe(conn)
-    try:
+    loop: _Loop | None = None
+    with contextlib.suppress(Exception):  # a scenario that fails to build fails again below, with its message
         loop = _Loop(scenario, pipe.publish, test_hooks)
+    start = pipe.wait_start()
+    if start is None:
+        pipe.stopped()
+        return
+    try:
+        if loop is None or start["scenario"] != scenario:
+            loop = _Loop(start["scenario"], pipe.publish, test_hooks)
     except Exception as exc:
         pipe.failed(f"{type(exc).__name__}: {exc}")
         return
+    if realtime:
+        # only now: a spare building (compiling) at real-time priority would starve the server of a core.
+        # A 1 kHz deadline cannot wait for a browser's software renderer to give up a core.
+        log.info("loop process priority: %s", raise_priority())
     loop.run(pipe.receive, pipe.reply)
     pipe.stopped()
+    logging.shutdown()
+    os._exit(0)  # nothing left to save: skip the interpreter's teardown (numba, pinocchio), a good part of a second
+
+
+@dataclass(frozen=True)
+class LoopHealth:
+    """What the supervisor knows of the loop: whether one runs, why it last died and when, how often it restarted."""
+
+    running: bool
+    restarts: int = 0
+    last_failure: str | None = None
+    last_failure_at: float | None = None  # unix time
+    given_up: bool = False  # it kept dying: no more restarts
+    reason: str | None = None  # why no loop runs, while none does
+    standby: bool = False  # a spare loop process is built and waiting to take over
 
 
 class Session:
-    """A running loop and the latest snapshot it published. All methods are thread-safe."""
+    """A running loop and the latest snapshot it published, supervised. All methods are thread-safe.
+
+    The supervisor (a thread) restarts a loop that dies (killed, crashed, out of memory) on the scenario it ran, from
+    a spare loop process started ahead, so that a new loop runs within a second; after MAX_DEATHS deaths within
+    DEATH_WINDOW seconds it stops restarting. `health` says which, and the snapshot's fault shows it to the page.
+    """
 
     def __init__(self, scenario: str, *, mode: Mode = "process", test_hooks: bool = False,
                  realtime: bool = True, timeout: float = 5.0) -> None:  # fmt: skip
+        if mode not in ("thread", "process"):
+            raise ValueError(f"mode must be 'thread' or 'process', got {mode!r}")
         self.mode = mode
         self.timeout = timeout
+        self._test_hooks, self._realtime = test_hooks, realtime
         self._snapshot: Snapshot | None = None
         self._failed: str | None = None  # why the loop could not start, when it says so after starting
         self._ready = threading.Event()
-        self._transport = self._open(scenario, mode, test_hooks, realtime)
+        self._exited = threading.Event()  # a loop (the running one or the spare) ended
+        self._lock = threading.Lock()  # restarting and closing
+        self._closing = False
+        self._deaths: list[float] = []
+        self._health = LoopHealth(running=True)
+        self._spare: ProcessTransport | None = None
+        self._transport = self._launch(scenario)
         if not self._ready.wait(START_TIMEOUT):
+            self._transport.close()
             raise SessionError(f"the session loop did not start within {START_TIMEOUT:.0f} s")
         if self._failed is not None:
+            self._transport.close()
             raise ValueError(self._failed)
+        self._supervisor = threading.Thread(target=self._supervise, name="tb-supervisor", daemon=True)
+        self._supervisor.start()
 
-    def _open(self, scenario: str, mode: Mode, test_hooks: bool, realtime: bool) -> Transport:
-        """A started loop behind the transport of `mode`."""
-        if mode == "thread":
-            loop = _Loop(scenario, self._store, test_hooks)  # a bad scenario raises here, in the caller
-            return ThreadTransport(loop.run)
-        if mode == "process":
-            return ProcessTransport(_child_main, (scenario, test_hooks, realtime), self._store, self._fail)
-        raise ValueError(f"mode must be 'thread' or 'process', got {mode!r}")
+    def _launch(self, scenario: str) -> Transport:
+        """A started loop on `scenario`: the warm spare when there is one, else a new one."""
+        if self.mode == "thread":
+            loop = _Loop(scenario, self._store, self._test_hooks)  # a bad scenario raises here, in the caller
+            return ThreadTransport(loop.run, on_exit=self._exited.set)
+        transport, self._spare = self._spare, None
+        if transport is None or not transport.is_alive():
+            if transport is not None:
+                transport.close()
+            transport = self._new_process(scenario)
+        transport.start(scenario=scenario)
+        return transport
+
+    def _new_process(self, scenario: str) -> ProcessTransport:
+        return ProcessTransport(_child_main, (scenario, self._test_hooks, self._realtime), self._store, self._fail,
+                                on_exit=self._exited.set)  # fmt: skip
 
     def _store(self, snap: Snapshot) -> None:
+        health = self._health
+        if health.last_failure is not None and snap.fault is None:  # the page shows the last restart as a fault
+            snap = replace(snap, fault=Fault(f"{health.last_failure}; restarted ({health.restarts} so far)",
+                                             snap.t, health.restarts, active=False))  # fmt: skip
         self._snapshot = snap  # one reference assignment: readers see the old or the new snapshot, whole
         self._ready.set()
 
@@ -461,14 +581,94 @@ class Session:
         self._failed = message
         self._ready.set()
 
-    def call(self, op: str, timeout: float | None = None, **kwargs: Any) -> Any:
-        """Queue a command for the loop and wait for its result; ValueError if the loop rejected it."""
-        fut = self._transport.send(op, kwargs)
+    # ------------------------------------------------------------------ supervision
+    def _supervise(self) -> None:
+        if self.mode == "process":
+            self._spare = self._new_process(self.snapshot.scenario)
+        while True:
+            self._exited.wait()
+            self._exited.clear()
+            with self._lock:
+                if self._closing:
+                    return
+                if self._spare is not None and not self._spare.is_alive():  # a dead spare: start another
+                    self._spare.close()
+                    self._spare = self._new_process(self.snapshot.scenario)
+                if not self._transport.is_alive() and not self._health.given_up:
+                    self._restart()
+
+    def _restart(self) -> None:
+        """Replace the dead loop by a new one on its scenario, unless it died too often (then leave it dead)."""
+        cause = self._transport.exit_cause()
+        self._transport.close()
+        now = time.time()
+        self._deaths = [t for t in self._deaths if now - t < DEATH_WINDOW] + [now]
+        last = self.snapshot
+        restarts = self._health.restarts
+        log.error("%s (scenario %s, %d restarts so far)", cause, last.scenario, restarts)
+        if len(self._deaths) >= MAX_DEATHS:
+            reason = f"{cause}; it died {len(self._deaths)} times within {DEATH_WINDOW:.0f} s and is not restarted"
+            self._down(LoopHealth(False, restarts, cause, now, given_up=True, reason=reason))
+            if self._spare is not None:
+                self._spare.close()
+                self._spare = None
+            return
+        self._down(LoopHealth(False, restarts, cause, now, reason=f"{cause}; restarting"))
+        self._ready.clear()
+        self._failed = None
         try:
-            return fut.result(timeout=self.timeout if timeout is None else timeout)
+            self._transport = self._launch(last.scenario)
+            started = self._ready.wait(START_TIMEOUT) and self._failed is None
+        except Exception as exc:  # cannot spawn (out of memory, too many processes): stay down, say why
+            self._failed, started = f"{type(exc).__name__}: {exc}", False
+        if not started:
+            reason = f"{cause}; the new loop did not start: {self._failed or 'timed out'}"
+            self._down(LoopHealth(False, restarts, cause, now, given_up=True, reason=reason))
+            return
+        self._health = LoopHealth(True, restarts + 1, cause, now)
+        log.warning("loop restarted on %s", last.scenario)
+        if self.mode == "process" and self._spare is None:
+            self._spare = self._new_process(last.scenario)
+
+    def _down(self, health: LoopHealth) -> None:
+        """No loop runs: record why, and show it as an active fault on the last snapshot."""
+        self._health = health
+        last = self.snapshot
+        self._snapshot = replace(last, fault=Fault(health.reason or "", last.t, health.restarts, active=True))
+
+    @property
+    def health(self) -> LoopHealth:
+        """The supervisor's record; `running` is checked now, so that a loop that just died is seen at once."""
+        health, spare = self._health, self._spare
+        standby = spare is not None and spare.warm.is_set() and spare.is_alive()
+        if health.running and not self._transport.is_alive():
+            return replace(health, running=False, reason="the loop is not running (being restarted)", standby=standby)
+        return replace(health, standby=standby)
+
+    @property
+    def loop_pid(self) -> int | None:
+        """The loop process's pid (process mode), for tests and operators."""
+        return getattr(self._transport, "pid", None)
+
+    def stream_target(self, position: list[float], heading: float | None = None,
+                      direction: list[float] | None = None, seq: int | None = None) -> None:  # fmt: skip
+        """Hand the loop a target without waiting: it steps towards the newest one it has (`seq` then shows in the
+        snapshot's `teleop_seq`). SessionError if no loop runs."""
+        self._transport.post(STREAM_TARGET, {"position": position, "heading": heading, "direction": direction,
+                                             "seq": seq})  # fmt: skip
+
+    def call(self, op: str, timeout: float | None = None, **kwargs: Any) -> Any:
+        """Queue a command for the loop and wait for its result; ValueError if the loop rejected it.
+
+        Past `timeout` the loop refuses the command, so a SessionError here means it was not applied: the wait
+        lasts a little longer than the timeout, for the refusal (or a reply that was on its way) to arrive."""
+        timeout = self.timeout if timeout is None else timeout
+        fut = self._transport.send(op, kwargs, time.monotonic() + timeout)
+        try:
+            return fut.result(timeout=timeout + REFUSAL_GRACE)
         except FutureTimeout:
             fut.cancel()  # a late reply finds no one waiting
-            raise SessionError(f"the loop did not answer {op!r} within {timeout or self.timeout} s") from None
+            raise SessionError(f"the loop did not answer {op!r} within {timeout} s; it will not be applied") from None
 
     # ------------------------------------------------------------------ reading
     @property
@@ -488,8 +688,24 @@ class Session:
                 raise TimeoutError(f"no snapshot satisfied the condition within {timeout} s (t={snap.t:.3f})")
             time.sleep(0.01)
 
+    def kill(self) -> None:
+        """SIGKILL the loop and spare processes at once, without waiting for anything (the process is ending)."""
+        for transport in (self._transport, self._spare):
+            if isinstance(transport, ProcessTransport):
+                transport.kill()
+
     def close(self) -> None:
-        """Stop the loop (and its process) and wait for it."""
-        with contextlib.suppress(SessionError, ValueError):
-            self.call("stop", timeout=2.0)
-        self._transport.close()
+        """Stop the loop (and its process, and the spare) and wait for them, within about a second. A second call
+        waits for the first."""
+        with self._lock:
+            if self._closing:
+                return
+            self._closing = True
+            self._exited.set()
+            if self.mode == "thread":
+                with contextlib.suppress(SessionError, ValueError):
+                    self.call("stop", timeout=1.0)
+            if self._spare is not None:
+                self._spare.close(timeout=0.0)  # it holds nothing: no need to wait for a graceful stop
+                self._spare = None
+            self._transport.close()

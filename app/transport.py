@@ -13,6 +13,7 @@ import functools
 import itertools
 import multiprocessing as mp
 import queue
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -20,10 +21,12 @@ from concurrent.futures import Future
 from multiprocessing.connection import Connection
 from typing import Any, Protocol
 
-Command = tuple[str, dict[str, Any], Any]  # op, its keyword arguments, the token its reply goes to
+# op, its keyword arguments, the token its reply goes to, and the time.monotonic() after which the caller has given
+# up (None: never): the loop refuses a command past it, so that a command reported as timed out is never applied
+Command = tuple[str, dict[str, Any], Any, float | None]
 Receive = Callable[[float | None], Command | None]  # the next command within timeout (None: wait for one), or None
 Reply = Callable[[Any, Any, BaseException | None], None]  # token, result, error
-STOP: Command = ("stop", {}, None)  # what the child's loop receives once its parent is gone
+STOP: Command = ("stop", {}, None, None)  # what the child's loop receives once its parent is gone
 
 
 class SessionError(RuntimeError):
@@ -33,8 +36,16 @@ class SessionError(RuntimeError):
 class Transport(Protocol):
     """The caller's side of a running loop."""
 
-    def send(self, op: str, kwargs: dict[str, Any]) -> Future[Any]:
+    def send(self, op: str, kwargs: dict[str, Any], deadline: float | None = None) -> Future[Any]:
         """Queue a command; the Future gets its result or its error. SessionError if the loop is not running."""
+        ...
+
+    def post(self, op: str, kwargs: dict[str, Any]) -> None:
+        """Queue a command that gets no reply. SessionError if the loop is not running."""
+        ...
+
+    def exit_cause(self) -> str:
+        """Why the loop ended (after it has)."""
         ...
 
     def is_alive(self) -> bool: ...
@@ -57,23 +68,42 @@ def _settle(fut: Future[Any], result: Any, error: BaseException | None) -> None:
 class ThreadTransport:
     """The loop in a daemon thread of this process: commands through a queue, each reply straight into its Future."""
 
-    def __init__(self, run: Callable[[Receive, Reply], None]) -> None:
+    def __init__(self, run: Callable[[Receive, Reply], None], on_exit: Callable[[], None] = lambda: None) -> None:
         self._inbox: queue.SimpleQueue[Command] = queue.SimpleQueue()
-        self._thread = threading.Thread(target=run, args=(self._receive, self._reply), name="tb-loop", daemon=True)
+        self._run, self._on_exit = run, on_exit
+        self._error: str | None = None
+        self._thread = threading.Thread(target=self._main, name="tb-loop", daemon=True)
         self._thread.start()
 
-    def send(self, op: str, kwargs: dict[str, Any]) -> Future[Any]:
+    def _main(self) -> None:
+        try:
+            self._run(self._receive, self._reply)
+        except BaseException as exc:  # a bug in the loop itself: the supervisor restarts it
+            self._error = f"{type(exc).__name__}: {exc}"
+            raise
+        finally:
+            self._on_exit()
+
+    def send(self, op: str, kwargs: dict[str, Any], deadline: float | None = None) -> Future[Any]:
         if not self.is_alive():
             raise SessionError("the session loop is not running")
         fut: Future[Any] = Future()
-        self._inbox.put((op, kwargs, fut))  # the token is the Future itself
+        self._inbox.put((op, kwargs, fut, deadline))  # the token is the Future itself
         return fut
+
+    def post(self, op: str, kwargs: dict[str, Any]) -> None:
+        if not self.is_alive():
+            raise SessionError("the session loop is not running")
+        self._inbox.put((op, kwargs, None, None))
+
+    def exit_cause(self) -> str:
+        return f"the loop thread raised {self._error}" if self._error else "the loop thread ended"
 
     def is_alive(self) -> bool:
         return self._thread.is_alive()
 
     def close(self) -> None:
-        self._thread.join(timeout=2.0)
+        self._thread.join(timeout=1.0)
 
     def _receive(self, timeout: float | None) -> Command | None:
         try:
@@ -96,13 +126,15 @@ class ProcessTransport:
     """
 
     def __init__(self, target: Callable[..., None], args: tuple[Any, ...], on_snapshot: Callable[[Any], None],
-                 on_failed: Callable[[str], None]) -> None:  # fmt: skip
+                 on_failed: Callable[[str], None], on_exit: Callable[[], None] = lambda: None) -> None:  # fmt: skip
         self._on_snapshot = on_snapshot
         self._on_failed = on_failed
+        self._on_exit = on_exit
         self._lock = threading.Lock()  # sending, _futures and _reader_done
         self._futures: dict[int, Future[Any]] = {}
         self._tokens = itertools.count()
         self._reader_done = False
+        self.warm = threading.Event()  # the child has built its scenario and waits for start
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe(duplex=True)
         self._proc = ctx.Process(target=target, args=(child, *args), name="tb-loop", daemon=True)
@@ -111,26 +143,62 @@ class ProcessTransport:
         self._reader = threading.Thread(target=self._read, name="tb-loop-reader", daemon=True)
         self._reader.start()
 
-    def send(self, op: str, kwargs: dict[str, Any]) -> Future[Any]:
+    def start(self, **kwargs: Any) -> None:
+        """Let the child's loop run (`ChildPipe.wait_start` gets kwargs): a child can be started ahead, kept warm
+        with its imports done and its scenario built, and put to work in milliseconds when a loop dies."""
+        with self._lock:
+            self._conn.send(("start", kwargs, None, None))
+
+    def send(self, op: str, kwargs: dict[str, Any], deadline: float | None = None) -> Future[Any]:
         fut: Future[Any] = Future()
         with self._lock:
             if not self.is_alive():
                 raise SessionError("the session loop process is not running")
             token = next(self._tokens)
             self._futures[token] = fut
-            self._conn.send((op, kwargs, token))
+            self._conn.send((op, kwargs, token, deadline))
         fut.add_done_callback(functools.partial(self._forget, token))
         return fut
+
+    def post(self, op: str, kwargs: dict[str, Any]) -> None:
+        with self._lock:
+            if not self.is_alive():
+                raise SessionError("the session loop process is not running")
+            self._conn.send((op, kwargs, None, None))
 
     def is_alive(self) -> bool:
         return not self._reader_done and self._proc.is_alive()
 
-    def close(self) -> None:
-        self._reader.join(timeout=2.0)
-        self._proc.join(timeout=2.0)
-        if self._proc.is_alive():
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
+
+    def exit_cause(self) -> str:
+        self._proc.join(timeout=1.0)
+        code = self._proc.exitcode
+        if code is None:
+            return "the loop process stopped answering"
+        if code < 0:
+            return f"the loop process was killed by {signal.Signals(-code).name}"
+        return f"the loop process exited with status {code}"
+
+    def kill(self) -> None:
+        """SIGKILL the child, now."""
+        with contextlib.suppress(OSError, ValueError):
+            self._proc.kill()
+
+    def close(self, timeout: float = 0.8) -> None:
+        """Stop the child (a "stop" command, then SIGTERM, then SIGKILL) within about `timeout` + 0.5 s."""
+        with self._lock, contextlib.suppress(OSError):
+            self._conn.send(STOP)
+        self._proc.join(timeout=timeout)
+        if self._proc.is_alive():  # busy in a long command: it has nothing left to save
             self._proc.terminate()
-            self._proc.join(timeout=2.0)
+            self._proc.join(timeout=0.3)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(timeout=0.2)
+        self._reader.join(timeout=0.5)
         self._conn.close()
 
     def _forget(self, token: int, fut: Future[Any]) -> None:
@@ -151,6 +219,8 @@ class ProcessTransport:
                 self._on_snapshot(msg[1])
             elif kind == "reply":
                 self._answer(*msg[1:])
+            elif kind == "warm":
+                self.warm.set()
             elif kind == "failed":
                 self._on_failed(msg[1])
                 break
@@ -162,6 +232,7 @@ class ProcessTransport:
             self._futures.clear()
         for fut in pending:
             _settle(fut, None, SessionError("the session loop stopped"))
+        self._on_exit()
 
     def _answer(self, token: int, result: Any, error: tuple[str, str] | None) -> None:
         with self._lock:
@@ -187,6 +258,17 @@ class ChildPipe:
             self._conn.send(("snap", snap))
         except OSError:
             self._parent_gone = True
+
+    def wait_start(self) -> dict[str, Any] | None:
+        """Say the child is warm, then block until the parent says start (its keyword arguments) or goes (None)."""
+        with contextlib.suppress(OSError):
+            self._conn.send(("warm",))
+        while True:
+            op, kwargs, *_ = self.receive(None) or STOP
+            if op == "start":
+                return kwargs
+            if op == "stop":
+                return None
 
     def receive(self, timeout: float | None) -> Command | None:
         try:

@@ -11,11 +11,14 @@ import contextlib
 import logging
 from pathlib import Path
 
+import msgspec
 import viser
 import websockets
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse
 from websockets.asyncio.client import ClientConnection
+
+from app.session import RateLimitedLog
 
 log = logging.getLogger(__name__)
 
@@ -69,9 +72,20 @@ async def _to_browser(upstream: ClientConnection, ws: WebSocket) -> None:
 
 
 async def _to_viser(ws: WebSocket, upstream: ClientConnection) -> None:
+    """Browser to viser, dropping what is not a MessagePack frame: viser would log a traceback for each and close
+    the page's connection; here each socket's garbage is logged at most every few seconds."""
+    garbage = RateLimitedLog(log, f"dropped a malformed viser message from {ws.client.host if ws.client else '?'}")
     while True:
         message = await ws.receive()
         if message["type"] == "websocket.disconnect":
             return
         data = message.get("bytes")
-        await upstream.send(data if data is not None else message.get("text", ""))
+        if data is None:
+            garbage.log("a text frame (viser speaks binary MessagePack)")
+            continue
+        try:
+            msgspec.msgpack.decode(data)
+        except msgspec.DecodeError as exc:
+            garbage.log(str(exc))
+            continue
+        await upstream.send(data)

@@ -169,7 +169,11 @@ BAD_BODIES = [
     ("POST", "/api/scenario", b'{"name": "no-such-scenario"}', "name"),
     ("POST", "/api/obstacles", b'{"position": [0.1, 0.2, 0.3], "radius": 0.05}', "obstacles"),
     ("PUT", "/api/obstacles/7", b'{"position": [0.1, 0.2, 0.3]}', "id"),
-    ("PUT", "/api/speed", b'{"factor": 1e9}', "speed"),
+    ("PUT", "/api/speed", b'{"factor": 1e9}', "factor"),
+    ("PUT", "/api/target", b'{"position": [60.0, 0.0]}', "out of reach"),
+    ("PUT", "/api/target", b'{"position": [1.0, 1.0], "orientation": [1e308, 1e308, 1e308, 1e308]}', "orientation"),
+    ("PUT", "/api/params", b'{"sigma_a.gains.k": 5000.0}', "sigma_a.gains.k"),
+    ("POST", "/api/obstacles", b'{"position": [0.1, 0.2, 0.3], "radius": 1.5}', "radius"),
     ("POST", "/api/step", b'{"n": 0}', "n"),
 ]
 
@@ -227,3 +231,90 @@ def test_page_and_websocket_share_the_api_port(live_app: App, api: httpx.Client)
     with websockets.sync.client.connect(url, subprotocols=["viser-v1.1.1"], open_timeout=10) as ws:
         first = ws.recv(timeout=10)
         assert isinstance(first, bytes) and len(first) > 0
+
+
+DECLARED = [  # bounds declared in tb_core (config, obstacles) or the session, refused by the API before the loop
+    ("PUT", "/api/speed", {"factor": 20.0}, "factor"),
+    ("PUT", "/api/params", {"sigma_a.gains.k": -1.0}, "sigma_a.gains.k"),
+    ("PUT", "/api/params", {"sigma_a.lower": "low"}, "sigma_a.lower"),
+    ("PUT", "/api/target", {"position": [30.0, 45.0]}, "position"),
+    ("PUT", "/api/target", {"position": [1.0, 1.0], "orientation": [0.0, 0.0, 0.0, 0.0]}, "orientation"),
+    ("POST", "/api/obstacles", {"position": [0.0, 0.0, 0.0], "radius": 1.01}, "radius"),
+]
+
+
+@pytest.mark.parametrize(("method", "path", "body", "field"), DECLARED)
+def test_declared_bounds_are_422_with_the_documented_body(api: httpx.Client, method: str, path: str, body: dict,
+                                                          field: str) -> None:  # fmt: skip
+    """A value beyond a bound the simulation enforces is a 422 naming the field, with the documented error body
+    (detail a string), before it reaches the loop."""
+    r = api.request(method, path, json=body)
+    assert r.status_code == 422, r.text
+    assert isinstance(r.json()["detail"], str) and field in r.json()["detail"]
+
+
+def test_openapi_declares_the_bounds_and_every_status(api: httpx.Client) -> None:
+    """The schema states the simulation's bounds (radius, speed) and documents each error status of a command with
+    its body's schema: 422 as the string-detail error the server sends, not FastAPI's default."""
+    from app.session import SPEED_RANGE
+    from tb_core.obstacles import MAX_RADIUS
+
+    doc = api.get("/openapi.json").json()
+    schemas = doc["components"]["schemas"]
+    assert schemas["ObstacleIn"]["properties"]["radius"]["maximum"] == MAX_RADIUS
+    factor = schemas["SpeedIn"]["properties"]["factor"]
+    assert (factor["minimum"], factor["maximum"]) == SPEED_RANGE
+    assert "HTTPValidationError" not in schemas
+    put_target = doc["paths"]["/api/target"]["put"]["responses"]
+    assert {"200", "400", "401", "403", "413", "415", "422", "503"} <= set(put_target)
+    assert put_target["422"]["content"]["application/json"]["schema"]["$ref"].endswith("/ValidationErrorOut")
+    assert "404" in doc["paths"]["/api/obstacles/{obstacle_id}"]["put"]["responses"]
+    assert "503" in doc["paths"]["/api/health"]["get"]["responses"]
+
+
+def test_lwr_reach_and_obstacle_count(api: httpx.Client) -> None:
+    """On lwr-teleop a target beyond the arm's reach (0, 0, 1.1: the stretched arm reaches 0.868 m) is a 422 and
+    the target stays; a scene full of obstacles refuses one more with a 422 naming obstacles."""
+    from tb_core.obstacles import MAX_OBSTACLES
+
+    api.post("/api/scenario", json={"name": "lwr-teleop"})
+    before = api.get("/api/state").json()
+    r = api.put("/api/target", json={"position": [0.0, 0.0, 1.1]})
+    assert r.status_code == 422 and "out of reach" in r.json()["detail"], r.text
+    assert api.get("/api/state").json()["target_position"] == before["target_position"]
+    added = []
+    while len(api.get("/api/obstacles").json()) < MAX_OBSTACLES:
+        added.append(api.post("/api/obstacles", json={"position": [0.5, 0.5, 1.0 + len(added)], "radius": 0.01}
+                              ).json()["id"])  # fmt: skip
+    r = api.post("/api/obstacles", json={"position": [0.5, 0.5, 0.5]})
+    assert r.status_code == 422 and "obstacles" in r.json()["detail"]
+    for oid in added:
+        assert api.delete(f"/api/obstacles/{oid}").status_code == 200
+
+
+def test_trace_csv_is_streamed(api: httpx.Client) -> None:
+    """GET /api/trace.csv is sent in chunks as it is written (no Content-Length up front) and reads back whole."""
+    wait_state(api, lambda s: s["t"] > 0.3)
+    with api.stream("GET", "/api/trace.csv") as r:
+        assert r.status_code == 200 and "content-length" not in r.headers
+        assert r.headers["transfer-encoding"] == "chunked"
+        text = r.read().decode()
+    assert text.splitlines()[0].split(",") == list(scenarios.load("usm-teleop").columns)
+
+
+def test_garbage_on_the_page_socket_is_dropped_and_logged_rarely(live_app: App, caplog: pytest.LogCaptureFixture
+                                                                  ) -> None:  # fmt: skip
+    """Malformed frames on the page's websocket (text, bytes that are not MessagePack) are dropped before viser: the
+    socket stays open, and 40 of them make at most one log line, with no traceback."""
+    url = live_app.url.replace("http://", "ws://")
+    with caplog.at_level("INFO"), websockets.sync.client.connect(url, subprotocols=["viser-v1.1.1"]) as ws:
+        ws.recv(timeout=10)
+        for i in range(20):
+            ws.send(b"\x00\x01garbage" + bytes([i]))
+            ws.send(f"text garbage {i}")
+        time.sleep(0.5)
+        ws.ping().wait(5)  # still open
+        assert ws.recv(timeout=10)
+    dropped = [r for r in caplog.records if "malformed viser message" in r.getMessage()]
+    assert len(dropped) == 1, [r.getMessage() for r in dropped]
+    assert not any(r.exc_info for r in caplog.records)

@@ -56,3 +56,81 @@ def test_run_rejects_an_unknown_key_and_a_bad_value(tmp_path: Path) -> None:
     out = _tb_demo("run", "no-such-scenario", cwd=tmp_path)
     assert out.returncode == 2 and "no-such-scenario" in out.stderr
     assert not (tmp_path / "x.csv").exists()
+
+
+def _children(pid: int) -> set[int]:
+    """The pids of pid's child processes (from /proc), recursively."""
+    found: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").glob("*/children"):
+        for child in map(int, task.read_text().split()):
+            found |= {child} | _children(child)
+    return found
+
+
+def test_serve_off_loopback_asks_a_token_and_sigterm_exits_within_2_s(tmp_path: Path) -> None:
+    """`tb-demo serve --host 0.0.0.0` prints a URL with a generated token that the API requires; SIGTERM under
+    load, with websockets open, exits 0 within 2 s and leaves no child process (loop and spare) behind."""
+    import os
+    import re
+    import signal
+    import threading
+    import time
+
+    import httpx
+    import websockets.sync.client
+
+    from app.server import free_port
+
+    port = free_port()
+    log = (tmp_path / "serve.log").open("w")
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--host", "0.0.0.0", "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=log, text=True, cwd=tmp_path)  # fmt: skip
+    stop = threading.Event()
+    try:
+        line = proc.stdout.readline()  # type: ignore[union-attr]  # the URL line, printed once serving
+        match = re.search(r"(http://\S+/)\?token=(\S+)", line)
+        assert match, f"no URL with a token in {line!r}"
+        base, token = match.groups()
+        with httpx.Client(base_url=base.rstrip("/"), timeout=20.0) as client:
+            while client.get("/api/health").status_code != 200:
+                time.sleep(0.1)
+            assert client.get("/api/state").status_code == 401
+            assert client.get("/api/state", headers={"authorization": f"Bearer {token}"}).status_code == 200
+        sockets = [websockets.sync.client.connect(base.replace("http://", "ws://"), subprotocols=["viser-v1.1.1"],
+                                                  additional_headers={"authorization": f"Bearer {token}"})
+                   for _ in range(3)]  # fmt: skip
+
+        def load() -> None:
+            with httpx.Client(base_url=base.rstrip("/"), timeout=5.0,
+                              headers={"authorization": f"Bearer {token}"}) as c:  # fmt: skip
+                while not stop.is_set():
+                    try:
+                        c.put("/api/target", json={"position": [0.3, 0.4, 0.3]})
+                        c.get("/api/state")
+                    except httpx.HTTPError:
+                        return
+
+        workers = [threading.Thread(target=load, daemon=True) for _ in range(4)]
+        for w in workers:
+            w.start()
+        time.sleep(2.0)
+        children = _children(proc.pid)
+        assert len(children) >= 2, children  # the loop and its spare
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=15)
+        elapsed = time.monotonic() - t0
+        assert code == 0
+        assert elapsed < 2.0, f"SIGTERM took {elapsed:.2f} s"
+        time.sleep(0.2)
+        left = [pid for pid in children if Path(f"/proc/{pid}").exists()
+                and Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"]  # fmt: skip
+        assert not left, f"children left behind: {left}"
+        for ws in sockets:
+            ws.close()
+    finally:
+        stop.set()
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait()
+        log.close()

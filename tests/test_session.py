@@ -146,3 +146,20 @@ def test_process_mode_behaves_like_thread_mode() -> None:
         session.close()
     with pytest.raises(SessionError):
         session.call("pause")
+
+
+def test_a_command_that_timed_out_is_never_applied(usm: Session) -> None:
+    """With the loop busy on a long step, a target command that times out raises SessionError saying it was not
+    applied, and once the loop is free the target is still the old one."""
+    import threading
+
+    before = usm.snapshot.target_position.copy()
+    stepping = threading.Thread(target=lambda: usm.call("step", timeout=60.0, n=10000))
+    stepping.start()
+    time.sleep(0.2)
+    with pytest.raises(SessionError, match="will not be applied"):
+        usm.call("set_target", timeout=0.1, position=[1.7, 1.1])
+    assert stepping.is_alive(), "the step ended before the target timed out: the test proves nothing"
+    stepping.join()
+    usm.call("snapshot")
+    assert np.array_equal(usm.snapshot.target_position, before)

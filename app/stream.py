@@ -1,0 +1,124 @@
+"""The teleoperation stream, `/api/stream`: a websocket on which a device sends target poses as fast as it makes
+them and gets the state back at the rate it asks for.
+
+Client to server, JSON text messages, each either or both of:
+
+- a target, checked as `PUT /api/target` checks one: `{"position": [x, y, z], "direction": [dx, dy, dz]}` (or
+  `"orientation": [w, x, y, z]`; `"heading": h` for the planar robot), with an optional `"seq": n` that the state
+  messages echo once the loop steps towards that target;
+- `{"rate": hz}`: state messages per second, at most `MAX_RATE` (0, the default, sends none).
+
+Server to client: `{"type": "state", "t", "seq", "at", "target_position", "ee_position", "q", "qdot", "paused",
+"fault", "overruns", "steps"}` (`seq` of the target in use, `at` the loop's `time.monotonic()` of the snapshot), and
+`{"type": "error", "detail": ...}` for a bad message, which changes nothing and leaves the socket open.
+
+The newest target wins: each goes to the loop at once without a reply, and the loop applies the newest it has
+before each step, so a fast device never builds a queue. The token and Origin checks are the access middleware's.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+
+from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect
+from pydantic import Field, ValidationError
+
+from app.api import TargetIn, json_safe, target_command
+from app.session import RateLimitedLog, Session, SessionError, Snapshot
+
+log = logging.getLogger(__name__)
+
+MAX_RATE = 1000.0  # state messages per second
+router = APIRouter()
+
+
+class StreamIn(TargetIn):
+    """A stream message: a target (the fields of `TargetIn`), a rate, or both."""
+
+    position: list[float] | None = None  # type: ignore[assignment]  # checked as TargetIn's when present
+    seq: int | None = Field(None, ge=0, description="echoed in the state messages once the loop uses this target")
+    rate: float | None = Field(None, ge=0.0, le=MAX_RATE, description="state messages per second")
+
+
+def state_message(snap: Snapshot) -> str:
+    """The compact state a teleoperation client needs, as JSON."""
+    return json.dumps(json_safe({
+        "type": "state", "t": snap.t, "seq": snap.teleop_seq, "at": snap.wall,
+        "target_position": snap.target_position, "ee_position": snap.ee_position, "q": snap.q, "qdot": snap.qdot,
+        "paused": snap.paused, "fault": None if snap.fault is None else snap.fault.__dict__,
+        "overruns": snap.loop.overruns, "steps": snap.loop.steps,
+    }))  # fmt: skip
+
+
+def _apply(session: Session, raw: str) -> float | None:
+    """Act on one message; the new rate if it asks one. ValueError naming the bad field otherwise."""
+    try:
+        msg = StreamIn.model_validate_json(raw)
+    except ValidationError as exc:
+        raise ValueError("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())) from None
+    if msg.position is not None:
+        target = TargetIn.model_validate(msg.model_dump(include={"position", "heading", "direction", "orientation"}))
+        try:
+            kwargs = target_command(target, session.snapshot)
+        except HTTPException as exc:
+            raise ValueError(exc.detail) from None
+        session.stream_target(**kwargs, seq=msg.seq)
+    elif msg.rate is None:
+        raise ValueError("a message needs a position (a target) or a rate")
+    return msg.rate
+
+
+@router.websocket("/api/stream")
+async def stream(ws: WebSocket) -> None:
+    session: Session = ws.app.state.session
+    await ws.accept()
+    rate = asyncio.Event()  # set when the client changes its rate
+    period: list[float] = [0.0]  # seconds between state messages (0: none)
+    garbage = RateLimitedLog(log, f"bad stream message from {ws.client.host if ws.client else '?'}")
+    sender = asyncio.create_task(_send_states(ws, session, period, rate))
+    try:
+        while True:
+            raw = await ws.receive_text()
+            try:
+                new_rate = _apply(session, raw)
+            except ValueError as exc:
+                garbage.log(str(exc))
+                await ws.send_text(json.dumps({"type": "error", "detail": str(exc)}))
+                continue
+            except SessionError as exc:
+                await ws.send_text(json.dumps({"type": "error", "detail": str(exc)}))
+                continue
+            if new_rate is not None:
+                period[0] = 1.0 / new_rate if new_rate > 0 else 0.0
+                rate.set()
+    except (WebSocketDisconnect, RuntimeError, KeyError):  # closed, or a binary frame (receive_text: KeyError)
+        pass
+    finally:
+        sender.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await sender
+
+
+async def _send_states(ws: WebSocket, session: Session, period: list[float], rate: asyncio.Event) -> None:
+    """State messages every period[0] seconds (none while it is 0), each from the latest snapshot."""
+    last_seq = -1
+    loop = asyncio.get_running_loop()
+    next_t = loop.time()
+    while True:
+        if period[0] <= 0:
+            await rate.wait()
+            rate.clear()
+            next_t = loop.time()
+            continue
+        snap = session.snapshot
+        if snap.seq != last_seq:
+            last_seq = snap.seq
+            await ws.send_text(state_message(snap))
+        next_t = max(next_t + period[0], loop.time())
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(rate.wait(), next_t - loop.time())  # a new rate applies at once
+        rate.clear()
+
