@@ -11,6 +11,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from tb_core.solvers.pack import check_stack
 from tb_core.solvers.set_based import Level, ModeResult, SetBasedLevel, frozen_set
 
 # singular values at or below RTOL * s_max are treated as zero (the scenarios' rank tolerance)
@@ -125,7 +126,7 @@ def srmtp(
     checks, for a control loop that assembles its stack itself.
     """
     if validate:
-        _check_stack(jacobians, rates)
+        check_stack(jacobians, rates)
     cache = {} if cache is None else cache
     zeta = np.zeros(jacobians[0].shape[1])
     stack_key: tuple = ("stack",)
@@ -162,19 +163,6 @@ def _grow_basis(V: np.ndarray, J: np.ndarray, rtol: float) -> np.ndarray:
     return np.hstack((V, V_new))
 
 
-def _check_stack(jacobians: Sequence[np.ndarray], rates: Sequence[np.ndarray]) -> None:
-    if len(jacobians) == 0:
-        raise ValueError("empty task stack")
-    if len(jacobians) != len(rates):
-        raise ValueError(f"{len(jacobians)} Jacobians but {len(rates)} rates")
-    n = jacobians[0].shape[1]
-    for i, (J, r) in enumerate(zip(jacobians, rates, strict=True)):
-        if J.ndim != 2 or J.shape[1] != n:
-            raise ValueError(f"level {i}: Jacobian must be m x {n}, got shape {J.shape}")
-        if np.shape(r) != (J.shape[0],):
-            raise ValueError(f"level {i}: rate must have shape ({J.shape[0]},), got {np.shape(r)}")
-
-
 def _projected_pinv(JP: np.ndarray, J: np.ndarray) -> np.ndarray:
     """(J P)^+ with the rank tolerance taken relative to J itself (|J|_F bounds its largest singular value)."""
     return pinv(JP, RTOL, atol=RTOL * float(np.sqrt(np.sum(J * J))))
@@ -192,7 +180,7 @@ def recursive(
     At the acceleration level (eq. 13) pass the rates pdd_i - Jdot_i qdot; `initial` is qdot_0 (zero by default).
     `pseudo_inverse(J P, J)` inverts a projected level; by default a level that depends on higher ones is dropped.
     """
-    _check_stack(jacobians, rates)
+    check_stack(jacobians, rates)
     n = jacobians[0].shape[1]
     x = np.zeros(n) if initial is None else np.asarray(initial, dtype=float).copy()
     P = np.eye(n)
@@ -295,7 +283,7 @@ def tpm(
     `validate=False` skips the shape checks, for a control loop that assembles its stack itself.
     """
     if validate:
-        _check_stack(jacobians, rates)
+        check_stack(jacobians, rates)
     fac = tpm_factors(jacobians, eps=eps, lambda_max=lambda_max)
     x = fac.apply_pinv(fac.F @ np.concatenate(rates))
     if null_space_term is not None:

@@ -10,18 +10,14 @@ import os
 import shutil
 import tempfile
 import time
-from pathlib import Path
 
 import pytest
+from test_browser import CHROMIUM, FLAGS
 
 from app.access import AccessPolicy
 from app.server import App, free_port
 
 pytestmark = pytest.mark.browser
-
-CHROMIUM = Path("/usr/bin/chromium")
-FLAGS = ["--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
 
 
 def test_page_works_through_the_token_in_its_url() -> None:

@@ -89,9 +89,10 @@ def tpm_factor_kernel(A: np.ndarray, ends: np.ndarray, eps: float,
         # a triangular R is that block of R^-1: with R^-T at hand the exact inverse costs nothing
         inverse = EMPTY if R_inv_T.shape[0] == 0 else np.ascontiguousarray(R_inv_T[i:j, i:j].T)
         P = damped_pinv_kernel(np.ascontiguousarray(B[i:j, i:j]), eps, lambda_max, inverse)
-        B[i:j, i:] = P @ B[i:j, i:]  # step 2: pivot block row times the pivot's inverse
+        # (contiguous copies of the blocks: numba's matrix product wants them)
+        B[i:j, i:] = P @ np.ascontiguousarray(B[i:j, i:])  # step 2: pivot block row times the pivot's inverse
         if i:
-            B[:i, i:] -= B[:i, i:j] @ B[i:j, i:]  # step 3: eliminate the block above the pivot
+            B[:i, i:] -= np.ascontiguousarray(B[:i, i:j]) @ np.ascontiguousarray(B[i:j, i:])  # step 3: eliminate above
         i = j
     return Q, R, np.ascontiguousarray(B.T), R_inv_T
 
