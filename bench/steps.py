@@ -2,9 +2,10 @@
 
 Two simulations of one scenario advance side by side from the same state: one through `sim.step()` (the whole
 step, timed as one), the other through its controller's own phases called one at a time (`ControllerPhases`: the
-schedule, sense, references, policy, solve, and the report with the trace row and the integration), each timed.
-The two alternate which goes first at every step; their states are compared after every step. `cpu_share` (process
-CPU time over wall time of the loop) below 1 means other jobs took the CPU away during the measurement.
+schedule, sense, references, policy, solve, saturate, and the report with the trace row and the integration),
+each timed. The two alternate which goes first at every step; their states are compared after every step.
+`cpu_share` (process CPU time over wall time of the loop) below 1 means other jobs took the CPU away during the
+measurement.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ class ControllerPhases:
     """A scenario stepped through its controller's own phases one call at a time, so that each can be timed: the
     same code as `Simulation.step`, which runs them in one call."""
 
-    phases = ("schedule", "sense", "references", "policy", "solve", "record")
+    phases = ("schedule", "sense", "references", "policy", "solve", "saturate", "record")
 
     def __init__(self, sim: Simulation) -> None:
         self.sim, self.c = sim, sim.controller
@@ -53,6 +54,10 @@ class ControllerPhases:
 
     def solve(self) -> None:
         self.solved = self.c.solve(self.ordered.levels, self.sim.v)
+
+    def saturate(self) -> None:
+        command, mode, frozen = self.solved
+        self.solved = (self.c.saturate(command, self.sim.q_pin(), self.sim.v, self.sim.dt), mode, frozen)
 
     def record(self) -> None:
         """The report, the trace row and the integration."""

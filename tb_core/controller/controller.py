@@ -101,9 +101,7 @@ class Controller:
         levels = self.references(sensed, v)
         ordered = self.policy(sensed, levels)
         command, mode, frozen = self.solve(ordered.levels, v)
-        if self.saturation is not None:
-            command = self.saturation.clip(command, q, v, dt, self.acceleration)
-        return self.report(sensed, ordered, command, mode, frozen)
+        return self.report(sensed, ordered, self.saturate(command, q, v, dt), mode, frozen)
 
     def sense(self, q: np.ndarray, v: np.ndarray, dt: float) -> Sensed:
         robot, c = self.robot, self.config
@@ -207,6 +205,10 @@ class Controller:
         if not math.isfinite(float(command.sum())):  # a NaN or an inf anywhere makes the sum non-finite
             raise FloatingPointError(f"{c.solver} returned a non-finite command {command.tolist()}")
         return command, mode, frozen
+
+    def saturate(self, command: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
+        """The command within the joints' limits (the saturation stage), or as it is without a stage."""
+        return command if self.saturation is None else self.saturation.clip(command, q, v, dt, self.acceleration)
 
     def report(self, sensed: Sensed, ordered: Ordered, command: np.ndarray, mode: int,
                frozen: tuple[str, ...]) -> StepReport:  # fmt: skip
