@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -92,7 +93,9 @@ def test_serve_off_loopback_asks_a_token_and_sigterm_exits_within_2_s(tmp_path: 
         assert match, f"no URL with a token in {line!r}"
         base, token = match.groups()
         with httpx.Client(base_url=base.rstrip("/"), timeout=20.0) as client:
-            while client.get("/api/health").status_code != 200:
+            deadline = time.monotonic() + 60.0
+            while not _healthy(client):  # the URL may be printed a moment before the port accepts
+                assert time.monotonic() < deadline, "the server never answered /api/health with 200"
                 time.sleep(0.1)
             assert client.get("/api/state").status_code == 401
             assert client.get("/api/state", headers={"authorization": f"Bearer {token}"}).status_code == 200
@@ -114,7 +117,9 @@ def test_serve_off_loopback_asks_a_token_and_sigterm_exits_within_2_s(tmp_path: 
         for w in workers:
             w.start()
         time.sleep(2.0)
-        children = _children(proc.pid)
+        deadline = time.monotonic() + 30.0
+        while len(children := _children(proc.pid)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)  # the spare loop starts after the first one, later on a busy machine
         assert len(children) >= 2, children  # the loop and its spare
         t0 = time.monotonic()
         proc.send_signal(signal.SIGTERM)
@@ -134,3 +139,12 @@ def test_serve_off_loopback_asks_a_token_and_sigterm_exits_within_2_s(tmp_path: 
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait()
         log.close()
+
+
+def _healthy(client: Any) -> bool:
+    import httpx
+
+    try:
+        return client.get("/api/health").status_code == 200
+    except httpx.TransportError:
+        return False
