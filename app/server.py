@@ -94,9 +94,19 @@ class App:
                 raise RuntimeError(f"the API server did not start on {self.host}:{self.port}")
             time.sleep(0.02)
 
-    def run(self) -> int:
-        """Serve in this (main) thread until Ctrl-C or SIGTERM; then stop everything and return the exit code."""
+    def _announce(self, message: str) -> None:
+        while not self.uvicorn.started:
+            if self.uvicorn.should_exit:
+                return
+            time.sleep(0.02)
+        print(message, flush=True)
+
+    def run(self, ready_message: str | None = None) -> int:
+        """Serve in this (main) thread until Ctrl-C or SIGTERM; then stop everything and return the exit code.
+        `ready_message` is printed once the port accepts connections (a URL printed earlier could be refused)."""
         self.ui.start()
+        if ready_message is not None:
+            threading.Thread(target=self._announce, args=(ready_message,), name="tb-ready", daemon=True).start()
         # uvicorn shuts down gracefully on both signals and then raises the signal again for the previous handler:
         # ours turns it into an exception here, so that the loop process and viser are stopped too
         previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -180,5 +190,4 @@ def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str = "lwr-teleop
     except (ValueError, OSError) as exc:
         print(f"tb-demo serve: {exc}", file=sys.stderr)
         return 1
-    print(f"tb-demo: serving {scenario} at {app.url} (API docs at {app.base_url}docs); Ctrl-C to stop", flush=True)
-    return app.run()
+    return app.run(f"tb-demo: serving {scenario} at {app.url} (API docs at {app.base_url}docs); Ctrl-C to stop")
