@@ -39,19 +39,13 @@ class KinematicsSnapshot(NamedTuple):
     joint_jacobians: np.ndarray
     supports: np.ndarray
 
-    def frame(self, frame_id: int) -> FrameKinematics:
-        """A frame's pose and Jacobian at that update (no Jdot v)."""
-        p, R, jacobian, _ = self._kinematics(frame_id, _ORIGIN)
-        return FrameKinematics(p, R, jacobian, None)
-
     def point_jacobian(self, frame_id: int, offset_local: np.ndarray) -> np.ndarray:
         """The 3 x nv linear Jacobian, at that update, of a point fixed in a frame."""
-        return self._kinematics(frame_id, offset_local)[2][:3]
-
-    def _kinematics(self, frame_id: int, offset_local: np.ndarray) -> tuple[np.ndarray, ...]:
         J = self.joint_jacobians
-        return point_kinematics(self.placements[frame_id], J, J, np.zeros(J.shape[1]), self.supports[frame_id],
-                                np.asarray(offset_local, dtype=float), False)  # fmt: skip
+        _, _, jacobian, _ = point_kinematics(self.placements[frame_id], J, J, np.zeros(J.shape[1]),
+                                             self.supports[frame_id], np.asarray(offset_local, dtype=float),
+                                             False)  # fmt: skip
+        return jacobian[:3]
 
 
 _ORIGIN = np.zeros(3)
