@@ -543,12 +543,12 @@ class Session:
         self._health = LoopHealth(running=True)
         self._spare: ProcessTransport | None = None
         self._transport = self._launch(scenario)
-        if not self._ready.wait(START_TIMEOUT):
+        if not self._started(self._transport):
+            cause = "" if self._transport.is_alive() else f" ({self._transport.exit_cause()})"
             self._transport.close()
-            raise SessionError(f"the session loop did not start within {START_TIMEOUT:.0f} s")
-        if self._failed is not None:
-            self._transport.close()
-            raise ValueError(self._failed)
+            if self._failed is not None:
+                raise ValueError(self._failed)
+            raise SessionError(f"the session loop did not start within {START_TIMEOUT:.0f} s{cause}")
         self._supervisor = threading.Thread(target=self._supervise, name="tb-supervisor", daemon=True)
         self._supervisor.start()
 
@@ -564,6 +564,15 @@ class Session:
             transport = self._new_process(scenario)
         transport.start(scenario=scenario)
         return transport
+
+    def _started(self, transport: Transport) -> bool:
+        """Whether `transport`'s loop published its first snapshot within START_TIMEOUT: False as soon as it
+        failed to build its scenario or died (a loop killed while it starts is not waited for)."""
+        deadline = time.monotonic() + START_TIMEOUT
+        while not self._ready.wait(0.05):
+            if not transport.is_alive() or time.monotonic() > deadline:
+                return False
+        return self._failed is None
 
     def _new_process(self, scenario: str) -> ProcessTransport:
         return ProcessTransport(_child_main, (scenario, self._test_hooks, self._realtime), self._store, self._fail,
@@ -618,9 +627,11 @@ class Session:
         self._failed = None
         try:
             self._transport = self._launch(last.scenario)
-            started = self._ready.wait(START_TIMEOUT) and self._failed is None
+            started = self._started(self._transport)
         except Exception as exc:  # cannot spawn (out of memory, too many processes): stay down, say why
             self._failed, started = f"{type(exc).__name__}: {exc}", False
+        if not started and self._failed is None and not self._transport.is_alive():
+            return  # it died while starting: the supervisor wakes to its exit and counts it as one more death
         if not started:
             reason = f"{cause}; the new loop did not start: {self._failed or 'timed out'}"
             self._down(LoopHealth(False, restarts, cause, now, given_up=True, reason=reason))

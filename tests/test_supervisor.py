@@ -18,6 +18,16 @@ from app.session import MAX_DEATHS
 @pytest.fixture(scope="module")
 def served() -> Iterator[tuple[App, httpx.Client]]:
     """lwr-teleop served with its loop in a child process (the default), once its spare loop is warm."""
+    yield from serve()
+
+
+@pytest.fixture
+def served_alone() -> Iterator[tuple[App, httpx.Client]]:
+    """As `served`, for a test whose deaths must not count against the other tests' restarts."""
+    yield from serve()
+
+
+def serve() -> Iterator[tuple[App, httpx.Client]]:
     app = App("127.0.0.1", free_port(), "lwr-teleop", mode="process", realtime=False)
     app.start()
     try:
@@ -94,14 +104,33 @@ def test_a_loop_that_keeps_dying_is_not_restarted(served: tuple[App, httpx.Clien
     saying so."""
     app, client = served
     restarts = client.get("/api/health").json()["supervisor"]["restarts"]
-    for _ in range(MAX_DEATHS - 1 - restarts):
-        pid = app.session.loop_pid
-        os.kill(pid, signal.SIGKILL)  # type: ignore[arg-type]
-        # a spare is built and compiled (numba) for a few seconds after it took over: wait, the machine is shared
-        wait_health(client, lambda h, pid=pid: h["status"] == "ok" and app.session.loop_pid != pid, 60.0)
+    for done in range(restarts + 1, MAX_DEATHS):
+        os.kill(app.session.loop_pid, signal.SIGKILL)  # type: ignore[arg-type]
+        # The restart count, not the loop's pid: the pid changes before the new loop runs, and a health read just
+        # before the kill was noticed still says "ok". The spare may still be building (a few seconds): wait.
+        wait_health(client, lambda h, done=done: h["status"] == "ok" and h["supervisor"]["restarts"] == done, 60.0)
     os.kill(app.session.loop_pid, signal.SIGKILL)  # type: ignore[arg-type]
     health = wait_health(client, lambda h: h["supervisor"]["given_up"], 5.0)
     time.sleep(1.5)
     r = client.get("/api/health")
     assert r.status_code == 503 and r.json()["supervisor"]["given_up"]
     assert "not restarted" in health["reason"] and health["supervisor"]["restarts"] == MAX_DEATHS - 1
+
+
+def test_a_loop_killed_while_starting_counts_as_a_death_and_is_replaced(served_alone: tuple[App, httpx.Client]) -> None:
+    """A new loop that dies before its first snapshot is not waited for: the supervisor counts a second death and
+    starts another loop at once (before the fix it waited START_TIMEOUT, then gave up saying "timed out")."""
+    app, client = served_alone
+    wait_health(client, lambda h: h["supervisor"]["standby"], 60.0)
+    spare = spare_pid(app)
+    os.kill(spare, signal.SIGSTOP)  # the spare takes over, frozen: it cannot publish its first snapshot
+    os.kill(app.session.loop_pid, signal.SIGKILL)  # type: ignore[arg-type]
+    deadline = time.monotonic() + 5.0
+    while app.session.loop_pid != spare:
+        assert time.monotonic() < deadline, "the supervisor never launched the spare"
+        time.sleep(0.005)
+    os.kill(spare, signal.SIGKILL)
+    health = wait_health(client, lambda h: h["status"] == "ok" or h["supervisor"]["given_up"], 45.0)
+    assert health["status"] == "ok", health
+    assert health["supervisor"]["restarts"] == 1 and app.session.loop_pid not in (None, spare)
+    assert client.post("/api/pause").status_code == 200
