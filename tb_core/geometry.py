@@ -35,6 +35,7 @@ import pinocchio as pin
 import trimesh
 
 from tb_core.robot import RobotModel
+from tb_core.swept_distance import body_segments, segment_distance, swept_distances
 
 log = logging.getLogger(__name__)
 
@@ -188,10 +189,10 @@ class Obstacle:
             return self._rotation @ self._mesh_centre + self._position
         return self._position
 
-    def segment(self) -> tuple[np.ndarray, np.ndarray]:
-        """World end points of the axis (the centre twice for anything but a capsule)."""
-        half = (0.5 * self._length) * self._rotation[:, 2]
-        return self._position - half, self._position + half
+    @property
+    def axis_segment(self) -> np.ndarray:
+        """World end points of the axis, (2, 3): the position twice for anything but a capsule."""
+        return self._axis_segment
 
     # ------------------------------------------------------------------ changes
     def set_pose(self, position: Sequence[float] | np.ndarray, rotation: np.ndarray | None = None) -> None:
@@ -223,6 +224,8 @@ class Obstacle:
         return bvh
 
     def _sync_transform(self) -> None:
+        half = (0.5 * self._length) * self._rotation[:, 2]
+        self._axis_segment = _frozen(np.array([self._position - half, self._position + half]))
         self._transform.setRotation(self._rotation)
         self._transform.setTranslation(self._position)
         self._fcl_object.setTransform(self._transform)
@@ -240,6 +243,7 @@ class ControlPoint:
         self.name = name
         self.frame_id = int(frame_id)
         self.offset = _vector3(offset, "offset")
+        self.local_centre, self.local_axis = self.offset, np.zeros(3)  # its axis in its frame: a point
         self.centre = np.zeros(3)
         self._transform = fcl.Transform()
         # fcl's sphere-box distance is exact for radius 0, so a point needs no shape of its own
@@ -274,6 +278,9 @@ class Capsule:
         self.placement = pin.SE3(placement)
         self.radius = _nonnegative(radius, "radius")
         self.length = _nonnegative(length, "length")
+        # its axis in its frame: the centre and the direction of the capsule's local z
+        self.local_centre = self.placement.translation.copy()
+        self.local_axis = self.placement.rotation[:, 2].copy()
         self.centre = np.zeros(3)
         self.rotation = np.eye(3)
         self.start = np.zeros(3)
@@ -376,10 +383,18 @@ class DistanceField:
         self._start = np.zeros((nb, 3))
         self._end = np.zeros((nb, 3))
         self._body_radius = np.array([body.radius for body in self.bodies], dtype=float)
-        self._point_rows = np.array(
-            [i for i, b in enumerate(self.bodies) if isinstance(b, ControlPoint)], dtype=int
-        )
+        # each body's axis in its frame, for `body_segments`: a capsule's centre and axis, a point's offset
+        self._frame_ids = np.array([body.frame_id for body in self.bodies], dtype=np.int64)
+        self._local_centre = np.array([body.local_centre for body in self.bodies], dtype=float).reshape(nb, 3)
+        self._local_axis = np.array([body.local_axis for body in self.bodies], dtype=float).reshape(nb, 3)
+        self._half_length = np.array([0.5 * getattr(body, "length", 0.0) for body in self.bodies], dtype=float)
         self._pairs_stale = True
+
+    @property
+    def body_axes(self) -> tuple[np.ndarray, np.ndarray]:
+        """World start and end points of each body's axis at the last `compute`, (nb, 3) each (a body object's
+        own pose is moved only when an fcl pair needs it)."""
+        return self._start, self._end
 
     # ------------------------------------------------------------------ obstacles
     @property
@@ -402,63 +417,39 @@ class DistanceField:
         return obstacle
 
     def _sort_pairs(self) -> None:
-        """Split the (body, obstacle) pairs into closed-form blocks and fcl pairs, per obstacle change."""
-        obstacles = self.obstacles
-        self._point_cols = np.array([j for j, o in enumerate(obstacles) if o.kind in _POINT_LIKE], dtype=int)
-        self._capsule_cols = np.array([j for j, o in enumerate(obstacles) if o.kind == "capsule"], dtype=int)
-        self._fcl_pairs = [
-            (i, j)
-            for i, body in enumerate(self.bodies)
-            for j, obstacle in enumerate(obstacles)
-            if obstacle.kind in ("box", "mesh") or (obstacle.kind == "capsule" and isinstance(body, Capsule))
-        ]
+        """Split the (body, obstacle) pairs into closed-form pairs (one axis a point) and fcl pairs, per obstacle
+        change."""
+        closed, self._fcl_pairs = [], []
+        for j, obstacle in enumerate(self.obstacles):
+            for i, body in enumerate(self.bodies):
+                exact = obstacle.kind in _POINT_LIKE or (obstacle.kind == "capsule" and isinstance(body, ControlPoint))
+                (closed if exact else self._fcl_pairs).append((i, j))
+        self._closed_pairs = np.array(closed, dtype=np.int64).reshape(-1, 2)
+        # only the bodies of fcl pairs need their fcl objects moved each step
+        self._fcl_bodies = sorted({i for i, _ in self._fcl_pairs})
         self._pairs_stale = False
-        log.debug(
-            "distance pairs: %d closed-form obstacles, %d fcl pairs",
-            len(self._point_cols),
-            len(self._fcl_pairs),
-        )
+        log.debug("distance pairs: %d closed-form, %d fcl", len(closed), len(self._fcl_pairs))
 
     # ------------------------------------------------------------------ per step
     def compute(self, robot: RobotModel) -> Distances:
         """Move the bodies to the robot's last `update(q)` and compute every (body, obstacle) distance."""
         if self._pairs_stale:
             self._sort_pairs()
-        for i, body in enumerate(self.bodies):
-            body.update(robot.data)
-            self._start[i], self._end[i] = body.start, body.end
+        body_segments(robot.placements, self._frame_ids, self._local_centre, self._local_axis, self._half_length,
+                      self._start, self._end)  # fmt: skip
+        for i in self._fcl_bodies:
+            self.bodies[i].update(robot.data)
         obstacles = self.obstacles
         nb, no = len(self.bodies), len(obstacles)
         distance = np.empty((nb, no))
         body_point = np.empty((nb, no, 3))
         obstacle_point = np.empty((nb, no, 3))
         normal = np.empty((nb, no, 3))
-
-        cols = self._point_cols
-        if nb and cols.size:
-            # every body's axis against the centres of the point and sphere obstacles
-            centres = np.array([obstacles[j].position for j in cols])[None]
-            radii = np.array([obstacles[j].radius for j in cols])[None]
-            start, end = self._start[:, None], self._end[:, None]
-            on_axis = _closest_on_segment(start, end, centres)
-            block = _swept_pair(on_axis, centres, self._body_radius[:, None], radii, end - start)
-            for out, value in zip((distance, body_point, obstacle_point, normal), block, strict=True):
-                out[:, cols] = value
-
-        rows, cols = self._point_rows, self._capsule_cols
-        if rows.size and cols.size:
-            # control points against the axes of the capsule obstacles
-            segments = [obstacles[j].segment() for j in cols]
-            start = np.array([s[0] for s in segments])[None]
-            end = np.array([s[1] for s in segments])[None]
-            radii = np.array([obstacles[j].radius for j in cols])[None]
-            points = self._start[rows][:, None]
-            on_axis = _closest_on_segment(start, end, points)
-            block = _swept_pair(points, on_axis, np.zeros((len(rows), 1)), radii, end - start)
-            index = np.ix_(rows, cols)
-            for out, value in zip((distance, body_point, obstacle_point, normal), block, strict=True):
-                out[index] = value
-
+        if len(self._closed_pairs):
+            segments = np.array([o.axis_segment for o in obstacles]).reshape(no, 2, 3)
+            radii = np.array([o.radius for o in obstacles])
+            swept_distances(self._start, self._end, self._body_radius, segments[:, 0], segments[:, 1], radii,
+                            self._closed_pairs, distance, body_point, obstacle_point, normal)  # fmt: skip
         for i, j in self._fcl_pairs:
             distance[i, j], body_point[i, j], obstacle_point[i, j], normal[i, j] = self._fcl_pair(
                 self.bodies[i], obstacles[j]
@@ -490,7 +481,7 @@ class DistanceField:
             )
         if d <= 0.0:
             # a crossing has no depth; fcl's crossing point is used when it really lies in the capsule
-            inside = _segment_distance(second, body.start, body.end) <= body.radius + 1e-6
+            inside = segment_distance(second, body.start, body.end) <= body.radius + 1e-6
             return _mesh_contact(second if inside else body.centre, obstacle)
         return _witness_normal(d, second, first, body, obstacle)
 
@@ -520,57 +511,3 @@ def _mesh_contact(point: np.ndarray, obstacle: Obstacle) -> tuple[float, np.ndar
 def _unit_or_z(v: np.ndarray) -> np.ndarray:
     norm = np.linalg.norm(v)
     return v / norm if norm > _EPS else _Z.copy()
-
-
-def _closest_on_segment(start: np.ndarray, end: np.ndarray, point: np.ndarray) -> np.ndarray:
-    """Point of each segment [start, end] nearest to `point` (broadcast over the leading axes)."""
-    axis = end - start
-    length2 = np.einsum("...i,...i->...", axis, axis)
-    along = np.einsum("...i,...i->...", point - start, axis)
-    t = np.clip(
-        np.divide(along, length2, out=np.zeros(np.broadcast(along, length2).shape), where=length2 > 0.0),
-        0.0,
-        1.0,
-    )
-    return start + t[..., None] * axis
-
-
-def _segment_distance(point: np.ndarray, start: np.ndarray, end: np.ndarray) -> float:
-    return float(np.linalg.norm(point - _closest_on_segment(start, end, point)))
-
-
-def _swept_pair(
-    body_axis_point: np.ndarray,
-    obstacle_axis_point: np.ndarray,
-    body_radius: np.ndarray,
-    obstacle_radius: np.ndarray,
-    axis: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Distance, witness points and normal of two sphere-swept shapes from their nearest axis points.
-
-    `axis` is the direction of the segment side, used when the axis points coincide (a point on the axis).
-    """
-    gap = body_axis_point - obstacle_axis_point
-    norm = np.linalg.norm(gap, axis=-1)
-    normal = gap / np.where(norm > _EPS, norm, 1.0)[..., None]
-    degenerate = np.argwhere(norm <= _EPS)
-    if len(degenerate):
-        axis = np.broadcast_to(axis, gap.shape)
-        for index in map(tuple, degenerate):
-            normal[index] = _perpendicular(axis[index])
-    body_radius = np.broadcast_to(body_radius, norm.shape)
-    obstacle_radius = np.broadcast_to(obstacle_radius, norm.shape)
-    distance = norm - body_radius - obstacle_radius
-    body_point = body_axis_point - body_radius[..., None] * normal
-    obstacle_point = obstacle_axis_point + obstacle_radius[..., None] * normal
-    return distance, body_point, obstacle_point, normal
-
-
-def _perpendicular(axis: np.ndarray) -> np.ndarray:
-    """A unit vector normal to `axis` (world z for a zero axis): the push direction of a point lying on it."""
-    norm = np.linalg.norm(axis)
-    if norm <= _EPS:
-        return _Z.copy()
-    least_aligned = np.eye(3)[np.argmin(np.abs(axis))]
-    w = np.cross(axis / norm, least_aligned)
-    return w / np.linalg.norm(w)

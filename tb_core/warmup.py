@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from tb_core import scenarios, solvers
+from tb_core.swept_distance import segment_distance
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +32,7 @@ def warm_up(steps: int = 3) -> float:
     solvers.recursive(J, b)
     solvers.pinv(J[0])
     solvers.damped_pinv(np.eye(2))
+    segment_distance(np.zeros(3), np.zeros(3), np.ones(3))  # a mesh contact's check, rare in any scenario
     return time.perf_counter() - start
 
 

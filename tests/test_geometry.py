@@ -191,7 +191,7 @@ def test_point_capsule_obstacle_matches_segment_point(lwr):
     obstacle = Obstacle("capsule", centre, R, radius=0.05, length=0.6)
     points = rng.uniform(-1, 1, (8, 3))
     res = distances(lwr, [ControlPoint(f"c{i}", UNIVERSE, p) for i, p in enumerate(points)], [obstacle])
-    a, b = obstacle.segment()
+    a, b = obstacle.axis_segment
     expected = [segment_point_distance(a, b, p) - 0.05 for p in points]
     np.testing.assert_allclose(res.distance[:, 0], expected, rtol=0, atol=1e-12)
 
@@ -365,7 +365,8 @@ def test_lwr_capsules_follow_the_urdf(lwr):
 
 
 def test_lwr_upper_arm_spans_dh2_to_dh3():
-    """The upper-arm capsule runs from DH frame 2's origin to DH frame 3's, at q = 0 and at a random q."""
+    """The upper-arm capsule runs from DH frame 2's origin to DH frame 3's, at q = 0 and at a random q, both as
+    the field places it (compiled, from the frame placements) and as the capsule places itself."""
     robot = load_lwr()
     capsules = {c.name: c for c in capsules_from_urdf(robot)}
     upper_arm = capsules["link3_0"]
@@ -373,12 +374,11 @@ def test_lwr_upper_arm_spans_dh2_to_dh3():
     for q in (np.zeros(robot.nq), robot.random_configuration(np.random.default_rng(8))):
         robot.update(q)
         field.compute(robot)
-        np.testing.assert_allclose(
-            upper_arm.start, robot.data.oMf[robot.frame_id("dh2")].translation, atol=1e-12
-        )
-        np.testing.assert_allclose(
-            upper_arm.end, robot.data.oMf[robot.frame_id("dh3")].translation, atol=1e-12
-        )
+        upper_arm.update(robot.data)
+        (start,), (end,) = field.body_axes
+        for a, b in ((start, end), (upper_arm.start, upper_arm.end)):
+            np.testing.assert_allclose(a, robot.data.oMf[robot.frame_id("dh2")].translation, atol=1e-12)
+            np.testing.assert_allclose(b, robot.data.oMf[robot.frame_id("dh3")].translation, atol=1e-12)
 
 
 def test_capsule_poses_match_pinocchio_geometry():

@@ -1,8 +1,9 @@
 """Every scenario's trace equals the committed reference (`tests/reference/`, recorded by its `record.py`).
 
-A refactor must not change what the papers show: joint positions and every other continuous column within 1e-9,
-joint rates within 1e-8 rad/s and accelerations within 1e-7 rad/s^2 (the solver's raw output, where a last-bit
-difference in a factorisation is amplified by the gains and the damped pivots before the integration smooths it),
+A refactor must not change what the papers show: joint positions and every other continuous column within 1e-9
+(1e-9 rad for an angle in degrees), joint rates within 1e-8 rad/s and accelerations within 1e-7 rad/s^2 (the
+solver's raw output, where a last-bit difference in a factorisation is amplified by the gains and the damped pivots
+before the integration smooths it),
 discrete columns (flags, modes, the active control point, the stack placement) identical on every row. The
 compiled kernels reach the references, recorded with numpy's LAPACK and pinocchio's frame Jacobians, within these
 bounds.
@@ -42,6 +43,8 @@ def test_trace_equals_reference(name: str) -> None:
         name = str(column)
         prefix = next((p for p in DERIVATIVE_TOLERANCE if name.startswith(p) and name[len(p):].isdigit()), None)
         atol = TOLERANCE if prefix is None else DERIVATIVE_TOLERANCE[prefix]
+        if name.endswith("_deg"):  # an angle in degrees: the same 1e-9 rad
+            atol = np.degrees(atol)
         np.testing.assert_allclose(cols[name][sampled], expected, rtol=0, atol=atol, err_msg=name)
     for i, column in enumerate(ref["discrete_names"]):
         np.testing.assert_array_equal(cols[str(column)][rows], ref["discrete"][rows, i], err_msg=str(column))
