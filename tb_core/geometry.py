@@ -388,6 +388,7 @@ class DistanceField:
         self._local_centre = np.array([body.local_centre for body in self.bodies], dtype=float).reshape(nb, 3)
         self._local_axis = np.array([body.local_axis for body in self.bodies], dtype=float).reshape(nb, 3)
         self._half_length = np.array([0.5 * getattr(body, "length", 0.0) for body in self.bodies], dtype=float)
+        self._body_names = tuple(body.name for body in self.bodies)
         self._pairs_stale = True
 
     @property
@@ -425,6 +426,7 @@ class DistanceField:
                 exact = obstacle.kind in _POINT_LIKE or (obstacle.kind == "capsule" and isinstance(body, ControlPoint))
                 (closed if exact else self._fcl_pairs).append((i, j))
         self._closed_pairs = np.array(closed, dtype=np.int64).reshape(-1, 2)
+        self._obstacle_ids = tuple(self._obstacles)
         # only the bodies of fcl pairs need their fcl objects moved each step
         self._fcl_bodies = sorted({i for i, _ in self._fcl_pairs})
         self._pairs_stale = False
@@ -454,14 +456,7 @@ class DistanceField:
             distance[i, j], body_point[i, j], obstacle_point[i, j], normal[i, j] = self._fcl_pair(
                 self.bodies[i], obstacles[j]
             )
-        return Distances(
-            distance,
-            body_point,
-            obstacle_point,
-            normal,
-            tuple(b.name for b in self.bodies),
-            tuple(o.id for o in obstacles),
-        )
+        return Distances(distance, body_point, obstacle_point, normal, self._body_names, self._obstacle_ids)
 
     def _fcl_pair(self, body: Body, obstacle: Obstacle) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         d = self._fcl_distance(body, obstacle, self._unsigned)

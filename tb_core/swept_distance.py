@@ -33,21 +33,25 @@ def body_segments(placements: np.ndarray, frame_ids: np.ndarray, local_centre: n
 
 
 @njit(cache=True)
-def _closest_on_segment(start: np.ndarray, end: np.ndarray, point: np.ndarray) -> np.ndarray:
-    axis = end - start
-    length2 = axis @ axis
-    t = 0.0 if length2 <= 0.0 else min(max(((point - start) @ axis) / length2, 0.0), 1.0)
-    return start + t * axis
+def _closest_on_segment(start: np.ndarray, end: np.ndarray, point: np.ndarray, out: np.ndarray) -> None:
+    """The point of [start, end] nearest to `point`, into out (3,)."""
+    length2, along = 0.0, 0.0
+    for r in range(3):
+        axis = end[r] - start[r]
+        length2 += axis * axis
+        along += (point[r] - start[r]) * axis
+    t = 0.0 if length2 <= 0.0 else min(max(along / length2, 0.0), 1.0)
+    for r in range(3):
+        out[r] = start[r] + t * (end[r] - start[r])
 
 
 @njit(cache=True)
-def _perpendicular(axis: np.ndarray) -> np.ndarray:
-    """A unit vector normal to `axis` (world z for a zero axis): the push direction of a point lying on it."""
-    norm = np.sqrt(axis @ axis)
-    out = np.zeros(3)
+def _perpendicular(axis: np.ndarray, out: np.ndarray) -> None:
+    """A unit vector normal to `axis` (world z for a zero axis), into out: the push direction of a point on it."""
+    norm = np.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2])
     if norm <= _EPS:
-        out[2] = 1.0
-        return out
+        out[0], out[1], out[2] = 0.0, 0.0, 1.0
+        return
     least = np.argmin(np.abs(axis))
     u = axis / norm
     e = np.zeros(3)
@@ -55,7 +59,7 @@ def _perpendicular(axis: np.ndarray) -> np.ndarray:
     out[0] = u[1] * e[2] - u[2] * e[1]
     out[1] = u[2] * e[0] - u[0] * e[2]
     out[2] = u[0] * e[1] - u[1] * e[0]
-    return out / np.sqrt(out @ out)
+    out /= np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
 
 
 @njit(cache=True)
@@ -66,27 +70,37 @@ def swept_distances(body_start: np.ndarray, body_end: np.ndarray, body_radius: n
     written at [i, j] of the outputs. One of each pair's axes must be a point (its start equals its end): a body
     segment against a point or sphere obstacle, or a point body against a capsule obstacle. A negative distance is
     a penetration depth. When the axis points coincide the normal is any normal to the segment."""
+    on_body, on_obstacle, n = np.empty(3), np.empty(3), np.empty(3)
     for k in range(pairs.shape[0]):
         i, j = pairs[k, 0], pairs[k, 1]
         if np.all(obstacle_start[j] == obstacle_end[j]):  # the obstacle is a point: the nearest point of the body
-            on_obstacle = obstacle_start[j].copy()
-            on_body = _closest_on_segment(body_start[i], body_end[i], on_obstacle)
-            axis = body_end[i] - body_start[i]
+            on_obstacle[:] = obstacle_start[j]
+            _closest_on_segment(body_start[i], body_end[i], on_obstacle, on_body)
+            s, e = body_start[i], body_end[i]
         else:  # the body is a point: the nearest point of the obstacle's axis
-            on_body = body_start[i].copy()
-            on_obstacle = _closest_on_segment(obstacle_start[j], obstacle_end[j], on_body)
-            axis = obstacle_end[j] - obstacle_start[j]
-        gap = on_body - on_obstacle
-        norm = np.sqrt(gap @ gap)
-        n = gap / norm if norm > _EPS else _perpendicular(axis)
+            on_body[:] = body_start[i]
+            _closest_on_segment(obstacle_start[j], obstacle_end[j], on_body, on_obstacle)
+            s, e = obstacle_start[j], obstacle_end[j]
+        norm2 = 0.0
+        for r in range(3):
+            n[r] = on_body[r] - on_obstacle[r]
+            norm2 += n[r] * n[r]
+        norm = np.sqrt(norm2)
+        if norm > _EPS:
+            n /= norm
+        else:
+            _perpendicular(e - s, n)
         distance[i, j] = norm - body_radius[i] - obstacle_radius[j]
-        body_point[i, j] = on_body - body_radius[i] * n
-        obstacle_point[i, j] = on_obstacle + obstacle_radius[j] * n
-        normal[i, j] = n
+        for r in range(3):
+            body_point[i, j, r] = on_body[r] - body_radius[i] * n[r]
+            obstacle_point[i, j, r] = on_obstacle[r] + obstacle_radius[j] * n[r]
+            normal[i, j, r] = n[r]
 
 
 @njit(cache=True)
 def segment_distance(point: np.ndarray, start: np.ndarray, end: np.ndarray) -> float:
     """Distance of a point to the segment [start, end]."""
-    gap = point - _closest_on_segment(start, end, point)
-    return np.sqrt(gap @ gap)
+    foot = np.empty(3)
+    _closest_on_segment(start, end, point, foot)
+    gap = point - foot
+    return np.sqrt(gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2])

@@ -14,6 +14,7 @@ this stage; it changes nothing while every bound is slack.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from tb_core import config as cfg
 from tb_core.robot import RobotModel
@@ -42,10 +43,10 @@ class Saturation:
                 and abs(robot.model.upperPositionLimit[iq]) < _NO_LIMIT]  # fmt: skip
         if any(lo >= hi for _, _, lo, hi in rows):
             raise ValueError(f"saturation.position_margin {m} leaves a joint no range")
-        self.q_index = np.array([r[0] for r in rows], dtype=int)
-        self.v_index = np.array([r[1] for r in rows], dtype=int)
-        self.lower = np.array([r[2] for r in rows])
-        self.upper = np.array([r[3] for r in rows])
+        self.q_index = np.array([r[0] for r in rows], dtype=np.int64)
+        self.v_index = np.array([r[1] for r in rows], dtype=np.int64)
+        self.lower = np.array([r[2] for r in rows], dtype=float)
+        self.upper = np.array([r[3] for r in rows], dtype=float)
 
     def position_of(self, q: np.ndarray) -> np.ndarray:
         """The limited joints' positions in a (pinocchio) configuration."""
@@ -53,27 +54,38 @@ class Saturation:
 
     def clip(self, command: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float, acceleration: bool) -> np.ndarray:
         """The command (qddot when `acceleration`, else qdot) clipped to the bounds at state (q, v)."""
-        V, A = self.velocity, self.acceleration
-        iv = self.v_index
-        qj, vj = self.position_of(q), v[iv]
-        # distances to the limits after this step's coasting, the worst case over the allowed accelerations
-        a_b = 0.5 * A[iv]
-        if acceleration:
-            slack = vj * dt + 0.5 * A[iv] * dt * dt
-            up, down = self.upper - qj - slack, qj - self.lower + vj * dt - 0.5 * A[iv] * dt * dt
-        else:
-            up, down = self.upper - qj - V[iv] * dt, qj - self.lower - V[iv] * dt
-        v_hi = np.sqrt(2.0 * a_b * np.maximum(up, 0.0))
-        v_lo = -np.sqrt(2.0 * a_b * np.maximum(down, 0.0))
-        # the next velocity's interval: speed limit, then braking curves
-        hi, lo = V.copy(), -V
-        hi[iv] = np.minimum(hi[iv], v_hi)
-        lo[iv] = np.maximum(lo[iv], v_lo)
-        if acceleration:  # as accelerations: qdot_next = v + qddot dt
-            hi, lo = (hi - v) / dt, (lo - v) / dt
-            return np.clip(np.minimum(np.maximum(command, lo), hi), -A, A)
-        return np.clip(np.minimum(np.maximum(command, lo), hi), v - A * dt, v + A * dt)
+        return clip_kernel(np.asarray(command, dtype=float), q, v, dt, acceleration, self.velocity, self.acceleration,
+                           self.q_index, self.v_index, self.lower, self.upper)  # fmt: skip
 
     def stop(self, q: np.ndarray, v: np.ndarray, dt: float, acceleration: bool) -> np.ndarray:
         """The command that brings the robot to rest as fast as its limits allow (the safe command after a fault)."""
         return self.clip(-v / dt if acceleration else np.zeros_like(v), q, v, dt, acceleration)
+
+
+@njit(cache=True)
+def clip_kernel(command: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float, acceleration: bool, V: np.ndarray,
+                A: np.ndarray, q_index: np.ndarray, v_index: np.ndarray, lower: np.ndarray,
+                upper: np.ndarray) -> np.ndarray:  # fmt: skip
+    """`Saturation.clip` on arrays: the next velocity's interval (speed limit, then the braking curves of the
+    limited joints), as an interval of the command, then the acceleration limit."""
+    hi, lo = V.copy(), -V
+    for k in range(v_index.shape[0]):
+        i = v_index[k]
+        qj, vj, a_b = q[q_index[k]], v[i], 0.5 * A[i]
+        # distances to the limits after this step's coasting, the worst case over the allowed accelerations
+        if acceleration:
+            up = upper[k] - qj - (vj * dt + 0.5 * A[i] * dt * dt)
+            down = qj - lower[k] + vj * dt - 0.5 * A[i] * dt * dt
+        else:
+            up, down = upper[k] - qj - V[i] * dt, qj - lower[k] - V[i] * dt
+        hi[i] = min(hi[i], np.sqrt(2.0 * a_b * max(up, 0.0)))
+        lo[i] = max(lo[i], -np.sqrt(2.0 * a_b * max(down, 0.0)))
+    out = np.empty_like(command)
+    for i in range(command.shape[0]):
+        if acceleration:  # as accelerations: qdot_next = v + qddot dt
+            c = min(max(command[i], (lo[i] - v[i]) / dt), (hi[i] - v[i]) / dt)
+            out[i] = min(max(c, -A[i]), A[i])
+        else:
+            c = min(max(command[i], lo[i]), hi[i])
+            out[i] = min(max(c, v[i] - A[i] * dt), v[i] + A[i] * dt)
+    return out

@@ -3,6 +3,8 @@ point on the nearest link is the control point the relaxed avoidance task moves 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from tb_core.controller.proximity import NO_OBSTACLE, Proximity
@@ -36,19 +38,21 @@ class WitnessProximity:
                 always_normal: bool) -> Proximity:  # fmt: skip
         self._sync(obstacles)
         dist = self.field.compute(robot)
-        d_all, nearest = dist.minimum()
-        d_body = d_all[:-1]
-        # without obstacles every distance is inf and there is no critical point
-        if not (len(d_body) and np.isfinite(d_body).any()):
+        D = dist.distance  # the links' rows, then the EE point's
+        if D.shape[1] == 0:
             return NO_OBSTACLE
-        crit = int(np.argmin(d_body))
-        d_minimal = float(d_body[crit])
-        d_min_ee = float(d_all[-1])
-        n_ee = dist.normal[-1, nearest[-1]] if d_min_ee < eps_ee else None
-        j = nearest[crit]
+        # the nearest (link, obstacle) pair: the first in row order on a tie, as a per-link then per-obstacle pick
+        crit, j = divmod(int(np.argmin(D[:-1])), D.shape[1])
+        d_minimal = float(D[crit, j])
+        if not math.isfinite(d_minimal):
+            return NO_OBSTACLE
+        j_ee = int(np.argmin(D[-1]))
+        d_min_ee = float(D[-1, j_ee])
+        n_ee = dist.normal[-1, j_ee] if d_min_ee < eps_ee else None
         witness = dist.body_point[crit, j]
         frame_id = self.bodies[crit].frame_id
-        oMf = robot.data.oMf[frame_id]
-        offset = oMf.rotation.T @ (witness - oMf.translation)
+        placement = robot.placements[frame_id]
+        # the witness in its link's frame: R^T (w - t), R^T being the placement's column-major rotation read by rows
+        offset = placement[:9].reshape(3, 3) @ (witness - placement[9:])
         return Proximity(crit, d_minimal, frame_id, offset, dist.normal[crit, j], witness,
                          dist.obstacle_point[crit, j], d_min_ee, n_ee, None)  # fmt: skip
