@@ -9,10 +9,12 @@ from __future__ import annotations
 import copy
 import dataclasses
 import html
+import json
 import logging
 import math
 import sys
 import typing
+import weakref
 from collections.abc import Callable, Iterator
 from typing import Annotated, Any, Literal
 
@@ -21,7 +23,7 @@ from fastapi import APIRouter, Body, Depends, FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.middleware.gzip import GZipMiddleware
-from fastapi.responses import HTMLResponse, JSONResponse, StreamingResponse
+from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, TypeAdapter, ValidationError, create_model
 
 from app import viser_proxy
@@ -333,8 +335,31 @@ def call(session: Session, op: str, **kwargs: Any) -> Any:
         raise HTTPException(503, str(exc)) from None
 
 
-def state(session: Session) -> dict[str, Any]:
-    return state_of(session.snapshot) | {"supervisor": dataclasses.asdict(session.health)}
+class StateDocuments:
+    """`/api/state` rendered once per snapshot: every reader of one snapshot (fifty pollers, a command's reply) gets
+    the same JSON bytes instead of validating and serialising the document again. Keyed by the snapshot object
+    itself and the supervisor's record, the two things the document is made of."""
+
+    def __init__(self) -> None:
+        self._cache: weakref.WeakKeyDictionary[Session, tuple[Snapshot, LoopHealth, bytes]] = \
+            weakref.WeakKeyDictionary()  # fmt: skip
+
+    def render(self, session: Session) -> Response:
+        snap, health = session.snapshot, session.health
+        cached = self._cache.get(session)
+        if cached is None or cached[0] is not snap or cached[1] != health:
+            document = state_of(snap) | {"supervisor": dataclasses.asdict(health)}
+            cached = (snap, health, json.dumps(document, allow_nan=False, separators=(",", ":")).encode())
+            self._cache[session] = cached
+        return Response(cached[2], media_type="application/json")
+
+
+_documents = StateDocuments()
+
+
+def state(session: Session) -> Response:
+    """The state document (StateOut), as JSON bytes shared by every request that reads the same snapshot."""
+    return _documents.render(session)
 
 
 async def validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -357,7 +382,7 @@ def health(request: Request, session: SessionDep) -> Any:
 
 
 @router.get("/api/state", response_model=StateOut, responses=READ)
-def get_state(session: SessionDep) -> dict[str, Any]:
+def get_state(session: SessionDep) -> Response:
     return state(session)
 
 
@@ -367,7 +392,7 @@ def list_scenarios() -> list[dict[str, Any]]:
 
 
 @router.post("/api/scenario", response_model=StateOut, responses=COMMAND)
-def switch_scenario(body: ScenarioIn, session: SessionDep) -> dict[str, Any]:
+def switch_scenario(body: ScenarioIn, session: SessionDep) -> Response:
     call(session, "scenario", timeout=30.0, name=body.name)
     return state(session)
 
@@ -391,7 +416,7 @@ def target_command(body: TargetIn, snap: Snapshot) -> dict[str, Any]:
 
 
 @router.put("/api/target", response_model=StateOut, responses=COMMAND)
-def put_target(body: TargetIn, session: SessionDep) -> dict[str, Any]:
+def put_target(body: TargetIn, session: SessionDep) -> Response:
     call(session, "set_target", **target_command(body, session.snapshot))
     return state(session)
 
@@ -461,7 +486,7 @@ def put_params(
         "parameter name (GET /api/state: params) -> new value; each is checked against its field's bounds in the "
         "scenario schema (tb_core.config: gains in [0, 1000], bounds, eps...), 422 naming it otherwise"))],
     session: SessionDep,
-) -> dict[str, Any]:
+) -> Response:
     check_params(session.snapshot, values)
     call(session, "set_params", values=values)
     return state(session)
@@ -470,7 +495,7 @@ def put_params(
 def _bodiless_command(op: str, doc: str) -> None:
     """`POST /api/{op}`: a loop command without arguments, answered with the state."""
 
-    def route(session: SessionDep) -> dict[str, Any]:
+    def route(session: SessionDep) -> Response:
         call(session, op)
         return state(session)
 
@@ -484,13 +509,13 @@ for _op, _doc in (("pause", "Hold the simulation between steps."), ("resume", "R
 
 
 @router.post("/api/step", response_model=StateOut, responses=COMMAND)
-def step(session: SessionDep, body: StepIn | None = None) -> dict[str, Any]:
+def step(session: SessionDep, body: StepIn | None = None) -> Response:
     call(session, "step", timeout=30.0, n=1 if body is None else body.n)
     return state(session)
 
 
 @router.put("/api/speed", response_model=StateOut, responses=COMMAND)
-def speed(body: SpeedIn, session: SessionDep) -> dict[str, Any]:
+def speed(body: SpeedIn, session: SessionDep) -> Response:
     call(session, "speed", factor=body.factor)
     return state(session)
 
@@ -517,7 +542,7 @@ def get_trace(session: SessionDep) -> StreamingResponse:
 
 
 @test_hooks_router.post("/api/test/fault", response_model=StateOut, responses=COMMAND)
-def inject_fault(body: FaultIn, session: SessionDep) -> dict[str, Any]:
+def inject_fault(body: FaultIn, session: SessionDep) -> Response:
     """Test hook (only with test_hooks): the next `steps` control steps raise inside the step."""
     call(session, "inject_fault", steps=body.steps)
     return state(session)

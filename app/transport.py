@@ -13,9 +13,9 @@ import functools
 import itertools
 import multiprocessing as mp
 import queue
+import select
 import signal
 import threading
-import time
 from collections.abc import Callable
 from concurrent.futures import Future
 from multiprocessing.connection import Connection
@@ -274,14 +274,10 @@ class ChildPipe:
         try:
             if self._parent_gone:
                 return STOP
-            # poll() rounds its timeout up to whole milliseconds: wait whole ones, sleep the sub-millisecond rest
-            if timeout is not None and timeout < 0.002:
-                if not self._conn.poll(0):
-                    time.sleep(timeout)
-                    return None
-            elif not self._conn.poll(None if timeout is None else timeout - 0.001):
-                return None
-            return self._conn.recv()
+            # select() waits to the microsecond and wakes when a command arrives (Connection.poll rounds its timeout
+            # up to whole milliseconds, which at 1 kHz would leave a command waiting for the next period)
+            ready, _, _ = select.select((self._conn,), (), (), timeout)
+            return self._conn.recv() if ready else None
         except (EOFError, OSError):  # the parent is gone
             return STOP
 

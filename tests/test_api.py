@@ -49,6 +49,22 @@ def test_health_and_state_have_the_documented_keys(api: httpx.Client) -> None:
     assert {"name", "kind", "active", "error"} <= set(state["tasks"][0])
 
 
+def test_state_document_is_its_model_and_follows_every_command(api: httpx.Client) -> None:
+    """/api/state is served from one rendering per snapshot: the bytes validate against StateOut and lose nothing
+    its rendering keeps; two reads of a paused loop are the same document, and a command's answer is the state
+    after the command, never the cached one before it."""
+    from app.api import StateOut
+
+    api.post("/api/pause")
+    first, second = api.get("/api/state"), api.get("/api/state")
+    assert first.content == second.content
+    document = first.json()
+    assert StateOut.model_validate(document).model_dump(mode="json") == document
+    moved = api.put("/api/target", json={"position": [0.9, 0.4, 0.0]}).json()
+    assert moved["target_position"][:2] == [0.9, 0.4] != document["target_position"][:2]
+    assert api.get("/api/state").json()["target_position"] == moved["target_position"]
+
+
 def test_openapi_and_docs_are_served(api: httpx.Client) -> None:
     """The OpenAPI document lists the endpoints and /docs answers."""
     paths = api.get("/openapi.json").json()["paths"]
