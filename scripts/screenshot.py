@@ -1,0 +1,148 @@
+"""The README's screenshot, taken the way a user sees the page: a real `tb-demo serve`, a real headless Chromium.
+
+The scene is set through the API first: on an arm scenario the obstacle nearest to the arm is moved to sit between
+the avoidance task's two distances (eps1 < d < eps2) from the critical link, so that the picture shows the relaxed
+avoidance at work next to the pointing cone and the live plots. The software-WebGL notice that headless Chromium
+raises is dismissed as a user would dismiss it, and the picture is taken only once the loop runs at its rate.
+
+    .venv/bin/python scripts/screenshot.py [--scenario lwr-teleop] [--out docs/screenshot.png]
+
+Needs the test extra (playwright) and Debian's chromium at /usr/bin/chromium (`scripts/bootstrap --test`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+log = logging.getLogger("screenshot")
+
+CHROMIUM = Path("/usr/bin/chromium")
+FLAGS = ["--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
+RATE_SHARE = 0.95  # the loop must run at this share of its target rate when the picture is taken
+
+
+def wait(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout
+    while not (value := predicate()):
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(0.2)
+    return value
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def served(scenario: str) -> Iterator[httpx.Client]:
+    """`tb-demo serve` on a free loopback port, stopped on exit."""
+    port = free_port()
+    command = [str(Path(sys.executable).with_name("tb-demo")), "serve", "--port", str(port), "--scenario", scenario]
+    server = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=20.0) as api:
+
+            def healthy() -> bool:
+                if server.poll() is not None:
+                    raise RuntimeError(f"tb-demo serve exited: {server.stderr.read() if server.stderr else ''}")
+                with contextlib.suppress(httpx.HTTPError):
+                    return api.get("/api/health").json()["status"] == "ok"
+                return False
+
+            wait(healthy, 60.0, "the server")
+            yield api
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+
+
+def stage_avoidance(api: httpx.Client) -> None:
+    """Move the obstacle nearest to the arm to the middle of the avoidance band of the critical link."""
+    state = api.get("/api/state").json()
+    witness, nearest = state.get("witness"), state.get("witness_obstacle")
+    avoidance = next((t for t in api.get("/api/tasks").json() if t.get("kind") == "avoidance"), None)
+    if witness is None or nearest is None or avoidance is None or not state["obstacles"]:
+        log.info("no avoidance task or obstacle in %s: the scene is left as it is", state["scenario"])
+        return
+    eps1, eps2 = avoidance["eps1"], avoidance["eps2"]
+    centres = np.array([o["position"] for o in state["obstacles"]])
+    obstacle = state["obstacles"][int(np.argmin(np.linalg.norm(centres - nearest, axis=1)))]
+    away = np.asarray(obstacle["position"]) - np.asarray(witness)
+    away /= np.linalg.norm(away)
+    position = np.asarray(witness) + away * (obstacle["radius"] + 0.5 * (eps1 + eps2))
+    api.put(f"/api/obstacles/{obstacle['id']}", json={"position": position.tolist()}).raise_for_status()
+    log.info("obstacle %s moved to %s, %.3f m from the critical link", obstacle["id"], position.round(3).tolist(),
+             0.5 * (eps1 + eps2))  # fmt: skip
+
+
+def take(api: httpx.Client, out: Path, settle: float, width: int, height: int) -> dict[str, Any]:
+    """Open the page, dismiss the software-WebGL notice, let the plots fill, and save the picture."""
+    from playwright.sync_api import sync_playwright
+
+    profile = tempfile.mkdtemp(prefix="tb-screenshot-")
+    try:
+        with sync_playwright() as pw:
+            context = pw.chromium.launch_persistent_context(profile, executable_path=str(CHROMIUM), args=FLAGS,
+                                                            viewport={"width": width, "height": height})  # fmt: skip
+            page = context.new_page()
+            page.goto(str(api.base_url))
+            page.get_by_role("button", name="Pause").wait_for(timeout=60_000)
+            notice = page.locator(".mantine-Notification-root", has_text="Software WebGL")
+            with contextlib.suppress(Exception):  # a machine with a GPU shows no notice
+                notice.wait_for(timeout=10_000)
+                notice.locator("button").click()
+                notice.wait_for(state="detached", timeout=10_000)
+            time.sleep(settle)
+
+            def at_rate() -> dict[str, Any] | None:
+                loop = api.get("/api/health").json()["loop"]
+                return loop if loop["rate_hz"] >= RATE_SHARE * loop["target_hz"] else None
+
+            loop = wait(at_rate, 60.0, f"the loop at {RATE_SHARE:.0%} of its rate")
+            out.parent.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(out))
+            context.close()
+            return loop
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenario", default="lwr-teleop")
+    parser.add_argument("--out", type=Path, default=Path("docs/screenshot.png"))
+    parser.add_argument("--settle", type=float, default=12.0, help="seconds for the arm and the plots to settle")
+    parser.add_argument("--width", type=int, default=1400)
+    parser.add_argument("--height", type=int, default=860)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    if not CHROMIUM.is_file():
+        parser.error(f"{CHROMIUM} is missing: run scripts/bootstrap --test (it installs Debian's chromium)")
+    with served(args.scenario) as api:
+        stage_avoidance(api)
+        loop = take(api, args.out, args.settle, args.width, args.height)
+    log.info("%s written: loop %.0f Hz (target %.0f), step %.0f us median, %d overruns in %d steps", args.out,
+             loop["rate_hz"], loop["target_hz"], loop["step_us_median"], loop["overruns"], loop["steps"])  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
