@@ -14,14 +14,15 @@ COPY tb_core ./tb_core
 COPY app ./app
 COPY assets ./assets
 # editable install: tb_core finds assets/ next to itself in this tree
-# numba's compile cache at a path the non-root user can read, warmed at build time: the server starts on
-# compiled kernels instead of compiling them (about a minute of CPU) on its first steps
-ENV NUMBA_CACHE_DIR=/opt/numba-cache
-RUN python3 -m venv /opt/venv && /opt/venv/bin/pip install -e . && /opt/venv/bin/python -m tb_core.warmup \
-    && chmod -R a+rX /opt/tb-demo /opt/venv /opt/numba-cache
+RUN python3 -m venv /opt/venv && /opt/venv/bin/pip install -e . && chmod -R a+rX /opt/tb-demo /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 
 USER tb
+# numba's compile cache in the user's home, warmed at build time as that user: the server starts on compiled
+# kernels instead of compiling them (about a minute of CPU) on its first steps. numba uses a cache directory only
+# if it can write to it (it tries), so a cache warmed by root and read-only for this user would be ignored.
+ENV NUMBA_CACHE_DIR=/home/tb/numba-cache
+RUN python -m tb_core.warmup
 EXPOSE 8080
 HEALTHCHECK --interval=15s --timeout=5s --start-period=30s --retries=3 \
   CMD ["python3", "-c", "import urllib.request, sys; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8080/api/health', timeout=4).status == 200 else 1)"]
