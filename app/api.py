@@ -20,16 +20,19 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, Body, Depends, FastAPI, HTTPException, Request
+from fastapi import Path as FastAPIPath
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.middleware.gzip import GZipMiddleware
 from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
+from fastapi.routing import APIRoute
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, TypeAdapter, ValidationError, create_model
 
 from app import viser_proxy
 from app.access import MAX_BODY, AccessMiddleware, AccessPolicy
 from app.session import SPEED_RANGE, LoopHealth, Session, SessionError, Snapshot
 from app.viser_proxy import VISER_INDEX
+from app.visitors import SeatsTakenError, Visitors
 from tb_core import config as cfg
 from tb_core import scenarios, stack_policy
 from tb_core.obstacles import MAX_OBSTACLES, MAX_RADIUS
@@ -226,6 +229,22 @@ class TaskEntryOut(BaseModel):
 LoopHealthOut = _model_of(LoopHealth)
 
 
+class VisitorLoopOut(BaseModel):
+    scenario: str
+    rate_hz: float
+    step_us_median: float
+    overruns: int
+    steps: int
+
+
+class VisitorsLoadOut(BaseModel):
+    sessions: int
+    max_sessions: int
+    hosts: int = Field(description="host processes the sessions' loops share")
+    step_us_per_s: float = Field(description="CPU time the sessions' steps take per second, in microseconds")
+    per_session: list[VisitorLoopOut]
+
+
 class HealthOut(BaseModel):
     """`ok` (200) while a loop runs; `error` (503) with the reason while none does."""
 
@@ -237,6 +256,7 @@ class HealthOut(BaseModel):
     loop: LoopOut
     fault: FaultOut | None
     supervisor: LoopHealthOut  # type: ignore[valid-type]
+    visitors: VisitorsLoadOut | None = Field(None, description="per-visitor mode: every session's loop and the total")
 
 
 class ScenarioOut(BaseModel):
@@ -316,8 +336,16 @@ test_hooks_router = APIRouter()  # included only with test_hooks
 
 
 async def get_session(request: Request) -> Session:
-    """The app's session (async: a plain lookup needs no worker thread)."""
-    return request.app.state.session
+    """The session a request is for: a visitor's by the id in its path (`/api/sessions/{session_id}/...`), else the
+    shared one (async: a plain lookup needs no worker thread)."""
+    session_id = request.path_params.get("session_id")
+    if session_id is None:
+        return request.app.state.session
+    visitors: Visitors | None = request.app.state.visitors
+    session = None if visitors is None else visitors.get(session_id)
+    if session is None:  # unknown, closed, reaped, or another visitor's guessed: the same answer for each
+        raise HTTPException(404, "session_id: no such session")
+    return session  # type: ignore[return-value]  # a VisitorSession has the Session interface the routes use
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
@@ -378,6 +406,9 @@ def health(request: Request, session: SessionDep) -> Any:
                       "clients": request.app.state.clients(), "scenario": snap.scenario, "paused": snap.paused,
                       "loop": snap.loop.__dict__, "fault": fault,
                       "supervisor": dataclasses.asdict(supervisor)})  # fmt: skip
+    visitors: Visitors | None = request.app.state.visitors
+    if visitors is not None and "session_id" not in request.path_params:
+        body["visitors"] = json_safe(visitors.load())
     return body if supervisor.running else JSONResponse(body, status_code=503)
 
 
@@ -570,14 +601,90 @@ def docs(request: Request) -> HTMLResponse:
     return HTMLResponse(docs_page(request.app.openapi()))
 
 
+# ---------------------------------------------------------------------- per-visitor sessions
+sessions_router = APIRouter()  # included only in per-visitor mode (`create_app(visitors=...)`)
+SESSION_PREFIX = "/api/sessions/{session_id}"
+
+
+class SessionIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    scenario: str = Field("lwr-teleop", description="the scenario the new session runs (GET /api/scenarios)")
+
+
+class SessionCreated(BaseModel):
+    id: str = Field(description="the session's id: its routes are /api/sessions/{id}/..., and it is its only key")
+    scenario: str
+
+
+class SessionListed(BaseModel):
+    scenario: str
+    t: float
+    viewers: int
+    idle_s: float
+
+
+def _visitors(request: Request) -> Visitors:
+    return request.app.state.visitors
+
+
+@sessions_router.post("/api/sessions", status_code=201, response_model=SessionCreated,
+                      responses={**errors(400, 422), 503: {"model": ErrorOut, "description": "every seat taken"}})
+def create_session(request: Request, body: SessionIn | None = None) -> dict[str, Any]:
+    """A session of your own: its id is the only way to reach it."""
+    scenario = (body or SessionIn()).scenario
+    if scenario not in scenarios.scenario_names():
+        raise HTTPException(422, f"scenario: unknown {scenario!r}; scenarios are {scenarios.scenario_names()}")
+    try:
+        session = _visitors(request).create(scenario)
+    except SeatsTakenError as exc:
+        raise HTTPException(503, str(exc)) from None
+    except ValueError as exc:
+        raise HTTPException(400, str(exc)) from None
+    return {"id": session.id, "scenario": scenario}
+
+
+@sessions_router.get("/api/sessions", response_model=list[SessionListed], responses=errors(400))
+def list_sessions(request: Request) -> list[dict[str, Any]]:
+    """The open sessions, without their ids: a listing never lets one visitor reach another's session."""
+    return [dataclasses.asdict(info) for info in _visitors(request).listing()]
+
+
+@sessions_router.delete("/api/sessions/{session_id}", status_code=204, responses=errors(400, 404))
+def delete_session(session_id: str, request: Request) -> Response:
+    """End a session and free its seat."""
+    if not _visitors(request).close(session_id):
+        raise HTTPException(404, "session_id: no such session")
+    return Response(status_code=204)
+
+
+def scoped_routes(routes: APIRouter) -> APIRouter:
+    """Every `/api/...` route of `routes` again as `/api/sessions/{session_id}/...`, on that visitor's session."""
+    scoped = APIRouter()
+    for route in routes.routes:
+        if not isinstance(route, APIRoute) or not route.path.startswith("/api/"):
+            continue
+        scoped.add_api_route(
+            SESSION_PREFIX + route.path.removeprefix("/api"), route.endpoint, methods=list(route.methods),
+            response_model=route.response_model, status_code=route.status_code, summary=route.summary,
+            description=route.description, name=f"session_{route.name}", response_class=route.response_class,
+            responses={**route.responses, **errors(404)}, dependencies=[Depends(_visitor_path)],
+        )  # fmt: skip
+    return scoped
+
+
+def _visitor_path(session_id: Annotated[str, FastAPIPath(description="the id POST /api/sessions gave")]) -> None:
+    """Declares the session id of a scoped route (`get_session` reads it and answers 404 for an unknown one)."""
+
+
 def create_app(session: Session, viser_port: int, clients: Callable[[], int], *, test_hooks: bool = False,
-               policy: AccessPolicy | None = None) -> FastAPI:
+               policy: AccessPolicy | None = None, visitors: Visitors | None = None) -> FastAPI:
     """The FastAPI app: `/api/*`, viser's page at `/` and its websocket forwarded to viser on loopback, behind the
     access checks of `policy` (app/access.py; loopback defaults without one)."""
     policy = policy or AccessPolicy()
     app = FastAPI(title="tb-demo", version="0.1.0", docs_url=None, redoc_url=None,
                   description="Live task-priority control: state, targets, obstacles, tasks, parameters.")  # fmt: skip
     app.state.session = session
+    app.state.visitors = visitors
     app.state.clients = clients
     app.state.viser_port = viser_port
     app.state.index_html = VISER_INDEX.read_text(encoding="utf-8")
@@ -587,6 +694,9 @@ def create_app(session: Session, viser_port: int, clients: Callable[[], int], *,
     app.include_router(router)
     if test_hooks:
         app.include_router(test_hooks_router)
+    if visitors is not None:
+        app.include_router(sessions_router)
+        app.include_router(scoped_routes(router))
     if policy.allow_origins:  # no CORS headers at all unless an origin is named
         app.add_middleware(CORSMiddleware, allow_origins=list(policy.allow_origins), allow_methods=["*"],
                            allow_headers=["authorization", "content-type"])  # fmt: skip

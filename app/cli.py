@@ -40,6 +40,11 @@ def main(argv: list[str] | None = None) -> int:
                        help="a Host name the server answers to besides its address and localhost (repeatable)")
     serve.add_argument("--allow-origin", dest="allow_origins", action="append", default=[], metavar="ORIGIN",
                        help="a web origin (https://example.org) that may call the API, with CORS (repeatable)")
+    serve.add_argument("--sessions", choices=("shared", "per-visitor"),
+                       help="one session for everyone (default on loopback), or one per visitor (default elsewhere)")
+    serve.add_argument("--max-sessions", type=int, help="per-visitor seats (default: from the cores)")
+    serve.add_argument("--idle-timeout", type=float, default=600.0,
+                       help="seconds before an idle visitor's session is closed (default 600)")
 
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
@@ -56,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
 
     code = serve_main(host=args.host, port=args.port, scenario=args.scenario, token=args.token,
                       no_token=args.no_token, allowed_hosts=tuple(args.allowed_hosts),
-                      allow_origins=tuple(args.allow_origins))  # fmt: skip
+                      allow_origins=tuple(args.allow_origins), sessions=args.sessions,
+                      max_sessions=args.max_sessions, idle_timeout=args.idle_timeout)  # fmt: skip
     # the server and its loop processes are stopped; the interpreter's teardown (joining viser's callback threads,
     # one of which may wait on the loop) can take seconds that SIGTERM does not have
     sys.stdout.flush()

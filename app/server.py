@@ -17,6 +17,7 @@ import threading
 import time
 from collections.abc import Callable
 from types import FrameType
+from typing import Literal
 
 import uvicorn
 import viser
@@ -26,7 +27,10 @@ from app.access import WILDCARD_HOSTS, AccessPolicy, is_loopback
 from app.api import create_app
 from app.session import Mode, Session
 from app.ui import UI
+from app.visitors import IDLE_TIMEOUT, Visitors
 from tb_core import scenarios
+
+SessionsMode = Literal["shared", "per-visitor"]
 
 log = logging.getLogger(__name__)
 
@@ -48,18 +52,25 @@ class App:
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, scenario: str = "lwr-teleop", *,
                  mode: Mode | None = None, test_hooks: bool = False, realtime: bool = True,
-                 policy: AccessPolicy | None = None) -> None:  # fmt: skip
+                 policy: AccessPolicy | None = None, sessions: SessionsMode = "shared",
+                 max_sessions: int | None = None, idle_timeout: float = IDLE_TIMEOUT) -> None:  # fmt: skip
+        if sessions not in ("shared", "per-visitor"):
+            raise ValueError(f"sessions must be 'shared' or 'per-visitor', got {sessions!r}")
         self.host, self.port = host, port
         self.policy = policy or AccessPolicy.for_bind(host, port)
         mode = mode or os.environ.get("TB_LOOP_MODE", DEFAULT_MODE)  # type: ignore[assignment]
         self.session = Session(scenario, mode=mode, test_hooks=test_hooks, realtime=realtime)
+        self.visitors: Visitors | None = None
         try:
+            if sessions == "per-visitor":
+                self.visitors = Visitors(max_sessions=max_sessions, idle_timeout=idle_timeout, test_hooks=test_hooks,
+                                         realtime=realtime)  # fmt: skip
             # viser prints a banner with its internal port, which is not the one to open: keep it off the terminal
             with contextlib.redirect_stdout(io.StringIO()):
                 self.viser = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
             self.ui = UI(self.viser, self.session)
             api = create_app(self.session, self.viser.get_port(), lambda: len(self.viser.get_clients()),
-                             test_hooks=test_hooks, policy=self.policy)  # fmt: skip
+                             test_hooks=test_hooks, policy=self.policy, visitors=self.visitors)  # fmt: skip
             api.include_router(stream.router)
             # open websockets (browsers) and slow requests get half a second, so that SIGTERM exits within 2 s
             config = uvicorn.Config(api, host=host, port=port, log_level="warning", ws_per_message_deflate=False,
@@ -67,6 +78,8 @@ class App:
             self.uvicorn = _Server(config, on_exit=self._stop_loop_soon)
         except BaseException:
             self.session.close()
+            if self.visitors is not None:
+                self.visitors.close_all()
             raise
         self._thread: threading.Thread | None = None
 
@@ -145,6 +158,8 @@ class App:
             self._thread.join(timeout=5.0)
         self.ui.stop()
         self.viser.stop()
+        if self.visitors is not None:
+            self.visitors.close_all()
         self.session.close()
 
 
@@ -171,8 +186,11 @@ def _raise_stop(signum: int, _frame: object) -> None:
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str = "lwr-teleop", *, token: str | None = None,
-          no_token: bool = False, allowed_hosts: tuple[str, ...] = (), allow_origins: tuple[str, ...] = ()) -> int:
-    """Run the live server; the exit code of `tb-demo serve`."""
+          no_token: bool = False, allowed_hosts: tuple[str, ...] = (), allow_origins: tuple[str, ...] = (),
+          sessions: SessionsMode | None = None, max_sessions: int | None = None,
+          idle_timeout: float = IDLE_TIMEOUT) -> int:  # fmt: skip
+    """Run the live server; the exit code of `tb-demo serve`. Sessions are shared on loopback (one person drives,
+    a room watches) and per visitor elsewhere, unless told."""
     if scenario not in scenarios.scenario_names():
         print(f"tb-demo serve: unknown scenario {scenario!r}; scenarios are {', '.join(scenarios.scenario_names())}",
               file=sys.stderr)  # fmt: skip
@@ -186,7 +204,9 @@ def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str = "lwr-teleop
     if no_token and not is_loopback(host):
         log.warning("--no-token on %s: anyone who can reach port %d can drive the robot", host, port)
     try:
-        app = App(host, port, scenario, policy=policy)
+        sessions = sessions or ("shared" if is_loopback(host) else "per-visitor")
+        app = App(host, port, scenario, policy=policy, sessions=sessions, max_sessions=max_sessions,
+                  idle_timeout=idle_timeout)  # fmt: skip
     except (ValueError, OSError) as exc:
         print(f"tb-demo serve: {exc}", file=sys.stderr)
         return 1

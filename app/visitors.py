@@ -1,0 +1,292 @@
+"""Per-visitor sessions: each visitor's own loop, in host processes shared by many (app/host.py).
+
+`Visitors` hands out sessions under unguessable ids (`secrets.token_urlsafe`), at most `max_sessions` of them,
+closes those idle for `idle_timeout` seconds, and spreads them over `hosts` host processes (one per core by default:
+a loop's step holds its process's interpreter, so one process cannot use two cores). A host that dies takes its
+sessions' loops with it: the supervisor starts another and reopens each session on its scenario, as the shared
+session's supervisor restarts its loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import TimeoutError as FutureTimeout
+from dataclasses import dataclass
+from typing import Any
+
+from app.host import CLOSE, OPEN, SESSION, host_main
+from app.session import REFUSAL_GRACE, START_TIMEOUT, STREAM_TARGET, LoopHealth, SessionError, Snapshot
+from app.transport import ProcessTransport
+
+log = logging.getLogger(__name__)
+
+IDLE_TIMEOUT = 600.0  # s without a request or a viewer before a visitor's session is closed
+REAP_PERIOD = 5.0  # s between two looks for idle sessions
+
+
+def default_max_sessions() -> int:
+    """Seats for lwr-teleop at 1 kHz with room for the server and a browser or two: `bench/capacity.py` measures it."""
+    return 4 * max(1, (os.cpu_count() or 1) - 1)
+
+
+class SeatsTakenError(RuntimeError):
+    """Every seat is taken (the API answers 503 with this message)."""
+
+
+@dataclass(frozen=True)
+class VisitorInfo:
+    """What `GET /api/sessions` shows of a session: nothing that would let another client reach it."""
+
+    scenario: str
+    t: float
+    viewers: int
+    idle_s: float
+
+
+class VisitorSession:
+    """One visitor's session: the `Session` interface (call, stream_target, snapshot, health) over its host."""
+
+    def __init__(self, session_id: str, host: _Host, timeout: float = 5.0) -> None:
+        self.id = session_id
+        self.timeout = timeout
+        self._host = host
+        self._snapshot: Snapshot | None = None
+        self.last_seen = time.monotonic()
+        self.viewers = 0
+        self.restarts = 0
+        self.running = False  # its loop runs in its host (False while it is opened or reopened)
+        self.closed = False
+
+    # ------------------------------------------------------------------ the Session interface
+    def call(self, op: str, timeout: float | None = None, **kwargs: Any) -> Any:
+        """As `Session.call`: the loop's result, ValueError if it rejected the command, SessionError if it did not
+        answer in time (the command is then refused by the loop, never applied late)."""
+        self.touch()
+        timeout = self.timeout if timeout is None else timeout
+        fut = self._host.send(self.id, op, kwargs, time.monotonic() + timeout)
+        try:
+            return fut.result(timeout=timeout + REFUSAL_GRACE)
+        except FutureTimeout:
+            fut.cancel()
+            raise SessionError(f"the loop did not answer {op!r} within {timeout} s; it will not be applied") from None
+
+    def stream_target(self, position: list[float], heading: float | None = None,
+                      direction: list[float] | None = None, seq: int | None = None) -> None:  # fmt: skip
+        self.touch()
+        self._host.post(self.id, STREAM_TARGET, {"position": position, "heading": heading, "direction": direction,
+                                                 "seq": seq})  # fmt: skip
+
+    @property
+    def snapshot(self) -> Snapshot:
+        snap = self._snapshot
+        assert snap is not None  # set before `Visitors.create` returns the session
+        return snap
+
+    @property
+    def health(self) -> LoopHealth:
+        running = self.running and self._host.alive() and not self.closed
+        reason = None if running else "this session's loop is not running (being reopened)"
+        return LoopHealth(running=running, restarts=self.restarts, reason=reason)
+
+    @property
+    def loop_pid(self) -> int | None:
+        return self._host.pid
+
+    @property
+    def ready(self) -> bool:
+        return self._snapshot is not None
+
+    def touch(self) -> None:
+        self.last_seen = time.monotonic()
+
+    def idle_s(self, now: float) -> float:
+        return 0.0 if self.viewers else now - self.last_seen
+
+    def rehost(self, host: _Host) -> None:
+        """Its host died: the session goes on in `host` (which reopens its loop), one restart more."""
+        self._host = host
+        self.restarts += 1
+        self.running = False
+
+    def store(self, snap: Snapshot) -> None:
+        self._snapshot = snap
+
+
+class _Host:
+    """One host process and the ids of the sessions in it."""
+
+    def __init__(self, on_snapshot: Callable[[tuple[str, Snapshot]], None], on_exit: Callable[[], None],
+                 test_hooks: bool, realtime: bool) -> None:  # fmt: skip
+        self.sessions: set[str] = set()
+        self.transport = ProcessTransport(host_main, (test_hooks, realtime), on_snapshot, self._failed,
+                                          on_exit=on_exit)  # fmt: skip
+        self.transport.start()
+
+    def _failed(self, message: str) -> None:
+        log.error("a session host failed: %s", message)
+
+    @property
+    def pid(self) -> int | None:
+        return self.transport.pid
+
+    def alive(self) -> bool:
+        return self.transport.is_alive()
+
+    def open(self, session_id: str, scenario: str) -> None:
+        """Start a session's loop on `scenario` and wait for it (ValueError for a bad scenario)."""
+        self.transport.send(OPEN, {"session_id": session_id, "scenario": scenario}).result(timeout=START_TIMEOUT)
+        self.sessions.add(session_id)
+
+    def close_session(self, session_id: str) -> None:
+        self.sessions.discard(session_id)
+        if self.alive():
+            self.transport.send(CLOSE, {"session_id": session_id}).result(timeout=5.0)
+
+    def send(self, session_id: str, op: str, kwargs: dict[str, Any], deadline: float) -> Any:
+        return self.transport.send(SESSION, {"session_id": session_id, "op": op, "kwargs": kwargs}, deadline)
+
+    def post(self, session_id: str, op: str, kwargs: dict[str, Any]) -> None:
+        self.transport.post(SESSION, {"session_id": session_id, "op": op, "kwargs": kwargs})
+
+
+class Visitors:
+    """The per-visitor sessions of a server: create, find by id, list, close, and reap the idle ones."""
+
+    def __init__(self, *, max_sessions: int | None = None, idle_timeout: float = IDLE_TIMEOUT, hosts: int | None = None,
+                 test_hooks: bool = False, realtime: bool = True) -> None:  # fmt: skip
+        self.max_sessions = default_max_sessions() if max_sessions is None else int(max_sessions)
+        if self.max_sessions < 1:
+            raise ValueError(f"max_sessions must be at least 1, got {max_sessions}")
+        if not idle_timeout > 0:
+            raise ValueError(f"idle_timeout must be positive, got {idle_timeout}")
+        self.idle_timeout = float(idle_timeout)
+        self._test_hooks, self._realtime = test_hooks, realtime
+        n_hosts = max(1, min(self.max_sessions, hosts or max(1, (os.cpu_count() or 1) - 1)))
+        self._lock = threading.Lock()  # the tables below, and opening and closing
+        self._sessions: dict[str, VisitorSession] = {}
+        self._exited = threading.Event()
+        self._hosts = [self._new_host() for _ in range(n_hosts)]
+        self._closing = threading.Event()
+        self._supervisor = threading.Thread(target=self._supervise, name="tb-visitors", daemon=True)
+        self._supervisor.start()
+
+    def _new_host(self) -> _Host:
+        return _Host(self._route, self._exited.set, self._test_hooks, self._realtime)
+
+    def _route(self, tagged: tuple[str, Snapshot]) -> None:
+        session_id, snap = tagged
+        session = self._sessions.get(session_id)
+        if session is not None:
+            session.store(snap)
+
+    # ------------------------------------------------------------------ seats
+    def create(self, scenario: str) -> VisitorSession:
+        """A new session on `scenario`; SeatsTakenError when every seat is taken, ValueError for an unknown scenario."""
+        with self._lock:
+            if len(self._sessions) >= self.max_sessions:
+                raise SeatsTakenError(f"all {self.max_sessions} seats are taken, try again in a minute")
+            host = min(self._hosts, key=lambda h: len(h.sessions))
+            session = VisitorSession(secrets.token_urlsafe(16), host)
+            self._sessions[session.id] = session
+        try:
+            host.open(session.id, scenario)
+        except BaseException:
+            with self._lock:
+                self._sessions.pop(session.id, None)
+            raise
+        session.running = True
+        session.touch()  # idle from now, not from before its loop was built
+        log.info("visitor session %s... opened on %s (%d of %d seats)", session.id[:6], scenario,
+                 len(self._sessions), self.max_sessions)  # fmt: skip
+        return session
+
+    def ids(self) -> list[str]:
+        """Every session's id (for the server's operator and tests, never for a visitor)."""
+        return list(self._sessions)
+
+    def get(self, session_id: str) -> VisitorSession | None:
+        """The session of this id, or None (unknown, closed or reaped); a lookup counts as activity."""
+        session = self._sessions.get(session_id)
+        if session is not None:
+            session.touch()
+        return session
+
+    def _open(self) -> list[VisitorSession]:
+        """The sessions whose loop runs (a session being opened has no snapshot yet)."""
+        return [s for s in list(self._sessions.values()) if s.ready]
+
+    def listing(self) -> list[VisitorInfo]:
+        now = time.monotonic()
+        return [VisitorInfo(s.snapshot.scenario, s.snapshot.t, s.viewers, round(s.idle_s(now), 1))
+                for s in self._open()]  # fmt: skip
+
+    def close(self, session_id: str) -> bool:
+        """End a session and free its loop; False if there was none of that id."""
+        with self._lock:
+            session = self._sessions.pop(session_id, None)
+        if session is None:
+            return False
+        session.closed = True
+        host = next((h for h in self._hosts if session_id in h.sessions), None)
+        if host is not None:
+            try:
+                host.close_session(session_id)
+            except (SessionError, FutureTimeout):
+                log.warning("visitor session %s...: its host did not confirm the close", session_id[:6])
+        log.info("visitor session %s... closed", session_id[:6])
+        return True
+
+    def reap(self) -> list[str]:
+        """Close the sessions idle for longer than idle_timeout; their ids."""
+        now = time.monotonic()
+        idle = [s.id for s in self._open() if s.idle_s(now) > self.idle_timeout]
+        for sid in idle:
+            self.close(sid)
+        return idle
+
+    def load(self) -> dict[str, Any]:
+        """Per-session and total loop load, for /api/health."""
+        sessions = self._open()
+        per = [{"scenario": s.snapshot.scenario, "rate_hz": s.snapshot.loop.rate_hz,
+                "step_us_median": s.snapshot.loop.step_us_median, "overruns": s.snapshot.loop.overruns,
+                "steps": s.snapshot.loop.steps} for s in sessions]  # fmt: skip
+        return {"sessions": len(sessions), "max_sessions": self.max_sessions, "hosts": len(self._hosts),
+                "step_us_per_s": sum(p["rate_hz"] * p["step_us_median"] for p in per), "per_session": per}
+
+    # ------------------------------------------------------------------ supervision
+    def _supervise(self) -> None:
+        while not self._closing.is_set():
+            if self._exited.wait(REAP_PERIOD):
+                self._exited.clear()
+                self._replace_dead_hosts()
+            self.reap()
+
+    def _replace_dead_hosts(self) -> None:
+        for i, host in enumerate(self._hosts):
+            if host.alive() or self._closing.is_set():
+                continue
+            log.error("a session host died (%s); reopening its %d sessions", host.transport.exit_cause(),
+                      len(host.sessions))  # fmt: skip
+            host.transport.close()
+            new = self._hosts[i] = self._new_host()
+            for sid in list(host.sessions):
+                session = self._sessions.get(sid)
+                if session is None:
+                    continue
+                session.rehost(new)
+                try:
+                    new.open(sid, session.snapshot.scenario)
+                    session.running = True
+                except Exception as exc:
+                    log.error("visitor session %s... could not be reopened: %s", sid[:6], exc)
+
+    def close_all(self) -> None:
+        self._closing.set()
+        self._exited.set()
+        for host in self._hosts:
+            host.transport.close()
