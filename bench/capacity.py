@@ -1,0 +1,112 @@
+"""How many visitors' `lwr-teleop` sessions one server holds at 1 kHz (issue 12, item 4).
+
+Starts `tb-demo serve --sessions per-visitor` on a free loopback port, then opens sessions one more at a time; each
+is driven by its own API client moving its target around a circle (PUT /api/sessions/{id}/target at 20 Hz, as a
+teleoperating visitor would). After each addition every session runs `--seconds`; a session holds when fewer than
+0.5 % of its steps overran the period. The capacity is the largest count at which every session held.
+
+    .venv/bin/python -m bench.capacity [--seconds 15] [--max 12] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+from app.server import free_port
+from app.session import START_TIMEOUT
+from bench.load import Client
+
+HOLD = 0.005  # the largest share of overrun steps at which a session still holds 1 kHz
+TARGET_HZ = 20.0  # each visitor's target updates per second
+
+
+@contextlib.contextmanager
+def served(max_sessions: int) -> Iterator[int]:
+    """A per-visitor `tb-demo serve` on a free loopback port, once it answers; killed at the end."""
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--sessions",
+                             "per-visitor", "--max-sessions", str(max_sessions), "--idle-timeout", "3600"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+    try:
+        if "serving" not in (line := proc.stdout.readline()):  # type: ignore[union-attr]
+            raise SystemExit(f"the server did not start: {line!r}")
+        yield port
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def drive(port: int, session_id: str, stop: threading.Event, phase: float) -> None:
+    """Move one session's target around a 10 cm circle at TARGET_HZ until stop."""
+    client, k = Client(port), 0
+    while not stop.wait(1.0 / TARGET_HZ):
+        a = phase + 2.0 * math.pi * k / (4.0 * TARGET_HZ)  # one turn in 4 s
+        client.request("PUT", f"/api/sessions/{session_id}/target",
+                       {"position": [0.2 + 0.1 * math.cos(a), 0.6, 0.2 + 0.1 * math.sin(a)]})  # fmt: skip
+        k += 1
+
+
+def counters(client: Client, session_id: str) -> tuple[int, int, float]:
+    _, body = client.request("GET", f"/api/sessions/{session_id}/health")
+    loop = json.loads(body)["loop"]
+    return loop["steps"], loop["overruns"], loop["step_us_median"]
+
+
+def run(seconds: float, most: int) -> dict[str, Any]:
+    rows: list[dict[str, Any]] = []
+    with served(most) as port:
+        client, ids, stop = Client(port), [], threading.Event()
+        client.conn.timeout = START_TIMEOUT  # the first session waits for its host's imports and kernels
+        drivers: list[threading.Thread] = []
+        try:
+            for n in range(1, most + 1):
+                status, body = client.request("POST", "/api/sessions", {"scenario": "lwr-teleop"})
+                if status != 201:
+                    raise SystemExit(f"POST /api/sessions: {status} {body!r}")
+                ids.append(json.loads(body)["id"])
+                drivers.append(threading.Thread(target=drive, args=(port, ids[-1], stop, n), daemon=True))
+                drivers[-1].start()
+                time.sleep(1.0)  # the new loop's first steps (a cache load) are not the steady state
+                before = [counters(client, sid) for sid in ids]
+                time.sleep(seconds)
+                after = [counters(client, sid) for sid in ids]
+                shares = [(o1 - o0) / max(1, s1 - s0) for (s0, o0, _), (s1, o1, _) in zip(before, after, strict=True)]
+                steps_per_s = [(s1 - s0) / seconds for (s0, _, _), (s1, _, _) in zip(before, after, strict=True)]
+                row = {"sessions": n, "overrun_share_max": max(shares), "rate_hz_min": min(steps_per_s),
+                       "step_us_median": max(a[2] for a in after), "held": max(shares) < HOLD}  # fmt: skip
+                rows.append(row)
+                print(f"{n:3d} sessions: worst overruns {100 * row['overrun_share_max']:.2f} %, slowest "
+                      f"{row['rate_hz_min']:.0f} Hz, step {row['step_us_median']:.0f} us", flush=True)  # fmt: skip
+                if not row["held"]:
+                    break
+        finally:
+            stop.set()
+    held = [r["sessions"] for r in rows if r["held"]]
+    return {"capacity": max(held, default=0), "hold_below": HOLD, "seconds": seconds, "rows": rows}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seconds", type=float, default=15.0, help="seconds measured at each session count")
+    parser.add_argument("--max", type=int, default=12, help="stop adding sessions here")
+    parser.add_argument("--json", help="write the figures here too")
+    args = parser.parse_args(argv)
+    result = run(args.seconds, args.max)
+    print(f"capacity: {result['capacity']} lwr-teleop sessions at 1 kHz with < {100 * HOLD:.1f} % overruns each")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
