@@ -73,7 +73,21 @@ def _apply(session: Session, raw: str) -> float | None:
 
 @router.websocket("/api/stream")
 async def stream(ws: WebSocket) -> None:
-    session: Session = ws.app.state.session
+    await _serve(ws, ws.app.state.session)
+
+
+@router.websocket("/api/sessions/{session_id}/stream")
+async def visitor_stream(ws: WebSocket, session_id: str) -> None:
+    """The same stream on a visitor's session (per-visitor mode); an unknown id is refused before the handshake."""
+    visitors = ws.app.state.visitors
+    session = None if visitors is None else visitors.get(session_id)
+    if session is None:
+        await ws.close(code=4404, reason="no such session")
+        return
+    await _serve(ws, session)
+
+
+async def _serve(ws: WebSocket, session: Session) -> None:
     await ws.accept()
     rate = asyncio.Event()  # set when the client changes its rate
     period: list[float] = [0.0]  # seconds between state messages (0: none)

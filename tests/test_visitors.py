@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import secrets
 import signal
@@ -10,6 +11,8 @@ from collections.abc import Iterator
 
 import httpx
 import pytest
+import websockets.exceptions
+import websockets.sync.client
 
 from app.server import App, free_port
 
@@ -134,3 +137,22 @@ def test_a_dead_host_is_replaced_and_its_sessions_reopened(served: tuple[App, ht
     assert app.visitors.get(a).loop_pid != pid  # type: ignore[union-attr]
     assert api.get(f"/api/sessions/{a}/state").json()["scenario"] == "usm-teleop"
     assert api.put(f"/api/sessions/{a}/target", json={"position": [0.9, 0.4, 0.0]}).status_code == 200
+
+
+def test_a_visitors_stream_drives_only_its_own_session(served: tuple[App, httpx.Client], api: httpx.Client) -> None:
+    """`/api/sessions/{id}/stream` moves that session's target and no other's; an unknown id's stream is closed
+    before any message."""
+    app, _ = served
+    a, b = open_session(api), open_session(api)
+    base = app.base_url.replace("http://", "ws://") + "api/sessions/"
+    with websockets.sync.client.connect(f"{base}{a}/stream") as ws:
+        ws.send(json.dumps({"rate": 20}))
+        ws.send(json.dumps({"seq": 7, "position": [0.35, 0.45, 0.25]}))
+        deadline = time.monotonic() + 20.0
+        while (msg := json.loads(ws.recv(timeout=20.0)))["seq"] != 7:
+            assert time.monotonic() < deadline, msg
+    assert api.get(f"/api/sessions/{a}/state").json()["target_position"] == [0.35, 0.45, 0.25]
+    assert api.get(f"/api/sessions/{b}/state").json()["target_position"] != [0.35, 0.45, 0.25]
+    unknown = f"{base}{secrets.token_urlsafe(16)}/stream"
+    with pytest.raises(websockets.exceptions.WebSocketException), websockets.sync.client.connect(unknown) as ws:
+        ws.recv(timeout=10.0)
