@@ -628,7 +628,8 @@ def _visitors(request: Request) -> Visitors:
 
 
 @sessions_router.post("/api/sessions", status_code=201, response_model=SessionCreated,
-                      responses={**errors(400, 422), 503: {"model": ErrorOut, "description": "every seat taken"}})
+                      responses={**errors(400, 422), 503: {"model": ErrorOut, "description": "every seat taken, or "
+                                                           "the session's loop did not start"}})
 def create_session(request: Request, body: SessionIn | None = None) -> dict[str, Any]:
     """A session of your own: its id is the only way to reach it."""
     scenario = (body or SessionIn()).scenario
@@ -636,7 +637,7 @@ def create_session(request: Request, body: SessionIn | None = None) -> dict[str,
         raise HTTPException(422, f"scenario: unknown {scenario!r}; scenarios are {scenarios.scenario_names()}")
     try:
         session = _visitors(request).create(scenario)
-    except SeatsTakenError as exc:
+    except (SeatsTakenError, SessionError) as exc:
         raise HTTPException(503, str(exc)) from None
     except ValueError as exc:
         raise HTTPException(400, str(exc)) from None

@@ -138,9 +138,19 @@ class _Host:
         return self.transport.is_alive()
 
     def open(self, session_id: str, scenario: str) -> None:
-        """Start a session's loop on `scenario` and wait for it (ValueError for a bad scenario)."""
-        self.transport.send(OPEN, {"session_id": session_id, "scenario": scenario}).result(timeout=START_TIMEOUT)
+        """Start a session's loop on `scenario` and wait for it: ValueError for a bad scenario, SessionError if it
+        did not start within START_TIMEOUT (it is then closed, should it start later)."""
         self.sessions.add(session_id)
+        opened = self.transport.send(OPEN, {"session_id": session_id, "scenario": scenario})
+        try:
+            opened.result(timeout=START_TIMEOUT)
+        except BaseException as exc:
+            self.sessions.discard(session_id)
+            if self.alive():
+                self.transport.post(CLOSE, {"session_id": session_id})
+            if isinstance(exc, FutureTimeout):
+                raise SessionError(f"the session's loop did not start within {START_TIMEOUT:.0f} s") from None
+            raise
 
     def close_session(self, session_id: str) -> None:
         self.sessions.discard(session_id)
