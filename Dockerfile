@@ -13,11 +13,11 @@ COPY pyproject.toml README.md* ./
 COPY tb_core ./tb_core
 COPY app ./app
 COPY assets ./assets
-# editable install: tb_core finds assets/ next to itself in this tree
+# editable install: tb_core finds assets/ next to itself in this tree; the robots extra for `--robot panda` etc.
 # numba's compile cache at a path the non-root user can read, warmed at build time: the server starts on
 # compiled kernels instead of compiling them (about a minute of CPU) on its first steps
 ENV NUMBA_CACHE_DIR=/opt/numba-cache
-RUN python3 -m venv /opt/venv && /opt/venv/bin/pip install -e . && /opt/venv/bin/python -m tb_core.warmup \
+RUN python3 -m venv /opt/venv && /opt/venv/bin/pip install -e ".[robots]" && /opt/venv/bin/python -m tb_core.warmup \
     && chmod -R a+rX /opt/tb-demo /opt/venv /opt/numba-cache
 ENV PATH=/opt/venv/bin:$PATH
 

@@ -1,4 +1,5 @@
-"""Command line: `tb-demo list`, `tb-demo run NAME ...` (headless, trace + figure), `tb-demo serve ...`."""
+"""Command line: `tb-demo list`, `tb-demo robots`, `tb-demo run NAME ...` (headless, trace + figure), `tb-demo serve
+...` (a scenario, a catalogue arm with `--robot`, or any arm with `--urdf`)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
 
     sub.add_parser("list", help="name every scenario with a one-line description")
+    sub.add_parser("robots", help="the arms of example-robot-data that `serve --robot NAME` runs")
 
     run = sub.add_parser("run", help="run a scenario headless into a trace (CSV) and a figure (PNG)")
     run.add_argument("name", help="scenario name (see `tb-demo list`)")
@@ -34,6 +36,11 @@ def main(argv: list[str] | None = None) -> int:
     serve.add_argument("--host", default="127.0.0.1", help="interface to bind (default: loopback only)")
     serve.add_argument("--port", type=int, default=8080)
     serve.add_argument("--scenario", default="lwr-teleop")
+    serve.add_argument("--robot", help="serve the arm's NAME-teleop scenario (see `tb-demo robots`)")
+    serve.add_argument("--urdf", type=Path, help="serve any arm from its URDF, with both controllers (arm-teleop)")
+    serve.add_argument("--ee", help="the end-effector frame of --urdf (default: its last link)")
+    serve.add_argument("--package-dir", dest="package_dirs", action="append", default=[], type=Path, metavar="DIR",
+                       help="a folder that package:// mesh paths of --urdf resolve in (repeatable)")
     serve.add_argument("--token", help="the token clients must send (default: none on loopback, else generated)")
     serve.add_argument("--no-token", action="store_true", help="ask no token even off loopback (warns)")
     serve.add_argument("--allowed-host", dest="allowed_hosts", action="append", default=[], metavar="NAME",
@@ -50,11 +57,18 @@ def main(argv: list[str] | None = None) -> int:
         for name, description in scenarios.describe():
             print(f"{name:26s} {description}")
         return 0
+    if args.command == "robots":
+        return _robots()
     if args.command == "run":
         return _run(args)
+    try:
+        scenario = _served_scenario(args)
+    except (KeyError, ValueError, LookupError) as exc:
+        print(f"tb-demo serve: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        return 2
     from app.server import serve as serve_main
 
-    code = serve_main(host=args.host, port=args.port, scenario=args.scenario, token=args.token,
+    code = serve_main(host=args.host, port=args.port, scenario=scenario, token=args.token,
                       no_token=args.no_token, allowed_hosts=tuple(args.allowed_hosts),
                       allow_origins=tuple(args.allow_origins))  # fmt: skip
     # the server and its loop processes are stopped; the interpreter's teardown (joining viser's callback threads,
@@ -63,6 +77,52 @@ def main(argv: list[str] | None = None) -> int:
     sys.stderr.flush()
     logging.shutdown()
     os._exit(code)
+
+
+def _robots() -> int:
+    from tb_core.robot_catalog import INSTALL_HINT, available
+
+    arms = available()
+    for arm, installed in arms:
+        state = f"tb-demo serve --robot {arm.name}" if installed else "not installed"
+        print(f"{arm.name:8s} {arm.description:48s} EE {arm.ee:16s} {state}")
+    if not all(installed for _, installed in arms):
+        print(f"the robots are an optional extra: {INSTALL_HINT}")
+    return 0
+
+
+def _served_scenario(args: argparse.Namespace) -> str:
+    """The scenario `serve` runs, built once here so that a bad robot fails before the server starts."""
+    if args.robot is not None and args.urdf is not None:
+        raise ValueError("--robot and --urdf each pick the robot: give one")
+    if (args.ee is not None or args.package_dirs) and args.urdf is None:
+        raise ValueError("--ee and --package-dir describe a --urdf robot")
+    scenario = args.scenario
+    if args.robot is not None:
+        from tb_core.robot_catalog import arm
+
+        scenario = f"{arm(args.robot).name}-teleop"
+    elif args.urdf is not None:
+        scenario = _urdf_scenario(args.urdf, args.ee, args.package_dirs)
+    scenarios.load(scenario)
+    return scenario
+
+
+def _urdf_scenario(urdf: Path, ee: str | None, package_dirs: list[Path]) -> str:
+    """An arm-teleop scenario file for a URDF, in a folder of its own that the scenarios (and the loop's process)
+    read; its name."""
+    import json
+    import re
+    import tempfile
+
+    name = "urdf-" + re.sub(r"[^A-Za-z0-9_-]+", "-", urdf.stem)
+    robot: dict[str, object] = {"urdf": str(urdf.resolve()), "package_dir": [str(d.resolve()) for d in package_dirs]}
+    if ee is not None:
+        robot["ee"] = ee
+    folder = Path(tempfile.mkdtemp(prefix="tb-demo-urdf-"))
+    (folder / f"{name}.json").write_text(json.dumps({"name": name, "kind": "arm-teleop", "robot": robot}))
+    scenarios.add_folder(folder)
+    return name
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -75,7 +135,7 @@ def _run(args: argparse.Namespace) -> int:
             # a live scenario runs for a day on the server; headless it runs this long unless told otherwise
             overrides.append(f"duration={config['run_duration']}")
         sim = scenarios.load(args.name, overrides)
-    except (KeyError, ValueError) as exc:
+    except (KeyError, ValueError, LookupError) as exc:
         print(f"tb-demo run: {exc.args[0] if exc.args else exc}", file=sys.stderr)
         return 2
     out = args.out or Path("out") / f"{args.name}.csv"

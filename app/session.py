@@ -125,6 +125,7 @@ class Snapshot:
     loop: LoopStats = field(default_factory=LoopStats)
     teleop_seq: int | None = None  # the `seq` of the streamed target the loop steps towards (app/stream.py)
     wall: float = 0.0  # time.monotonic() when the loop took this snapshot (one clock for every process here)
+    robot_source: Any = None  # how the page rebuilds a URDF arm (tb_core.urdf_robots.RobotSource); None: LWR, USM
 
     def __getattr__(self, name: str) -> Any:
         if name == "status":  # not set yet (unpickling): no recursion
@@ -364,7 +365,7 @@ class _Loop:
             params=params, param_choices=sim.param_choices(),
             controls=sim.controls.model_dump(), target_range=sim.config.target_range, paused=self.paused,
             finished=self.finished, speed=self.speed, fault=self.fault, loop=self.timer.stats(self.speed / sim.dt),
-            teleop_seq=self.teleop_seq, wall=time.monotonic(),
+            teleop_seq=self.teleop_seq, wall=time.monotonic(), robot_source=sim.robot.source,
         )  # fmt: skip
 
     def _publish(self) -> None:

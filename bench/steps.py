@@ -141,16 +141,22 @@ def _pose_posture_pair(n_steps: int, warmup: int) -> dict[str, Any]:
     return lockstep(whole.step, phased, state_diff, n_steps, warmup)
 
 
-STEP_NAMES = ("lwr-ellipse", "usm-case4", "lwr-teleop", "lwr-pose-posture")
+STEP_NAMES = ("lwr-ellipse", "usm-case4", "lwr-teleop", "panda-teleop", "lwr-pose-posture")
 
 
 def run(quick: bool) -> dict[str, dict[str, Any]]:
-    """Step figures of lwr-ellipse, usm-case4, lwr-teleop (3 spheres, witness points on all links) and the srmtp
-    pose + posture LWR."""
+    """Step figures of lwr-ellipse, usm-case4, lwr-teleop (3 spheres, witness points on all links), panda-teleop
+    (the same two controllers on the Panda's URDF collision shapes, when the robots extra is installed) and the
+    srmtp pose + posture LWR."""
     warmup = 200
-    return {
+    results = {
         "lwr-ellipse": _scenario_pair("lwr-ellipse", 3000 if quick else 18850, warmup),
         "usm-case4": _scenario_pair("usm-case4", 1500 if quick else 6001, warmup),
         "lwr-teleop": _scenario_pair("lwr-teleop", 1500 if quick else 6000, warmup),
-        "lwr-pose-posture": _pose_posture_pair(1000 if quick else 4000, warmup),
     }
+    try:
+        results["panda-teleop"] = _scenario_pair("panda-teleop", 1500 if quick else 6000, warmup)
+    except LookupError as exc:  # example-robot-data is not installed
+        log.warning("panda-teleop skipped: %s", exc.args[0])
+    results["lwr-pose-posture"] = _pose_posture_pair(1000 if quick else 4000, warmup)
+    return results

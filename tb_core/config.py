@@ -15,7 +15,7 @@ import math
 from collections.abc import Mapping
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationError, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, FiniteFloat, ValidationError, model_validator
 
 Role = Literal["equality", "set-based", "inequality"]
 SolverName = Literal["tpm", "srmtp", "recursive"]
@@ -323,10 +323,36 @@ class ManipulabilityMonitor(Strict):
     rows: list[Annotated[int, Field(ge=0, le=5)]] = [0, 1, 2]
 
 
+PAPER_ROBOTS = ("lwr", "usm")
+
+
+class UrdfRobot(Strict):
+    """An arm from any URDF (`tb_core.urdf_robots`): its file, end-effector frame (default: the last link) and the
+    folders `package://` mesh paths resolve in; optionally an SRDF posture to start near and joints held still."""
+
+    urdf: str
+    ee: str | None = None
+    package_dir: list[str] = []
+    srdf: str | None = None
+    posture: str | None = None
+    lock: list[str] = []
+
+
+def _robot_name(name: str) -> str:
+    from tb_core.robot_catalog import ARMS
+
+    if name not in PAPER_ROBOTS and name not in ARMS:
+        raise ValueError(f"unknown robot {name!r}; robots are {[*PAPER_ROBOTS, *ARMS]}, or a table {{urdf, ee, ...}}")
+    return name
+
+
 class ScenarioConfig(Strict):
     name: str
     description: str
-    robot: Literal["lwr", "usm"]
+    # the kind of file the config was built from: None, a full scenario; "arm-teleop", `tb_core.arm_teleop`'s
+    kind: Literal["arm-teleop"] | None = None
+    # a papers' robot, a catalogue arm (`tb-demo robots`), or any URDF
+    robot: Annotated[str, AfterValidator(_robot_name)] | UrdfRobot
     dt: Annotated[float, Field(ge=1e-6, le=1.0)]
     duration: NonNegative
     # a live scenario runs for a day on the server; headless it runs this long unless told otherwise

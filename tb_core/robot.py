@@ -11,7 +11,7 @@ from __future__ import annotations
 import ctypes
 import logging
 from pathlib import Path
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -59,6 +59,8 @@ class RobotModel:
         self.data = model.createData()
         self.name = name or model.name
         self.urdf_path = urdf_path
+        # how an arm loaded by tb_core.urdf_robots is rebuilt (its RobotSource); None for the papers' robots
+        self.source: Any = None
         self.nq, self.nv = model.nq, model.nv
         self.root = _root_kind(model)
         # velocity indices of the actuated joints (everything after a floating root)

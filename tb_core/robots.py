@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tb_core.config import UrdfRobot
 from tb_core.robot import RobotModel
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
@@ -32,13 +33,17 @@ def load_usm() -> RobotModel:
     return RobotModel.from_urdf(ROBOTS / "usm.urdf", root="planar")
 
 
-def load_robot(name: str) -> tuple[RobotModel, str]:
-    """A robot of the papers by its scenario name ("lwr", "usm") and its end-effector frame."""
-    if name == "lwr":
+def load_robot(spec: str | UrdfRobot) -> tuple[RobotModel, str]:
+    """A scenario's robot and its end-effector frame: a robot of the papers ("lwr", "usm"), a catalogue arm by name
+    or any URDF (`tb_core.urdf_robots`, which names what is wrong with a bad one)."""
+    if spec == "lwr":
         return load_lwr(), LWR_EE_FRAME
-    if name == "usm":
+    if spec == "usm":
         return load_usm(), USM_EE_FRAME
-    raise ValueError(f"unknown robot {name!r}; robots are 'lwr', 'usm'")
+    from tb_core.urdf_robots import load_arm
+
+    arm = load_arm(spec if isinstance(spec, str) else spec.model_dump())
+    return arm.robot, arm.ee_frame
 
 
 def lwr_dh_transform(q: np.ndarray, upto: int = 7) -> np.ndarray:

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import copy
 import difflib
+import functools
 import json
+import os
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from tb_core.config import ScenarioConfig, parse
@@ -14,29 +17,94 @@ if TYPE_CHECKING:
     from tb_core.simulation import Simulation
 
 SCENARIOS = ASSETS / "scenarios"
+# more folders of scenario files (os.pathsep-separated): `tb-demo serve --urdf` and `--scenario FILE` put theirs here,
+# where the loop's child process (spawned, with this environment) finds them too
+EXTRA_DIRS_ENV = "TB_DEMO_SCENARIO_DIRS"
+
+
+def _folders() -> list[Path]:
+    extra = [Path(d) for d in os.environ.get(EXTRA_DIRS_ENV, "").split(os.pathsep) if d]
+    return [SCENARIOS, *extra]
+
+
+def _files() -> dict[str, Path]:
+    files: dict[str, Path] = {}
+    for folder in reversed(_folders()):  # the project's own files win over a folder's of the same name
+        files.update({p.stem: p for p in folder.glob("*.json")})
+    return files
 
 
 def scenario_names() -> list[str]:
-    return sorted(p.stem for p in SCENARIOS.glob("*.json"))
+    return sorted(_files())
 
 
-def load_config(name: str) -> dict[str, Any]:
-    path = SCENARIOS / f"{name}.json"
-    if not path.is_file():
+def add_folder(folder: Path) -> None:
+    """Scenario files in `folder` are listed and loaded from now on (and in processes this one starts)."""
+    dirs = [d for d in os.environ.get(EXTRA_DIRS_ENV, "").split(os.pathsep) if d]
+    if str(folder) not in dirs:
+        os.environ[EXTRA_DIRS_ENV] = os.pathsep.join([*dirs, str(folder)])
+
+
+def file_config(name: str) -> dict[str, Any]:
+    """A scenario file's contents as written (an `arm-teleop` file is not expanded)."""
+    path = _files().get(name)
+    if path is None:
         close = difflib.get_close_matches(name, scenario_names(), n=3)
         hint = f"; did you mean {', '.join(close)}?" if close else f"; scenarios are {', '.join(scenario_names())}"
         raise KeyError(f"unknown scenario {name!r}{hint}")
-    return json.loads(path.read_text())
+    return resolve_paths(json.loads(path.read_text()), path.parent)
+
+
+def resolve_paths(config: dict[str, Any], base: Path) -> dict[str, Any]:
+    """A URDF robot's file paths made absolute from `base` (the scenario file's folder), in place."""
+    robot = config.get("robot")
+    if isinstance(robot, dict):
+        for key in ("urdf", "srdf"):
+            if isinstance(robot.get(key), str):
+                robot[key] = str((base / Path(robot[key]).expanduser()).resolve())
+        dirs = robot.get("package_dir")
+        if isinstance(dirs, str | list):
+            robot["package_dir"] = [str((base / Path(d).expanduser()).resolve())
+                                    for d in ([dirs] if isinstance(dirs, str) else dirs)]  # fmt: skip
+    return config
+
+
+def expand(config: dict[str, Any]) -> dict[str, Any]:
+    """The whole scenario of a file's contents: an `arm-teleop` file is written out from its robot's model."""
+    if config.get("kind") != "arm-teleop":
+        return config
+    return copy.deepcopy(_expanded(json.dumps(config, sort_keys=True)))
+
+
+@functools.lru_cache(maxsize=32)
+def _expanded(text: str) -> dict[str, Any]:
+    # deriving the posture, reach and obstacles samples the model: once per file contents and process
+    from tb_core.arm_teleop import expand as expand_arm
+
+    return expand_arm(json.loads(text))
+
+
+def load_config(name: str) -> dict[str, Any]:
+    """The whole scenario of a file, every key that `--set` and the live edits can change."""
+    return expand(file_config(name))
 
 
 def is_interactive(name: str) -> bool:
-    """Whether a viewer may change anything in the scenario (its file's `controls`)."""
-    return any(load_config(name).get("controls", {}).values())
+    """Whether a viewer may change anything in the scenario (its file's `controls`; every arm-teleop file)."""
+    config = file_config(name)
+    return config.get("kind") == "arm-teleop" or any(config.get("controls", {}).values())
 
 
 def describe() -> list[tuple[str, str]]:
     """(name, one-line description) of every scenario."""
-    return [(n, load_config(n)["description"]) for n in scenario_names()]
+    return [(n, _description(file_config(n))) for n in scenario_names()]
+
+
+def _description(config: dict[str, Any]) -> str:
+    if "description" in config:
+        return config["description"]
+    robot = config["robot"]
+    return f"{robot if isinstance(robot, str) else Path(robot['urdf']).name}: arm teleoperation, both controllers"
 
 
 def _children(node: Any) -> list[tuple[str, Any]]:

@@ -22,9 +22,15 @@ def warm_up(steps: int = 3) -> float:
     """Run each scenario a few steps and each solver once; the seconds it took (a compile, or a cache load)."""
     start = time.perf_counter()
     for name in scenarios.scenario_names():
-        sim = scenarios.load(name)
-        for _ in range(steps):
-            sim.step()
+        try:
+            sim = scenarios.load(name)
+        except LookupError as exc:  # an arm of the optional robots extra, not installed here
+            log.info("tb_core.warmup: %s skipped: %s", name, exc.args[0])
+            continue
+        for controller in sim.controllers:  # every controller: each has its own solver, level and task mix
+            sim.controller_name = controller
+            for _ in range(steps):
+                sim.step()
     J, b = [np.eye(2, 7), np.ones((1, 7))], [np.zeros(2), np.zeros(1)]
     solvers.tpm(J, b, null_space_term=np.zeros(7))
     solvers.srmtp(J, b)

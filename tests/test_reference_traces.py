@@ -26,7 +26,12 @@ DERIVATIVE_TOLERANCE = {"qdd": 1e-7, "qd": 1e-8}
 HELD_UNTIL = {"lwr-ellipse-3d": 11.0}
 
 
-@pytest.mark.parametrize("name", scenarios.scenario_names())
+# the arm-teleop scenarios are held to their properties (tests/test_arms.py), not to recorded numbers: those follow
+# example-robot-data's meshes and the posture derived from them
+RECORDED = [n for n in scenarios.scenario_names() if scenarios.file_config(n).get("kind") != "arm-teleop"]
+
+
+@pytest.mark.parametrize("name", RECORDED)
 def test_trace_equals_reference(name: str) -> None:
     """Continuous columns within 1e-9 of the reference (joint rates 1e-8, accelerations 1e-7), discrete columns
     equal on every row, same row count."""

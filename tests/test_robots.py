@@ -157,7 +157,7 @@ def point_frames(rob: RobotModel) -> list[int]:
     return [i for i, f in enumerate(rob.model.frames) if f.name not in ("universe", "root_joint")]
 
 
-@pytest.mark.parametrize("name", ROBOT_NAMES)
+@pytest.mark.parametrize("name", [*ROBOT_NAMES, "panda", "ur5"])
 @pytest.mark.parametrize("seed", SEEDS)
 def test_point_jacobian_and_jdot_v_match_finite_differences(name, seed):
     """RobotModel.point(): the position's central difference along v equals J v, and (J(q+hv) - J(q-hv))/(2h) v
@@ -264,7 +264,7 @@ def test_unknown_frame_is_a_key_error():
         robot("lwr").frame_id("no_such_frame")
 
 
-@pytest.mark.parametrize("name", ["lwr", "usm"])
+@pytest.mark.parametrize("name", ["lwr", "usm", "panda", "ur5"])
 def test_frame_kinematics_equal_pinocchios_frame_jacobians(name):
     """RobotModel.frame (the Jacobian shifted from pinocchio's joint Jacobians, compiled) equals pinocchio's own
     getFrameJacobian and getFrameJacobianTimeVariation (world-aligned axes) on every frame at random states."""

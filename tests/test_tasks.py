@@ -37,9 +37,11 @@ from tb_core.tasks import (
 SEEDS = [0, 1, 2]
 H = 1e-5  # central-difference step
 ROBOT_NAMES = ["lwr", "usm", "lwr_freeflyer"]
-EE = {"lwr": "dh7", "usm": "head_tip", "lwr_freeflyer": "dh7"}
-MID = {"lwr": "dh4", "usm": "link3", "lwr_freeflyer": "dh4"}
-LINK = {"lwr": "dh5", "usm": "link4", "lwr_freeflyer": "dh5"}
+# the arms of example-robot-data (tb_core.urdf_robots) in the finite-difference tests too
+FD_ROBOTS = [*ROBOT_NAMES, "panda", "ur5"]
+EE = {"lwr": "dh7", "usm": "head_tip", "lwr_freeflyer": "dh7", "panda": "panda_hand_tcp", "ur5": "tool0"}
+MID = {"lwr": "dh4", "usm": "link3", "lwr_freeflyer": "dh4", "panda": "panda_link4", "ur5": "forearm_link"}
+LINK = {"lwr": "dh5", "usm": "link4", "lwr_freeflyer": "dh5", "panda": "panda_link5", "ur5": "wrist_1_link"}
 
 
 
@@ -116,8 +118,8 @@ VALUE_KINDS = [
 JDOT_KINDS = [kind for kind in VALUE_KINDS if not kind.startswith("manipulability")]
 
 
-def cases(kinds):
-    return [pytest.param(n, k, id=f"{n}-{k}") for n in ROBOT_NAMES for k in kinds if make_task(n, k) is not None]
+def cases(kinds, names=ROBOT_NAMES):
+    return [pytest.param(n, k, id=f"{n}-{k}") for n in names for k in kinds if make_task(n, k) is not None]
 
 
 def value_difference(task, rob: RobotModel, q_p: np.ndarray, q_m: np.ndarray) -> np.ndarray:
@@ -137,7 +139,7 @@ def value_difference(task, rob: RobotModel, q_p: np.ndarray, q_m: np.ndarray) ->
 # ---------------------------------------------------------------------------------------------------- Jacobians
 
 
-@pytest.mark.parametrize(("name", "kind"), cases(VALUE_KINDS))
+@pytest.mark.parametrize(("name", "kind"), cases(VALUE_KINDS, FD_ROBOTS))
 @pytest.mark.parametrize("seed", SEEDS)
 def test_jacobian_matches_finite_differences(name, kind, seed):
     """J v equals the central difference of the task value along random tangent directions v (rotation vector of
@@ -158,7 +160,7 @@ def test_jacobian_matches_finite_differences(name, kind, seed):
         np.testing.assert_allclose(fd, Jv, rtol=0, atol=tol)
 
 
-@pytest.mark.parametrize(("name", "kind"), cases(JDOT_KINDS))
+@pytest.mark.parametrize(("name", "kind"), cases(JDOT_KINDS, FD_ROBOTS))
 @pytest.mark.parametrize("seed", SEEDS)
 def test_jdot_v_matches_finite_differences(name, kind, seed):
     """Jdot v from update(q, v, with_jdot=True) equals (J(q + h v) - J(q - h v)) / (2h) @ v."""

@@ -52,7 +52,7 @@ class UI:
         self.params = ParamsPanel(gui, commands)
         self.obstacles = ObstaclePanel(gui, scene, commands)
         self.plots = LivePlots(gui)
-        self.drawing = SceneDrawing(scene, commands)
+        self.drawing = SceneDrawing(scene, commands, gui)
         self._rebuilt: tuple[_Rebuilt, ...] = (self.tasks, self.params, self.obstacles, self.plots)
         self._keys: dict[_Rebuilt, Any] = {}  # the key each part was last built for
         self._scenario: str | None = None

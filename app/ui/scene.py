@@ -19,6 +19,7 @@ import viser
 from app.session import Snapshot
 from app.ui.commands import Commands
 from app.ui.geometry import heading_to_quat, matrix_to_quat, polyline, quat_to_matrix, rotation_from_z
+from app.ui.robot_meshes import MeshRobotDrawing
 from tb_core.robot import RobotModel
 
 TRAIL_POINTS = 300
@@ -351,9 +352,10 @@ def frame_camera(server: viser.ViserServer, base: np.ndarray, ee_position: np.nd
 class SceneDrawing:
     """Every drawing but the obstacles: the robot (per scenario) and the parts that every scenario has."""
 
-    def __init__(self, scene: viser.SceneApi, commands: Commands) -> None:
+    def __init__(self, scene: viser.SceneApi, commands: Commands, gui: viser.GuiApi | None = None) -> None:
         self.scene = scene
-        self.robot: RobotDrawing | None = None
+        self.gui = gui  # for the mesh robot's collision-shapes toggle
+        self.robot: RobotDrawing | MeshRobotDrawing | None = None
         self.ee_frame = EEFrame(scene)
         self.target_marker = TargetMarker(scene)
         self.trails = Trails(scene)
@@ -362,11 +364,13 @@ class SceneDrawing:
         self.cone = PointingCone(scene)
         self.target = TargetGizmo(scene, commands)
 
-    def new_scenario(self, snap: Snapshot) -> RobotDrawing:
+    def new_scenario(self, snap: Snapshot) -> RobotDrawing | MeshRobotDrawing:
         """Draw the scenario's robot (returned), forget the trails and rebuild the target gizmo."""
         if self.robot is not None:
             self.robot.remove()
-        self.robot = RobotDrawing(self.scene, snap)
+        # an arm from a URDF is drawn with its meshes (app/ui/robot_meshes.py), the papers' robots as capsules
+        self.robot = RobotDrawing(self.scene, snap) if snap.robot_source is None else \
+            MeshRobotDrawing(self.scene, self.gui, snap)  # fmt: skip
         self.trails.clear()
         self.target.rebuild(snap, scene_extras(snap))
         return self.robot

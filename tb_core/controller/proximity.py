@@ -118,6 +118,11 @@ def make_proximity(robot: RobotModel, entry: AvoidanceEntry, ee_frame_id: int) -
     """The distance measure an avoidance entry asks for (a `PointProximity` or a `WitnessProximity`)."""
     if entry.control_points == "witness":
         # python-fcl and trimesh load only for witness points: fixed points need numpy alone
+        if robot.source is not None:  # an arm loaded by tb_core.urdf_robots: its URDF's collision shapes
+            from tb_core.collision_model import collision_shapes
+            from tb_core.controller.shape_proximity import ShapeProximity
+
+            return ShapeProximity(collision_shapes(robot.source, robot), ee_frame_id)
         from tb_core.controller.witness import WitnessProximity
 
         return WitnessProximity(robot, ee_frame_id)

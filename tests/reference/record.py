@@ -48,5 +48,6 @@ def record(name: str) -> Path:
 
 
 if __name__ == "__main__":
-    for scenario in sys.argv[1:] or scenarios.scenario_names():
+    recorded = [n for n in scenarios.scenario_names() if scenarios.file_config(n).get("kind") != "arm-teleop"]
+    for scenario in sys.argv[1:] or recorded:
         print(record(scenario))
