@@ -13,8 +13,8 @@ COPY pyproject.toml README.md* ./
 COPY tb_core ./tb_core
 COPY app ./app
 COPY assets ./assets
-# editable install: tb_core finds assets/ next to itself in this tree
-RUN python3 -m venv /opt/venv && /opt/venv/bin/pip install -e . && chmod -R a+rX /opt/tb-demo /opt/venv
+# editable install: tb_core finds assets/ next to itself in this tree; the robots extra for `--robot panda` etc.
+RUN python3 -m venv /opt/venv && /opt/venv/bin/pip install -e ".[robots]" && chmod -R a+rX /opt/tb-demo /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 
 USER tb
