@@ -27,6 +27,12 @@ def served() -> Iterator[tuple[App, httpx.Client]]:
     app.start()
     try:
         with httpx.Client(base_url=app.base_url.rstrip("/"), timeout=90.0) as client:
+            # the host process imports and loads its kernels first (seconds, more on a busy machine): wait for it
+            deadline = time.monotonic() + 180.0
+            while (first := client.post("/api/sessions", json={"scenario": "lwr-teleop"})).status_code == 503:
+                assert time.monotonic() < deadline, first.text
+            assert first.status_code == 201, first.text
+            client.delete(f"/api/sessions/{first.json()['id']}")
             yield app, client
     finally:
         app.stop()
