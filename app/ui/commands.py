@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import viser
 
 from app.session import Session, SessionError, Snapshot
+from app.ui.viser_loop import ViserLoop
 
 log = logging.getLogger(__name__)
 
@@ -18,14 +20,19 @@ SLOW_TIMEOUT = 30.0  # s: loading a scenario or copying the trace can take this 
 class Commands:
     """Sends commands to the session from the widgets' callbacks (viser runs them in a thread pool)."""
 
-    def __init__(self, session: Session) -> None:
+    def __init__(self, session: Session, viser_loop: ViserLoop) -> None:
         self.session = session
+        self.viser_loop = viser_loop
         self._lock = threading.Lock()
 
     @property
     def snapshot(self) -> Snapshot:
         """The latest snapshot: what the callbacks compare a widget's new value with."""
         return self.session.snapshot
+
+    def show(self, fn: Callable[[], Any]) -> None:
+        """A write to viser from a callback: on viser's event loop, like every other (`viser_loop`)."""
+        self.viser_loop.run(fn)
 
     def send(self, client: viser.ClientHandle | None, op: str, **kwargs: Any) -> bool:
         """Send a command; show a rejection to the browser that asked. True when the session accepted it."""
@@ -36,5 +43,6 @@ class Commands:
         except (ValueError, SessionError) as exc:
             log.info("UI command %s rejected: %s", op, exc)
             if client is not None:
-                client.add_notification(title=f"{op} rejected", body=str(exc), color="red", auto_close_seconds=6.0)
+                title, body = f"{op} rejected", str(exc)
+                self.show(lambda: client.add_notification(title=title, body=body, color="red", auto_close_seconds=6.0))
             return False

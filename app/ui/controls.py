@@ -29,7 +29,8 @@ class Controls:
 
         @self.scenario.on_update
         def _(event: viser.GuiEvent) -> None:
-            if self.scenario.value != commands.snapshot.scenario:
+            # client None: set from code to show a snapshot, not a choice (also below and in every panel)
+            if event.client is not None and self.scenario.value != commands.snapshot.scenario:
                 commands.send(event.client, "scenario", name=self.scenario.value)
 
         for label, op in (("Run", "resume"), ("Pause", "pause"), ("Step", "step"), ("Reset", "reset")):
@@ -38,7 +39,7 @@ class Controls:
 
         @self.speed.on_update
         def _(event: viser.GuiEvent) -> None:
-            if abs(self.speed.value - commands.snapshot.speed) > 1e-9:
+            if event.client is not None and abs(self.speed.value - commands.snapshot.speed) > 1e-9:
                 commands.send(event.client, "speed", factor=float(self.speed.value))
 
         self.download = gui.add_button("Download trace (CSV)")
@@ -52,8 +53,12 @@ class Controls:
         except (ValueError, SessionError) as exc:
             log.warning("trace download failed: %s", exc)
             return
-        if event.client is not None:
-            event.client.send_file_download(f"{session.snapshot.scenario}.csv", rows_to_csv(columns, data).encode())
+        client = event.client
+        if client is not None:
+            content = rows_to_csv(columns, data).encode()
+            # saved at once: without it viser shows a link to click, a second click for the same download
+            name = f"{session.snapshot.scenario}.csv"
+            self.commands.show(lambda: client.send_file_download(name, content, save_immediately=True))
 
     def show_scenario(self, snap: Snapshot) -> None:
         """A new scenario, chosen here or elsewhere; the callback then sees it equal to the snapshot: no command."""

@@ -22,12 +22,18 @@ class ObstaclePanel:
         self.commands = commands
         self.folder = gui.add_folder("Obstacles", expand_by_default=False)
         with self.folder:
-            self.radius = gui.add_number("Radius (m)", initial_value=0.05, min=0.005, max=1.0, step=0.005)
+            # two fields: the radius of an obstacle still to add is not the radius of the one selected
             self.select = gui.add_dropdown("Selected obstacle", ("none",))
-            add, remove = gui.add_button("Add obstacle"), gui.add_button("Remove obstacle")
+            self.radius = gui.add_number("Selected obstacle radius (m)", initial_value=0.05, min=0.005, max=1.0,
+                                         step=0.005)  # fmt: skip
+            remove = gui.add_button("Remove obstacle")
+            self.new_radius = gui.add_number("New obstacle radius (m)", initial_value=0.05, min=0.005, max=1.0,
+                                             step=0.005)  # fmt: skip
+            add = gui.add_button("Add obstacle")
         add.on_click(self._add)
         remove.on_click(self._remove)
         self.radius.on_update(self._resize)
+        self.select.on_update(lambda _: commands.show(lambda: self._show_selected(commands.snapshot)))
         self._gizmos: dict[str, viser.TransformControlsHandle] = {}
         self._handles: list[Any] = []
         self._dragging: set[str] = set()
@@ -57,6 +63,7 @@ class ObstaclePanel:
 
     def update(self, snap: Snapshot) -> None:
         """Follow obstacles moved elsewhere (API, other browsers), except the ones being dragged here."""
+        self._show_selected(snap)
         for obs in snap.obstacles:
             oid = str(obs.get("id"))
             gizmo = self._gizmos.get(oid)
@@ -75,18 +82,28 @@ class ObstaclePanel:
         self._handles = []
         self._gizmos = {}
 
+    def _show_selected(self, snap: Snapshot) -> None:
+        """The radius field shows the selected obstacle's radius; its callback sees client None: no command."""
+        current = {str(o.get("id")): o for o in snap.obstacles}
+        chosen = current.get(self.select.value)
+        if chosen is not None and abs(float(chosen.get("radius", 0.0)) - self.radius.value) > 1e-9:
+            self.radius.value = float(chosen.get("radius", 0.0))
+
     def _on_drag(self, event: viser.TransformControlsEvent, oid: str) -> None:
         phase = getattr(event, "phase", "update")
         if phase == "start":
             self._dragging.add(oid)
         gizmo = self._gizmos.get(oid)
         if gizmo is not None:
-            self.select.value = oid
+            if self.select.value != oid:
+                self.commands.show(lambda: setattr(self.select, "value", oid))
             self.commands.send(event.client, "move_obstacle", id=oid, position=np.asarray(gizmo.position).tolist())
         if phase == "end":
             self._dragging.discard(oid)
 
     def _resize(self, event: viser.GuiEvent) -> None:
+        if event.client is None:  # set from code to show the selected obstacle
+            return
         chosen = self.select.value
         current = {str(o.get("id")): o for o in self.commands.snapshot.obstacles}
         if chosen in current and abs(float(current[chosen].get("radius", 0.0)) - self.radius.value) > 1e-9:
@@ -94,7 +111,9 @@ class ObstaclePanel:
 
     def _add(self, event: viser.GuiEvent) -> None:
         position = np.asarray(self.commands.snapshot.target_position, dtype=float) + NEW_OBSTACLE_OFFSET
-        self.commands.send(event.client, "add_obstacle", position=position.tolist(), radius=float(self.radius.value))
+        self.commands.send(
+            event.client, "add_obstacle", position=position.tolist(), radius=float(self.new_radius.value)
+        )
 
     def _remove(self, event: viser.GuiEvent) -> None:
         chosen = self.select.value

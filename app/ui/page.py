@@ -12,17 +12,21 @@ import viser
 from app.session import Session, Snapshot
 from app.ui.commands import Commands
 from app.ui.controls import Controls
+from app.ui.intro import Intro
 from app.ui.obstacles import ObstaclePanel
 from app.ui.params_panel import ParamsPanel
 from app.ui.plots import LivePlots
 from app.ui.scene import SceneDrawing, frame_camera
+from app.ui.stale import StaleNotice
 from app.ui.status import StatusPanel
 from app.ui.task_panel import TaskPanel
+from app.ui.viser_loop import ViserLoop
 
 log = logging.getLogger(__name__)
 
 FRAME_HZ = 30.0
 PLOT_EVERY = 3  # frames between panel and plot updates (10 Hz)
+HEARTBEAT_SECONDS = 0.5  # between beats of the stale-view notice, with or without new snapshots
 
 
 class _Rebuilt(Protocol):
@@ -33,19 +37,32 @@ class _Rebuilt(Protocol):
 
 
 class UI:
-    """The page of one session, drawn at FRAME_HZ from the latest snapshot in a thread of its own."""
+    """The page of one session, drawn at FRAME_HZ from the latest snapshot by a thread of its own; every write to
+    viser runs on viser's event loop (`viser_loop`)."""
 
     def __init__(self, server: viser.ViserServer, session: Session) -> None:
         self.server = server
         self.session = session
+        self.viser_loop = ViserLoop(server)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        commands = Commands(session)
-        gui, scene = server.gui, server.scene
-        gui.configure_theme(show_share_button=False, control_width="large")
+        self._keys: dict[_Rebuilt, Any] = {}  # the key each part was last built for
+        self._scenario: str | None = None
+        self._last_t = -1.0
+        self._frame_count = 0
+        self.viser_loop.run(self._build)
+
+    def _build(self) -> None:
+        commands = Commands(self.session, self.viser_loop)
+        gui, scene = self.server.gui, self.server.scene
+        gui.configure_theme(show_share_button=False, control_width="large",
+                            titlebar_content={"buttons": ({"text": "API docs", "icon": "Description",
+                                                           "href": "/docs"},), "image": None})  # fmt: skip
         scene.set_up_direction("+z")
-        scene.add_grid("/grid", width=6.0, height=6.0, cell_size=0.25, section_size=1.0)
+        self.grid = scene.add_grid("/grid", width=6.0, height=6.0, cell_size=0.25, section_size=1.0)
         # the panel, top to bottom
+        self.intro = Intro(gui)
+        self.stale = StaleNotice(gui)
         self.controls = Controls(gui, commands)
         self.status = StatusPanel(gui)
         self.tasks = TaskPanel(gui, commands)
@@ -54,10 +71,6 @@ class UI:
         self.plots = LivePlots(gui)
         self.drawing = SceneDrawing(scene, commands)
         self._rebuilt: tuple[_Rebuilt, ...] = (self.tasks, self.params, self.obstacles, self.plots)
-        self._keys: dict[_Rebuilt, Any] = {}  # the key each part was last built for
-        self._scenario: str | None = None
-        self._last_t = -1.0
-        self._frame_count = 0
 
     @property
     def target(self) -> viser.TransformControlsHandle:
@@ -66,6 +79,7 @@ class UI:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
+        self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="tb-ui", daemon=True)
         self._thread.start()
 
@@ -77,15 +91,20 @@ class UI:
     def _run(self) -> None:
         period = 1.0 / FRAME_HZ
         next_t = time.perf_counter()
+        next_beat = next_t
         last_seq = -1
         while not self._stop.is_set():
             snap = self.session.snapshot
-            if snap.seq != last_seq:
-                last_seq = snap.seq
-                try:
-                    self._frame(snap)
-                except Exception:  # a drawing problem must not stop the page
-                    log.exception("UI frame failed")
+            now = time.perf_counter()
+            try:
+                if snap.seq != last_seq:
+                    last_seq = snap.seq
+                    self.viser_loop.run(lambda snap=snap: self._frame(snap))
+                if now >= next_beat:
+                    next_beat = now + HEARTBEAT_SECONDS
+                    self.viser_loop.run(self.stale.beat)
+            except Exception:  # a drawing problem must not stop the page
+                log.exception("UI frame failed")
             next_t = max(next_t + period, time.perf_counter())
             self._stop.wait(max(0.0, next_t - time.perf_counter()))
 
@@ -99,15 +118,17 @@ class UI:
         self._frame_count += 1
         self.plots.record(snap)
         self.drawing.record(snap)
+        # a paused loop publishes only after commands: each of those snapshots is the last one for a while
+        panel = self._frame_count % PLOT_EVERY == 0 or snap.paused
         with self.server.atomic():
             self.drawing.update(snap)
             self.obstacles.update(snap)
-            if self._frame_count % PLOT_EVERY == 0:
+            if panel:
                 self.status.update(snap)
                 self.tasks.update(snap)
                 self.controls.update(snap)
                 self.params.update(snap)
-                self.plots.update()
+                self.plots.update(snap)
 
     def _rebuild(self, snap: Snapshot) -> None:
         """Rebuild the scenario-dependent parts whose key changed; all of them for a new scenario."""
@@ -115,6 +136,7 @@ class UI:
         if new_scenario:
             self._scenario = snap.scenario
             robot = self.drawing.new_scenario(snap)
+            self.grid.position = (0.0, 0.0, robot.floor_z)
             frame_camera(self.server, robot.base_position, snap.ee_position)
             self.plots.clear()
             self.controls.show_scenario(snap)

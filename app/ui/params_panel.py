@@ -61,9 +61,13 @@ class ParamsPanel:
         self._widgets = {}
 
     def _set(self, event: viser.GuiEvent, name: str, handle: Any) -> None:
+        """A browser's change only: `update` sets values from an older snapshot than `commands.snapshot`, and
+        sending those would apply one controller's solver or level to another after a controller switch."""
+        if event.client is None:
+            return
         value = handle.value
         current = self.commands.snapshot.params.get(name)
         if value == current:
             return
         if not self.commands.send(event.client, "set_params", values={name: value}):
-            handle.value = current  # rejected: show the value that holds
+            self.commands.show(lambda: setattr(handle, "value", current))  # rejected: show the value that holds

@@ -89,8 +89,9 @@ def plot_layout(snap: Snapshot) -> tuple[Plot, ...]:
         thresholds = _published(snap, [Series(k, k, _threshold(k), reference=True) for k in THRESHOLDS])
         plots.append(Plot("distances (m)", (*distances, *thresholds)))
     if snap.tasks:
-        plots.append(Plot("task errors", tuple(Series(f"error {t.name}", t.name, _task_error(t.name))
-                                               for t in snap.tasks)))  # fmt: skip
+        # by name, not in the stack's order: a reorder keeps the chart (and each task its colour)
+        plots.append(Plot("task errors", tuple(Series(f"error {name}", name, _task_error(name))
+                                               for name in sorted(t.name for t in snap.tasks))))  # fmt: skip
     plots.append(Plot("joint velocities", tuple(Series(f"v{i + 1}", f"v{i + 1}", _joint_velocity(i))
                                                 for i in range(len(snap.qdot)))))  # fmt: skip
     plots.append(Plot("mode timeline", (
@@ -108,36 +109,51 @@ def _finite(value: float | None) -> float | None:
 
 
 class LivePlots:
-    """The Live plots folder: the charts of the current layout and the history they are drawn from."""
+    """The Live plots folder: the charts of the current layout and the history they are drawn from.
+
+    The charts are built once per scenario; a change of layout (a task added, removed or renamed) changes the series
+    of the charts it concerns in place, so that no chart is replaced while data is on its way to it.
+    """
 
     def __init__(self, gui: viser.GuiApi) -> None:
         self.gui = gui
         self.folder = gui.add_folder("Live plots")
         self.layout: tuple[Plot, ...] = ()
-        self._handles: list[viser.GuiUplotHandle] = []
+        self._handles: dict[str, viser.GuiUplotHandle] = {}  # by plot title
         self._series: tuple[Series, ...] = ()
         self._rows: deque[tuple[float, dict[str, float | None]]] = deque()
 
     @staticmethod
-    def key(snap: Snapshot) -> tuple[Plot, ...]:
-        """The charts are rebuilt when the layout changes (series compare by name, label and style)."""
-        return plot_layout(snap)
+    def key(snap: Snapshot) -> str:
+        return snap.scenario
 
     def rebuild(self, snap: Snapshot) -> None:
-        """New charts for the snapshot's layout; the history is kept (it is cleared by `clear`)."""
+        """The charts of a new scenario; the history is kept (it is cleared by `clear`)."""
         self._remove_charts()
-        self.layout = plot_layout(snap)
-        self._series = tuple(s for plot in self.layout for s in plot.series)
-        empty = np.zeros(2)
-        with self.folder:
-            for plot in self.layout:
-                series = [viser.uplot.Series(label="t (s)")]
-                for i, s in enumerate(plot.series):
-                    series.append(viser.uplot.Series(label=s.label, stroke=COLORS[i % len(COLORS)], width=1.5,
-                                                     **({"dash": (6.0, 4.0)} if s.reference else {})))  # fmt: skip
-                handle = self.gui.add_uplot((empty,) * len(series), tuple(series), title=plot.title, aspect=2.0,
-                                            scales={"x": viser.uplot.Scale(time=False)})  # fmt: skip
-                self._handles.append(handle)
+        self._follow(snap)
+
+    def _follow(self, snap: Snapshot) -> None:
+        """Add, change (series only) or remove charts where the snapshot's layout differs from the drawn one."""
+        layout = plot_layout(snap)
+        if layout == self.layout:
+            return
+        titles = {plot.title for plot in layout}
+        for title in [t for t in self._handles if t not in titles]:
+            self._handles.pop(title).remove()
+        drawn = {plot.title: plot for plot in self.layout}
+        for plot in layout:
+            handle = self._handles.get(plot.title)
+            if handle is None:
+                with self.folder:
+                    self._handles[plot.title] = self.gui.add_uplot(
+                        _empty(plot), _uplot_series(plot), title=plot.title, aspect=2.0,
+                        scales={"x": viser.uplot.Scale(time=False)})  # fmt: skip
+            elif drawn.get(plot.title) != plot:
+                # data first, of the new width: the chart never holds more series than data columns
+                handle.data = _empty(plot)
+                handle.series = _uplot_series(plot)
+        self.layout = layout
+        self._series = tuple(s for plot in layout for s in plot.series)
 
     def record(self, snap: Snapshot) -> None:
         """One row per simulated time; rows older than PLOT_SECONDS are dropped."""
@@ -151,21 +167,35 @@ class LivePlots:
         """Forget the history (a new scenario, or a reset)."""
         self._rows.clear()
 
-    def update(self) -> None:
-        if len(self._rows) < 2 or not self._handles:
+    def update(self, snap: Snapshot) -> None:
+        self._follow(snap)
+        if len(self._rows) < 2:
             return
         t = np.array([row[0] for row in self._rows])
-        for plot, handle in zip(self.layout, self._handles, strict=True):
+        for plot in self.layout:
             # a list, not a tuple: viser 1.1.1 casts a tuple's items to float64 arrays, which turns None back into
             # NaN, and one NaN or infinity leaves the whole chart empty (uPlot's y range becomes NaN)
             columns = [[values.get(s.name) for _, values in self._rows] for s in plot.series]
-            handle.data = [t, *columns]  # type: ignore[assignment]
+            self._handles[plot.title].data = [t, *columns]  # type: ignore[assignment]
 
     def remove(self) -> None:
         self._remove_charts()
         self.folder.remove()
 
     def _remove_charts(self) -> None:
-        for handle in self._handles:
+        for handle in self._handles.values():
             handle.remove()
-        self._handles = []
+        self._handles = {}
+        self.layout = ()
+
+
+def _uplot_series(plot: Plot) -> tuple[viser.uplot.Series, ...]:
+    series = [viser.uplot.Series(label="t (s)")]
+    for i, s in enumerate(plot.series):
+        series.append(viser.uplot.Series(label=s.label, stroke=COLORS[i % len(COLORS)], width=1.5,
+                                         **({"dash": (6.0, 4.0)} if s.reference else {})))  # fmt: skip
+    return tuple(series)
+
+
+def _empty(plot: Plot) -> tuple[np.ndarray, ...]:
+    return (np.zeros(2),) * (len(plot.series) + 1)

@@ -26,6 +26,7 @@ ELLIPSOID_SCALE = 0.15  # m per unit singular value of the EE position Jacobian,
 CONE_HEIGHT = 0.2  # m, display only
 CONE_MAX_HALF_ANGLE = 1.4  # rad: a wider cone would be a huge flat disc
 CAMERA_OFFSET = np.array([1.0, -1.4, 1.1])  # from the look-at point, in units of the robot's reach
+PANEL_SHIFT = 0.45  # of the reach: the look-at point's shift to the right of the robot
 REPULSION_ARROW = 0.1  # m: the arrow's length when the scenario publishes a direction only
 
 
@@ -72,6 +73,8 @@ class RobotDrawing:
             self.handles.append(scene.add_mesh_simple(f"/robot/g{i}", mesh.vertices, mesh.faces, color=color,
                                                       cast_shadow=False, receive_shadow=False))  # fmt: skip
         self.robot.update(snap.q_pin)
+        pin.updateGeometryPlacements(model, self.robot.data, self.geom, self.geom_data)
+        self.floor_z = _lowest_point(self.geom, self.geom_data)
         # the EE frame: the frame at the reported EE position (the last one when several coincide)
         dists = [np.linalg.norm(self.robot.data.oMf[f].translation - snap.ee_position) for f in range(model.nframes)]
         self.ee_frame = int(len(dists) - 1 - int(np.argmin(dists[::-1])))
@@ -93,6 +96,16 @@ class RobotDrawing:
     def remove(self) -> None:
         for h in self.handles:
             h.remove()
+
+
+def _lowest_point(geom: pin.GeometryModel, geom_data: pin.GeometryData) -> float:
+    """The lowest z of the capsules (along their local z, as pinocchio places them): where the floor grid goes."""
+    low = math.inf
+    for obj, placement in zip(geom.geometryObjects, geom_data.oMg, strict=True):
+        half, radius = float(getattr(obj.geometry, "halfLength", 0.0)), float(getattr(obj.geometry, "radius", 0.03))
+        for end in (-half, half):
+            low = min(low, float(placement.act(np.array([0.0, 0.0, end]))[2]) - radius)
+    return low if math.isfinite(low) else 0.0
 
 
 class EEFrame:
@@ -274,71 +287,98 @@ class PointingCone:
 
 
 class TargetGizmo:
-    """The draggable target: a drag sends `set_target`; the snapshot moves it only while nobody drags it."""
+    """The draggable target: a drag sends `set_target`; the snapshot moves it only while nobody drags it.
+
+    The arrows stay along the world axes. On a 3-D arm a second, rotation-only gizmo on the target turns the pointing
+    direction (its z axis); on the planar robot the gizmo's own yaw is the target heading.
+    """
 
     def __init__(self, scene: viser.SceneApi, commands: Commands) -> None:
         self.scene = scene
         self.commands = commands
         self._dragging = False
+        self._followed: tuple | None = None  # the snapshot's target the gizmo last followed
         self.handle = scene.add_transform_controls("/target", scale=0.3, visible=False)
+        self.pointing: viser.TransformControlsHandle | None = None
         self.handle.on_update(self._on_drag)
 
     def rebuild(self, snap: Snapshot, extras: SceneExtras) -> None:
         """A new scenario: size, axes and visibility depend on the robot and on whether the target is movable."""
         planar = snap.root == "planar"
-        self.handle.remove()
+        movable = snap.controls.get("target", False)
+        self.remove()
+        self._followed = None
         self.handle = self.scene.add_transform_controls(
             "/target", scale=0.5 if planar else 0.25, active_axes=(True, True, not planar),
-            disable_rotations=False, visible=snap.controls.get("target", False),
-            position=snap.target_position, wxyz=self._wxyz(snap, extras),
+            disable_rotations=not planar, visible=movable, position=snap.target_position,
+            wxyz=heading_to_quat(snap.target_heading) if snap.target_heading is not None else (1.0, 0.0, 0.0, 0.0),
         )  # fmt: skip
         self.handle.on_update(self._on_drag)
+        if not planar and extras.pointing_direction is not None:
+            self.pointing = self.scene.add_transform_controls(
+                "/target/pointing", scale=0.15, disable_axes=True, disable_sliders=True, visible=movable,
+                wxyz=matrix_to_quat(rotation_from_z(extras.pointing_direction)),
+            )  # fmt: skip
+            self.pointing.on_update(self._on_drag)
 
     def axis(self) -> np.ndarray:
-        """The gizmo's z axis: the pointing direction the user is giving."""
-        return quat_to_matrix(np.asarray(self.handle.wxyz))[:, 2]
+        """The pointing direction the user is giving (the pointing gizmo's z axis)."""
+        handle = self.pointing if self.pointing is not None else self.handle
+        return quat_to_matrix(np.asarray(handle.wxyz))[:, 2]
 
     def update(self, snap: Snapshot, extras: SceneExtras) -> None:
-        """Follow targets set elsewhere (API, other browsers); the heading too, for planar targets."""
-        if self._dragging or not self.handle.visible:
+        """Follow targets set elsewhere (API, other browsers); the heading or pointing direction too.
+
+        Only a change of the snapshot's target moves the gizmo, never a difference from it: a browser's drag moves
+        the gizmo before its callback marks the drag, and a frame in between must not pull it back.
+        """
+        target = (tuple(snap.target_position), snap.target_heading,
+                  None if extras.pointing_direction is None else tuple(extras.pointing_direction))  # fmt: skip
+        if self._dragging or not self.handle.visible or target == self._followed:
             return
+        self._followed = target
         if np.linalg.norm(np.asarray(self.handle.position) - snap.target_position) > 1e-6:
             self.handle.position = snap.target_position
         if snap.target_heading is not None:
-            wxyz = self._wxyz(snap, extras)
-            if abs(abs(float(np.dot(wxyz, self.handle.wxyz))) - 1.0) > 1e-9:
-                self.handle.wxyz = wxyz
-
-    @staticmethod
-    def _wxyz(snap: Snapshot, extras: SceneExtras) -> np.ndarray:
-        if snap.target_heading is not None:
-            return heading_to_quat(snap.target_heading)
-        if extras.pointing_direction is not None:
-            return matrix_to_quat(rotation_from_z(extras.pointing_direction))
-        return matrix_to_quat(snap.ee_rotation)
+            _follow_rotation(self.handle, heading_to_quat(snap.target_heading))
+        direction = extras.pointing_direction
+        if self.pointing is not None and direction is not None and float(np.dot(self.axis(), direction)) < 1 - 1e-9:
+            _follow_rotation(self.pointing, matrix_to_quat(rotation_from_z(extras.pointing_direction)))
 
     def _on_drag(self, event: viser.TransformControlsEvent) -> None:
         phase = getattr(event, "phase", "update")
         if phase == "start":
             self._dragging = True
         pos = np.asarray(self.handle.position, dtype=float)
-        R = quat_to_matrix(np.asarray(self.handle.wxyz))
         if self.commands.snapshot.root == "planar":
+            R = quat_to_matrix(np.asarray(self.handle.wxyz))
             self.commands.send(event.client, "set_target", position=[float(pos[0]), float(pos[1])],
                                heading=float(math.atan2(R[1, 0], R[0, 0])))  # fmt: skip
         else:
-            self.commands.send(event.client, "set_target", position=pos.tolist(), direction=R[:, 2].tolist())
+            direction = None if self.pointing is None else self.axis().tolist()
+            self.commands.send(event.client, "set_target", position=pos.tolist(), direction=direction)
         if phase == "end":
             self._dragging = False
 
     def remove(self) -> None:
+        if self.pointing is not None:
+            self.pointing.remove()
+            self.pointing = None
         self.handle.remove()
+
+
+def _follow_rotation(handle: viser.TransformControlsHandle, wxyz: np.ndarray) -> None:
+    if abs(abs(float(np.dot(wxyz, handle.wxyz))) - 1.0) > 1e-9:
+        handle.wxyz = wxyz
 
 
 def frame_camera(server: viser.ViserServer, base: np.ndarray, ee_position: np.ndarray) -> None:
     """Point every browser's camera (and the initial one of browsers to come) at a robot from `base` to its EE."""
-    look_at = 0.5 * (np.asarray(base) + ee_position)
+    middle = 0.5 * (np.asarray(base) + ee_position)
     reach = max(0.6, float(np.linalg.norm(ee_position - base)))
+    # look to the right of the robot, so that it shows left of the panel that covers the view's right side
+    right = np.cross(-CAMERA_OFFSET, (0.0, 0.0, 1.0))
+    look_at = middle + PANEL_SHIFT * reach * right / np.linalg.norm(right)
     position = look_at + reach * CAMERA_OFFSET
     server.initial_camera.position = position
     server.initial_camera.look_at = look_at

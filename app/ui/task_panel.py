@@ -1,4 +1,8 @@
-"""The task stack folder: a table of the stack, and (where the scenario allows) widgets to enable and reorder it."""
+"""The task stack folder: a table of the stack, and (where the scenario allows) widgets to enable and reorder it.
+
+The widgets are built once per scenario and updated in place: the solver reorders the stack many times a second
+near a threshold, and a rebuilt widget loses its open dropdown, its selection and the data in flight to it.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +19,19 @@ PAPER_CASES = {"case 1": (False, False), "case 2": (False, True), "case 3": (Tru
 ROLES = ("equality", "set-based", "inequality")
 
 
+def stack_table(snap: Snapshot) -> str:
+    """The stack in the user's order (top first) beside the solver's order of the last step."""
+    solved = {name: i + 1 for i, name in enumerate(snap.order)}
+    rows = ["| yours | solver | task | kind | role | active | error |", "|---|---|---|---|---|---|---|"]
+    for i, t in enumerate(snap.tasks):
+        enabled = "" if t.enabled else " (disabled)"
+        rows.append(f"| {i + 1} | {solved.get(t.name, '–')} | {t.name}{enabled} | {t.kind} | {t.role} | "
+                    f"{'yes' if t.active else 'no'} | {t.error:.4g} |")  # fmt: skip
+    rows.append(f"\nyour order: {' > '.join(t.name for t in snap.tasks) or 'nothing'}  \n"
+                f"solver's order now: {' > '.join(snap.order) or 'nothing'}")  # fmt: skip
+    return "\n".join(rows)
+
+
 class TaskPanel:
     """The stack's markdown table, always; when the stack is editable, checkboxes, a task selector, move and role
     buttons, and adding or removing a task."""
@@ -26,27 +43,27 @@ class TaskPanel:
         with self.folder:
             self.markdown = gui.add_markdown("")
         self._widgets: list[Any] = []
+        self._boxes: dict[str, viser.GuiCheckboxHandle] = {}
+        self._enable: viser.GuiFolderHandle | None = None
+        self.select: viser.GuiDropdownHandle[str] | None = None
 
     @staticmethod
-    def key(snap: Snapshot) -> tuple[tuple[str, str], ...]:
-        """The widgets depend on the task names, their order and their roles only."""
-        return tuple((t.name, t.role) for t in snap.tasks)
+    def key(snap: Snapshot) -> tuple[str, bool]:
+        """Built once per scenario; `update` follows the stack's changes."""
+        return snap.scenario, bool(snap.controls.get("tasks"))
 
     def rebuild(self, snap: Snapshot) -> None:
         self._clear()
         if not snap.controls.get("tasks"):
             return
-        gui, names = self.gui, [t.name for t in snap.tasks]
+        gui, names = self.gui, tuple(t.name for t in snap.tasks)
         with self.folder:
             if {"sigma_a", "sigma_b"} <= set(names):
                 cases = gui.add_button_group("Paper case", tuple(PAPER_CASES))
                 cases.on_click(lambda event: self._paper_case(event, event.target.value))
                 self._widgets.append(cases)
-            for task in snap.tasks:
-                box = gui.add_checkbox(f"enable {task.name}", initial_value=task.enabled)
-                box.on_update(lambda event, name=task.name, box=box: self._toggle(event, name, box.value))
-                self._widgets.append(box)
-            select = gui.add_dropdown("Selected task", tuple(names))
+            self._enable = gui.add_folder("Enabled tasks")
+            select = self.select = gui.add_dropdown("Selected task", names or ("none",))
             moves = gui.add_button_group("Move", ("up", "down", "high", "low"))
             moves.on_click(lambda event: self._move(event, select.value, event.target.value))
             roles = gui.add_button_group("Role", ROLES)
@@ -57,25 +74,42 @@ class TaskPanel:
             kind = gui.add_dropdown("New task", snap.task_kinds)
             add = gui.add_button("Add task")
             add.on_click(lambda event: self.commands.send(event.client, "add_task", kind=kind.value))
-            self._widgets += [select, moves, roles, remove, kind, add]
+            self._widgets += [self._enable, select, moves, roles, remove, kind, add]
+        self._follow(snap)
 
     def update(self, snap: Snapshot) -> None:
-        rows = ["| # | task | kind | role | active | error |", "|---|---|---|---|---|---|"]
-        for i, t in enumerate(snap.tasks):
-            enabled = "" if t.enabled else " (disabled)"
-            rows.append(f"| {i + 1} | {t.name}{enabled} | {t.kind} | {t.role} | {'yes' if t.active else 'no'} | "
-                        f"{t.error:.4g} |")  # fmt: skip
-        rows.append(f"\nsolved this step, top first: {' > '.join(snap.order) or 'nothing'}")
-        self.markdown.content = "\n".join(rows)
+        self.markdown.content = stack_table(snap)
+        self._follow(snap)
+
+    def _follow(self, snap: Snapshot) -> None:
+        """Checkboxes and the selector follow the stack: one checkbox per task, added or removed with it."""
+        if self._enable is None or self.select is None:
+            return
+        names = tuple(t.name for t in snap.tasks)
+        for name in [n for n in self._boxes if n not in names]:
+            self._boxes.pop(name).remove()
+        for t in snap.tasks:
+            box = self._boxes.get(t.name)
+            if box is None:
+                with self._enable:
+                    box = self._boxes[t.name] = self.gui.add_checkbox(f"enable {t.name}", initial_value=t.enabled)
+                box.on_update(lambda event, name=t.name, box=box: self._toggle(event, name, box.value))
+            elif box.value != t.enabled:
+                box.value = t.enabled  # its callback sees client None: no command
+        options = names or ("none",)
+        if tuple(self.select.options) != options:
+            self.select.options = options  # keeps the selection while it is still a task
 
     def remove(self) -> None:
         self._clear()
         self.folder.remove()
 
     def _clear(self) -> None:
+        for box in self._boxes.values():
+            box.remove()
         for handle in self._widgets:
             handle.remove()
-        self._widgets = []
+        self._widgets, self._boxes, self._enable, self.select = [], {}, None, None
 
     def _paper_case(self, event: viser.GuiEvent, case: str) -> None:
         sigma_a, sigma_b = PAPER_CASES[case]
@@ -83,14 +117,15 @@ class TaskPanel:
         self.commands.send(event.client, "configure_tasks", order=None, enabled=enabled)
 
     def _toggle(self, event: viser.GuiEvent, name: str, value: bool) -> None:
+        if event.client is None:  # set from code to show the snapshot
+            return
         current = {t.name: t.enabled for t in self.commands.snapshot.tasks}
         if current.get(name) != value:
             self.commands.send(event.client, "configure_tasks", order=None, enabled={name: value})
 
     def _move(self, event: viser.GuiEvent, name: str, how: str) -> None:
         """One place up or down, or as high or as low as the stack policy allows (`placement_order`)."""
-        stack = list(self.commands.snapshot.tasks)
-        order = [t.name for t in stack]
+        order = [t.name for t in self.commands.snapshot.tasks]
         if name not in order:
             return
         if how in ("high", "low"):
