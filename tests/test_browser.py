@@ -90,13 +90,18 @@ def test_pause_button_reaches_the_server(page_app: tuple[App, Any]) -> None:
     wait(lambda: not app.session.snapshot.paused, what="running")
 
 
-def _project(client: Any, point: np.ndarray) -> tuple[float, float]:
-    """Pixel of a world point in the browser's camera (OpenCV convention: x right, y down, z forward)."""
+def _project(page: Any, client: Any, point: np.ndarray) -> tuple[float, float]:
+    """Page pixel of a world point in the browser's camera (OpenCV convention: x right, y down, z forward).
+
+    The camera's image is the scene's canvas, which starts below the page's title bar, not at the page's corner.
+    """
     cam = client.camera
     R = quat_to_matrix(np.asarray(cam.wxyz))
     p = R.T @ (np.asarray(point) - np.asarray(cam.position))
     f = 0.5 * cam.image_height / math.tan(0.5 * cam.fov)
-    return cam.image_width / 2 + f * p[0] / p[2], cam.image_height / 2 + f * p[1] / p[2]
+    left, top = page.evaluate("() => { const r = document.querySelector('canvas').getBoundingClientRect();"
+                              " return [r.left, r.top]; }")  # fmt: skip
+    return left + cam.image_width / 2 + f * p[0] / p[2], top + cam.image_height / 2 + f * p[1] / p[2]
 
 
 def test_dragging_the_target_gizmo_moves_the_server_target(page_app: tuple[App, Any]) -> None:
@@ -115,8 +120,8 @@ def test_dragging_the_target_gizmo_moves_the_server_target(page_app: tuple[App, 
     # attempt starts from where the target is now and succeeds only by a move along the x arrow
     for fraction in (0.6, 0.75, 0.45, 0.9, 0.3, 0.65, 0.8, 0.5):
         start = app.session.snapshot.target_position.copy()
-        x0, y0 = _project(client, start + fraction * gizmo.scale * axis)
-        x1, y1 = _project(client, start + (fraction * gizmo.scale + 0.4) * axis)
+        x0, y0 = _project(page, client, start + fraction * gizmo.scale * axis)
+        x1, y1 = _project(page, client, start + (fraction * gizmo.scale + 0.4) * axis)
         page.mouse.move(x0, y0)
         page.mouse.down()
         for i in range(1, 11):

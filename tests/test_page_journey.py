@@ -22,6 +22,7 @@ from test_browser import FLAGS, _project, chromium, wait  # noqa: F401  (chromiu
 
 from app.server import App, free_port
 from app.ui.geometry import quat_to_matrix
+from app.ui.plots import plot_layout
 from app.ui.stale import STALE_TEXT
 
 pytestmark = pytest.mark.browser
@@ -56,6 +57,12 @@ class Journey:
         self.page.get_by_role("combobox", name=box, exact=True).click()
         self.page.get_by_role("option", name=option, exact=True).click()
 
+    def slider(self, label: str) -> Any:
+        """The thumb of the slider `label` names: viser gives the thumb no accessible name, its label names the
+        slider's root element."""
+        root = self.page.locator("label", has_text=re.compile(f"^{re.escape(label)}$")).get_attribute("for")
+        return self.page.locator(f"[id='{root}'] [role=slider]")
+
     def open_folder(self, title: str) -> None:
         """Expand a collapsed folder (no-op when open): its first control must become visible."""
         self.page.get_by_text(title, exact=True).first.click()
@@ -83,7 +90,7 @@ def journey(chromium: Path) -> Iterator[Journey]:  # noqa: F811
             page.set_default_timeout(60_000)  # software rendering of the arm on 2 busy cores is slow to answer
             j = Journey(app, page)
             page.goto(app.url)
-            page.get_by_role("button", name="Pause").wait_for(timeout=30_000)
+            page.get_by_role("button", name="Pause").wait_for()  # the default: the page loads slowly on busy cores
             wait(lambda: app.viser.get_clients(), what="a viser client")
             yield j
             context.close()
@@ -133,7 +140,10 @@ def test_panel_widgets_survive_order_changes(journey: Journey) -> None:
     j = journey
     j.scenario("lwr-teleop")
     j.app.session.call("set_params", values={"controller": "tpm-paper"})
-    wait(lambda: j.page.locator(".uplot").count() >= 4, what="the charts")
+    # this controller's charts drawn: a change of controller changes series, which uPlot draws in a new element
+    wait(lambda: j.app.ui.plots.layout == plot_layout(j.snap), what="the controller's plot layout")
+    wait(lambda: j.page.locator(".uplot").count() == len(j.app.ui.plots.layout), what="the charts")
+    time.sleep(1.0)
     since = len(j.console)
     j.page.evaluate("() => { window.__kept = [...document.querySelectorAll('.uplot')]; }")
     j.page.get_by_role("combobox", name="Selected task", exact=True).evaluate("e => window.__kept.push(e)")
@@ -301,7 +311,7 @@ def test_one_click_downloads_a_replayable_trace(journey: Journey) -> None:
     j = journey
     j.scenario("lwr-teleop")
     time.sleep(1.0)
-    with j.page.expect_download(timeout=20_000) as info:
+    with j.page.expect_download(timeout=60_000) as info:
         j.page.get_by_role("button", name="Download trace (CSV)").click()
     lines = Path(info.value.path()).read_text().splitlines()
     header = lines[0].split(",")
@@ -327,7 +337,7 @@ def test_first_view_explains_and_shows_the_robot(journey: Journey) -> None:
     client = next(iter(j.app.viser.get_clients().values()))
     wait(lambda: np.allclose(client.camera.look_at, j.app.viser.initial_camera.look_at, atol=1e-3),
          what="the framed camera")  # fmt: skip
-    x, _ = _project(client, j.snap.ee_position)
+    x, _ = _project(j.page, client, j.snap.ee_position)
     panel = j.page.get_by_role("button", name="Pause").bounding_box()
     assert panel is not None and x < panel["x"] - 20, f"EE at x={x:.0f} px, panel from {panel['x']:.0f} px"
     robot = j.app.ui.drawing.robot
@@ -375,7 +385,7 @@ def test_a_session_using_every_control_logs_nothing(journey: Journey) -> None:
         j.choose("controller", "tpm-paper")
         j.open_folder("Parameters")
         _drag_target(j)
-        with page.expect_download(timeout=20_000):
+        with page.expect_download(timeout=60_000):
             page.get_by_role("button", name="Download trace (CSV)").click()
         j.choose("Scenario", "usm-teleop")
         wait(lambda: j.snap.scenario == "usm-teleop", what="usm-teleop")
@@ -385,7 +395,9 @@ def test_a_session_using_every_control_logs_nothing(journey: Journey) -> None:
         page.get_by_label("enable base", exact=True).click()
         j.choose("Selected task", "sigma_b")
         page.get_by_role("button", name="high", exact=True).click()
-        page.get_by_role("slider", name="Speed").press("ArrowRight")
+        speed = j.snap.speed
+        j.slider("Speed").press("ArrowRight")
+        wait(lambda speed=speed: j.snap.speed != speed, what="the speed changed")
         time.sleep(2.0)
         j.choose("Scenario", "lwr-teleop")
         wait(lambda: j.snap.scenario == "lwr-teleop", what="lwr-teleop")
@@ -399,8 +411,8 @@ def _drag_target(j: Journey) -> None:
     client = next(iter(j.app.viser.get_clients().values()))
     start = j.snap.target_position.copy()
     axis = np.array([1.0, 0.0, 0.0])
-    x0, y0 = _project(client, start + 0.6 * j.app.ui.target.scale * axis)
-    x1, y1 = _project(client, start + (0.6 * j.app.ui.target.scale + 0.2) * axis)
+    x0, y0 = _project(j.page, client, start + 0.6 * j.app.ui.target.scale * axis)
+    x1, y1 = _project(j.page, client, start + (0.6 * j.app.ui.target.scale + 0.2) * axis)
     j.page.mouse.move(x0, y0)
     j.page.mouse.down()
     for i in range(1, 6):

@@ -33,10 +33,11 @@ class ObstaclePanel:
         add.on_click(self._add)
         remove.on_click(self._remove)
         self.radius.on_update(self._resize)
-        self.select.on_update(lambda _: commands.show(lambda: self._show_selected(commands.snapshot)))
+        self.select.on_update(self._on_select)
         self._gizmos: dict[str, viser.TransformControlsHandle] = {}
         self._handles: list[Any] = []
         self._dragging: set[str] = set()
+        self._shown: tuple[str, float] | None = None  # the (selected obstacle, radius) the radius field last followed
 
     @staticmethod
     def key(snap: Snapshot) -> tuple[str, ...]:
@@ -44,6 +45,7 @@ class ObstaclePanel:
 
     def rebuild(self, snap: Snapshot) -> None:
         self._clear()
+        self._shown = None
         movable = snap.controls.get("obstacles", False)
         for obs in snap.obstacles:
             oid = str(obs.get("id"))
@@ -82,12 +84,25 @@ class ObstaclePanel:
         self._handles = []
         self._gizmos = {}
 
+    async def _on_select(self, _: viser.GuiEvent) -> None:
+        # async: viser runs it on its loop in message order, so a radius typed right after the choice is not
+        # overwritten by the chosen obstacle's radius
+        self._show_selected(self.commands.snapshot)
+
     def _show_selected(self, snap: Snapshot) -> None:
-        """The radius field shows the selected obstacle's radius; its callback sees client None: no command."""
+        """The radius field follows a new selection or a new radius of the selected obstacle, never a difference
+        from it: a typed radius differs until its command is applied, and writing the old one back would undo it.
+        Its callback sees client None: no command."""
         current = {str(o.get("id")): o for o in snap.obstacles}
         chosen = current.get(self.select.value)
-        if chosen is not None and abs(float(chosen.get("radius", 0.0)) - self.radius.value) > 1e-9:
-            self.radius.value = float(chosen.get("radius", 0.0))
+        if chosen is None:
+            return
+        shown = (self.select.value, float(chosen.get("radius", 0.0)))
+        if shown == self._shown:
+            return
+        self._shown = shown
+        if abs(shown[1] - self.radius.value) > 1e-9:
+            self.radius.value = shown[1]
 
     def _on_drag(self, event: viser.TransformControlsEvent, oid: str) -> None:
         phase = getattr(event, "phase", "update")

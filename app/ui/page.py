@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import concurrent.futures
+import functools
 import logging
 import threading
 import time
@@ -93,20 +95,30 @@ class UI:
         next_t = time.perf_counter()
         next_beat = next_t
         last_seq = -1
+        drawing: concurrent.futures.Future[None] | None = None
         while not self._stop.is_set():
-            snap = self.session.snapshot
-            now = time.perf_counter()
-            try:
-                if snap.seq != last_seq:
-                    last_seq = snap.seq
-                    self.viser_loop.run(lambda snap=snap: self._frame(snap))
-                if now >= next_beat:
+            # one frame at a time: while viser's loop is still drawing the last one (a starved machine), queueing
+            # more would only pile older frames up in front of the browsers' own messages
+            if drawing is None or drawing.done():
+                if drawing is not None and drawing.exception() is not None:  # a drawing problem must not stop the page
+                    log.error("UI frame failed", exc_info=drawing.exception())
+                snap = self.session.snapshot
+                now = time.perf_counter()
+                new, beat = snap.seq != last_seq, now >= next_beat
+                last_seq = snap.seq
+                if beat:
                     next_beat = now + HEARTBEAT_SECONDS
-                    self.viser_loop.run(self.stale.beat)
-            except Exception:  # a drawing problem must not stop the page
-                log.exception("UI frame failed")
+                drawing = None
+                if new or beat:
+                    drawing = self.viser_loop.submit(functools.partial(self._draw, snap, new, beat))
             next_t = max(next_t + period, time.perf_counter())
             self._stop.wait(max(0.0, next_t - time.perf_counter()))
+
+    def _draw(self, snap: Snapshot, new: bool, beat: bool) -> None:
+        if new:
+            self._frame(snap)
+        if beat:
+            self.stale.beat()
 
     # ------------------------------------------------------------------ one display frame
     def _frame(self, snap: Snapshot) -> None:

@@ -19,6 +19,7 @@ class ParamsPanel:
         self.commands = commands
         self.folder = gui.add_folder("Parameters", expand_by_default=False)
         self._widgets: dict[str, Any] = {}
+        self._shown: dict[str, Any] = {}  # the snapshot's value each widget last followed
 
     @staticmethod
     def key(snap: Snapshot) -> tuple[str, ...]:
@@ -43,13 +44,19 @@ class ParamsPanel:
                     continue
                 handle.on_update(lambda event, name=name, handle=handle: self._set(event, name, handle))
                 self._widgets[name] = handle
+                self._shown[name] = value
 
     def update(self, snap: Snapshot) -> None:
-        """Show changes made elsewhere (API, other browsers); the callbacks see them equal to the snapshot."""
+        """Show changes made elsewhere (API, other browsers): a change of the snapshot's value, never a difference
+        from it. A browser's choice differs from the snapshot until its command is applied; writing the old value
+        back would undo it on the page, and reach widgets that the new controller's panel is about to remove."""
         for name, handle in self._widgets.items():
             value = snap.params.get(name)
-            if value is not None and handle.value != value:
-                handle.value = value
+            if value is None or value == self._shown.get(name):
+                continue
+            self._shown[name] = value
+            if handle.value != value:
+                handle.value = value  # its callback sees client None: no command
 
     def remove(self) -> None:
         self._clear()
@@ -58,7 +65,7 @@ class ParamsPanel:
     def _clear(self) -> None:
         for handle in self._widgets.values():
             handle.remove()
-        self._widgets = {}
+        self._widgets, self._shown = {}, {}
 
     def _set(self, event: viser.GuiEvent, name: str, handle: Any) -> None:
         """A browser's change only: `update` sets values from an older snapshot than `commands.snapshot`, and

@@ -111,15 +111,16 @@ def _finite(value: float | None) -> float | None:
 class LivePlots:
     """The Live plots folder: the charts of the current layout and the history they are drawn from.
 
-    The charts are built once per scenario; a change of layout (a task added, removed or renamed) changes the series
-    of the charts it concerns in place, so that no chart is replaced while data is on its way to it.
+    A chart is never removed, only hidden when a layout (a scenario, a stack) has no plot of its title, and shown
+    again, with its new series, when one has. Viser's client applies a batch's GUI updates after its removals: data
+    sent to a chart just before its removal would reach a chart that no longer exists (a console error per chart).
     """
 
     def __init__(self, gui: viser.GuiApi) -> None:
         self.gui = gui
         self.folder = gui.add_folder("Live plots")
         self.layout: tuple[Plot, ...] = ()
-        self._handles: dict[str, viser.GuiUplotHandle] = {}  # by plot title
+        self._handles: dict[str, viser.GuiUplotHandle] = {}  # by plot title, shown or hidden
         self._series: tuple[Series, ...] = ()
         self._rows: deque[tuple[float, dict[str, float | None]]] = deque()
 
@@ -129,29 +130,34 @@ class LivePlots:
 
     def rebuild(self, snap: Snapshot) -> None:
         """The charts of a new scenario; the history is kept (it is cleared by `clear`)."""
-        self._remove_charts()
         self._follow(snap)
 
     def _follow(self, snap: Snapshot) -> None:
-        """Add, change (series only) or remove charts where the snapshot's layout differs from the drawn one."""
+        """Show, change (series only) or hide charts where the snapshot's layout differs from the drawn one."""
         layout = plot_layout(snap)
         if layout == self.layout:
             return
         titles = {plot.title for plot in layout}
-        for title in [t for t in self._handles if t not in titles]:
-            self._handles.pop(title).remove()
+        for title, handle in self._handles.items():
+            if title not in titles and handle.visible:
+                handle.visible = False
         drawn = {plot.title: plot for plot in self.layout}
-        for plot in layout:
+        for order, plot in enumerate(layout):
             handle = self._handles.get(plot.title)
             if handle is None:
                 with self.folder:
                     self._handles[plot.title] = self.gui.add_uplot(
-                        _empty(plot), _uplot_series(plot), title=plot.title, aspect=2.0,
+                        _empty(plot), _uplot_series(plot), title=plot.title, aspect=2.0, order=float(order),
                         scales={"x": viser.uplot.Scale(time=False)})  # fmt: skip
-            elif drawn.get(plot.title) != plot:
+                continue
+            if drawn.get(plot.title) != plot:
                 # data first, of the new width: the chart never holds more series than data columns
                 handle.data = _empty(plot)
                 handle.series = _uplot_series(plot)
+            if handle.order != order:
+                handle.order = float(order)  # the layout's order, whichever scenario made the chart first
+            if not handle.visible:
+                handle.visible = True
         self.layout = layout
         self._series = tuple(s for plot in layout for s in plot.series)
 
@@ -179,14 +185,11 @@ class LivePlots:
             self._handles[plot.title].data = [t, *columns]  # type: ignore[assignment]
 
     def remove(self) -> None:
-        self._remove_charts()
-        self.folder.remove()
-
-    def _remove_charts(self) -> None:
         for handle in self._handles.values():
             handle.remove()
         self._handles = {}
         self.layout = ()
+        self.folder.remove()
 
 
 def _uplot_series(plot: Plot) -> tuple[viser.uplot.Series, ...]:

@@ -33,10 +33,8 @@ class ViserLoop:
         except RuntimeError:
             return False
 
-    def run(self, fn: Callable[[], T]) -> T:
-        """`fn()` on the loop's thread (at once when already there); its exception is raised here."""
-        if self.on_loop():
-            return fn()
+    def submit(self, fn: Callable[[], T]) -> concurrent.futures.Future[T]:
+        """`fn()` on the loop's thread, soon; its result or exception in the returned future."""
         future: concurrent.futures.Future[T] = concurrent.futures.Future()
 
         def call() -> None:
@@ -46,4 +44,10 @@ class ViserLoop:
                 future.set_exception(exc)
 
         self.loop.call_soon_threadsafe(call)
-        return future.result(timeout=TIMEOUT)
+        return future
+
+    def run(self, fn: Callable[[], T]) -> T:
+        """`fn()` on the loop's thread (at once when already there); its exception is raised here."""
+        if self.on_loop():
+            return fn()
+        return self.submit(fn).result(timeout=TIMEOUT)
