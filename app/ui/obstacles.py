@@ -22,15 +22,22 @@ class ObstaclePanel:
         self.commands = commands
         self.folder = gui.add_folder("Obstacles", expand_by_default=False)
         with self.folder:
-            self.radius = gui.add_number("Radius (m)", initial_value=0.05, min=0.005, max=1.0, step=0.005)
+            # two fields: the radius of an obstacle still to add is not the radius of the one selected
             self.select = gui.add_dropdown("Selected obstacle", ("none",))
-            add, remove = gui.add_button("Add obstacle"), gui.add_button("Remove obstacle")
+            self.radius = gui.add_number("Selected obstacle radius (m)", initial_value=0.05, min=0.005, max=1.0,
+                                         step=0.005)  # fmt: skip
+            remove = gui.add_button("Remove obstacle")
+            self.new_radius = gui.add_number("New obstacle radius (m)", initial_value=0.05, min=0.005, max=1.0,
+                                             step=0.005)  # fmt: skip
+            add = gui.add_button("Add obstacle")
         add.on_click(self._add)
         remove.on_click(self._remove)
         self.radius.on_update(self._resize)
+        self.select.on_update(self._on_select)
         self._gizmos: dict[str, viser.TransformControlsHandle] = {}
         self._handles: list[Any] = []
         self._dragging: set[str] = set()
+        self._shown: tuple[str, float] | None = None  # the (selected obstacle, radius) the radius field last followed
 
     @staticmethod
     def key(snap: Snapshot) -> tuple[str, ...]:
@@ -38,6 +45,7 @@ class ObstaclePanel:
 
     def rebuild(self, snap: Snapshot) -> None:
         self._clear()
+        self._shown = None
         movable = snap.controls.get("obstacles", False)
         for obs in snap.obstacles:
             oid = str(obs.get("id"))
@@ -57,6 +65,7 @@ class ObstaclePanel:
 
     def update(self, snap: Snapshot) -> None:
         """Follow obstacles moved elsewhere (API, other browsers), except the ones being dragged here."""
+        self._show_selected(snap)
         for obs in snap.obstacles:
             oid = str(obs.get("id"))
             gizmo = self._gizmos.get(oid)
@@ -75,18 +84,41 @@ class ObstaclePanel:
         self._handles = []
         self._gizmos = {}
 
+    async def _on_select(self, _: viser.GuiEvent) -> None:
+        # async: viser runs it on its loop in message order, so a radius typed right after the choice is not
+        # overwritten by the chosen obstacle's radius
+        self._show_selected(self.commands.snapshot)
+
+    def _show_selected(self, snap: Snapshot) -> None:
+        """The radius field follows a new selection or a new radius of the selected obstacle, never a difference
+        from it: a typed radius differs until its command is applied, and writing the old one back would undo it.
+        Its callback sees client None: no command."""
+        current = {str(o.get("id")): o for o in snap.obstacles}
+        chosen = current.get(self.select.value)
+        if chosen is None:
+            return
+        shown = (self.select.value, float(chosen.get("radius", 0.0)))
+        if shown == self._shown:
+            return
+        self._shown = shown
+        if abs(shown[1] - self.radius.value) > 1e-9:
+            self.radius.value = shown[1]
+
     def _on_drag(self, event: viser.TransformControlsEvent, oid: str) -> None:
         phase = getattr(event, "phase", "update")
         if phase == "start":
             self._dragging.add(oid)
         gizmo = self._gizmos.get(oid)
         if gizmo is not None:
-            self.select.value = oid
+            if self.select.value != oid:
+                self.commands.show(lambda: setattr(self.select, "value", oid))
             self.commands.send(event.client, "move_obstacle", id=oid, position=np.asarray(gizmo.position).tolist())
         if phase == "end":
             self._dragging.discard(oid)
 
     def _resize(self, event: viser.GuiEvent) -> None:
+        if event.client is None:  # set from code to show the selected obstacle
+            return
         chosen = self.select.value
         current = {str(o.get("id")): o for o in self.commands.snapshot.obstacles}
         if chosen in current and abs(float(current[chosen].get("radius", 0.0)) - self.radius.value) > 1e-9:
@@ -94,7 +126,9 @@ class ObstaclePanel:
 
     def _add(self, event: viser.GuiEvent) -> None:
         position = np.asarray(self.commands.snapshot.target_position, dtype=float) + NEW_OBSTACLE_OFFSET
-        self.commands.send(event.client, "add_obstacle", position=position.tolist(), radius=float(self.radius.value))
+        self.commands.send(
+            event.client, "add_obstacle", position=position.tolist(), radius=float(self.new_radius.value)
+        )
 
     def _remove(self, event: viser.GuiEvent) -> None:
         chosen = self.select.value

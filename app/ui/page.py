@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import concurrent.futures
+import functools
 import logging
 import threading
 import time
@@ -12,17 +14,21 @@ import viser
 from app.session import Session, Snapshot
 from app.ui.commands import Commands
 from app.ui.controls import Controls
+from app.ui.intro import Intro
 from app.ui.obstacles import ObstaclePanel
 from app.ui.params_panel import ParamsPanel
 from app.ui.plots import LivePlots
 from app.ui.scene import SceneDrawing, frame_camera
+from app.ui.stale import StaleNotice
 from app.ui.status import StatusPanel
 from app.ui.task_panel import TaskPanel
+from app.ui.viser_loop import ViserLoop
 
 log = logging.getLogger(__name__)
 
 FRAME_HZ = 30.0
 PLOT_EVERY = 3  # frames between panel and plot updates (10 Hz)
+HEARTBEAT_SECONDS = 0.5  # between beats of the stale-view notice, with or without new snapshots
 
 
 class _Rebuilt(Protocol):
@@ -33,19 +39,32 @@ class _Rebuilt(Protocol):
 
 
 class UI:
-    """The page of one session, drawn at FRAME_HZ from the latest snapshot in a thread of its own."""
+    """The page of one session, drawn at FRAME_HZ from the latest snapshot by a thread of its own; every write to
+    viser runs on viser's event loop (`viser_loop`)."""
 
     def __init__(self, server: viser.ViserServer, session: Session) -> None:
         self.server = server
         self.session = session
+        self.viser_loop = ViserLoop(server)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        commands = Commands(session)
-        gui, scene = server.gui, server.scene
-        gui.configure_theme(show_share_button=False, control_width="large")
+        self._keys: dict[_Rebuilt, Any] = {}  # the key each part was last built for
+        self._scenario: str | None = None
+        self._last_t = -1.0
+        self._frame_count = 0
+        self.viser_loop.run(self._build)
+
+    def _build(self) -> None:
+        commands = Commands(self.session, self.viser_loop)
+        gui, scene = self.server.gui, self.server.scene
+        gui.configure_theme(show_share_button=False, control_width="large",
+                            titlebar_content={"buttons": ({"text": "API docs", "icon": "Description",
+                                                           "href": "/docs"},), "image": None})  # fmt: skip
         scene.set_up_direction("+z")
-        scene.add_grid("/grid", width=6.0, height=6.0, cell_size=0.25, section_size=1.0)
+        self.grid = scene.add_grid("/grid", width=6.0, height=6.0, cell_size=0.25, section_size=1.0)
         # the panel, top to bottom
+        self.intro = Intro(gui)
+        self.stale = StaleNotice(gui)
         self.controls = Controls(gui, commands)
         self.status = StatusPanel(gui)
         self.tasks = TaskPanel(gui, commands)
@@ -54,10 +73,6 @@ class UI:
         self.plots = LivePlots(gui)
         self.drawing = SceneDrawing(scene, commands, gui)
         self._rebuilt: tuple[_Rebuilt, ...] = (self.tasks, self.params, self.obstacles, self.plots)
-        self._keys: dict[_Rebuilt, Any] = {}  # the key each part was last built for
-        self._scenario: str | None = None
-        self._last_t = -1.0
-        self._frame_count = 0
 
     @property
     def target(self) -> viser.TransformControlsHandle:
@@ -66,6 +81,7 @@ class UI:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
+        self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="tb-ui", daemon=True)
         self._thread.start()
 
@@ -77,17 +93,32 @@ class UI:
     def _run(self) -> None:
         period = 1.0 / FRAME_HZ
         next_t = time.perf_counter()
+        next_beat = next_t
         last_seq = -1
+        drawing: concurrent.futures.Future[None] | None = None
         while not self._stop.is_set():
-            snap = self.session.snapshot
-            if snap.seq != last_seq:
+            # one frame at a time: while viser's loop is still drawing the last one (a starved machine), queueing
+            # more would only pile older frames up in front of the browsers' own messages
+            if drawing is None or drawing.done():
+                if drawing is not None and drawing.exception() is not None:  # a drawing problem must not stop the page
+                    log.error("UI frame failed", exc_info=drawing.exception())
+                snap = self.session.snapshot
+                now = time.perf_counter()
+                new, beat = snap.seq != last_seq, now >= next_beat
                 last_seq = snap.seq
-                try:
-                    self._frame(snap)
-                except Exception:  # a drawing problem must not stop the page
-                    log.exception("UI frame failed")
+                if beat:
+                    next_beat = now + HEARTBEAT_SECONDS
+                drawing = None
+                if new or beat:
+                    drawing = self.viser_loop.submit(functools.partial(self._draw, snap, new, beat))
             next_t = max(next_t + period, time.perf_counter())
             self._stop.wait(max(0.0, next_t - time.perf_counter()))
+
+    def _draw(self, snap: Snapshot, new: bool, beat: bool) -> None:
+        if new:
+            self._frame(snap)
+        if beat:
+            self.stale.beat()
 
     # ------------------------------------------------------------------ one display frame
     def _frame(self, snap: Snapshot) -> None:
@@ -99,15 +130,17 @@ class UI:
         self._frame_count += 1
         self.plots.record(snap)
         self.drawing.record(snap)
+        # a paused loop publishes only after commands: each of those snapshots is the last one for a while
+        panel = self._frame_count % PLOT_EVERY == 0 or snap.paused
         with self.server.atomic():
             self.drawing.update(snap)
             self.obstacles.update(snap)
-            if self._frame_count % PLOT_EVERY == 0:
+            if panel:
                 self.status.update(snap)
                 self.tasks.update(snap)
                 self.controls.update(snap)
                 self.params.update(snap)
-                self.plots.update()
+                self.plots.update(snap)
 
     def _rebuild(self, snap: Snapshot) -> None:
         """Rebuild the scenario-dependent parts whose key changed; all of them for a new scenario."""
@@ -115,6 +148,7 @@ class UI:
         if new_scenario:
             self._scenario = snap.scenario
             robot = self.drawing.new_scenario(snap)
+            self.grid.position = (0.0, 0.0, robot.floor_z)
             frame_camera(self.server, robot.base_position, snap.ee_position)
             self.plots.clear()
             self.controls.show_scenario(snap)
