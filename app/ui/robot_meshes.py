@@ -87,9 +87,9 @@ class MeshRobotDrawing:
         self.ee_frame = self.robot.frame_id(arm.ee_frame)
         self.visual = geometry_model(source, pin.GeometryType.VISUAL)
         self.visual_data = self.visual.createData()
-        self.handles = [scene.add_mesh_trimesh(f"/robot/visual/{i}", visual_mesh(g), cast_shadow=False,
-                                               receive_shadow=False)
-                        for i, g in enumerate(self.visual.geometryObjects)]  # fmt: skip
+        meshes = [visual_mesh(g) for g in self.visual.geometryObjects]
+        self.handles = [scene.add_mesh_trimesh(f"/robot/visual/{i}", mesh, cast_shadow=False, receive_shadow=False)
+                        for i, mesh in enumerate(meshes)]  # fmt: skip
         self.shapes = collision_shapes(source, self.robot)
         self.collision = [scene.add_mesh_simple(f"/robot/collision/{i}", s.mesh.vertices, s.mesh.faces,
                                                 color=COLLISION_COLOR, opacity=COLLISION_OPACITY, visible=False,
@@ -98,8 +98,17 @@ class MeshRobotDrawing:
         self.toggle = None if gui is None else gui.add_checkbox("Collision shapes", initial_value=False,
                                                                 hint="the shapes the avoidance task measures")
         if self.toggle is not None:
-            self.toggle.on_update(lambda _: self.show_collision(bool(self.toggle.value)))  # type: ignore[union-attr]
+            toggle = self.toggle
+
+            async def on_toggle(_: object) -> None:  # async: on viser's loop, as every write to viser is
+                self.show_collision(bool(toggle.value))
+
+            toggle.on_update(on_toggle)
         self.robot.update(snap.q_pin)
+        pin.updateGeometryPlacements(self.robot.model, self.robot.data, self.visual, self.visual_data)
+        # the floor under the arm's lowest visual point at its initial posture
+        self.floor_z = min(float((m.vertices @ p.rotation.T + p.translation)[:, 2].min())
+                           for m, p in zip(meshes, self.visual_data.oMg, strict=True))  # fmt: skip
 
     @property
     def base_position(self) -> np.ndarray:
