@@ -13,9 +13,9 @@ import functools
 import itertools
 import multiprocessing as mp
 import queue
-import select
 import signal
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import Future
 from multiprocessing.connection import Connection
@@ -274,10 +274,16 @@ class ChildPipe:
         try:
             if self._parent_gone:
                 return STOP
-            # select() waits to the microsecond and wakes when a command arrives (Connection.poll rounds its timeout
-            # up to whole milliseconds, which at 1 kHz would leave a command waiting for the next period)
-            ready, _, _ = select.select((self._conn,), (), (), timeout)
-            return self._conn.recv() if ready else None
+            # poll() rounds its timeout up to whole milliseconds: wait whole ones, sleep the sub-millisecond rest; a
+            # command that arrives meanwhile is served at the next period's start (waking for it at once with
+            # select() left a PUT's latency where it was, p50 3.7 ms, bench/load.py)
+            if timeout is not None and timeout < 0.002:
+                if not self._conn.poll(0):
+                    time.sleep(timeout)
+                    return None
+            elif not self._conn.poll(None if timeout is None else timeout - 0.001):
+                return None
+            return self._conn.recv()
         except (EOFError, OSError):  # the parent is gone
             return STOP
 
