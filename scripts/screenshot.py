@@ -16,7 +16,6 @@ import argparse
 import contextlib
 import logging
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -27,6 +26,8 @@ from typing import Any
 
 import httpx
 import numpy as np
+
+from app.server import free_port
 
 log = logging.getLogger("screenshot")
 
@@ -43,12 +44,6 @@ def wait(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
             raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
         time.sleep(0.2)
     return value
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @contextlib.contextmanager
