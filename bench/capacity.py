@@ -55,8 +55,9 @@ def drive(port: int, session_id: str, stop: threading.Event, phase: float) -> No
         k += 1
 
 
-def counters(client: Client, session_id: str) -> tuple[int, int, float]:
-    _, body = client.request("GET", f"/api/sessions/{session_id}/health")
+def counters(port: int, session_id: str) -> tuple[int, int, float]:
+    # a connection of its own: one kept idle through a measurement would be closed by the server's keep-alive limit
+    _, body = Client(port).request("GET", f"/api/sessions/{session_id}/health")
     loop = json.loads(body)["loop"]
     return loop["steps"], loop["overruns"], loop["step_us_median"]
 
@@ -64,11 +65,12 @@ def counters(client: Client, session_id: str) -> tuple[int, int, float]:
 def run(seconds: float, most: int) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     with served(most) as port:
-        client, ids, stop = Client(port), [], threading.Event()
-        client.conn.timeout = START_TIMEOUT  # the first session waits for its host's imports and kernels
+        ids, stop = [], threading.Event()
         drivers: list[threading.Thread] = []
         try:
             for n in range(1, most + 1):
+                client = Client(port)
+                client.conn.timeout = START_TIMEOUT  # the first session waits for its host's imports and kernels
                 status, body = client.request("POST", "/api/sessions", {"scenario": "lwr-teleop"})
                 if status != 201:
                     raise SystemExit(f"POST /api/sessions: {status} {body!r}")
@@ -76,9 +78,9 @@ def run(seconds: float, most: int) -> dict[str, Any]:
                 drivers.append(threading.Thread(target=drive, args=(port, ids[-1], stop, n), daemon=True))
                 drivers[-1].start()
                 time.sleep(1.0)  # the new loop's first steps (a cache load) are not the steady state
-                before = [counters(client, sid) for sid in ids]
+                before = [counters(port, sid) for sid in ids]
                 time.sleep(seconds)
-                after = [counters(client, sid) for sid in ids]
+                after = [counters(port, sid) for sid in ids]
                 shares = [(o1 - o0) / max(1, s1 - s0) for (s0, o0, _), (s1, o1, _) in zip(before, after, strict=True)]
                 steps_per_s = [(s1 - s0) / seconds for (s0, _, _), (s1, _, _) in zip(before, after, strict=True)]
                 row = {"sessions": n, "overrun_share_max": max(shares), "rate_hz_min": min(steps_per_s),

@@ -1,22 +1,17 @@
-"""The page in a real headless Chromium: it connects, its controls reach the server, the gizmo drags the target,
-and the live plots receive data.
-
-Needs Debian's chromium at /usr/bin/chromium; with TB_REQUIRE_BROWSER=1 (CI) a missing browser is a failure.
+"""The page in a real headless Chromium (tests/browser.py): it connects, its controls reach the server, the gizmo
+drags the target, and the live plots receive data.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import tempfile
 import time
-from collections.abc import Callable, Iterator
-from pathlib import Path
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
+from browser import browser_context, wait
 
 from app.server import App, free_port
 from app.ui.geometry import quat_to_matrix
@@ -24,51 +19,19 @@ from tb_core import scenarios
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = Path("/usr/bin/chromium")
-FLAGS = ["--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
-
-
-def wait(predicate: Callable[[], Any], timeout: float = 20.0, what: str = "condition") -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.1)
-
 
 @pytest.fixture(scope="module")
-def chromium() -> Path:
-    if CHROMIUM.is_file():
-        return CHROMIUM
-    message = f"{CHROMIUM} is missing (apt-get install -y chromium)"
-    if os.environ.get("TB_REQUIRE_BROWSER") == "1":
-        pytest.fail(message)
-    pytest.skip(message)
-
-
-@pytest.fixture(scope="module")
-def page_app(chromium: Path) -> Iterator[tuple[App, Any]]:
+def page_app() -> Iterator[tuple[App, Any]]:
     """A server on usm-teleop and one Chromium page connected to it."""
-    from playwright.sync_api import sync_playwright
-
     app = App("127.0.0.1", free_port(), "usm-teleop")
     app.start()
-    profile = tempfile.mkdtemp(prefix="tb-chromium-")
     try:
-        with sync_playwright() as pw:
-            context = pw.chromium.launch_persistent_context(profile, executable_path=str(chromium), args=FLAGS,
-                                                            viewport={"width": 1100, "height": 720})  # fmt: skip
+        with browser_context() as context:
             page = context.new_page()
             page.goto(app.url)
             yield app, page
-            context.close()
     finally:
         app.stop()
-        shutil.rmtree(profile, ignore_errors=True)
 
 
 def test_page_loads_and_connects(page_app: tuple[App, Any]) -> None:

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import math
 import re
-import shutil
-import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -18,7 +16,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_browser import FLAGS, _project, chromium, wait  # noqa: F401  (chromium is a fixture)
+from browser import browser_context, wait
+from test_browser import _project
 
 from app.server import App, free_port
 from app.ui.geometry import quat_to_matrix
@@ -75,17 +74,11 @@ class Journey:
 
 
 @pytest.fixture(scope="module")
-def journey(chromium: Path) -> Iterator[Journey]:  # noqa: F811
-    from playwright.sync_api import sync_playwright
-
+def journey() -> Iterator[Journey]:
     app = App("127.0.0.1", free_port(), "lwr-teleop")
     app.start()
-    profile = tempfile.mkdtemp(prefix="tb-chromium-")
     try:
-        with sync_playwright() as pw:
-            context = pw.chromium.launch_persistent_context(profile, executable_path=str(chromium), args=FLAGS,
-                                                            viewport={"width": 1100, "height": 720},
-                                                            accept_downloads=True)  # fmt: skip
+        with browser_context(accept_downloads=True) as context:
             page = context.new_page()
             page.set_default_timeout(60_000)  # software rendering of the arm on 2 busy cores is slow to answer
             j = Journey(app, page)
@@ -93,10 +86,8 @@ def journey(chromium: Path) -> Iterator[Journey]:  # noqa: F811
             page.get_by_role("button", name="Pause").wait_for()  # the default: the page loads slowly on busy cores
             wait(lambda: app.viser.get_clients(), what="a viser client")
             yield j
-            context.close()
     finally:
         app.stop()
-        shutil.rmtree(profile, ignore_errors=True)
 
 
 def _no_rejection(j: Journey) -> None:
