@@ -5,7 +5,8 @@ One ASGI middleware in front of the whole app (page, API, websockets):
 - a Host the server does not answer to gets 400 (DNS rebinding: a foreign name resolving to this address);
 - a request whose Origin is present and neither the server's own nor one given with --allow-origin gets 403 on a
   mutating method or a websocket (CSRF, cross-site websocket hijacking);
-- with a token, every `/api/*` route but `GET /api/health` and every websocket need it (401 otherwise):
+- with a token, every `/api/*` route but `GET /api/health`, the page's URLs and every websocket need it (401
+  otherwise):
   `Authorization: Bearer TOKEN`, `?token=TOKEN`, or the cookie the page gets when opened with `?token=TOKEN`
   (viser's client drops the query string from its websocket URL, a cookie still goes with it);
 - a mutating request's body must be JSON (415) and at most `MAX_BODY` bytes (413), read before the route runs;
@@ -26,11 +27,14 @@ from http.cookies import SimpleCookie
 from typing import Any
 from urllib.parse import parse_qs
 
+from app.visitors import VISIT, WATCH
+
 log = logging.getLogger(__name__)
 
 MAX_BODY = 1 << 20  # bytes of a request body (1 MiB)
 MUTATING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 OPEN_PATHS = frozenset({"/api/health"})  # answer without a token (health checks)
+PAGE_PREFIXES = (VISIT, WATCH)  # a visitor's page, its owner's and its viewers'
 SECURITY_HEADERS = [(b"x-content-type-options", b"nosniff"),
                     (b"content-security-policy", b"frame-ancestors 'none'"), (b"x-frame-options", b"DENY")]  # fmt: skip
 WILDCARD_HOSTS = frozenset({"0.0.0.0", "::", ""})
@@ -115,6 +119,11 @@ def _headers(scope: Scope) -> dict[str, str]:
     return {k.decode("latin-1"): v.decode("latin-1") for k, v in scope.get("headers", [])}
 
 
+def is_page(path: str) -> bool:
+    """The page's URLs: the shared session's, a new visitor's (`/`), and a visitor's own (app/visitor_routes.py)."""
+    return path == "/" or path.startswith(PAGE_PREFIXES)
+
+
 def _given_tokens(scope: Scope, headers: dict[str, str], cookie_name: str) -> list[str]:
     """Every token the request carries: bearer header, query parameter, cookie."""
     tokens = []
@@ -161,7 +170,7 @@ class AccessMiddleware:
         token_ok = policy.token is None or any(policy.token_ok(t) for t in tokens)
         # a CORS preflight never carries credentials; the request it announces does
         needs_token = kind == "websocket" or (method != "OPTIONS" and (
-            (path.startswith("/api/") and path not in OPEN_PATHS) or path == "/"))  # fmt: skip
+            (path.startswith("/api/") and path not in OPEN_PATHS) or is_page(path)))  # fmt: skip
         if needs_token and not token_ok:
             missing = "a token is required: Authorization: Bearer TOKEN, or the page's URL with ?token=TOKEN"
             await self._deny(scope, send, 401, "wrong token" if tokens else missing)
@@ -186,7 +195,7 @@ class AccessMiddleware:
                 await self._deny(scope, send, 415, "a body needs content-type: application/json")
                 return
             receive = _replay(body, receive)
-        set_cookie = path == "/" and policy.token is not None and policy.cookie not in headers.get("cookie", "")
+        set_cookie = is_page(path) and policy.token is not None and policy.cookie not in headers.get("cookie", "")
         await self.app(scope, receive, self._with_headers(send, policy.token if set_cookie else None))
 
     def _with_headers(self, send: Send, cookie_token: str | None) -> Send:

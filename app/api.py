@@ -28,7 +28,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingRes
 from fastapi.routing import APIRoute
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, TypeAdapter, ValidationError, create_model
 
-from app import viser_proxy
+from app import viser_proxy, visitor_routes
 from app.access import MAX_BODY, AccessMiddleware, AccessPolicy
 from app.session import SPEED_RANGE, LoopHealth, Session, SessionError, Snapshot
 from app.viser_proxy import VISER_INDEX
@@ -678,9 +678,12 @@ def _visitor_path(session_id: Annotated[str, FastAPIPath(description="the id POS
 
 
 def create_app(session: Session, viser_port: int, clients: Callable[[], int], *, test_hooks: bool = False,
-               policy: AccessPolicy | None = None, visitors: Visitors | None = None) -> FastAPI:
-    """The FastAPI app: `/api/*`, viser's page at `/` and its websocket forwarded to viser on loopback, behind the
-    access checks of `policy` (app/access.py; loopback defaults without one)."""
+               policy: AccessPolicy | None = None, visitors: Visitors | None = None,
+               scenario: str = "lwr-teleop") -> FastAPI:  # fmt: skip
+    """The FastAPI app: `/api/*`, viser's page and its websocket forwarded to viser on loopback, behind the access
+    checks of `policy` (app/access.py; loopback defaults without one). The page is the shared session's at `/`;
+    with `visitors`, `/` seats a new visitor on `scenario` and each visitor's page is its own
+    (app/visitor_routes.py)."""
     policy = policy or AccessPolicy()
     app = FastAPI(title="tb-demo", version="0.1.0", docs_url=None, redoc_url=None,
                   description="Live task-priority control: state, targets, obstacles, tasks, parameters.")  # fmt: skip
@@ -689,8 +692,11 @@ def create_app(session: Session, viser_port: int, clients: Callable[[], int], *,
     app.state.clients = clients
     app.state.viser_port = viser_port
     app.state.index_html = VISER_INDEX.read_text(encoding="utf-8")
+    app.state.scenario = scenario
     app.add_middleware(GZipMiddleware, minimum_size=2048)
     app.add_exception_handler(RequestValidationError, validation_error)
+    if visitors is not None:  # first: its `/` takes the place of the shared page's
+        app.include_router(visitor_routes.router)
     app.include_router(viser_proxy.router)
     app.include_router(router)
     if test_hooks:

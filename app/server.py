@@ -27,6 +27,7 @@ from app.access import WILDCARD_HOSTS, AccessPolicy, is_loopback
 from app.api import create_app
 from app.session import Mode, Session
 from app.ui import UI
+from app.ui.visitor_pages import VisitorPages
 from app.visitors import IDLE_TIMEOUT, Visitors
 from tb_core import scenarios
 
@@ -68,9 +69,12 @@ class App:
             # viser prints a banner with its internal port, which is not the one to open: keep it off the terminal
             with contextlib.redirect_stdout(io.StringIO()):
                 self.viser = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-            self.ui = UI(self.viser, self.session)
+            # one page for every browser on the shared session, or each browser's own on its visitor session
+            self.ui: UI | VisitorPages = (UI(self.viser, self.session) if self.visitors is None
+                                          else VisitorPages(self.viser, self.visitors, self.policy.token))  # fmt: skip
             api = create_app(self.session, self.viser.get_port(), lambda: len(self.viser.get_clients()),
-                             test_hooks=test_hooks, policy=self.policy, visitors=self.visitors)  # fmt: skip
+                             test_hooks=test_hooks, policy=self.policy, visitors=self.visitors,
+                             scenario=scenario)  # fmt: skip
             api.include_router(stream.router)
             # open websockets (browsers) and slow requests get half a second, so that SIGTERM exits within 2 s
             config = uvicorn.Config(api, host=host, port=port, log_level="warning", ws_per_message_deflate=False,

@@ -34,13 +34,18 @@ def index(request: Request) -> HTMLResponse:
 
 @router.websocket("/")
 async def viser_socket(ws: WebSocket) -> None:
-    """Forward the page's websocket to viser's own server on loopback, both ways, message by message."""
+    await forward_to_viser(ws, "/")
+
+
+async def forward_to_viser(ws: WebSocket, path: str) -> None:
+    """Forward a page's websocket to viser's own server on loopback under `path` (which tells viser's side whose
+    page it is: app/ui/visitor_pages.py), both ways, message by message."""
     offered = ws.scope.get("subprotocols", [])
     protocol = next((p for p in offered if p.startswith("viser-v")), None)
     await ws.accept(subprotocol=protocol)
     try:
         async with websockets.connect(
-            f"ws://127.0.0.1:{ws.app.state.viser_port}/", subprotocols=[protocol] if protocol else None,
+            f"ws://127.0.0.1:{ws.app.state.viser_port}{path}", subprotocols=[protocol] if protocol else None,
             max_size=None, compression=None, open_timeout=10,
         ) as upstream:  # fmt: skip
             await _forward(ws, upstream)

@@ -25,13 +25,27 @@ from app.transport import ProcessTransport
 
 log = logging.getLogger(__name__)
 
-IDLE_TIMEOUT = 600.0  # s without a request or a viewer before a visitor's session is closed
+IDLE_TIMEOUT = 600.0  # s without a request or an open page before a visitor's session is closed
 REAP_PERIOD = 5.0  # s between two looks for idle sessions
+# s a session seated for a page (`/`) waits for that page: a client that never opens it (a crawler, a script
+# fetching `/`) must not hold a seat for the whole idle timeout
+CLAIM_TIMEOUT = 60.0
 
 
 def default_max_sessions() -> int:
     """Seats for lwr-teleop at 1 kHz with room for the server and a browser or two: `bench/capacity.py` measures it."""
     return 4 * max(1, (os.cpu_count() or 1) - 1)
+
+
+VISIT, WATCH = "/visit/", "/watch/"  # a visitor's page: its owner's by id, its viewers' by viewer key
+
+
+def visit_path(session: VisitorSession) -> str:
+    return VISIT + session.id
+
+
+def watch_path(session: VisitorSession) -> str:
+    return WATCH + session.viewer_key
 
 
 class SeatsTakenError(RuntimeError):
@@ -49,15 +63,21 @@ class VisitorInfo:
 
 
 class VisitorSession:
-    """One visitor's session: the `Session` interface (call, stream_target, snapshot, health) over its host."""
+    """One visitor's session: the `Session` interface (call, stream_target, snapshot, health) over its host.
+
+    Two keys reach it: `id` drives it (its owner's page and API routes), `viewer_key` only watches it (the page a
+    "share" link opens), unless the owner lets viewers drive."""
 
     def __init__(self, session_id: str, host: _Host, timeout: float = 5.0) -> None:
         self.id = session_id
+        self.viewer_key = secrets.token_urlsafe(16)
         self.timeout = timeout
         self._host = host
         self._snapshot: Snapshot | None = None
         self.last_seen = time.monotonic()
-        self.viewers = 0
+        self.viewers = 0  # pages open on it, its owner's included: a session with one is never idle
+        self.viewers_may_drive = False
+        self.claim_by: float | None = None  # seated for a page that has not opened yet: closed after this time
         self.restarts = 0
         self.running = False  # its loop runs in its host (False while it is opened or reopened)
         self.closed = False
@@ -104,8 +124,21 @@ class VisitorSession:
     def touch(self) -> None:
         self.last_seen = time.monotonic()
 
+    def page_opened(self) -> None:
+        self.viewers += 1
+        self.claim_by = None
+
+    def page_closed(self) -> None:
+        """A page went away: the idle time counts from now."""
+        self.viewers = max(0, self.viewers - 1)
+        self.touch()
+
     def idle_s(self, now: float) -> float:
         return 0.0 if self.viewers else now - self.last_seen
+
+    def unclaimed(self, now: float) -> bool:
+        """Seated for a page that never opened in time."""
+        return self.claim_by is not None and now > self.claim_by
 
     def rehost(self, host: _Host) -> None:
         """Its host died: the session goes on in `host` (which reopens its loop), one restart more."""
@@ -179,6 +212,7 @@ class Visitors:
         n_hosts = max(1, min(self.max_sessions, hosts or max(1, (os.cpu_count() or 1) - 1)))
         self._lock = threading.Lock()  # the tables below, and opening and closing
         self._sessions: dict[str, VisitorSession] = {}
+        self._closed_listeners: list[Callable[[VisitorSession], None]] = []
         self._exited = threading.Event()
         self._hosts = [self._new_host() for _ in range(n_hosts)]
         self._closing = threading.Event()
@@ -195,8 +229,9 @@ class Visitors:
             session.store(snap)
 
     # ------------------------------------------------------------------ seats
-    def create(self, scenario: str) -> VisitorSession:
-        """A new session on `scenario`; SeatsTakenError when every seat is taken, ValueError for an unknown scenario."""
+    def create(self, scenario: str, claim: bool = False) -> VisitorSession:
+        """A new session on `scenario`; SeatsTakenError when every seat is taken, ValueError for an unknown scenario.
+        With `claim` it is for a page, and closed unless that page opens within CLAIM_TIMEOUT."""
         with self._lock:
             if len(self._sessions) >= self.max_sessions:
                 raise SeatsTakenError(f"all {self.max_sessions} seats are taken, try again in a minute")
@@ -211,6 +246,8 @@ class Visitors:
             raise
         session.running = True
         session.touch()  # idle from now, not from before its loop was built
+        if claim:
+            session.claim_by = session.last_seen + CLAIM_TIMEOUT
         log.info("visitor session %s... opened on %s (%d of %d seats)", session.id[:6], scenario,
                  len(self._sessions), self.max_sessions)  # fmt: skip
         return session
@@ -225,6 +262,15 @@ class Visitors:
         if session is not None:
             session.touch()
         return session
+
+    def watched(self, viewer_key: str) -> VisitorSession | None:
+        """The session a share link's viewer key names, or None; watching is not activity (only the pages are)."""
+        return next((s for s in list(self._sessions.values()) if secrets.compare_digest(s.viewer_key, viewer_key)),
+                    None)  # fmt: skip
+
+    def on_closed(self, listener: Callable[[VisitorSession], None]) -> None:
+        """Call `listener(session)` after a session is closed (by its owner, or reaped): its pages say so."""
+        self._closed_listeners.append(listener)
 
     def _open(self) -> list[VisitorSession]:
         """The sessions whose loop runs (a session being opened has no snapshot yet)."""
@@ -249,12 +295,17 @@ class Visitors:
             except (SessionError, FutureTimeout):
                 log.warning("visitor session %s...: its host did not confirm the close", session_id[:6])
         log.info("visitor session %s... closed", session_id[:6])
+        for listener in self._closed_listeners:
+            try:
+                listener(session)
+            except Exception:  # a page that cannot be told must not keep the seat taken
+                log.exception("a listener of closed sessions failed")
         return True
 
     def reap(self) -> list[str]:
-        """Close the sessions idle for longer than idle_timeout; their ids."""
+        """Close the sessions idle for longer than idle_timeout, and those whose page never came; their ids."""
         now = time.monotonic()
-        idle = [s.id for s in self._open() if s.idle_s(now) > self.idle_timeout]
+        idle = [s.id for s in self._open() if s.idle_s(now) > self.idle_timeout or s.unclaimed(now)]
         for sid in idle:
             self.close(sid)
         return idle

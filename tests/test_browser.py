@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -67,22 +67,20 @@ def _project(page: Any, client: Any, point: np.ndarray) -> tuple[float, float]:
     return left + cam.image_width / 2 + f * p[0] / p[2], top + cam.image_height / 2 + f * p[1] / p[2]
 
 
-def test_dragging_the_target_gizmo_moves_the_server_target(page_app: tuple[App, Any]) -> None:
-    """A mouse drag along the gizmo's x arrow moves the session's target along that arrow."""
-    app, page = page_app
-    client = next(iter(app.viser.get_clients().values()))
-    target = app.session.snapshot.target_position.copy()
+def drag_target_along_x(page: Any, client: Any, gizmo: Any, target: Callable[[], np.ndarray]) -> np.ndarray:
+    """Drag the target gizmo along its x arrow with the mouse until `target()` (the session's target) moves along
+    it; that target, or the test fails."""
+    start = target().copy()
     # position first: the browser keeps its orbit offset when only the look-at point changes
-    client.camera.position = target + np.array([0.0, -1.2, 2.2])
-    client.camera.look_at = target
-    wait(lambda: np.allclose(client.camera.look_at, target, atol=1e-3), what="the browser's camera")
+    client.camera.position = start + np.array([0.0, -1.2, 2.2])
+    client.camera.look_at = start
+    wait(lambda: np.allclose(client.camera.look_at, start, atol=1e-3), what="the browser's camera")
     time.sleep(1.0)
-    gizmo = app.ui.target
     axis = quat_to_matrix(np.asarray(gizmo.wxyz))[:, 0]  # the x arrow turns with the target heading
     # a press can land on another handle of the gizmo (or miss it while the software renderer catches up): each
     # attempt starts from where the target is now and succeeds only by a move along the x arrow
     for fraction in (0.6, 0.75, 0.45, 0.9, 0.3, 0.65, 0.8, 0.5):
-        start = app.session.snapshot.target_position.copy()
+        start = target().copy()
         x0, y0 = _project(page, client, start + fraction * gizmo.scale * axis)
         x1, y1 = _project(page, client, start + (fraction * gizmo.scale + 0.4) * axis)
         page.mouse.move(x0, y0)
@@ -92,11 +90,17 @@ def test_dragging_the_target_gizmo_moves_the_server_target(page_app: tuple[App, 
             time.sleep(0.05)
         page.mouse.up()
         time.sleep(0.5)
-        moved = app.session.snapshot.target_position
+        moved = target()
         if float(np.dot(moved - start, axis)) > 0.05:
-            break
-    else:
-        pytest.fail("no drag along the gizmo's x arrow moved the target along it")
+            return moved
+    pytest.fail("no drag along the gizmo's x arrow moved the target along it")
+
+
+def test_dragging_the_target_gizmo_moves_the_server_target(page_app: tuple[App, Any]) -> None:
+    """A mouse drag along the gizmo's x arrow moves the session's target along that arrow."""
+    app, page = page_app
+    client = next(iter(app.viser.get_clients().values()))
+    moved = drag_target_along_x(page, client, app.ui.target, lambda: app.session.snapshot.target_position)
     assert np.all(np.isfinite(moved))
 
 

@@ -17,12 +17,18 @@ log = logging.getLogger(__name__)
 SLOW_TIMEOUT = 30.0  # s: loading a scenario or copying the trace can take this long on a busy machine
 
 
-class Commands:
-    """Sends commands to the session from the widgets' callbacks (viser runs them in a thread pool)."""
+def always() -> bool:
+    return True
 
-    def __init__(self, session: Session, viser_loop: ViserLoop) -> None:
+
+class Commands:
+    """Sends commands to the session from the widgets' callbacks (viser runs them in a thread pool); a page that
+    may not drive (a viewer's, `may_drive` False) sends none and tells its browser why."""
+
+    def __init__(self, session: Session, viser_loop: ViserLoop, may_drive: Callable[[], bool] = always) -> None:
         self.session = session
         self.viser_loop = viser_loop
+        self.may_drive = may_drive
         self._lock = threading.Lock()
 
     @property
@@ -36,6 +42,13 @@ class Commands:
 
     def send(self, client: viser.ClientHandle | None, op: str, **kwargs: Any) -> bool:
         """Send a command; show a rejection to the browser that asked. True when the session accepted it."""
+        if not self.may_drive():
+            log.info("UI command %s from a viewer's page: not sent", op)
+            if client is not None:
+                self.show(lambda: client.add_notification(
+                    title="You are watching", body="Only this session's owner drives it (they can let viewers drive).",
+                    color="yellow", auto_close_seconds=6.0))  # fmt: skip
+            return False
         try:
             with self._lock:
                 self.session.call(op, timeout=SLOW_TIMEOUT if op == "scenario" else None, **kwargs)

@@ -12,13 +12,14 @@ from typing import Any, Protocol
 import viser
 
 from app.session import Session, Snapshot
-from app.ui.commands import Commands
+from app.ui.commands import Commands, always
 from app.ui.controls import Controls
 from app.ui.intro import Intro
 from app.ui.obstacles import ObstaclePanel
 from app.ui.params_panel import ParamsPanel
 from app.ui.plots import LivePlots
 from app.ui.scene import SceneDrawing, frame_camera
+from app.ui.share_panel import SharePanel, Sharing
 from app.ui.stale import StaleNotice
 from app.ui.status import StatusPanel
 from app.ui.task_panel import TaskPanel
@@ -40,11 +41,17 @@ class _Rebuilt(Protocol):
 
 class UI:
     """The page of one session, drawn at FRAME_HZ from the latest snapshot by a thread of its own; every write to
-    viser runs on viser's event loop (`viser_loop`)."""
+    viser runs on viser's event loop (`viser_loop`).
 
-    def __init__(self, server: viser.ViserServer, session: Session) -> None:
+    Without `client` the page is the server's, the same for every browser (a shared session); with one it is that
+    browser's alone (a visitor's session, app/ui/visitor_pages.py), and `sharing` adds its share panel."""
+
+    def __init__(self, server: viser.ViserServer, session: Session, client: viser.ClientHandle | None = None,
+                 sharing: Sharing | None = None) -> None:  # fmt: skip
         self.server = server
+        self.view: viser.ViserServer | viser.ClientHandle = server if client is None else client
         self.session = session
+        self.sharing = sharing
         self.viser_loop = ViserLoop(server)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -55,8 +62,9 @@ class UI:
         self.viser_loop.run(self._build)
 
     def _build(self) -> None:
-        commands = Commands(self.session, self.viser_loop)
-        gui, scene = self.server.gui, self.server.scene
+        may_drive = always if self.sharing is None else self.sharing.may_drive
+        commands = Commands(self.session, self.viser_loop, may_drive)
+        gui, scene = self.view.gui, self.view.scene
         gui.configure_theme(show_share_button=False, control_width="large",
                             titlebar_content={"buttons": ({"text": "API docs", "icon": "Description",
                                                            "href": "/docs"},), "image": None})  # fmt: skip
@@ -64,6 +72,7 @@ class UI:
         self.grid = scene.add_grid("/grid", width=6.0, height=6.0, cell_size=0.25, section_size=1.0)
         # the panel, top to bottom
         self.intro = Intro(gui)
+        self.share = None if self.sharing is None else SharePanel(gui, self.sharing)
         self.stale = StaleNotice(gui)
         self.controls = Controls(gui, commands)
         self.status = StatusPanel(gui)
@@ -132,7 +141,7 @@ class UI:
         self.drawing.record(snap)
         # a paused loop publishes only after commands: each of those snapshots is the last one for a while
         panel = self._frame_count % PLOT_EVERY == 0 or snap.paused
-        with self.server.atomic():
+        with self.view.atomic():
             self.drawing.update(snap)
             self.obstacles.update(snap)
             if panel:
@@ -149,7 +158,7 @@ class UI:
             self._scenario = snap.scenario
             robot = self.drawing.new_scenario(snap)
             self.grid.position = (0.0, 0.0, robot.floor_z)
-            frame_camera(self.server, robot.base_position, snap.ee_position)
+            frame_camera(self.view, robot.base_position, snap.ee_position)
             self.plots.clear()
             self.controls.show_scenario(snap)
         for part in self._rebuilt:

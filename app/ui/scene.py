@@ -373,17 +373,22 @@ def _follow_rotation(handle: viser.TransformControlsHandle, wxyz: np.ndarray) ->
         handle.wxyz = wxyz
 
 
-def frame_camera(server: viser.ViserServer, base: np.ndarray, ee_position: np.ndarray) -> None:
-    """Point every browser's camera (and the initial one of browsers to come) at a robot from `base` to its EE."""
+def frame_camera(view: viser.ViserServer | viser.ClientHandle, base: np.ndarray, ee_position: np.ndarray) -> None:
+    """Point a page's cameras at a robot from `base` to its EE: one browser's, or every browser's of the server
+    and the initial one of browsers to come."""
     middle = 0.5 * (np.asarray(base) + ee_position)
     reach = max(0.6, float(np.linalg.norm(ee_position - base)))
     # look to the right of the robot, so that it shows left of the panel that covers the view's right side
     right = np.cross(-CAMERA_OFFSET, (0.0, 0.0, 1.0))
     look_at = middle + PANEL_SHIFT * reach * right / np.linalg.norm(right)
     position = look_at + reach * CAMERA_OFFSET
-    server.initial_camera.position = position
-    server.initial_camera.look_at = look_at
-    for client in server.get_clients().values():
+    if isinstance(view, viser.ClientHandle):
+        clients = [view]
+    else:
+        view.initial_camera.position = position
+        view.initial_camera.look_at = look_at
+        clients = list(view.get_clients().values())
+    for client in clients:
         # position first: the browser keeps its orbit offset when only the look-at point changes
         client.camera.position = position
         client.camera.look_at = look_at

@@ -1,0 +1,129 @@
+"""Per-visitor mode's pages: each browser tab its own page (viser's client-scoped GUI and scene) on the visitor
+session its URL names, `/visit/{id}` for its owner and `/watch/{viewer key}` for a share link's viewers.
+
+app/visitor_routes.py serves those URLs and forwards their websockets to viser under the same path; here, each new
+viser client's path picks its session. A page open on a session keeps it from being reaped as idle.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import viser
+
+from app.ui.page import UI
+from app.ui.share_panel import Sharing
+from app.ui.viser_loop import ViserLoop
+from app.visitors import VISIT, WATCH, Visitors, VisitorSession, watch_path
+
+log = logging.getLogger(__name__)
+
+def connection_path(server: viser.ViserServer, client: viser.ClientHandle) -> str:
+    """The path of the websocket request a client connected with (the one app/visitor_routes.py forwarded)."""
+    # viser 1.1.1 gives a client's handle no view of its request; its websocket server keeps each connection
+    connection = server._websock_server._live_connections.get(client.client_id)
+    request = None if connection is None else connection.request
+    return "" if request is None else request.path.partition("?")[0]
+
+
+class VisitorPages:
+    """Builds a page for every viser client on the session of its path, and ends it when the client leaves or the
+    session closes."""
+
+    def __init__(self, server: viser.ViserServer, visitors: Visitors, token: str | None = None) -> None:
+        self.server = server
+        self.visitors = visitors
+        self.token = token  # the share link carries it when the server asks one
+        self.viser_loop = ViserLoop(server)
+        self._lock = threading.Lock()  # the tables below
+        self._pages: dict[int, tuple[UI, VisitorSession]] = {}
+        self._connecting: set[int] = set()
+        self._left_while_connecting: set[int] = set()
+        server.on_client_connect(self._connect)
+        server.on_client_disconnect(self._disconnect)
+        visitors.on_closed(self._session_closed)
+
+    def start(self) -> None:
+        """Pages are built as browsers connect: nothing to start."""
+
+    def stop(self) -> None:
+        with self._lock:
+            pages, self._pages = list(self._pages.values()), {}
+        for ui, _ in pages:
+            ui.stop()
+
+    def page(self, client_id: int) -> UI | None:
+        """The page of one viser client, if it has one."""
+        with self._lock:
+            entry = self._pages.get(client_id)
+        return None if entry is None else entry[0]
+
+    def pages(self, session: VisitorSession) -> int:
+        """How many pages are open on `session` (tests)."""
+        with self._lock:
+            return sum(1 for _, s in self._pages.values() if s is session)
+
+    def share_link(self, session: VisitorSession) -> str:
+        return watch_path(session) + ("" if self.token is None else f"?token={self.token}")
+
+    def _session_of(self, path: str) -> tuple[VisitorSession | None, bool]:
+        """The session a page's path names and whether the page only watches it."""
+        if path.startswith(VISIT):
+            return self.visitors.get(path.removeprefix(VISIT)), False
+        if path.startswith(WATCH):
+            return self.visitors.watched(path.removeprefix(WATCH)), True
+        return None, False
+
+    # ------------------------------------------------------------------ viser's callbacks (its thread pool)
+    def _connect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._connecting.add(client.client_id)
+        try:
+            session, viewer = self._session_of(connection_path(self.server, client))
+            if session is None:  # ended between the page's request and its websocket
+                self.viser_loop.run(lambda: _ended(client))
+                return
+            ui = UI(self.server, session, client, Sharing(session, viewer, self.share_link(session)))
+        finally:
+            with self._lock:
+                self._connecting.discard(client.client_id)
+                left = client.client_id in self._left_while_connecting
+                self._left_while_connecting.discard(client.client_id)
+        with self._lock:
+            if not left:
+                self._pages[client.client_id] = (ui, session)
+                session.page_opened()
+        if not left:
+            ui.start()
+            log.info("page %d opened on visitor session %s...%s", client.client_id, session.id[:6],
+                     " (viewer)" if viewer else "")  # fmt: skip
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            entry = self._pages.pop(client.client_id, None)
+            if entry is None and client.client_id in self._connecting:
+                self._left_while_connecting.add(client.client_id)
+        if entry is not None:
+            ui, session = entry
+            ui.stop()
+            session.page_closed()
+
+    def _session_closed(self, session: VisitorSession) -> None:
+        with self._lock:
+            ended = [(cid, ui) for cid, (ui, s) in self._pages.items() if s is session]
+            for cid, _ in ended:
+                del self._pages[cid]
+        clients = self.server.get_clients()
+        for cid, ui in ended:
+            ui.stop()
+            client = clients.get(cid)
+            if client is not None:
+                self.viser_loop.submit(lambda client=client: _ended(client))
+
+
+def _ended(client: viser.ClientHandle) -> None:
+    """Tell a page that its session is gone, and how to get another."""
+    client.add_notification(title="This session has ended", body="It was closed, or idle too long. Open the "
+                            "server's address again for a new one.", color="red", with_close_button=True,
+                            auto_close_seconds=None)  # fmt: skip

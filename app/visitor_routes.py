@@ -1,0 +1,79 @@
+"""The page's URLs in per-visitor mode: `/` seats a new visitor and sends the browser to its own `/visit/{id}`;
+`/watch/{viewer key}` is a share link's. Each URL's websocket goes to viser under the same path, which tells viser's
+side (app/ui/visitor_pages.py) whose page it is. A reload returns to the same session; a new tab opened on `/` gets
+a new one.
+"""
+
+from __future__ import annotations
+
+import html
+import urllib.parse
+
+from fastapi import APIRouter, Request, WebSocket
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
+
+from app.session import SessionError
+from app.viser_proxy import forward_to_viser
+from app.visitors import VISIT, WATCH, SeatsTakenError, Visitors, visit_path
+from tb_core import scenarios
+
+router = APIRouter()
+
+RETRY_AFTER_S = 60  # a seat frees when a visitor leaves or idles out; a minute is a fair first guess
+
+
+def _notice(title: str, text: str, status: int, headers: dict[str, str] | None = None) -> HTMLResponse:
+    """A plain page that says what happened and what to do: never a hung page."""
+    body = (f"<!doctype html><html><head><meta charset=utf-8><title>tb-demo: {html.escape(title)}</title></head>"
+            f"<body style='font-family:sans-serif;max-width:40em;margin:4em auto'><h1>{html.escape(title)}</h1>"
+            f"<p>{html.escape(text)}</p><p><a href='/'>Start a session of your own</a></p></body></html>")  # fmt: skip
+    return HTMLResponse(body, status_code=status, headers=headers)
+
+
+def _visitors(request: Request) -> Visitors:
+    return request.app.state.visitors
+
+
+@router.get("/", include_in_schema=False)
+def new_visitor(request: Request, scenario: str | None = None) -> Response:
+    """Seat a new visitor on `scenario` (the server's default without one) and send it to its page."""
+    name = scenario or request.app.state.scenario
+    if name not in scenarios.scenario_names():
+        return _notice("Unknown scenario", f"scenario {name!r} is not one of {', '.join(scenarios.scenario_names())}",
+                       404)  # fmt: skip
+    try:
+        session = _visitors(request).create(name, claim=True)
+    except SeatsTakenError as exc:
+        return _notice("Every seat is taken", str(exc), 503, {"Retry-After": str(RETRY_AFTER_S)})
+    except SessionError as exc:
+        return _notice("The session did not start", f"{exc}; try again in a minute", 503,
+                       {"Retry-After": str(RETRY_AFTER_S)})  # fmt: skip
+    token = request.query_params.get("token")  # kept in the URL, as the server printed it
+    query = "" if token is None else f"?token={urllib.parse.quote(token, safe='')}"
+    return RedirectResponse(visit_path(session) + query, status_code=303)
+
+
+def _page(request: Request, found: bool) -> HTMLResponse:
+    if not found:
+        return _notice("This session has ended", "It was closed, or left idle too long, or the link is wrong.", 404)
+    return HTMLResponse(request.app.state.index_html)
+
+
+@router.get(VISIT + "{session_id}", include_in_schema=False)
+def visit(session_id: str, request: Request) -> HTMLResponse:
+    return _page(request, _visitors(request).get(session_id) is not None)
+
+
+@router.get(WATCH + "{viewer_key}", include_in_schema=False)
+def watch(viewer_key: str, request: Request) -> HTMLResponse:
+    return _page(request, _visitors(request).watched(viewer_key) is not None)
+
+
+@router.websocket(VISIT + "{session_id}")
+async def visit_socket(ws: WebSocket, session_id: str) -> None:
+    await forward_to_viser(ws, VISIT + session_id)
+
+
+@router.websocket(WATCH + "{viewer_key}")
+async def watch_socket(ws: WebSocket, viewer_key: str) -> None:
+    await forward_to_viser(ws, WATCH + viewer_key)
