@@ -14,7 +14,9 @@ import pytest
 import websockets.exceptions
 import websockets.sync.client
 
+from app import visitors
 from app.server import App, free_port
+from app.visitors import VISIT, WATCH, watch_path
 
 SEATS = 3
 
@@ -26,7 +28,7 @@ def served() -> Iterator[tuple[App, httpx.Client]]:
               max_sessions=SEATS, idle_timeout=4.0)  # fmt: skip
     app.start()
     try:
-        with httpx.Client(base_url=app.base_url.rstrip("/"), timeout=90.0) as client:
+        with httpx.Client(base_url=app.base_url.rstrip("/"), timeout=90.0, follow_redirects=False) as client:
             # the host process imports and loads its kernels first (seconds, more on a busy machine): wait for it
             deadline = time.monotonic() + 180.0
             while (first := client.post("/api/sessions", json={"scenario": "lwr-teleop"})).status_code == 503:
@@ -162,3 +164,59 @@ def test_a_visitors_stream_drives_only_its_own_session(served: tuple[App, httpx.
     unknown = f"{base}{secrets.token_urlsafe(16)}/stream"
     with pytest.raises(websockets.exceptions.WebSocketException), websockets.sync.client.connect(unknown) as ws:
         ws.recv(timeout=10.0)
+
+
+def test_opening_the_page_seats_a_visitor_whose_url_returns_to_it(served: tuple[App, httpx.Client],
+                                                                   api: httpx.Client) -> None:  # fmt: skip
+    """`/` answers 303 to a `/visit/{id}` of a new session, another `/` to another one; that URL serves the page
+    as long as the session lives, and its share link `/watch/{key}` too."""
+    app, _ = served
+    assert app.visitors is not None
+    first, second = api.get("/"), api.get("/")
+    assert first.status_code == second.status_code == 303, first.text
+    a, b = (r.headers["location"].removeprefix(VISIT) for r in (first, second))
+    assert a != b and set(app.visitors.ids()) == {a, b}
+    page = api.get(VISIT + a)
+    assert page.status_code == 200 and "<html" in page.text.lower()
+    session = app.visitors.get(a)
+    assert session is not None and api.get(watch_path(session)).status_code == 200
+
+
+def test_a_wrong_or_ended_page_link_says_the_session_ended(served: tuple[App, httpx.Client],
+                                                           api: httpx.Client) -> None:  # fmt: skip
+    """A guessed `/visit/` or `/watch/` URL, and the URL of a closed session, answer 404 with a page that says the
+    session has ended and links to a new one; the id is not a viewer key, nor the other way round."""
+    app, _ = served
+    assert app.visitors is not None
+    sid = api.get("/").headers["location"].removeprefix(VISIT)
+    session = app.visitors.get(sid)
+    assert session is not None
+    for path in (VISIT + secrets.token_urlsafe(16), WATCH + secrets.token_urlsafe(16), WATCH + sid,
+                 VISIT + session.viewer_key):  # fmt: skip
+        r = api.get(path)
+        assert r.status_code == 404 and "has ended" in r.text and "href='/'" in r.text, path
+    assert api.delete(f"/api/sessions/{sid}").status_code == 204
+    assert api.get(VISIT + sid).status_code == 404
+
+
+def test_a_full_server_answers_a_new_page_with_a_page_saying_so(api: httpx.Client) -> None:
+    """With every seat taken, `/` answers 503 with Retry-After and a page naming the number of seats."""
+    for _ in range(SEATS):
+        open_session(api)
+    r = api.get("/")
+    assert r.status_code == 503 and r.headers["retry-after"] == "60"
+    assert f"all {SEATS} seats are taken" in r.text
+
+
+def test_a_seat_taken_for_a_page_that_never_opens_is_freed(served: tuple[App, httpx.Client], api: httpx.Client,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """A session seated by `/` whose page never connects is closed after the claim timeout, well before the idle
+    timeout; a session created through the API is not."""
+    app, _ = served
+    assert app.visitors is not None
+    monkeypatch.setattr(visitors, "CLAIM_TIMEOUT", 0.3)
+    unclaimed = api.get("/").headers["location"].removeprefix(VISIT)
+    kept = open_session(api)
+    time.sleep(0.5)
+    assert app.visitors.reap() == [unclaimed]
+    assert app.visitors.ids() == [kept]
