@@ -32,7 +32,7 @@ from app import viser_proxy, visitor_routes
 from app.access import MAX_BODY, AccessMiddleware, AccessPolicy
 from app.session import SPEED_RANGE, LoopHealth, Session, SessionError, Snapshot
 from app.viser_proxy import VISER_INDEX
-from app.visitors import SeatsTakenError, Visitors
+from app.visitors import SeatsTakenError, Visitors, visit_path, watch_path
 from tb_core import config as cfg
 from tb_core import scenarios, stack_policy
 from tb_core.obstacles import MAX_OBSTACLES, MAX_RADIUS
@@ -614,6 +614,8 @@ class SessionIn(BaseModel):
 class SessionCreated(BaseModel):
     id: str = Field(description="the session's id: its routes are /api/sessions/{id}/..., and it is its only key")
     scenario: str
+    page: str = Field(description="its page, which drives it (/visit/{id})")
+    watch: str = Field(description="its share link: a page that watches it (/watch/{viewer key})")
 
 
 class SessionListed(BaseModel):
@@ -641,7 +643,7 @@ def create_session(request: Request, body: SessionIn | None = None) -> dict[str,
         raise HTTPException(503, str(exc)) from None
     except ValueError as exc:
         raise HTTPException(400, str(exc)) from None
-    return {"id": session.id, "scenario": scenario}
+    return {"id": session.id, "scenario": scenario, "page": visit_path(session), "watch": watch_path(session)}
 
 
 @sessions_router.get("/api/sessions", response_model=list[SessionListed], responses=errors(400))

@@ -4,8 +4,10 @@ Starts `tb-demo serve --sessions per-visitor` on a free loopback port, then open
 is driven by its own API client moving its target around a circle (PUT /api/sessions/{id}/target at 20 Hz, as a
 teleoperating visitor would). After each addition every session runs `--seconds`; a session holds when fewer than
 0.5 % of its steps overran the period. The capacity is the largest count at which every session held.
+With `--browsers N`, headless Chromium pages watch the first N sessions (their share links), as visitors' pages
+would draw them.
 
-    .venv/bin/python -m bench.capacity [--seconds 15] [--max 12] [--json out.json]
+    .venv/bin/python -m bench.capacity [--seconds 15] [--max 12] [--browsers 3] [--json out.json]
 """
 
 from __future__ import annotations
@@ -18,12 +20,13 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from app.server import free_port
 from app.session import START_TIMEOUT
 from bench.load import Client
+from bench.loop_jitter import FLAGS
 
 HOLD = 0.005  # the largest share of overrun steps at which a session still holds 1 kHz
 TARGET_HZ = 20.0  # each visitor's target updates per second
@@ -62,9 +65,25 @@ def counters(port: int, session_id: str) -> tuple[int, int, float]:
     return loop["steps"], loop["overruns"], loop["step_us_median"]
 
 
-def run(seconds: float, most: int) -> dict[str, Any]:
+@contextlib.contextmanager
+def watching_browser(count: int) -> Iterator[Callable[[str], None]]:
+    """A function opening a headless Chromium page on a URL (none when `count` is 0), closed at the end."""
+    if count == 0:
+        yield lambda _url: None
+        return
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=FLAGS)
+        try:
+            yield lambda url: browser.new_context(viewport={"width": 960, "height": 640}).new_page().goto(url)
+        finally:
+            browser.close()
+
+
+def run(seconds: float, most: int, browsers: int = 0) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
-    with served(most) as port:
+    with served(most) as port, watching_browser(browsers) as open_page:
         ids, stop = [], threading.Event()
         drivers: list[threading.Thread] = []
         try:
@@ -74,7 +93,11 @@ def run(seconds: float, most: int) -> dict[str, Any]:
                 status, body = client.request("POST", "/api/sessions", {"scenario": "lwr-teleop"})
                 if status != 201:
                     raise SystemExit(f"POST /api/sessions: {status} {body!r}")
-                ids.append(json.loads(body)["id"])
+                created = json.loads(body)
+                ids.append(created["id"])
+                if n <= browsers:
+                    open_page(f"http://127.0.0.1:{port}{created['watch']}")
+                    time.sleep(3.0)  # the page builds its scene
                 drivers.append(threading.Thread(target=drive, args=(port, ids[-1], stop, n), daemon=True))
                 drivers[-1].start()
                 time.sleep(1.0)  # the new loop's first steps (a cache load) are not the steady state
@@ -93,17 +116,20 @@ def run(seconds: float, most: int) -> dict[str, Any]:
         finally:
             stop.set()
     held = [r["sessions"] for r in rows if r["held"]]
-    return {"capacity": max(held, default=0), "hold_below": HOLD, "seconds": seconds, "rows": rows}
+    return {"capacity": max(held, default=0), "browsers": browsers, "hold_below": HOLD, "seconds": seconds,
+            "rows": rows}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=15.0, help="seconds measured at each session count")
     parser.add_argument("--max", type=int, default=12, help="stop adding sessions here")
+    parser.add_argument("--browsers", type=int, default=0, help="headless pages watching the first sessions")
     parser.add_argument("--json", help="write the figures here too")
     args = parser.parse_args(argv)
-    result = run(args.seconds, args.max)
-    print(f"capacity: {result['capacity']} lwr-teleop sessions at 1 kHz with < {100 * HOLD:.1f} % overruns each")
+    result = run(args.seconds, args.max, args.browsers)
+    print(f"capacity: {result['capacity']} lwr-teleop sessions at 1 kHz with < {100 * HOLD:.1f} % overruns each, "
+          f"{args.browsers} browsers watching")  # fmt: skip
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)

@@ -169,7 +169,8 @@ def test_a_visitors_stream_drives_only_its_own_session(served: tuple[App, httpx.
 def test_opening_the_page_seats_a_visitor_whose_url_returns_to_it(served: tuple[App, httpx.Client],
                                                                    api: httpx.Client) -> None:  # fmt: skip
     """`/` answers 303 to a `/visit/{id}` of a new session, another `/` to another one; that URL serves the page
-    as long as the session lives, and its share link `/watch/{key}` too."""
+    as long as the session lives, and its share link `/watch/{key}` too, also for a session POST /api/sessions
+    made (whose answer gives both)."""
     app, _ = served
     assert app.visitors is not None
     first, second = api.get("/"), api.get("/")
@@ -180,6 +181,8 @@ def test_opening_the_page_seats_a_visitor_whose_url_returns_to_it(served: tuple[
     assert page.status_code == 200 and "<html" in page.text.lower()
     session = app.visitors.get(a)
     assert session is not None and api.get(watch_path(session)).status_code == 200
+    created = api.post("/api/sessions", json={"scenario": "usm-teleop"}).json()  # an API client's, to share
+    assert api.get(created["page"]).status_code == api.get(created["watch"]).status_code == 200
 
 
 def test_a_wrong_or_ended_page_link_says_the_session_ended(served: tuple[App, httpx.Client],
