@@ -19,6 +19,7 @@ from app.visitors import VISIT, WATCH, Visitors, VisitorSession, watch_path
 
 log = logging.getLogger(__name__)
 
+
 def connection_path(server: viser.ViserServer, client: viser.ClientHandle) -> str:
     """The path of the websocket request a client connected with (the one app/visitor_routes.py forwarded)."""
     # viser 1.1.1 gives a client's handle no view of its request; its websocket server keeps each connection
