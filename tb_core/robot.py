@@ -76,6 +76,12 @@ class RobotModel:
         self._frame_cache: dict[int, FrameKinematics] = {}
         # every frame's placement at the last update, read in place from pinocchio's data (no copy, no wrapper)
         self.placements = placements_view(model, self.data)
+        # pinocchio's joint Jacobians and their time variation, live views of data.J and data.dJ (each access of
+        # the attribute builds a new wrapper)
+        self.joint_jacobians, self.joint_jacobian_rates = self.data.J, self.data.dJ
+        # the root body's rotation, read once per update (always the identity for a fixed base)
+        self._fixed_base_rotation = np.eye(3) if self.root == "fixed" else None
+        self._base_rotation: np.ndarray | None = self._fixed_base_rotation
         # which velocity columns move each frame (the support of its parent joint)
         self._supports = support_masks(model)
 
@@ -115,6 +121,7 @@ class RobotModel:
         pin.updateFramePlacements(self.model, self.data)
         self._with_jdot = with_jdot
         self._frame_cache.clear()
+        self._base_rotation = self._fixed_base_rotation
 
     def frame_id(self, name: str) -> int:
         if not self.model.existFrame(name):
@@ -128,29 +135,30 @@ class RobotModel:
         if cached is not None:
             return cached
         # the frame's Jacobian and Jdot v from pinocchio's joint Jacobians (data.J, data.dJ) in one compiled call
-        p, R, J, jdot_v = point_kinematics(self.placements[frame_id], self.data.J, self.data.dJ, self.v,
-                                           self._supports[frame_id], _ORIGIN, self._with_jdot)  # fmt: skip
+        p, R, J, jdot_v = point_kinematics(self.placements[frame_id], self.joint_jacobians, self.joint_jacobian_rates,
+                                           self.v, self._supports[frame_id], _ORIGIN, self._with_jdot)  # fmt: skip
         fk = FrameKinematics(p, R, J, jdot_v if self._with_jdot else None)
         self._frame_cache[frame_id] = fk
         return fk
 
     def snapshot(self) -> KinematicsSnapshot:
         """A copy of this update's placements and joint Jacobians, to read any frame of this step later."""
-        return KinematicsSnapshot(self.placements.copy(), np.asfortranarray(self.data.J).copy(), self._supports)
+        return KinematicsSnapshot(self.placements.copy(), self.joint_jacobians.copy(order="F"), self._supports)
 
     def point(self, frame_id: int, offset_local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Position, 3 x nv linear Jacobian and linear `Jdot v` of a point fixed in a frame (see
         `point_kinematics`)."""
-        p, _, J, jdot_v = point_kinematics(self.placements[frame_id], self.data.J, self.data.dJ, self.v,
-                                           self._supports[frame_id], np.asarray(offset_local, dtype=float),
+        p, _, J, jdot_v = point_kinematics(self.placements[frame_id], self.joint_jacobians, self.joint_jacobian_rates,
+                                           self.v, self._supports[frame_id], np.asarray(offset_local, dtype=float),
                                            self._with_jdot)  # fmt: skip
         return p, J[:3], jdot_v[:3] if self._with_jdot else None
 
     def base_rotation(self) -> np.ndarray:
-        """Rotation of the root body in the world (identity for a fixed base)."""
-        if self.root == "fixed":
-            return np.eye(3)
-        return self.data.oMi[1].rotation
+        """Rotation of the root body in the world (identity for a fixed base), C-ordered, cached until the next
+        update."""
+        if self._base_rotation is None:
+            self._base_rotation = np.ascontiguousarray(self.data.oMi[1].rotation)
+        return self._base_rotation
 
     # ------------------------------------------------------------------ helpers
     def integrate(self, q: np.ndarray, v_dt: np.ndarray) -> np.ndarray:
@@ -245,8 +253,9 @@ def _finite_limits(model: pin.Model) -> tuple[np.ndarray, np.ndarray]:
     return np.clip(model.lowerPositionLimit, -3.0, 3.0), np.clip(model.upperPositionLimit, -3.0, 3.0)
 
 
+@njit(cache=True)
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b of two 3-vectors (np.cross costs ten times more on such small inputs)."""
+    """a x b of two 3-vectors, for the compiled kernels (np.cross is slow on such small inputs)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 

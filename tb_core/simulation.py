@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from tb_core import config as cfg
 from tb_core.controller import Controller, StepReport
@@ -22,6 +23,7 @@ from tb_core.obstacles import Obstacles
 from tb_core.robots import load_robot, planar_to_pin
 from tb_core.trace import Trace
 from tb_core.trace_layout import layout_for
+from tb_core.validation import all_finite
 
 
 @dataclass
@@ -56,10 +58,10 @@ class Status:
     base_home: np.ndarray | None = None
 
 
-def integrate_joints(
-    q: np.ndarray, qdot: np.ndarray, command: np.ndarray, dt: float, acceleration: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(q, qdot, qddot) after one step of a joint command.
+@njit(cache=True)
+def integrate_joints(q: np.ndarray, qdot: np.ndarray, command: np.ndarray, dt: float,
+                     acceleration: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """(q, qdot, qddot) after one step of a joint command, compiled.
 
     An acceleration command runs the double integrator q += qdot dt + qddot dt^2 / 2, qdot += qddot dt; a velocity
     command is qdot itself (q += qdot dt) and its qddot is the change of qdot over the step.
@@ -69,13 +71,16 @@ def integrate_joints(
     return q + command * dt, command, (command - qdot) / dt
 
 
+@njit(cache=True)
 def integrate_planar(xi: np.ndarray, zeta: np.ndarray, dt: float) -> np.ndarray:
     """Explicit Euler on xi = (x_b, y_b, psi_b, q) through J_xi (set-based paper, eq. 1), (u, v) in the base frame:
-    x_b += dt (cos psi u - sin psi v), y_b += dt (sin psi u + cos psi v), psi_b += dt r, q += dt qd."""
-    psi = xi[2]
-    u, v, w = zeta[:3]
-    c, s = math.cos(psi), math.sin(psi)
-    return xi + dt * np.concatenate(([c * u - s * v, s * u + c * v, w], zeta[3:]))
+    x_b += dt (cos psi u - sin psi v), y_b += dt (sin psi u + cos psi v), psi_b += dt r, q += dt qd; compiled."""
+    c, s = math.cos(xi[2]), math.sin(xi[2])
+    u, v = zeta[0], zeta[1]
+    out = xi + dt * zeta
+    out[0] = xi[0] + dt * (c * u - s * v)
+    out[1] = xi[1] + dt * (s * u + c * v)
+    return out
 
 
 class Simulation(LiveEdits):
@@ -167,7 +172,7 @@ class Simulation(LiveEdits):
             q, v, qddot = integrate_planar(self.q, command, self.dt), command, self.qddot
         else:
             q, v, qddot = integrate_joints(self.q, self.v, command, self.dt, self.controller.acceleration)
-        if not math.isfinite(float(q.sum() + v.sum())):
+        if not (all_finite(q) and all_finite(v)):
             raise FloatingPointError(f"the state would leave the floats: q {q.tolist()}, qdot {v.tolist()}")
         self.q, self.v, self.qddot = q, v, qddot
         self.k += 1

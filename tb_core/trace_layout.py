@@ -33,6 +33,7 @@ class ArmLayout:
             "d_ee", "target_x", "target_y", "target_z", "dir_x", "dir_y", "dir_z", *OBSTACLE_COLUMNS,
         )  # fmt: skip
         self._viewer = len(self.columns) - 7 - len(OBSTACLE_COLUMNS)  # where the viewer's columns start
+        self._obstacles = _ObstacleCells()
 
     def fill(self, row: np.ndarray, sim: Simulation, report: StepReport) -> None:
         n, c = self.n, sim.controller
@@ -68,7 +69,7 @@ class ArmLayout:
         row[v + 1 : v + 4] = target.task.desired[:3] if target is not None else math.nan  # type: ignore[attr-defined]
         pointing_task = c.by_name.get(pointing)
         row[v + 4 : v + 7] = pointing_task.task.direction if pointing_task is not None else math.nan  # type: ignore[attr-defined]
-        _fill_obstacles(row[v + 7 :], sim)
+        row[v + 7 :] = self._obstacles.cells(sim)
 
 
 class PlanarLayout:
@@ -99,14 +100,23 @@ class PlanarLayout:
         row[-3:] = sim.controller.by_name[self.pose].task.desired[:3]  # type: ignore[attr-defined]
 
 
-def _fill_obstacles(cells: np.ndarray, sim: Simulation) -> None:
-    """x, y, z, r of the first TRACE_OBSTACLES obstacles, NaN in the slots left."""
-    obstacles = sim.obstacles
-    k = min(len(obstacles), TRACE_OBSTACLES)
-    slots = cells.reshape(TRACE_OBSTACLES, 4)
-    slots[:k, :3] = obstacles.centres[:k]
-    slots[:k, 3] = obstacles.radii[:k]
-    slots[k:] = math.nan
+class _ObstacleCells:
+    """x, y, z, r of the first TRACE_OBSTACLES obstacles, NaN in the slots left: rebuilt only when the obstacles
+    change (their version), copied into every row."""
+
+    def __init__(self) -> None:
+        self._version = -1
+        self._cells = np.full(4 * TRACE_OBSTACLES, math.nan)
+
+    def cells(self, sim: Simulation) -> np.ndarray:
+        obstacles = sim.obstacles
+        if obstacles.version != self._version:
+            k = min(len(obstacles), TRACE_OBSTACLES)
+            slots = np.full((TRACE_OBSTACLES, 4), math.nan)
+            slots[:k, :3] = obstacles.centres[:k]
+            slots[:k, 3] = obstacles.radii[:k]
+            self._cells, self._version = slots.ravel(), obstacles.version
+        return self._cells
 
 
 def layout_for(sim: Simulation) -> ArmLayout | PlanarLayout:

@@ -1,4 +1,5 @@
-"""Checks of user-given numbers: a float array or number back, or a ValueError that names the bad value."""
+"""Checks of user-given numbers: a float array or number back, or a ValueError that names the bad value; and the
+control step's compiled check that its arrays stayed finite."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import math
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 
 def finite_array(x: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
@@ -41,3 +43,9 @@ def finite_number(x: Any, what: str, *, low: float = -math.inf, high: float = ma
     if not math.isfinite(v) or not low <= v <= high:
         raise ValueError(f"{what} must be a finite number in [{low}, {high}], got {x!r}")
     return v
+
+
+@njit(cache=True)
+def all_finite(x: np.ndarray) -> bool:
+    """Whether no element of x is a NaN or an inf (a fraction of np.isfinite's cost on the step's small arrays)."""
+    return np.isfinite(x).all()

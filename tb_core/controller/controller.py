@@ -27,6 +27,7 @@ from tb_core.robot import KinematicsSnapshot, RobotModel
 from tb_core.solvers.set_based import EqualityLevel, Level, SetBasedLevel, select_mode, solve_equalities
 from tb_core.stack_policy import CA_NONE, algorithm1_order, avoidance_placement
 from tb_core.tasks import ManipulabilityTask, SetBasedTask, TaskEval
+from tb_core.validation import all_finite
 
 
 class Sensed(NamedTuple):
@@ -202,7 +203,7 @@ class Controller:
             if c.smoothing > 0:
                 # first-order filter against mode chattering (set-based paper, section V-B)
                 command = c.smoothing * v + (1.0 - c.smoothing) * command
-        if not math.isfinite(float(command.sum())):  # a NaN or an inf anywhere makes the sum non-finite
+        if not all_finite(command):
             raise FloatingPointError(f"{c.solver} returned a non-finite command {command.tolist()}")
         return command, mode, frozen
 

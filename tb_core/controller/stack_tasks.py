@@ -12,10 +12,11 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from tb_core import config as cfg
 from tb_core.controller.proximity import Proximity
-from tb_core.repulsion import repulsion_magnitude
+from tb_core.repulsion import check_repulsion, magnitude_kernel
 from tb_core.robot import KinematicsSnapshot, RobotModel
 from tb_core.solvers.set_based import EqualityLevel, Level, SetBasedLevel
 from tb_core.tasks import (
@@ -77,7 +78,7 @@ class StackTask:
         """Jdot v as (J_k - J_k-1) / dt v from the Jacobian recorded at the previous step (zero at the first)."""
         if previous is None:
             return np.zeros(ev.jacobian.shape[0])
-        return (ev.jacobian - previous) / dt @ v
+        return backward_jdot_v_kernel(ev.jacobian, previous, dt, v)
 
 
 class PointingStackTask(StackTask):
@@ -136,9 +137,10 @@ class AvoidanceStackTask(StackTask):
         super().__init__(entry, form(entry.name, robot, ee_frame))
         self.set_based = SetBasedTask(None, entry.eps1, math.inf, name=entry.name, gain=entry.gains.k)
         self.d_ee_absent = entry.eps_ee + 0.01 if entry.d_ee_absent is None else entry.d_ee_absent
-        # plain dicts, read every step (a pydantic dump each step costs more than the repulsion itself)
-        self.body_repulsion = entry.body_repulsion.model_dump()
-        self.ee_repulsion_params = None if entry.ee_repulsion is None else entry.ee_repulsion.model_dump()
+        # (r_max, rho, gamma) checked once here, read every step (a pydantic dump each step costs more than the
+        # repulsion itself)
+        self.body_repulsion = _repulsion_params(entry.body_repulsion)
+        self.ee_repulsion_params = None if entry.ee_repulsion is None else _repulsion_params(entry.ee_repulsion)
         self._point: tuple[int, np.ndarray] | None = None
 
     def evaluate(self, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
@@ -149,7 +151,7 @@ class AvoidanceStackTask(StackTask):
             return None
         task = self.task
         task.set_point(proximity.frame_id, proximity.offset_local)  # type: ignore[attr-defined]
-        magnitude = repulsion_magnitude(proximity.d_minimal, **self.body_repulsion, cutoff=e.eps2)
+        magnitude = magnitude_kernel(proximity.d_minimal, *self.body_repulsion, e.eps2)  # TPM paper, eq. 23
         task.set_repulsion(proximity.normal, magnitude)  # type: ignore[attr-defined]
         self._point = (proximity.frame_id, proximity.offset_local)
         ev = task.evaluate(robot)
@@ -175,7 +177,7 @@ class AvoidanceStackTask(StackTask):
         e = self.entry
         if self.ee_repulsion_params is None or proximity.n_ee is None:
             return None
-        return repulsion_magnitude(proximity.d_min_ee, **self.ee_repulsion_params, cutoff=e.eps_ee) * proximity.n_ee
+        return magnitude_kernel(proximity.d_min_ee, *self.ee_repulsion_params, e.eps_ee) * proximity.n_ee
 
     def repulsion_vector(self) -> np.ndarray:
         task = self.task
@@ -190,8 +192,20 @@ class AvoidanceStackTask(StackTask):
         if previous_kinematics is None:
             return np.zeros(ev.jacobian.shape[0])
         J = self.task.point_jacobian  # type: ignore[attr-defined]  # this step's, from the evaluation
-        jdot_v = (J - previous_kinematics.point_jacobian(frame_id, offset)) / dt @ v
+        jdot_v = backward_jdot_v_kernel(J, previous_kinematics.point_jacobian(frame_id, offset), dt, v)
         return np.array([self.task.direction @ jdot_v]) if self.entry.form == "relaxed" else jdot_v  # type: ignore[attr-defined]
+
+
+def _repulsion_params(repulsion: cfg.Repulsion) -> tuple[float, float, float]:
+    params = (float(repulsion.r_max), float(repulsion.rho), float(repulsion.gamma))
+    check_repulsion(*params)
+    return params
+
+
+@njit(cache=True)
+def backward_jdot_v_kernel(J: np.ndarray, J_previous: np.ndarray, dt: float, v: np.ndarray) -> np.ndarray:
+    """Jdot v as (J_k - J_k-1) / dt v (the TPM paper's authors' discretisation)."""
+    return np.ascontiguousarray((J - J_previous) / dt) @ v
 
 
 def _position(entry: cfg.PositionEntry, robot: RobotModel, ee_frame: str) -> StackTask:

@@ -11,10 +11,13 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
 from tb_core.robot import RobotModel
 from tb_core.tasks.base import Task, TaskEval
 from tb_core.validation import finite_vector
+
+_NO_JDOT = np.zeros(3)  # Jdot v of a point when the robot was updated without it (the kernel's n . Jdot v is unused)
 
 
 class _ControlPointTask(Task):
@@ -50,16 +53,21 @@ class RelaxedAvoidanceTask(_ControlPointTask):
     def evaluate(self, robot: RobotModel) -> TaskEval:
         p, J, jdot_v = robot.point(self.frame_id, self.offset_local)
         self.point_jacobian = J
-        n = self.direction
-        return TaskEval(
-            np.array([n @ p]), np.zeros(1), (n @ J)[None, :], None if jdot_v is None else np.array([n @ jdot_v])
-        )
+        value, A, n_jdot_v = relaxed_rows(self.direction, p, J, _NO_JDOT if jdot_v is None else jdot_v)
+        return TaskEval(value, np.zeros(1), A, None if jdot_v is None else n_jdot_v)
 
     def velocity_reference(self, ev: TaskEval) -> np.ndarray:
         return np.array([self.magnitude])
 
     def acceleration_reference(self, ev: TaskEval, v: np.ndarray) -> np.ndarray:
         return np.array([self.magnitude]) - ev.jdot_v
+
+
+@njit(cache=True)
+def relaxed_rows(n: np.ndarray, p: np.ndarray, J: np.ndarray,
+                 jdot_v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """TPM paper, eq. 29: the value n . p, the row n^T J_c and n . Jdot_c v, in one compiled call."""
+    return np.array([n @ p]), (n @ np.ascontiguousarray(J)).reshape(1, J.shape[1]), np.array([n @ jdot_v])
 
 
 class AvoidanceTask3D(_ControlPointTask):

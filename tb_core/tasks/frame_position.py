@@ -31,8 +31,11 @@ class FramePositionTask(Task):
         if self.axes.ndim != 1 or len(self.axes) == 0 or np.any((self.axes < 0) | (self.axes > 2)):
             raise ValueError(f"{name}: axes must be a non-empty subset of (0, 1, 2), got {list(axes)}")
         self.dim = len(self.axes)
-        # all three axes: a slice, which numpy serves as a view instead of a gathered copy
-        self._rows: slice | np.ndarray = slice(0, 3) if tuple(self.axes) == (0, 1, 2) else self.axes
+        # consecutive axes (all three, or (0, 1) of a planar robot): a slice, which numpy serves as a view instead of
+        # a gathered copy
+        first = int(self.axes[0])
+        consecutive = tuple(self.axes) == tuple(range(first, first + self.dim))
+        self._rows: slice | np.ndarray = slice(first, first + self.dim) if consecutive else self.axes
         super().__init__(name, gain=gain, damping=damping)
         self.frame = frame
         self.frame_id = robot.frame_id(frame)

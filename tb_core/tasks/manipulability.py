@@ -14,7 +14,7 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
-from tb_core.robot import RobotModel
+from tb_core.robot import RobotModel, cross
 from tb_core.tasks.base import Task, TaskEval
 
 Measure = Literal["w2", "w", "condition", "smin"]
@@ -54,10 +54,8 @@ class ManipulabilityTask(Task):
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
         J = robot.frame(self.frame_id).jacobian
-        value, gradient = manipulability_kernel(J, self.joints.start, np.ascontiguousarray(robot.base_rotation()),
-                                                self.rows, MEASURES[self.measure])  # fmt: skip
-        task_J = np.zeros((1, robot.nv))
-        task_J[0, self.joints] = gradient
+        value, task_J = manipulability_task_kernel(J, self.joints.start, robot.base_rotation(), self.rows,
+                                                   MEASURES[self.measure])  # fmt: skip
         return TaskEval(np.array([value]), self.desired - value, task_J, None)
 
     def acceleration_reference(self, ev: TaskEval, v: np.ndarray) -> np.ndarray:
@@ -65,6 +63,17 @@ class ManipulabilityTask(Task):
 
 
 MEASURES: dict[str, int] = {"w2": 0, "w": 1, "condition": 2, "smin": 3}
+
+
+@njit(cache=True)
+def manipulability_task_kernel(J_frame: np.ndarray, first_joint: int, Rb: np.ndarray, rows: np.ndarray,
+                               measure: int) -> tuple[float, np.ndarray]:  # fmt: skip
+    """The measure and its 1 x nv task Jacobian: the gradient on the actuated joints, zero on the base columns
+    (eq. 9)."""
+    value, gradient = manipulability_kernel(J_frame, first_joint, Rb, rows, measure)
+    task_J = np.zeros((1, J_frame.shape[1]))
+    task_J[0, first_joint:] = gradient
+    return value, task_J
 
 
 @njit(cache=True)
@@ -103,8 +112,8 @@ def _contract_with_hessian(J6: np.ndarray, G6: np.ndarray) -> np.ndarray:
     v = np.empty((n, 3))
     for j in range(n):
         lin, ang, Gl, Ga = J6[:3, j], J6[3:, j], G6[:3, j], G6[3:, j]
-        u[j] = _cross(lin, Gl) + _cross(ang, Ga)
-        v[j] = _cross(Gl, ang)
+        u[j] = cross(lin, Gl) + cross(ang, Ga)
+        v[j] = cross(Gl, ang)
     g = np.empty(n)
     U = np.zeros(3)  # sum over j >= k, filled from the last joint
     for k in range(n - 1, -1, -1):
@@ -115,11 +124,6 @@ def _contract_with_hessian(J6: np.ndarray, G6: np.ndarray) -> np.ndarray:
         g[k] += J6[0, k] * V[0] + J6[1, k] * V[1] + J6[2, k] * V[2]
         V += v[k]
     return g
-
-
-@njit(cache=True)
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 @njit(cache=True)

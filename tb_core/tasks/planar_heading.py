@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from tb_core.robot import RobotModel
@@ -30,6 +32,7 @@ class PlanarHeadingTask(Task):
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
         fk = robot.frame(self.frame_id)
-        psi = np.array([np.arctan2(fk.rotation[1, 0], fk.rotation[0, 0])])
+        R = fk.rotation
+        psi = np.array([math.atan2(R[1, 0], R[0, 0])])
         jdot_v = None if fk.jdot_v is None else fk.jdot_v[5:6]
         return TaskEval(psi, wrap_angle(self.desired - psi), fk.jacobian[5:6], jdot_v)

@@ -38,5 +38,6 @@ class PlanarPoseTask(Task):
     def evaluate(self, robot: RobotModel) -> TaskEval:
         pos, head = self.position.evaluate(robot), self.heading.evaluate(robot)
         jdot_v = None if pos.jdot_v is None else np.concatenate((pos.jdot_v, head.jdot_v))
+        # (np.concatenate of the 2-D Jacobians: what np.vstack does, without its per-array checks)
         return TaskEval(np.concatenate((pos.value, head.value)), np.concatenate((pos.error, head.error)),
-                        np.vstack((pos.jacobian, head.jacobian)), jdot_v)  # fmt: skip
+                        np.concatenate((pos.jacobian, head.jacobian)), jdot_v)  # fmt: skip

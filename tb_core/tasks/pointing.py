@@ -6,10 +6,13 @@ from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 from tb_core.robot import RobotModel, cross
 from tb_core.tasks.base import Task, TaskEval
 from tb_core.validation import finite_vector
+
+_NO_JDOT = np.zeros(6)  # the frame's Jdot v when the robot was updated without it (unused by the kernel)
 
 
 class PointingTask(Task):
@@ -61,21 +64,34 @@ class PointingTask(Task):
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
         fk = robot.frame(self.frame_id)
-        z_e = fk.rotation @ self.axis_local
-        value = np.array([self.direction @ z_e])
-        # TPM paper, eq. 19: J_rp = z_d^T S^T(z_e) J_O = (z_e x z_d)^T J_O
-        J = (cross(z_e, self.direction) @ fk.jacobian[3:])[None, :]
-        jdot_v = None
-        if fk.jdot_v is not None:
-            # d/dt (z_d . (w x z_e)) at zero joint acceleration: z_d . (wdot x z_e + w x (w x z_e))
-            w = fk.jacobian[3:] @ robot.v
-            zdd = cross(fk.jdot_v[3:], z_e) + cross(w, cross(w, z_e))
-            jdot_v = np.array([self.direction @ zdd])
-        return TaskEval(value, self.desired - value, J, jdot_v)
+        with_jdot = fk.jdot_v is not None
+        value, J, jdot_v = pointing_kernel(fk.rotation, fk.jacobian, fk.jdot_v if with_jdot else _NO_JDOT, robot.v,
+                                           self.axis_local, self.direction, with_jdot)  # fmt: skip
+        return TaskEval(value, self.desired - value, J, jdot_v if with_jdot else None)
 
     def is_active(self, ev: TaskEval) -> bool:
         """Whether the task enters the stack: always as an equality, only outside the cone as an inequality."""
         return self.mode == "equality" or float(ev.error[0]) > 0.0
+
+
+@njit(cache=True)
+def pointing_kernel(R: np.ndarray, J_frame: np.ndarray, frame_jdot_v: np.ndarray, v: np.ndarray, axis_local: np.ndarray,
+                    z_d: np.ndarray, with_jdot: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """p_rp = z_d . z_e (eq. 16), its 1 x n Jacobian and its Jdot v (zeros unless `with_jdot`), z_e = R axis_local.
+
+    TPM paper, eq. 19: J_rp = z_d^T S^T(z_e) J_O = (z_e x z_d)^T J_O. Jdot v is d/dt (z_d . (w x z_e)) at zero joint
+    acceleration: z_d . (wdot x z_e + w x (w x z_e)), wdot = the frame's angular Jdot v, w = J_O v.
+    """
+    z_e = R @ axis_local
+    value = np.array([z_d @ z_e])
+    J_O = np.ascontiguousarray(J_frame[3:])
+    J = (cross(z_e, z_d) @ J_O).reshape(1, J_O.shape[1])
+    jdot_v = np.zeros(1)
+    if with_jdot:
+        w = J_O @ v
+        zdd = cross(frame_jdot_v[3:], z_e) + cross(w, cross(w, z_e))
+        jdot_v[0] = z_d @ zdd
+    return value, J, jdot_v
 
 
 def _unit(v: Sequence[float], what: str) -> np.ndarray:
