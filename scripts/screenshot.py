@@ -1,11 +1,14 @@
 """The README's screenshot, taken the way a user sees the page: a real `tb-demo serve`, a real headless Chromium.
 
 The scene is set through the API first: on an arm scenario the obstacle nearest to the arm is moved to sit between
-the avoidance task's two distances (eps1 < d < eps2) from the critical link, so that the picture shows the relaxed
-avoidance at work next to the pointing cone and the live plots. The software-WebGL notice that headless Chromium
-raises is dismissed as a user would dismiss it, and the picture is taken only once the loop runs at its rate.
+the avoidance task's two distances (eps1 < d < eps2) from the critical link (on a URDF arm whose own links are
+nearest to each other, nearer than they are), so that the picture shows the relaxed avoidance at work next to the
+pointing cone and the live plots; a URDF arm's picture waits for its visual meshes. The software-WebGL notice
+that headless Chromium raises is dismissed as a user would dismiss it, and the picture is taken only once the loop
+runs at its rate.
 
     .venv/bin/python scripts/screenshot.py [--scenario lwr-teleop] [--out docs/screenshot.png]
+    .venv/bin/python scripts/screenshot.py --scenario panda-teleop --out docs/panda.png
 
 Needs the test extra (playwright) and Debian's chromium at /usr/bin/chromium (`scripts/bootstrap --test`).
 """
@@ -28,6 +31,11 @@ import httpx
 import numpy as np
 
 from app.server import free_port
+from tb_core import scenarios
+from tb_core.collision_model import collision_shapes
+from tb_core.controller.shape_proximity import ShapeProximity
+from tb_core.obstacles import Obstacles
+from tb_core.urdf_robots import load_arm
 
 log = logging.getLogger("screenshot")
 
@@ -79,6 +87,12 @@ def stage_avoidance(api: httpx.Client) -> None:
         return
     eps1, eps2 = avoidance["eps1"], avoidance["eps2"]
     centres = np.array([o["position"] for o in state["obstacles"]])
+    radii = np.array([o["radius"] for o in state["obstacles"]])
+    on_obstacle = np.abs(np.linalg.norm(centres - nearest, axis=1) - radii).min() < 1e-3
+    config = scenarios.load_config(state["scenario"])
+    if not on_obstacle and config["kind"] == "arm-teleop":  # two links are nearest: an obstacle must come nearer
+        stage_arm(api, config, state, eps1, 0.5 * (eps1 + min(eps2, state["d_minimal"])))
+        return
     obstacle = state["obstacles"][int(np.argmin(np.linalg.norm(centres - nearest, axis=1)))]
     away = np.asarray(obstacle["position"]) - np.asarray(witness)
     away /= np.linalg.norm(away)
@@ -88,8 +102,36 @@ def stage_avoidance(api: httpx.Client) -> None:
              0.5 * (eps1 + eps2))  # fmt: skip
 
 
-def take(api: httpx.Client, out: Path, settle: float, width: int, height: int) -> dict[str, Any]:
-    """Open the page, dismiss the software-WebGL notice, let the plots fill, and save the picture."""
+def stage_arm(api: httpx.Client, config: dict[str, Any], state: dict[str, Any], eps1: float, gap: float) -> None:
+    """A URDF arm whose nearest pair is two of its links: move the obstacle nearest to the EE to `gap` from the
+    links' collision shapes (python-fcl at the arm's configuration), nearer than the two links are to each other,
+    so that it is the one the avoidance task pushes away from."""
+    arm = load_arm(config["robot"])
+    robot = arm.robot
+    robot.update(np.asarray(state["q"], dtype=float))
+    links = ShapeProximity(collision_shapes(arm.source, robot), robot.frame_id(arm.ee_frame), self_collision=False)
+    ee = np.asarray(state["ee_position"])
+    obstacle = min(state["obstacles"], key=lambda o: float(np.linalg.norm(np.asarray(o["position"]) - ee)))
+    position, radius = np.asarray(obstacle["position"], dtype=float), float(obstacle["radius"])
+    for _ in range(4):  # the nearest link point moves as the sphere does: a few steps settle it
+        scene = Obstacles()
+        scene.add(position, radius)
+        found = links.measure(robot, scene, 0.0, 0.0, True)
+        position = found.witness + found.normal * (radius + gap)
+    api.put(f"/api/obstacles/{obstacle['id']}", json={"position": position.tolist()}).raise_for_status()
+    log.info("obstacle %s moved to %s, %.3f m from the nearest link (eps1 %.3f, the links' own gap %.3f)",
+             obstacle["id"], position.round(3).tolist(), gap, eps1, state["d_minimal"])  # fmt: skip
+
+
+def meshes_drawn(page: Any) -> bool:
+    """Whether the browser holds the arm's visual meshes (they load in a worker thread after the page opens)."""
+    nodes = page.evaluate("() => { const t = window.__viserSceneTree; return t ? Object.keys(t.getState()) : []; }")
+    return any(n.startswith("/robot/visual/") for n in nodes)
+
+
+def take(api: httpx.Client, out: Path, settle: float, width: int, height: int, meshes: bool) -> dict[str, Any]:
+    """Open the page, dismiss the software-WebGL notice, wait for the arm's meshes (`meshes`), let the plots fill,
+    and save the picture."""
     from playwright.sync_api import sync_playwright
 
     profile = tempfile.mkdtemp(prefix="tb-screenshot-")
@@ -105,6 +147,8 @@ def take(api: httpx.Client, out: Path, settle: float, width: int, height: int) -
                 notice.wait_for(timeout=10_000)
                 notice.locator("button").click()
                 notice.wait_for(state="detached", timeout=10_000)
+            if meshes:
+                wait(lambda: meshes_drawn(page), 120.0, "the arm's visual meshes in the browser")
             time.sleep(settle)
 
             def at_rate() -> dict[str, Any] | None:
@@ -133,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"{CHROMIUM} is missing: run scripts/bootstrap --test (it installs Debian's chromium)")
     with served(args.scenario) as api:
         stage_avoidance(api)
-        loop = take(api, args.out, args.settle, args.width, args.height)
+        meshes = scenarios.load_config(args.scenario)["kind"] == "arm-teleop"
+        loop = take(api, args.out, args.settle, args.width, args.height, meshes)
     log.info("%s written: loop %.0f Hz (target %.0f), step %.0f us median, %d overruns in %d steps", args.out,
              loop["rate_hz"], loop["target_hz"], loop["step_us_median"], loop["overruns"], loop["steps"])  # fmt: skip
     return 0

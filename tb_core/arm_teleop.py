@@ -93,7 +93,7 @@ def posture_and_reach(arm: LoadedArm) -> tuple[np.ndarray, np.ndarray, float]:
 def _clearance(shapes: list[LinkShape], robot: RobotModel, point: np.ndarray, radius: float) -> float:
     obstacles = Obstacles()
     obstacles.add(point, radius)
-    return ShapeProximity(shapes, 0).measure(robot, obstacles, 0.0, 0.0, True).d_minimal
+    return ShapeProximity(shapes, 0, self_collision=False).measure(robot, obstacles, 0.0, 0.0, True).d_minimal
 
 
 def obstacles_near(arm: LoadedArm, q0: np.ndarray, ee: np.ndarray, reach: float) -> list[dict[str, Any]]:

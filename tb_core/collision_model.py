@@ -9,6 +9,7 @@ Every shape also carries a bounding sphere (centre and radius in its frame), whi
 from __future__ import annotations
 
 import logging
+import sys
 from dataclasses import dataclass
 
 import fcl
@@ -22,6 +23,8 @@ from tb_core.urdf_robots import RobotSource, UrdfError, geometry_model
 log = logging.getLogger(__name__)
 
 _PRIMITIVES = ("Cylinder", "Capsule", "Sphere", "Box")
+_UNSIGNED = fcl.DistanceRequest(enable_nearest_points=True)
+_SIGNED = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
 
 
 @dataclass
@@ -30,13 +33,18 @@ class LinkShape:
 
     name: str
     frame_id: int
-    moving: bool  # on a link that a joint moves (the base's shapes are not)
+    joint_id: int  # the joint whose body carries the frame (0: the fixed base)
     rotation: np.ndarray  # placement in the frame
     translation: np.ndarray
     fcl_object: fcl.CollisionObject
     centre_local: np.ndarray  # bounding sphere, in the frame
     radius: float
     mesh: trimesh.Trimesh  # the same geometry in the shape's own frame, for display
+
+    @property
+    def moving(self) -> bool:
+        """On a link that a joint moves (the base's shapes are not)."""
+        return self.joint_id > 0
 
     def place(self, placement_row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Move the fcl object to the frame's placement (a `RobotModel.placements` row); its world pose."""
@@ -45,6 +53,17 @@ class LinkShape:
         t = R_f @ self.translation + placement_row[9:12]
         self.fcl_object.setTransform(fcl.Transform(R, t))
         return R, t
+
+
+def distance(body: fcl.CollisionObject, other: fcl.CollisionObject, result: fcl.DistanceResult) -> float:
+    """fcl's distance of two placed objects, a penetration as minus its depth; the witness points (body's, other's)
+    are left in `result.nearest_points`."""
+    result.min_distance = sys.float_info.max  # fcl keeps the smaller of the old and the new distance
+    d = fcl.distance(body, other, _UNSIGNED, result)
+    if d < 0.0:  # penetration: only the signed request has a depth
+        result.min_distance = sys.float_info.max
+        d = fcl.distance(body, other, _SIGNED, result)
+    return d
 
 
 def _convex(mesh: trimesh.Trimesh) -> fcl.Convex:
@@ -99,7 +118,7 @@ def collision_shapes(source: RobotSource, robot: RobotModel) -> list[LinkShape]:
             radius = max(radius, _primitive_radius(geom.geometry))
         R, t = placement.rotation.copy(), placement.translation.copy()
         body = fcl.CollisionObject(geometry, fcl.Transform())
-        shapes.append(LinkShape(geom.name, geom.parentFrame, geom.parentJoint > 0, R, t, body, R @ centre + t, radius,
+        shapes.append(LinkShape(geom.name, geom.parentFrame, geom.parentJoint, R, t, body, R @ centre + t, radius,
                                 mesh))  # fmt: skip
     log.debug("%s: %d collision shapes", robot.name, len(shapes))
     return shapes

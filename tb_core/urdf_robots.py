@@ -20,7 +20,7 @@ import numpy as np
 import pinocchio as pin
 
 from tb_core import robot_catalog
-from tb_core.robot import RobotModel
+from tb_core.relative_frames import RelativeFrameRobot, add_relative_frames
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +45,7 @@ class RobotSource:
 class LoadedArm:
     """A checked arm: its model, its EE frame and the posture it starts near (reduced configuration)."""
 
-    robot: RobotModel
+    robot: RelativeFrameRobot
     ee_frame: str
     reference: np.ndarray
     source: RobotSource
@@ -161,7 +161,9 @@ def load_arm(spec: str | dict | RobotSource) -> LoadedArm:
         raise UrdfError(f"{source.urdf}: frame name {ee!r} is ambiguous (a link and a joint share it)") from None
     if model.frames[ee_id].parentJoint == 0:
         raise UrdfError(f"{source.urdf}: the end-effector frame {ee!r} is on the base: no joint moves it")
-    robot = RobotModel(model, name=source.label or model.name, urdf_path=source.urdf)
+    # every link's frame relative to its non-adjacent ancestors, for the self distances' Jacobians
+    robot = RelativeFrameRobot(model, add_relative_frames(model), name=source.label or model.name,
+                               urdf_path=source.urdf)  # fmt: skip
     robot.source = source
     reference = np.array([q_full[full.joints[full.getJointId(model.names[j])].idx_q] for j in range(1, model.njoints)])
     return LoadedArm(robot, ee, reference, source)

@@ -13,10 +13,12 @@ import pytest
 import trimesh
 
 from app import cli
+from app.ui.robot_meshes import FACES_PER_MESH, load_visuals, urdf_visuals, visual_mesh
 from tb_core import robot_catalog, scenarios
-from tb_core.collision_model import collision_shapes
+from tb_core.collision_model import collision_shapes, distance
 from tb_core.controller.shape_proximity import ShapeProximity
 from tb_core.obstacles import Obstacles
+from tb_core.self_collision import CONTACT_DISTANCE, self_collision_pairs
 from tb_core.simulation import Simulation
 from tb_core.urdf_robots import UrdfError, geometry_model, load_arm
 
@@ -148,7 +150,7 @@ def test_distance_bound_finds_the_nearest_pair(name: str) -> None:
     arm = load_arm(name)
     robot = arm.robot
     shapes = collision_shapes(arm.source, robot)
-    proximity = ShapeProximity(collision_shapes(arm.source, robot), robot.frame_id(arm.ee_frame))
+    proximity = ShapeProximity(collision_shapes(arm.source, robot), robot.frame_id(arm.ee_frame), self_collision=False)
     rng = np.random.default_rng(2)
     pairs = 0
     for _ in range(20):
@@ -322,6 +324,165 @@ def test_arm_teleop_derives_a_sensible_scenario() -> None:
         reach = config["controllers"]["tpm-paper"]["stack"][0]["reach"]
         assert reach["r_min"] < np.linalg.norm(status.ee_position - reach["center"]) < reach["r_max"]
         assert len(config["obstacles"]) == 3
-        sim.step()
-        assert sim.last.proximity.d_minimal > 0.15  # type: ignore[union-attr]
+        sim.robot.update(sim.q)
+        shapes = collision_shapes(sim.robot.source, sim.robot)
+        clearance = [d for ob in sim.obstacle_list()
+                     for d in link_distances(shapes, sim.robot, np.asarray(ob["position"]), ob["radius"])]  # fmt: skip
+        assert min(clearance) > 0.15
 
+
+# ------------------------------------------------------------------ self-collision
+# targets that fold each arm into itself, found by a sweep (8 directions from the shoulder on the reach shell's
+# inner radius, dragged at 0.1 m/s, set-based controller without the self pairs): the ones the arm reaches by
+# folding (the Panda's fingers onto its base, the UR5's wrist onto its forearm) without whirling through its wrist
+FOLDING = {"panda": (0.29, 0.0, -0.96), "ur5": (-0.71, 0.0, 0.71)}
+
+
+def self_distances(shapes: list, robot: object, pairs: tuple) -> float:
+    """python-fcl's smallest distance over the measured self pairs, each pair computed (no bound)."""
+    by_name = {s.name: s for s in shapes}
+    for shape in shapes:
+        shape.place(robot.placements[shape.frame_id])  # type: ignore[attr-defined]
+    result = fcl.DistanceResult()
+    return min(distance(by_name[a].fcl_object, by_name[b].fcl_object, result) for a, b in pairs)
+
+
+@pytest.mark.parametrize("name", ARMS)
+def test_self_pairs_leave_out_adjacent_links_and_those_in_contact_at_the_reference(name: str) -> None:
+    """Every pair of shapes on two bodies is either measured or left out with its reason; "adjacent" pairs are on
+    a body and its parent, "default" pairs are within CONTACT_DISTANCE at the reference posture, and every measured
+    pair is farther apart than that there and on bodies that are neither the same nor adjacent."""
+    arm = load_arm(name)
+    robot, model = arm.robot, arm.robot.model
+    shapes = {s.name: s for s in collision_shapes(arm.source, robot)}
+    chosen = self_collision_pairs(arm.source)
+    assert len(chosen.pairs) + len(chosen.excluded) == len(shapes) * (len(shapes) - 1) // 2
+    assert {r for *_, r in chosen.excluded} <= {"same body", "adjacent", "default"}
+    robot.update(arm.reference)
+    for a, b, reason in chosen.excluded:
+        ja, jb = shapes[a].joint_id, shapes[b].joint_id
+        if reason == "adjacent":
+            assert model.parents[ja] == jb
+        if reason == "default":
+            assert self_distances(list(shapes.values()), robot, ((a, b),)) < CONTACT_DISTANCE
+    for a, b in chosen.pairs:
+        ja, jb = shapes[a].joint_id, shapes[b].joint_id
+        assert jb in model.supports[ja] and model.parents[ja] != jb and ja != jb
+    assert self_distances(list(shapes.values()), robot, chosen.pairs) >= CONTACT_DISTANCE
+    assert any(r == "adjacent" for *_, r in chosen.excluded)
+
+
+@pytest.mark.parametrize("name", ARMS)
+def test_self_distance_jacobian_matches_finite_differences(name: str) -> None:
+    """At random configurations, the nearest self pair's relaxed-avoidance row n^T J on its relative frame equals
+    n^T (J_a(p_a) - J_b(p_b)) of the two witness points, and the central differences of fcl's distance of that
+    pair (where the distance is smooth: forward and backward differences agree)."""
+    arm = load_arm(name)
+    robot = arm.robot
+    shapes = collision_shapes(arm.source, robot)
+    proximity = ShapeProximity(shapes, robot.frame_id(arm.ee_frame))
+    pairs = self_collision_pairs(arm.source).pairs
+    by_name = {s.name: s for s in shapes}
+    rng = np.random.default_rng(3)
+    h, checked = 1e-6, 0
+    for _ in range(25):
+        q = robot.random_configuration(rng)
+        robot.update(q)
+        found = proximity.measure(robot, Obstacles(), 0.15, 0.1, True)
+        if found.d_minimal < 0.005:  # in contact: the normal is the centres' direction, not the gradient
+            continue
+        _, J, _ = robot.point(found.frame_id, found.offset_local)
+        row = found.normal @ J
+        a, b = (by_name[n] for n in min(pairs, key=lambda p: self_distances(shapes, robot, (p,))))
+        J_a = robot.point(a.frame_id, _local(robot, a.frame_id, found.witness))[1]
+        J_b = robot.point(b.frame_id, _local(robot, b.frame_id, found.witness_obstacle))[1]
+        np.testing.assert_allclose(row, found.normal @ (J_a - J_b), atol=1e-12)
+
+        def d(dq: np.ndarray, q: np.ndarray = q, a: object = a, b: object = b) -> float:
+            robot.update(q + dq)
+            return self_distances(shapes, robot, ((a.name, b.name),))  # type: ignore[attr-defined]
+
+        d0 = d(np.zeros_like(q))
+        forward = np.array([(d(h * e) - d0) / h for e in np.eye(len(q))])
+        backward = np.array([(d0 - d(-h * e)) / h for e in np.eye(len(q))])
+        if np.abs(forward - backward).max() > 1e-4:  # a face or an edge of a hull changes here: not smooth
+            continue
+        np.testing.assert_allclose(row, 0.5 * (forward + backward), atol=2e-5)
+        checked += 1
+    assert checked >= 10
+
+
+def _local(robot: object, frame_id: int, point: np.ndarray) -> np.ndarray:
+    row = robot.placements[frame_id]  # type: ignore[attr-defined]
+    return row[:9].reshape(3, 3) @ (point - row[9:12])
+
+
+def _fold(name: str, controller: str, self_collision: bool) -> float:
+    """No obstacles: the target dragged at 0.1 m/s from the EE to FOLDING[name] on the reach
+    shell's inner radius and held 1 s; the smallest measured-pair distance over the run (fcl, every pair)."""
+    sim = arm_sim(name, controller)
+    robot = sim.robot
+    if not self_collision:
+        sim.controller._proximity = ShapeProximity(collision_shapes(robot.source, robot), sim.controller.ee_frame_id,
+                                                   self_collision=False)  # fmt: skip
+    reach = sim.controller.by_name["position"].entry.reach
+    direction = np.asarray(FOLDING[name]) / np.linalg.norm(FOLDING[name])
+    target = np.asarray(reach.center) + reach.r_min * direction
+    ee = sim.status().ee_position
+    seconds = float(np.linalg.norm(target - ee)) / 0.1
+    shapes, pairs = collision_shapes(robot.source, robot), self_collision_pairs(robot.source).pairs
+    lowest = np.inf
+    for k in range(int((seconds + 1.0) / sim.dt)):
+        if k % 10 == 0:
+            sim.set_target(ee + (target - ee) * min(1.0, k * sim.dt / seconds))
+            robot.update(sim.q)
+            lowest = min(lowest, self_distances(shapes, robot, pairs))
+        sim.step()
+    return lowest
+
+
+@pytest.mark.parametrize("name", ARMS)
+def test_set_based_self_collision_keeps_eps1_between_links(name: str) -> None:
+    """Set-based controller, a target that folds the arm into itself: every measured self pair stays at or above
+    eps1 (to 5 mm: the braking of the saturation stage and fcl's tolerance) over the run, while the same run
+    without the self pairs brings some pair more than 5 mm below eps1."""
+    eps1 = scenarios.load_config(f"{name}-teleop")["controllers"]["set-based"]["stack"][1]["eps1"]
+    assert _fold(name, "set-based", self_collision=True) >= eps1 - 5e-3
+    assert _fold(name, "set-based", self_collision=False) < eps1 - 5e-3
+
+
+def test_tpm_self_collision_keeps_the_ur5_wrist_off_its_forearm() -> None:
+    """TPM paper's controller, the UR5's folding target: the relaxed avoidance (eq. 29) of the nearest self pair,
+    in the stack below eps2, keeps every measured pair from touching, while without the self pairs the wrist goes
+    into the forearm. (On the Panda's folding target this controller does not bring any pair into contact even
+    without the self pairs, so that run could not fail.)"""
+    assert _fold("ur5", "tpm-paper", self_collision=True) > 0.0
+    assert _fold("ur5", "tpm-paper", self_collision=False) < 0.0
+
+
+@pytest.mark.parametrize("name", ARMS)
+def test_page_visuals_sit_where_pinocchio_places_them(name: str) -> None:
+    """The page's own reading of the URDF's visuals (app/ui/robot_meshes.py, off viser's loop) gives as many
+    visuals as pinocchio's visual GeometryModel, each at the pose `updateGeometryPlacements` gives it."""
+    arm = load_arm(name)
+    robot = arm.robot
+    drawn = load_visuals(arm.source, robot)
+    geom = geometry_model(arm.source, pin.GeometryType.VISUAL)
+    geom_data = geom.createData()
+    robot.update(robot.random_configuration(np.random.default_rng(1)))
+    pin.updateGeometryPlacements(robot.model, robot.data, geom, geom_data)
+    mine = drawn.placements(robot)
+    assert len(mine) == geom.ngeoms == len(drawn.meshes)
+    for ours, theirs in zip(mine, geom_data.oMg, strict=True):
+        np.testing.assert_allclose(ours.homogeneous, theirs.homogeneous, atol=1e-12)
+
+
+def test_decimated_panda_meshes_keep_their_surface() -> None:
+    """The browser's decimated meshes (about FACES_PER_MESH faces each) keep the surface of the Panda's mesh files
+    to 15 % (decimating the Collada files' unmerged triangles used to drop nine tenths of it)."""
+    arm = load_arm("panda")
+    for visual in urdf_visuals(arm.source):
+        assert visual.path is not None
+        drawn = visual_mesh(visual)
+        assert len(drawn.faces) < 2 * FACES_PER_MESH
+        assert drawn.area == pytest.approx(trimesh.load(str(visual.path), force="mesh").area, rel=0.15)

@@ -1,0 +1,92 @@
+"""A URDF arm's page in a real headless Chromium (tests/browser.py): panda-teleop draws the Panda's visual meshes
+(loaded off viser's loop) for the browser, and a drag of the target gizmo moves the server's target with the arm
+following it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from browser import browser_context, wait
+from test_browser import _project
+
+from app.server import App, free_port
+from app.ui.geometry import quat_to_matrix
+from tb_core.urdf_robots import geometry_model
+
+pytestmark = pytest.mark.browser
+
+SCENE_NODES = "() => { const t = window.__viserSceneTree; return t ? Object.keys(t.getState()) : null; }"
+
+
+@pytest.fixture(scope="module")
+def panda_page() -> Iterator[tuple[App, Any]]:
+    """A server on panda-teleop and one Chromium page connected to it, short (software rendering is slow) but wide
+    enough that the panel leaves the target gizmo in view."""
+    app = App("127.0.0.1", free_port(), "panda-teleop")
+    app.start()
+    try:
+        with browser_context(width=1100, height=600) as context:
+            page = context.new_page()
+            page.goto(app.url)
+            wait(lambda: app.viser.get_clients(), timeout=60.0, what="a viser client")
+            yield app, page
+    finally:
+        app.stop()
+
+
+def test_the_panda_is_drawn_with_its_meshes(panda_page: tuple[App, Any]) -> None:
+    """Every visual geometry of the Panda's URDF becomes a mesh node of the browser's scene tree (as the client
+    holds it, not as the server sent it), next to the collision shapes' nodes."""
+    app, page = panda_page
+    visuals = geometry_model(app.session.snapshot.robot_source, pin.GeometryType.VISUAL).ngeoms
+    assert visuals >= 9  # link0 to link7 and the hand, at least
+
+    def meshes() -> list[str] | None:
+        nodes = page.evaluate(SCENE_NODES)
+        assert nodes is not None, "this viser client exposes no window.__viserSceneTree"
+        drawn = [n for n in nodes if n.startswith("/robot/visual/")]
+        return drawn if len(drawn) >= visuals else None
+
+    drawn = wait(meshes, timeout=90.0, what=f"{visuals} visual mesh nodes in the browser")
+    assert sorted(drawn) == sorted(f"/robot/visual/{i}" for i in range(visuals))
+    assert any(n.startswith("/robot/collision/") for n in page.evaluate(SCENE_NODES))
+
+
+def test_dragging_the_gizmo_moves_the_target_and_the_panda_follows(panda_page: tuple[App, Any]) -> None:
+    """A mouse drag along the gizmo's x arrow moves the session's target along that arrow by more than 5 cm, and
+    the Panda's EE then comes to within 1 cm of the new target."""
+    app, page = panda_page
+    client = next(iter(app.viser.get_clients().values()))
+    target = app.session.snapshot.target_position.copy()
+    client.camera.position = target + np.array([0.0, -1.2, 2.2])  # position first: the orbit offset is kept
+    client.camera.look_at = target
+    wait(lambda: np.allclose(client.camera.look_at, target, atol=1e-3), what="the browser's camera")
+    time.sleep(2.0)
+    gizmo = app.ui.target
+    axis = quat_to_matrix(np.asarray(gizmo.wxyz))[:, 0]
+    # a press can land on another handle of the gizmo or miss it while the software renderer catches up: each
+    # attempt starts from where the target is now and counts only as a move along the x arrow
+    for fraction in (0.6, 0.75, 0.45, 0.9, 0.3, 0.65):
+        start = app.session.snapshot.target_position.copy()
+        x0, y0 = _project(page, client, start + fraction * gizmo.scale * axis)
+        x1, y1 = _project(page, client, start + (fraction * gizmo.scale + 0.15) * axis)
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        for i in range(1, 11):
+            page.mouse.move(x0 + (x1 - x0) * i / 10, y0 + (y1 - y0) * i / 10)
+            time.sleep(0.05)
+        page.mouse.up()
+        time.sleep(0.5)
+        moved = app.session.snapshot.target_position.copy()
+        if float(np.dot(moved - start, axis)) > 0.05:
+            break
+    else:
+        pytest.fail("no drag along the gizmo's x arrow moved the target along it")
+    wait(lambda: np.linalg.norm(app.session.snapshot.ee_position - app.session.snapshot.target_position) < 0.01,
+         timeout=30.0, what="the Panda's EE at the dragged target")  # fmt: skip
