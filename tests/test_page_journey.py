@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 import pytest
 from browser import browser_context, wait
-from test_browser import _project
 
 from app.server import App, free_port
 from app.ui.geometry import quat_to_matrix
@@ -324,17 +323,239 @@ def test_first_view_explains_and_shows_the_robot(journey: Journey) -> None:
     assert "tb-demo: task-priority control, live" in text and "Drag the arrows" in text and "Legend" in text
     gizmo = j.app.ui.target
     np.testing.assert_allclose(quat_to_matrix(np.asarray(gizmo.wxyz)), np.eye(3), atol=1e-9)
-    assert j.app.ui.drawing.target.pointing is not None
+    assert j.app.ui.cone.turn is not None and j.app.ui.cone.turn.visible  # the pointing direction's rings
     client = next(iter(j.app.viser.get_clients().values()))
     wait(lambda: np.allclose(client.camera.look_at, j.app.viser.initial_camera.look_at, atol=1e-3),
          what="the framed camera")  # fmt: skip
-    x, _ = _project(j.page, client, j.snap.ee_position)
+    x, _ = _pixel(j, j.snap.ee_position)
     panel = j.page.get_by_role("button", name="Pause").bounding_box()
     assert panel is not None and x < panel["x"] - 20, f"EE at x={x:.0f} px, panel from {panel['x']:.0f} px"
     robot = j.app.ui.drawing.robot
     assert robot is not None
     assert float(j.app.ui.grid.position[2]) <= robot.floor_z + 1e-9
     assert robot.floor_z < -0.3  # the LWR's base capsule reaches below its first joint
+
+
+# ---------------------------------------------------------------------- issue 13: handles in the scene
+def _client(j: Journey) -> Any:
+    return next(iter(j.app.viser.get_clients().values()))
+
+
+def _look_at(j: Journey, point: np.ndarray, from_direction: np.ndarray, distance: float = 0.6) -> None:
+    """Point the browser's camera at `point` from `distance` along `from_direction`."""
+    client = _client(j)
+    d = np.asarray(from_direction, dtype=float)
+    # position first: the browser keeps its orbit offset when only the look-at point changes
+    client.camera.position = point + distance * d / np.linalg.norm(d)
+    client.camera.look_at = point
+    time.sleep(1.5)  # the browser renders the new view
+
+
+def _pixel(j: Journey, point: np.ndarray) -> tuple[float, float]:
+    """Page pixel of a world point in the browser's camera (OpenCV convention: x right, y down, z forward), from
+    the canvas's size on the page: the camera's image size is the render resolution, which viser lowers while the
+    software renderer is slow (test_browser's `_project` misses by a quarter of the view then)."""
+    cam = _client(j).camera
+    R = quat_to_matrix(np.asarray(cam.wxyz))
+    p = R.T @ (np.asarray(point) - np.asarray(cam.position))
+    left, top, width, height = j.page.evaluate(
+        "() => { const r = document.querySelector('canvas').getBoundingClientRect();"
+        " return [r.left, r.top, r.width, r.height]; }")  # fmt: skip
+    f = 0.5 * height / math.tan(0.5 * cam.fov)
+    return left + width / 2 + f * p[0] / p[2], top + height / 2 + f * p[1] / p[2]
+
+
+def _mouse_drag(j: Journey, start: np.ndarray, end: np.ndarray) -> None:
+    """Press at world point `start`, move to world point `end` in steps, release."""
+    x0, y0 = _pixel(j, start)
+    x1, y1 = _pixel(j, end)
+    j.page.mouse.move(x0, y0)
+    j.page.mouse.down()
+    for i in range(1, 11):
+        j.page.mouse.move(x0 + (x1 - x0) * i / 10, y0 + (y1 - y0) * i / 10)
+        time.sleep(0.05)
+    j.page.mouse.up()
+    time.sleep(0.5)
+
+
+def _pose(handle: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(position, rotation) of a scene node in its parent's frame."""
+    return np.asarray(handle.position, dtype=float), quat_to_matrix(np.asarray(handle.wxyz))
+
+
+def _drag_arrow(j: Journey, origin: np.ndarray, axis: np.ndarray, scale: float, by: float, changed: Any,
+                view: np.ndarray) -> bool:  # fmt: skip
+    """Drag a gizmo's arrow (from `origin` along `axis`, `scale` long) by `by` m, seen from `view`, until `changed()`;
+    True when a drag did it."""
+    _look_at(j, origin + 0.5 * scale * axis, view)
+    for fraction in (0.6, 0.75, 0.45, 0.9):
+        grab = origin + fraction * scale * axis
+        _mouse_drag(j, grab, grab + by * axis)
+        if changed():
+            return True
+    return False
+
+
+def _within(predicate: Any, seconds: float) -> bool:
+    """Whether `predicate()` becomes true within `seconds`."""
+    deadline = time.monotonic() + seconds
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+    return True
+
+
+def _param(j: Journey, name: str) -> float:
+    return float(j.snap.params[name])
+
+
+def _paused(j: Journey) -> None:
+    """lwr-teleop from its start, paused: the arm and the critical pair stay where they are while a test drags."""
+    j.scenario("lwr-teleop")
+    j.app.session.call("set_params", values={"controller": "tpm-paper"})
+    j.app.session.call("pause")
+    wait(lambda: j.app.ui.cone.rim is not None and j.app.ui.avoidance.zone is not None, what="the scene handles")
+    time.sleep(0.5)
+
+
+def _rim_pose(j: Journey) -> tuple[np.ndarray, np.ndarray]:
+    """The rim handle's world position and its arrow's world direction (`/cone` is not rotated)."""
+    cone = j.app.ui.cone
+    apex, _ = _pose(cone.frame)
+    _, R = _pose(cone.axis)
+    return apex + R @ np.asarray(cone.rim.handle.position, dtype=float), R[:, 0]
+
+
+def test_dragging_the_cone_rim_sets_the_half_angle_and_its_field(journey: Journey) -> None:
+    """A mouse drag of the cone's rim handle outwards widens the session's pointing half-angle, and the panel's
+    number field shows the new value; a half-angle set through the API moves the rim handle to that angle."""
+    from app.ui.cone import rim_position
+
+    j = journey
+    _paused(j)
+    try:
+        before = _param(j, "pointing.half_angle_deg")
+        origin, arrow = _rim_pose(j)
+        _, R = _pose(j.app.ui.cone.axis)
+        assert _drag_arrow(j, origin, arrow, j.app.ui.cone.rim.handle.scale, 0.06,
+                           lambda: _param(j, "pointing.half_angle_deg") > before + 2.0, view=R[:, 1]), \
+            "no drag of the rim handle widened the cone"  # fmt: skip
+        after = _param(j, "pointing.half_angle_deg")
+        j.open_folder("Parameters")
+        field = j.page.get_by_label("pointing.half_angle_deg", exact=True)
+        wait(lambda: abs(float(field.input_value()) - after) < 1e-6, what=f"the number field at {after}")
+        j.open_folder("Parameters")
+        j.app.session.call("set_params", values={"pointing.half_angle_deg": 30.0})
+        wait(lambda: np.allclose(j.app.ui.cone.rim.handle.position, rim_position(30.0), atol=1e-6),
+             what="the rim handle at 30 deg")  # fmt: skip
+    finally:
+        j.app.session.call("resume")
+
+
+def test_turning_the_cone_rings_sets_the_pointing_direction(journey: Journey) -> None:
+    """A mouse drag along a rotation ring of the gizmo at the cone's apex turns the session's pointing direction and
+    keeps the target's position; a direction set through the API turns the gizmo's z axis to it."""
+    j = journey
+    _paused(j)
+    try:
+        cone = j.app.ui.cone
+        before, target = j.snap.pointing_direction.copy(), j.snap.target_position.copy()
+        apex, _ = _pose(cone.frame)
+        R = quat_to_matrix(np.asarray(cone.turn.wxyz))
+        # the ring of the rotation about the gizmo's y axis: a quarter circle from its z to its x, 0.65 scale wide
+        # (drei's PivotControls); seen along y, dragged along its tangent at 45 degrees
+        r = 0.65 * cone.turn.scale
+        on_ring = apex + r * (R[:, 2] + R[:, 0]) / math.sqrt(2)
+        tangent = (R[:, 0] - R[:, 2]) / math.sqrt(2)
+        _look_at(j, apex, R[:, 1], distance=0.5)
+        turned = False
+        for shift in (0.0, 0.004, -0.004, 0.008):
+            grab = on_ring + shift * (R[:, 2] + R[:, 0]) / math.sqrt(2)
+            _mouse_drag(j, grab, grab + 0.05 * tangent)
+            if float(np.dot(j.snap.pointing_direction, before)) < math.cos(math.radians(5.0)):
+                turned = True
+                break
+        assert turned, f"no drag along the ring turned the pointing direction: {j.snap.pointing_direction}, {before}"
+        np.testing.assert_allclose(j.snap.target_position, target, atol=1e-9)
+        j.app.session.call("set_target", position=target.tolist(), direction=[0.0, 0.0, 1.0])
+        wait(lambda: quat_to_matrix(np.asarray(cone.turn.wxyz))[2, 2] > 1 - 1e-6, what="the rings turned to +z")
+    finally:
+        j.app.session.call("resume")
+
+
+def test_dragging_the_avoidance_rings_sets_eps1_and_eps2(journey: Journey) -> None:
+    """A mouse drag of the eps2 ring's handle outwards raises the session's avoidance.eps2, and the panel's field
+    shows it; eps1 dragged past eps2 is refused by the session (a toast; eps1 stays below eps2 and its handle goes
+    back to the value that holds); values set through the API move the handles to them."""
+    j = journey
+    _paused(j)
+    try:
+        zone = j.app.ui.avoidance
+        centre, R = _pose(zone.zone)
+        handle = zone.handles["eps2"].handle
+        eps2 = _param(j, "avoidance.eps2")
+        assert _drag_arrow(j, centre + R[:, 0] * eps2, R[:, 0], handle.scale, 0.05,
+                           lambda: _param(j, "avoidance.eps2") > eps2 + 0.01, view=R[:, 2]), \
+            "no drag of the eps2 handle widened its ring"  # fmt: skip
+        j.open_folder("Parameters")
+        field = j.page.get_by_label("avoidance.eps2", exact=True)
+        wait(lambda: abs(float(field.input_value()) - _param(j, "avoidance.eps2")) < 1e-6, what="the eps2 field")
+        j.open_folder("Parameters")
+        eps1, eps2 = _param(j, "avoidance.eps1"), _param(j, "avoidance.eps2")
+        toasts = j.page.get_by_text("set_params rejected")
+        before = toasts.count()
+        centre, R = _pose(zone.zone)
+        assert _drag_arrow(j, centre + R[:, 0] * eps1, R[:, 0], zone.handles["eps1"].handle.scale,
+                           eps2 - eps1 + 0.05, lambda: toasts.count() > before, view=R[:, 2]), \
+            "no drag of the eps1 handle past eps2 was refused"  # fmt: skip
+        assert _param(j, "avoidance.eps1") < _param(j, "avoidance.eps2")
+        wait(lambda: np.allclose(zone.handles["eps1"].handle.position, (_param(j, "avoidance.eps1"), 0.0, 0.0),
+                                 atol=1e-6), what="the eps1 handle back at the value that holds")  # fmt: skip
+        j.app.session.call("set_params", values={"avoidance.eps1": 0.04, "avoidance.eps2": 0.12})
+        wait(lambda: np.allclose(zone.handles["eps1"].handle.position, (0.04, 0.0, 0.0), atol=1e-6)
+             and np.allclose(zone.handles["eps2"].handle.position, (0.12, 0.0, 0.0), atol=1e-6),
+             what="the handles at 0.04 and 0.12 m")  # fmt: skip
+    finally:
+        j.app.session.call("resume")
+
+
+def test_clicking_an_obstacle_selects_it_and_shows_only_its_arrows(journey: Journey) -> None:
+    """With "none" chosen in the panel no obstacle shows arrows; a click on a sphere selects that obstacle in the
+    panel and shows its arrows only."""
+    j = journey
+    _paused(j)
+    try:
+        panel = j.app.ui.obstacles
+        j.open_folder("Obstacles")
+        j.choose("Selected obstacle", "none")
+        wait(lambda: panel.select.value == "none", what="no obstacle selected")
+        j.open_folder("Obstacles")
+        wait(lambda: all(g.disable_axes for g in panel._gizmos.values()), what="no arrows without a selection")
+        oid = str(j.snap.obstacles[1]["id"])
+        centre = np.asarray(j.snap.obstacles[1]["position"], dtype=float)
+        _look_at(j, centre, np.array([0.3, -1.0, 0.4]), distance=0.5)
+        x, y = _pixel(j, centre)
+        for _ in range(3):  # a click can land while the software renderer still draws the last view
+            j.page.mouse.click(x, y)
+            if _within(lambda: panel.select.value == oid, seconds=5.0):
+                break
+        assert panel.select.value == oid, f"no click selected obstacle {oid}"
+        wait(lambda: [o for o, g in panel._gizmos.items() if not g.disable_axes] == [oid], what="its arrows only")
+    finally:
+        j.app.session.call("resume")
+
+
+def test_status_says_what_the_mode_means(journey: Journey) -> None:
+    """With the set-based controller the status line says which set-based tasks are held at their limits, in words,
+    not only a mode number."""
+    j = journey
+    j.scenario("lwr-teleop")
+    j.app.session.call("set_params", values={"controller": "set-based"})
+    wait(lambda: re.search(r"set-based mode \d+: (every set-based task is inside its limits|holding \w+)", j.text()),
+         what="the mode in words")  # fmt: skip
+    j.app.session.call("set_params", values={"controller": "tpm-paper"})
+    wait(lambda: "no set-based tasks" in j.text(), what="the TPM's mode in words")
 
 
 # ---------------------------------------------------------------------- the console over a session
@@ -376,6 +597,7 @@ def test_a_session_using_every_control_logs_nothing(journey: Journey) -> None:
         j.choose("controller", "tpm-paper")
         j.open_folder("Parameters")
         _drag_target(j)
+        _use_scene_handles(j)
         with page.expect_download(timeout=60_000):
             page.get_by_role("button", name="Download trace (CSV)").click()
         j.choose("Scenario", "usm-teleop")
@@ -399,14 +621,37 @@ def test_a_session_using_every_control_logs_nothing(journey: Journey) -> None:
 
 def _drag_target(j: Journey) -> None:
     """One mouse drag along the target gizmo's x arrow (as test_browser's drag test, one attempt)."""
-    client = next(iter(j.app.viser.get_clients().values()))
     start = j.snap.target_position.copy()
     axis = np.array([1.0, 0.0, 0.0])
-    x0, y0 = _project(j.page, client, start + 0.6 * j.app.ui.target.scale * axis)
-    x1, y1 = _project(j.page, client, start + (0.6 * j.app.ui.target.scale + 0.2) * axis)
+    x0, y0 = _pixel(j, start + 0.6 * j.app.ui.target.scale * axis)
+    x1, y1 = _pixel(j, start + (0.6 * j.app.ui.target.scale + 0.2) * axis)
     j.page.mouse.move(x0, y0)
     j.page.mouse.down()
     for i in range(1, 6):
         j.page.mouse.move(x0 + (x1 - x0) * i / 5, y0 + (y1 - y0) * i / 5)
         time.sleep(0.05)
     j.page.mouse.up()
+
+
+def _use_scene_handles(j: Journey) -> None:
+    """One drag of each scene handle of issue 13 (cone rim, cone rings, eps1 and eps2) and a click on an obstacle,
+    one attempt each, as a user would try them."""
+    cone, zone = j.app.ui.cone, j.app.ui.avoidance
+    origin, arrow = _rim_pose(j)
+    _, R = _pose(cone.axis)
+    _look_at(j, origin, R[:, 1])
+    _mouse_drag(j, origin + 0.6 * cone.rim.handle.scale * arrow, origin + (0.6 * cone.rim.handle.scale + 0.04) * arrow)
+    apex, _ = _pose(cone.frame)
+    R = quat_to_matrix(np.asarray(cone.turn.wxyz))
+    on_ring = apex + 0.65 * cone.turn.scale * (R[:, 2] + R[:, 0]) / math.sqrt(2)
+    _look_at(j, apex, R[:, 1], distance=0.5)
+    _mouse_drag(j, on_ring, on_ring + 0.03 * (R[:, 0] - R[:, 2]) / math.sqrt(2))
+    if zone.zone is not None and zone.zone.visible:
+        centre, R = _pose(zone.zone)
+        for eps in ("eps2", "eps1"):
+            grab = centre + R[:, 0] * (_param(j, f"avoidance.{eps}") + 0.6 * zone.handles[eps].handle.scale)
+            _look_at(j, grab, R[:, 2])
+            _mouse_drag(j, grab, grab + 0.02 * R[:, 0])
+    centre = np.asarray(j.snap.obstacles[0]["position"], dtype=float)
+    _look_at(j, centre, np.array([0.3, -1.0, 0.4]), distance=0.5)
+    j.page.mouse.click(*_pixel(j, centre))

@@ -12,7 +12,9 @@ from typing import Any, Protocol
 import viser
 
 from app.session import Session, Snapshot
+from app.ui.avoidance import AvoidanceDrawing
 from app.ui.commands import Commands, always
+from app.ui.cone import PointingCone
 from app.ui.controls import Controls
 from app.ui.intro import Intro
 from app.ui.obstacles import ObstaclePanel
@@ -81,7 +83,10 @@ class UI:
         self.obstacles = ObstaclePanel(gui, scene, commands)
         self.plots = LivePlots(gui)
         self.drawing = SceneDrawing(scene, commands, gui)
-        self._rebuilt: tuple[_Rebuilt, ...] = (self.tasks, self.params, self.obstacles, self.plots)
+        self.cone = PointingCone(scene, commands)
+        self.avoidance = AvoidanceDrawing(scene, commands)
+        self._rebuilt: tuple[_Rebuilt, ...] = (self.tasks, self.params, self.obstacles, self.plots, self.cone,
+                                               self.avoidance)  # fmt: skip
 
     @property
     def target(self) -> viser.TransformControlsHandle:
@@ -143,6 +148,8 @@ class UI:
         panel = self._frame_count % PLOT_EVERY == 0 or snap.paused
         with self.view.atomic():
             self.drawing.update(snap)
+            self.cone.update(snap)
+            self.avoidance.update(snap)
             self.obstacles.update(snap)
             if panel:
                 self.status.update(snap)

@@ -2,14 +2,14 @@
 
 The shape follows PyRoKi's `viewer/_manipulability_ellipse.py`: the constructor adds the handles, `update` moves
 them from a snapshot, `remove` takes them off the scene. `SceneDrawing` composes the ones every scenario has.
-Obstacle gizmos live in `obstacles.py` with the obstacle widgets they share a selection with.
+Obstacle gizmos live in `obstacles.py` with the obstacle widgets they share a selection with, the pointing cone and
+its handles in `cone.py`, the critical pair and the avoidance distances in `avoidance.py`.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -18,42 +18,14 @@ import viser
 
 from app.session import Snapshot
 from app.ui.commands import Commands
-from app.ui.geometry import heading_to_quat, matrix_to_quat, polyline, quat_to_matrix, rotation_from_z
+from app.ui.geometry import heading_to_quat, matrix_to_quat, polyline, quat_to_matrix
 from app.ui.robot_meshes import MeshRobotDrawing
 from tb_core.robot import RobotModel
 
 TRAIL_POINTS = 300
 ELLIPSOID_SCALE = 0.15  # m per unit singular value of the EE position Jacobian, for display only
-CONE_HEIGHT = 0.2  # m, display only
-CONE_MAX_HALF_ANGLE = 1.4  # rad: a wider cone would be a huge flat disc
 CAMERA_OFFSET = np.array([1.0, -1.4, 1.1])  # from the look-at point, in units of the robot's reach
 PANEL_SHIFT = 0.45  # of the reach: the look-at point's shift to the right of the robot
-REPULSION_ARROW = 0.1  # m: the arrow's length when the scenario publishes a direction only
-
-
-@dataclass(frozen=True)
-class SceneExtras:
-    """What the scene draws from the scenario-specific parts of a snapshot; None (or empty) when not published."""
-
-    pointing_direction: np.ndarray | None  # the pointing task's desired EE z axis
-    half_angle: float | None  # rad, the pointing cone's half-angle
-    path: np.ndarray | None  # (N, 3) the desired path, when the scenario has one
-    control_points: np.ndarray  # (K, 3) the paper's fixed control points on the robot
-    critical: int  # index into control_points of the critical one; -1 for none
-    witness: tuple[np.ndarray, np.ndarray] | None  # (robot point, obstacle point) of the minimum distance
-    repulsion: np.ndarray | None  # (3,) the repulsion acceleration at the critical point
-
-
-def scene_extras(snap: Snapshot) -> SceneExtras:
-    """What the scene draws beyond the robot, from the snapshot's typed fields."""
-    cps = snap.control_points
-    return SceneExtras(
-        pointing_direction=snap.pointing_direction, half_angle=snap.half_angle, path=snap.path,
-        control_points=np.zeros((0, 3)) if cps is None else cps, critical=snap.active_cp - 1,
-        witness=None if snap.witness is None or snap.witness_obstacle is None else (snap.witness,
-                                                                                   snap.witness_obstacle),
-        repulsion=snap.repulsion,
-    )  # fmt: skip
 
 
 class RobotDrawing:
@@ -209,89 +181,11 @@ class ManipulabilityDrawing:
         self.ellipsoid.remove()
 
 
-class ProximityDrawing:
-    """The control points, the critical pair (robot point to nearest obstacle point) and the repulsion arrow."""
-
-    def __init__(self, scene: viser.SceneApi) -> None:
-        self.points = scene.add_point_cloud("/control_points", np.zeros((1, 3)), colors=(30, 30, 30),
-                                            point_size=0.02, visible=False)  # fmt: skip
-        self.critical = scene.add_line_segments("/critical", polyline(np.zeros((2, 3))), colors=(230, 0, 0),
-                                                thickness=0.012, visible=False)  # fmt: skip
-        self.repulsion = scene.add_arrows("/repulsion", np.zeros((1, 2, 3)), colors=(230, 0, 230),
-                                          shaft_radius=0.004, head_radius=0.01, head_length=0.02,
-                                          visible=False)  # fmt: skip
-
-    def update(self, snap: Snapshot, extras: SceneExtras) -> None:
-        C = extras.control_points
-        self.points.visible = len(C) > 0
-        if len(C):
-            self.points.points = C
-        # the witness pair (lwr-teleop), or the critical one of the paper's fixed control points and the nearest
-        # obstacle centre
-        pair = extras.witness
-        if pair is None:
-            O = np.array([o["position"] for o in snap.obstacles], dtype=float).reshape(-1, 3)
-            crit = extras.critical
-            if 0 <= crit < len(C) and len(O):
-                pair = C[crit], O[int(np.argmin(np.linalg.norm(O - C[crit], axis=1)))]
-        self.critical.visible = self.repulsion.visible = pair is not None
-        if pair is not None:
-            c, nearest = pair
-            self.critical.points = polyline(np.array([c, nearest]))
-            if extras.repulsion is not None:
-                vec = extras.repulsion
-            else:  # direction only: the magnitude is not published
-                away = c - nearest
-                vec = REPULSION_ARROW * away / (np.linalg.norm(away) or 1.0)
-            self.repulsion.points = np.array([[c, c + vec]])
-
-    def remove(self) -> None:
-        for h in (self.points, self.critical, self.repulsion):
-            h.remove()
-
-
-class PointingCone:
-    """The pointing task's cone at the EE, around its desired axis; rebuilt when the half-angle changes."""
-
-    def __init__(self, scene: viser.SceneApi) -> None:
-        self.scene = scene
-        self.handle: viser.MeshHandle | None = None
-        self._half_angle = math.nan
-
-    def update(self, snap: Snapshot, extras: SceneExtras, fallback_axis: np.ndarray) -> None:
-        """`fallback_axis` is used when the scenario publishes no pointing direction (the target gizmo's z)."""
-        half = extras.half_angle
-        if half is None or snap.root == "planar":
-            if self.handle is not None:
-                self.handle.visible = False
-            return
-        if self.handle is None or half != self._half_angle:
-            if self.handle is not None:
-                self.handle.remove()
-            mesh = trimesh.creation.cone(radius=CONE_HEIGHT * math.tan(min(half, CONE_MAX_HALF_ANGLE)),
-                                         height=CONE_HEIGHT, sections=24)  # fmt: skip
-            verts = np.array(mesh.vertices)
-            verts[:, 2] = CONE_HEIGHT - verts[:, 2]  # apex at the origin, opening along +z
-            self.handle = self.scene.add_mesh_simple("/cone", verts, mesh.faces, color=(250, 200, 60), opacity=0.35,
-                                                     side="double", cast_shadow=False)  # fmt: skip
-            self._half_angle = half
-        axis = extras.pointing_direction if extras.pointing_direction is not None else fallback_axis
-        self.handle.position = snap.ee_position
-        self.handle.wxyz = matrix_to_quat(rotation_from_z(axis))
-        self.handle.visible = True
-
-    def remove(self) -> None:
-        if self.handle is not None:
-            self.handle.remove()
-            self.handle = None
-        self._half_angle = math.nan
-
-
 class TargetGizmo:
     """The draggable target: a drag sends `set_target`; the snapshot moves it only while nobody drags it.
 
-    The arrows stay along the world axes. On a 3-D arm a second, rotation-only gizmo on the target turns the pointing
-    direction (its z axis); on the planar robot the gizmo's own yaw is the target heading.
+    The arrows stay along the world axes. On the planar robot the gizmo's own yaw is the target heading; on a 3-D arm
+    the pointing direction has its own rings, at the cone's apex (app/ui/cone.py).
     """
 
     def __init__(self, scene: viser.SceneApi, commands: Commands) -> None:
@@ -300,10 +194,9 @@ class TargetGizmo:
         self._dragging = False
         self._followed: tuple | None = None  # the snapshot's target the gizmo last followed
         self.handle = scene.add_transform_controls("/target", scale=0.3, visible=False)
-        self.pointing: viser.TransformControlsHandle | None = None
         self.handle.on_update(self._on_drag)
 
-    def rebuild(self, snap: Snapshot, extras: SceneExtras) -> None:
+    def rebuild(self, snap: Snapshot) -> None:
         """A new scenario: size, axes and visibility depend on the robot and on whether the target is movable."""
         planar = snap.root == "planar"
         movable = snap.controls.get("target", False)
@@ -315,26 +208,14 @@ class TargetGizmo:
             wxyz=heading_to_quat(snap.target_heading) if snap.target_heading is not None else (1.0, 0.0, 0.0, 0.0),
         )  # fmt: skip
         self.handle.on_update(self._on_drag)
-        if not planar and extras.pointing_direction is not None:
-            self.pointing = self.scene.add_transform_controls(
-                "/target/pointing", scale=0.15, disable_axes=True, disable_sliders=True, visible=movable,
-                wxyz=matrix_to_quat(rotation_from_z(extras.pointing_direction)),
-            )  # fmt: skip
-            self.pointing.on_update(self._on_drag)
 
-    def axis(self) -> np.ndarray:
-        """The pointing direction the user is giving (the pointing gizmo's z axis)."""
-        handle = self.pointing if self.pointing is not None else self.handle
-        return quat_to_matrix(np.asarray(handle.wxyz))[:, 2]
-
-    def update(self, snap: Snapshot, extras: SceneExtras) -> None:
-        """Follow targets set elsewhere (API, other browsers); the heading or pointing direction too.
+    def update(self, snap: Snapshot) -> None:
+        """Follow targets set elsewhere (API, other browsers); the heading too.
 
         Only a change of the snapshot's target moves the gizmo, never a difference from it: a browser's drag moves
         the gizmo before its callback marks the drag, and a frame in between must not pull it back.
         """
-        target = (tuple(snap.target_position), snap.target_heading,
-                  None if extras.pointing_direction is None else tuple(extras.pointing_direction))  # fmt: skip
+        target = (tuple(snap.target_position), snap.target_heading)
         if self._dragging or not self.handle.visible or target == self._followed:
             return
         self._followed = target
@@ -342,9 +223,6 @@ class TargetGizmo:
             self.handle.position = snap.target_position
         if snap.target_heading is not None:
             _follow_rotation(self.handle, heading_to_quat(snap.target_heading))
-        direction = extras.pointing_direction
-        if self.pointing is not None and direction is not None and float(np.dot(self.axis(), direction)) < 1 - 1e-9:
-            _follow_rotation(self.pointing, matrix_to_quat(rotation_from_z(extras.pointing_direction)))
 
     def _on_drag(self, event: viser.TransformControlsEvent) -> None:
         phase = getattr(event, "phase", "update")
@@ -356,15 +234,11 @@ class TargetGizmo:
             self.commands.send(event.client, "set_target", position=[float(pos[0]), float(pos[1])],
                                heading=float(math.atan2(R[1, 0], R[0, 0])))  # fmt: skip
         else:
-            direction = None if self.pointing is None else self.axis().tolist()
-            self.commands.send(event.client, "set_target", position=pos.tolist(), direction=direction)
+            self.commands.send(event.client, "set_target", position=pos.tolist())
         if phase == "end":
             self._dragging = False
 
     def remove(self) -> None:
-        if self.pointing is not None:
-            self.pointing.remove()
-            self.pointing = None
         self.handle.remove()
 
 
@@ -405,8 +279,6 @@ class SceneDrawing:
         self.target_marker = TargetMarker(scene)
         self.trails = Trails(scene)
         self.manipulability = ManipulabilityDrawing(scene)
-        self.proximity = ProximityDrawing(scene)
-        self.cone = PointingCone(scene)
         self.target = TargetGizmo(scene, commands)
 
     def new_scenario(self, snap: Snapshot) -> RobotDrawing | MeshRobotDrawing:
@@ -417,7 +289,7 @@ class SceneDrawing:
         self.robot = RobotDrawing(self.scene, snap) if snap.robot_source is None else \
             MeshRobotDrawing(self.scene, self.gui, snap)  # fmt: skip
         self.trails.clear()
-        self.target.rebuild(snap, scene_extras(snap))
+        self.target.rebuild(snap)
         return self.robot
 
     def record(self, snap: Snapshot) -> None:
@@ -425,19 +297,15 @@ class SceneDrawing:
 
     def update(self, snap: Snapshot) -> None:
         assert self.robot is not None, "new_scenario() first"
-        extras = scene_extras(snap)
         J = self.robot.update(snap)
         self.ee_frame.update(snap)
         self.target_marker.update(snap)
-        self.target.update(snap, extras)
-        self.trails.update(extras.path)
+        self.target.update(snap)
+        self.trails.update(snap.path)
         self.manipulability.update(snap, J)
-        self.proximity.update(snap, extras)
-        self.cone.update(snap, extras, self.target.axis())
 
     def remove(self) -> None:
-        parts = (self.ee_frame, self.target_marker, self.trails, self.manipulability, self.proximity, self.cone,
-                 self.target)  # fmt: skip
+        parts = (self.ee_frame, self.target_marker, self.trails, self.manipulability, self.target)
         for part in (*parts, *((self.robot,) if self.robot is not None else ())):
             part.remove()
         self.robot = None

@@ -1,0 +1,191 @@
+"""What the scene shows of collision avoidance (TPM paper, section III-B): the critical pair, its repulsion, and the
+two distances of the avoidance task as rings around the critical point, each with a handle that drags its radius.
+
+The critical pair is the robot point nearest an obstacle and that obstacle's point (the witness points), or the
+paper's critical control point and the nearest obstacle centre. The pair's colour says what the avoidance does: grey
+beyond eps2 (nothing), orange within eps2 (the avoidance task is in the stack), red within eps1 (Algorithm 1 puts
+it above the EE task). The magenta arrow is the repulsion acceleration at the critical point (eq. 27), its length
+proportional to the magnitude (eq. 23) and capped. The rings lie in the plane of the pair and the world's vertical
+(as near as it goes), so the obstacle point sits in their plane: inside a ring means closer than that distance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import viser
+
+from app.session import Snapshot
+from app.ui.commands import Commands
+from app.ui.geometry import matrix_to_quat, polyline
+from app.ui.param_handle import ParamHandle
+
+REPULSION_M_PER_UNIT = 0.25  # m of arrow per m/s^2 of repulsion, display only
+REPULSION_MAX = 0.25  # m: the longest arrow
+REPULSION_DIRECTION_ONLY = 0.1  # m: the arrow's length when the scenario publishes a direction only
+EPS_STEP = 0.001  # m: the number field's step (app/ui/params_panel.py)
+CLEAR, ACTIVE, CLOSE = (130, 130, 130), (245, 140, 20), (220, 30, 30)  # beyond eps2, within eps2, within eps1
+RING_COLORS = {"eps1": CLOSE, "eps2": ACTIVE}
+UNIT_CIRCLE = polyline(np.column_stack((np.cos(s := np.linspace(0.0, 2 * np.pi, 65)), np.sin(s), np.zeros(65))))
+
+
+def avoidance_task(snap: Snapshot) -> dict | None:
+    """The stack entry of the avoidance task (the first of its kind), None without one."""
+    return next((e for e in snap.stack if e.get("kind") == "avoidance"), None)
+
+
+def critical_pair(snap: Snapshot) -> tuple[np.ndarray, np.ndarray] | None:
+    """(robot point, obstacle point) of the critical pair, None without one."""
+    if snap.witness is not None and snap.witness_obstacle is not None:
+        return snap.witness, snap.witness_obstacle
+    C, crit = snap.control_points, snap.active_cp - 1
+    O = np.array([o["position"] for o in snap.obstacles], dtype=float).reshape(-1, 3)
+    if C is None or not 0 <= crit < len(C) or not len(O):
+        return None
+    return C[crit], O[int(np.argmin(np.linalg.norm(O - C[crit], axis=1)))]
+
+
+def ring_frame(robot_point: np.ndarray, obstacle_point: np.ndarray) -> np.ndarray:
+    """The rings' rotation: x across the pair (where the handles are), y along it towards the obstacle, the plane
+    as near the vertical as the pair allows."""
+    along = obstacle_point - robot_point
+    along = along / (np.linalg.norm(along) or 1.0)
+    for up in (np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])):
+        across = up - float(up @ along) * along
+        if np.linalg.norm(across) > 1e-3:
+            break
+    across /= np.linalg.norm(across)
+    return np.column_stack((across, along, np.cross(across, along)))
+
+
+def eps_value(position: np.ndarray) -> float:
+    """The distance (m, on the number field's steps) a radius handle dragged to `position` means."""
+    return round(max(float(position[0]), 0.0) / EPS_STEP) * EPS_STEP
+
+
+class AvoidanceDrawing:
+    def __init__(self, scene: viser.SceneApi, commands: Commands) -> None:
+        self.scene = scene
+        self.commands = commands
+        self.points = scene.add_point_cloud("/control_points", np.zeros((1, 3)), colors=(30, 30, 30),
+                                            point_size=0.02, visible=False)  # fmt: skip
+        self.pair = scene.add_line_segments("/critical", polyline(np.zeros((2, 3))), colors=CLEAR, thickness=0.01,
+                                            visible=False)  # fmt: skip
+        self.ends = scene.add_point_cloud("/critical/ends", np.zeros((2, 3)), colors=CLEAR, point_size=0.03,
+                                          point_shape="circle")  # fmt: skip
+        self.distance = scene.add_label("/critical/distance", "", anchor="bottom-left")
+        self.repulsion = scene.add_arrows("/repulsion", np.zeros((1, 2, 3)), colors=(230, 0, 230),
+                                          shaft_radius=0.006, head_radius=0.016, head_length=0.03,
+                                          visible=False)  # fmt: skip
+        self.zone: viser.FrameHandle | None = None
+        self.rings: dict[str, viser.LineSegmentsHandle] = {}
+        self.labels: dict[str, viser.LabelHandle] = {}  # each ring's name, on the ring at 45 degrees
+        self.handles: dict[str, ParamHandle] = {}
+        self._eps_shown: dict[str, float] = {}  # the radius each ring shows
+        self._color = CLEAR
+        self._drawn: tuple | None = None  # the critical pair, repulsion and distances last drawn
+
+    @staticmethod
+    def key(snap: Snapshot) -> tuple:
+        task = avoidance_task(snap)
+        return (None if task is None else task["name"], snap.controls.get("params", False))
+
+    def rebuild(self, snap: Snapshot) -> None:
+        """The rings and their handles, for the stack's avoidance task."""
+        self._remove_zone()
+        task = avoidance_task(snap)
+        if task is None:
+            return
+        scene = self.scene
+        self.zone = scene.add_frame("/avoidance", show_axes=False, visible=False)
+        for eps in ("eps1", "eps2"):
+            ring = scene.add_line_segments(f"/avoidance/{eps}_ring", UNIT_CIRCLE, colors=RING_COLORS[eps],
+                                           thickness=2.0, thickness_units="screen")  # fmt: skip
+            self.labels[eps] = scene.add_label(f"/avoidance/{eps}_ring/label", eps, position=(0.71, 0.71, 0.0),
+                                               anchor="bottom-left")  # fmt: skip
+            self.rings[eps] = ring
+            self.handles[eps] = ParamHandle(scene, f"/avoidance/{eps}", self.commands, f"{task['name']}.{eps}",
+                                            lambda v: np.array([v, 0.0, 0.0]), eps_value, scale=0.06,
+                                            movable=snap.controls.get("params", False))  # fmt: skip
+
+    def update(self, snap: Snapshot) -> None:
+        C = snap.control_points
+        if (C is not None and len(C) > 0) != self.points.visible:
+            self.points.visible = C is not None and len(C) > 0
+        if C is not None and len(C):
+            self.points.points = C
+        pair = critical_pair(snap)
+        shown = pair is not None
+        if shown != self.pair.visible:
+            self.pair.visible = shown
+        task = avoidance_task(snap)
+        eps = {} if task is None else {k: float(task[k]) for k in ("eps1", "eps2")}
+        self._update_zone(snap, pair if task is not None and task.get("enabled", True) else None, eps)
+        if pair is None:
+            if self.repulsion.visible:
+                self.repulsion.visible = False
+            return
+        c, o = pair
+        drawn = (c.tobytes(), o.tobytes(), None if snap.repulsion is None else snap.repulsion.tobytes(),
+                 tuple(eps.items()))  # fmt: skip
+        if drawn == self._drawn:
+            return  # a paused loop or a still arm: nothing moved
+        self._drawn = drawn
+        self.pair.points = polyline(np.array([c, o]))
+        self.ends.points = np.array([c, o])
+        d = float(np.linalg.norm(o - c))
+        color = CLOSE if eps and d < eps["eps1"] else ACTIVE if eps and d < eps["eps2"] else CLEAR
+        if color != self._color:
+            self._color = color
+            self.pair.colors = np.tile(np.array(color, dtype=np.uint8), (1, 2, 1))
+            self.ends.colors = np.array(color, dtype=np.uint8)
+        text = f"{d:.3f} m"
+        if self.distance.text != text:
+            self.distance.text = text
+        self.distance.position = 0.5 * (c + o)
+        self._update_repulsion(snap, c, o)
+
+    def _update_repulsion(self, snap: Snapshot, c: np.ndarray, o: np.ndarray) -> None:
+        if snap.repulsion is not None:
+            magnitude = float(np.linalg.norm(snap.repulsion))
+            length = min(REPULSION_MAX, REPULSION_M_PER_UNIT * magnitude)
+            direction = snap.repulsion / (magnitude or 1.0)
+        else:  # direction only: the magnitude is not published
+            length, away = REPULSION_DIRECTION_ONLY, c - o
+            direction = away / (np.linalg.norm(away) or 1.0)
+        shown = length > 0.005
+        if shown != self.repulsion.visible:
+            self.repulsion.visible = shown
+        if shown:
+            self.repulsion.points = np.array([[c, c + length * direction]])
+
+    def _update_zone(self, snap: Snapshot, pair: tuple[np.ndarray, np.ndarray] | None, eps: dict[str, float]) -> None:
+        """Rings at the critical point; they stay put while one of their handles is dragged."""
+        zone = self.zone
+        if zone is None:
+            return
+        if (pair is not None) != zone.visible:
+            zone.visible = pair is not None
+        if pair is None:
+            return
+        if not any(h.dragging for h in self.handles.values()):
+            zone.position = pair[0]
+            zone.wxyz = matrix_to_quat(ring_frame(*pair))
+        for name, value in eps.items():
+            if self._eps_shown.get(name) != value:
+                self._eps_shown[name] = value
+                self.rings[name].scale = value
+            self.handles[name].update(value)
+
+    def _remove_zone(self) -> None:
+        for handle in self.handles.values():
+            handle.remove()
+        for part in (*self.labels.values(), *self.rings.values()):
+            part.remove()
+        if self.zone is not None:
+            self.zone.remove()
+        self.zone, self.rings, self.labels, self.handles, self._eps_shown = None, {}, {}, {}, {}
+
+    def remove(self) -> None:
+        self._remove_zone()
+        for h in (self.points, self.pair, self.ends, self.distance, self.repulsion):
+            h.remove()
