@@ -56,15 +56,17 @@ def test_pause_button_reaches_the_server(page_app: tuple[App, Any]) -> None:
 def _project(page: Any, client: Any, point: np.ndarray) -> tuple[float, float]:
     """Page pixel of a world point in the browser's camera (OpenCV convention: x right, y down, z forward).
 
-    The camera's image is the scene's canvas, which starts below the page's title bar, not at the page's corner.
-    """
+    The camera's image is the scene's canvas, which starts below the page's title bar, not at the page's corner;
+    its size on the page is the canvas's, not the camera's image size (the render resolution, which viser lowers
+    while the software renderer is slow)."""
     cam = client.camera
     R = quat_to_matrix(np.asarray(cam.wxyz))
     p = R.T @ (np.asarray(point) - np.asarray(cam.position))
-    f = 0.5 * cam.image_height / math.tan(0.5 * cam.fov)
-    left, top = page.evaluate("() => { const r = document.querySelector('canvas').getBoundingClientRect();"
-                              " return [r.left, r.top]; }")  # fmt: skip
-    return left + cam.image_width / 2 + f * p[0] / p[2], top + cam.image_height / 2 + f * p[1] / p[2]
+    left, top, width, height = page.evaluate(
+        "() => { const r = document.querySelector('canvas').getBoundingClientRect();"
+        " return [r.left, r.top, r.width, r.height]; }")  # fmt: skip
+    f = 0.5 * height / math.tan(0.5 * cam.fov)
+    return left + width / 2 + f * p[0] / p[2], top + height / 2 + f * p[1] / p[2]
 
 
 def drag_target_along_x(page: Any, client: Any, gizmo: Any, target: Callable[[], np.ndarray]) -> np.ndarray:

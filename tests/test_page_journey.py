@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 from browser import browser_context, wait
+from test_browser import _project
 
 from app.server import App, free_port
 from app.ui.geometry import quat_to_matrix
@@ -352,17 +353,8 @@ def _look_at(j: Journey, point: np.ndarray, from_direction: np.ndarray, distance
 
 
 def _pixel(j: Journey, point: np.ndarray) -> tuple[float, float]:
-    """Page pixel of a world point in the browser's camera (OpenCV convention: x right, y down, z forward), from
-    the canvas's size on the page: the camera's image size is the render resolution, which viser lowers while the
-    software renderer is slow (test_browser's `_project` misses by a quarter of the view then)."""
-    cam = _client(j).camera
-    R = quat_to_matrix(np.asarray(cam.wxyz))
-    p = R.T @ (np.asarray(point) - np.asarray(cam.position))
-    left, top, width, height = j.page.evaluate(
-        "() => { const r = document.querySelector('canvas').getBoundingClientRect();"
-        " return [r.left, r.top, r.width, r.height]; }")  # fmt: skip
-    f = 0.5 * height / math.tan(0.5 * cam.fov)
-    return left + width / 2 + f * p[0] / p[2], top + height / 2 + f * p[1] / p[2]
+    """Page pixel of a world point in the page's camera."""
+    return _project(j.page, _client(j), point)
 
 
 def _mouse_drag(j: Journey, start: np.ndarray, end: np.ndarray) -> None:

@@ -6,17 +6,20 @@ import viser
 
 INTRO = """### tb-demo: task-priority control, live
 A controller moves the robot to the **target** while it keeps its other tasks (avoid obstacles, point, stay
-dexterous). **Drag the arrows** of the gizmo on the red ball to move the target; on the arm, the **rings** of the
-small gizmo turn the pointing direction. Drag a blue sphere's arrows to move that obstacle.
+dexterous). **Drag the arrows** of the gizmo on the red ball to move the target; on the arm, the **rings** at the
+cone's apex turn the pointing direction and the arrow on its rim sets its half-angle. **Click** a blue sphere to
+select that obstacle, then drag its arrows.
 """
 LEGEND = """| drawing | meaning |
 |---|---|
 | red ball, arrows | the target (arrows along the world axes) |
 | blue spheres | obstacles |
-| yellow cone | the pointing task's allowed cone |
+| yellow cone, rings at its apex, arrow on its rim | the pointing cone: rings turn its axis, the arrow its angle |
 | green ellipsoid | manipulability at the end effector |
 | blue line / red line | end-effector trail / target path |
-| red segment, magenta arrow | the robot's point nearest an obstacle, and its repulsion |
+| grey / orange / red segment, distance | critical pair: clear / within eps2 (avoiding) / within eps1 |
+| orange / red ring with an arrow | eps2 / eps1 around the critical point; drag the arrow to change it |
+| magenta arrow | the repulsion pushing the critical point away |
 | black dots | control points |
 """
 
