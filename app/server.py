@@ -60,7 +60,10 @@ class App:
         self.host, self.port = host, port
         self.policy = policy or AccessPolicy.for_bind(host, port)
         mode = mode or os.environ.get("TB_LOOP_MODE", DEFAULT_MODE)  # type: ignore[assignment]
-        self.session = Session(scenario, mode=mode, test_hooks=test_hooks, realtime=realtime)
+        # per visitor, no page shows the shared session: it starts paused, leaving the cores to the visitors' loops
+        # (POST /api/run runs it)
+        self.session = Session(scenario, mode=mode, test_hooks=test_hooks, realtime=realtime,
+                               paused=sessions == "per-visitor")  # fmt: skip
         self.visitors: Visitors | None = None
         try:
             if sessions == "per-visitor":

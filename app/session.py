@@ -203,10 +203,11 @@ class LoopTimer:
 class _Loop:
     """The real-time loop. Only this object touches the simulation."""
 
-    def __init__(self, scenario: str, publish: Callable[[Snapshot], None], test_hooks: bool = False) -> None:
+    def __init__(self, scenario: str, publish: Callable[[Snapshot], None], test_hooks: bool = False,
+                 paused: bool = False) -> None:  # fmt: skip
         self.publish = publish
         self.test_hooks = test_hooks
-        self.paused = False
+        self.paused = paused
         self.finished = False
         self.speed = 1.0
         self.fault: Fault | None = None
@@ -474,7 +475,7 @@ def raise_priority() -> str:
         return "normal (no permission to raise it)"
 
 
-def _child_main(conn: Connection, scenario: str, test_hooks: bool, realtime: bool) -> None:
+def _child_main(conn: Connection, scenario: str, test_hooks: bool, realtime: bool, paused: bool = False) -> None:
     """Body of the loop process (the target of `ProcessTransport`): a `_Loop` behind the child's end of the pipe.
 
     It builds `scenario` at once, then waits for the parent's start (`ProcessTransport.start(scenario=...)`), so that
@@ -485,14 +486,14 @@ def _child_main(conn: Connection, scenario: str, test_hooks: bool, realtime: boo
     pipe = ChildPipe(conn)
     loop: _Loop | None = None
     with contextlib.suppress(Exception):  # a scenario that fails to build fails again below, with its message
-        loop = _Loop(scenario, pipe.publish, test_hooks)
+        loop = _Loop(scenario, pipe.publish, test_hooks, paused)
     start = pipe.wait_start()
     if start is None:
         pipe.stopped()
         return
     try:
         if loop is None or start["scenario"] != scenario:
-            loop = _Loop(start["scenario"], pipe.publish, test_hooks)
+            loop = _Loop(start["scenario"], pipe.publish, test_hooks, paused)
     except Exception as exc:
         pipe.failed(f"{type(exc).__name__}: {exc}")
         return
@@ -528,12 +529,13 @@ class Session:
     """
 
     def __init__(self, scenario: str, *, mode: Mode = "process", test_hooks: bool = False,
-                 realtime: bool = True, timeout: float = 5.0) -> None:  # fmt: skip
+                 realtime: bool = True, timeout: float = 5.0, paused: bool = False) -> None:  # fmt: skip
         if mode not in ("thread", "process"):
             raise ValueError(f"mode must be 'thread' or 'process', got {mode!r}")
         self.mode = mode
         self.timeout = timeout
         self._test_hooks, self._realtime = test_hooks, realtime
+        self._paused = paused  # each loop it starts (a restart too) starts paused
         self._snapshot: Snapshot | None = None
         self._failed: str | None = None  # why the loop could not start, when it says so after starting
         self._ready = threading.Event()
@@ -556,7 +558,7 @@ class Session:
     def _launch(self, scenario: str) -> Transport:
         """A started loop on `scenario`: the warm spare when there is one, else a new one."""
         if self.mode == "thread":
-            loop = _Loop(scenario, self._store, self._test_hooks)  # a bad scenario raises here, in the caller
+            loop = _Loop(scenario, self._store, self._test_hooks, self._paused)  # a bad scenario raises here
             return ThreadTransport(loop.run, on_exit=self._exited.set)
         transport, self._spare = self._spare, None
         if transport is None or not transport.is_alive():
@@ -576,8 +578,8 @@ class Session:
         return self._failed is None
 
     def _new_process(self, scenario: str) -> ProcessTransport:
-        return ProcessTransport(_child_main, (scenario, self._test_hooks, self._realtime), self._store, self._fail,
-                                on_exit=self._exited.set)  # fmt: skip
+        return ProcessTransport(_child_main, (scenario, self._test_hooks, self._realtime, self._paused), self._store,
+                                self._fail, on_exit=self._exited.set)  # fmt: skip
 
     def _store(self, snap: Snapshot) -> None:
         health = self._health

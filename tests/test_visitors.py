@@ -58,7 +58,8 @@ def open_session(api: httpx.Client, scenario: str = "lwr-teleop") -> str:
 
 def test_two_visitors_never_see_each_others_state(api: httpx.Client) -> None:
     """Two sessions on the same scenario: a target, an obstacle and a pause in one change nothing in the other,
-    nor in the shared session; each session's state is its own scenario's."""
+    nor in the shared session (which starts paused per visitor: no page shows it); each session's state is its own
+    scenario's."""
     a, b = open_session(api), open_session(api, "usm-teleop")
     shared_before = api.get("/api/state").json()
     assert api.put(f"/api/sessions/{a}/target", json={"position": [0.3, 0.4, 0.3]}).status_code == 200
@@ -70,7 +71,7 @@ def test_two_visitors_never_see_each_others_state(api: httpx.Client) -> None:
     assert state_a["scenario"] == "lwr-teleop" and state_b["scenario"] == "usm-teleop"
     assert state_a["target_position"] == [0.3, 0.4, 0.3] and state_a["paused"]
     assert len(state_a["obstacles"]) == len(shared["obstacles"]) + 1
-    assert not state_b["paused"] and not shared["paused"]
+    assert not state_b["paused"] and shared["paused"] and shared_before["paused"]
     assert shared["target_position"] == shared_before["target_position"]
     t0 = state_b["t"]
     time.sleep(0.5)
