@@ -33,8 +33,9 @@ CLAIM_TIMEOUT = 60.0
 
 
 def default_max_sessions() -> int:
-    """Seats for lwr-teleop at 1 kHz with room for the server and a browser or two: `bench/capacity.py` measures it."""
-    return 4 * max(1, (os.cpu_count() or 1) - 1)
+    """Seats for visitors driving lwr-teleop at 1 kHz: one per core. On the 2-core machine `bench/capacity.py`
+    measured two such sessions at 0.8-0.9 % overrun steps each and three at 10 %."""
+    return os.cpu_count() or 1
 
 
 VISIT, WATCH = "/visit/", "/watch/"  # a visitor's page: its owner's by id, its viewers' by viewer key
@@ -209,7 +210,9 @@ class Visitors:
             raise ValueError(f"idle_timeout must be positive, got {idle_timeout}")
         self.idle_timeout = float(idle_timeout)
         self._test_hooks, self._realtime = test_hooks, realtime
-        n_hosts = max(1, min(self.max_sessions, hosts or max(1, (os.cpu_count() or 1) - 1)))
+        # one host per core: a host's loops share its interpreter, so one host cannot use two cores (measured: two
+        # driven sessions in one host overran 20 % of their steps, in two hosts 0.9 %)
+        n_hosts = max(1, min(self.max_sessions, hosts or os.cpu_count() or 1))
         self._lock = threading.Lock()  # the tables below, and opening and closing
         self._sessions: dict[str, VisitorSession] = {}
         self._closed_listeners: list[Callable[[VisitorSession], None]] = []

@@ -3,7 +3,8 @@
 Starts `tb-demo serve --sessions per-visitor` on a free loopback port, then opens sessions one more at a time; each
 is driven by its own API client moving its target around a circle (PUT /api/sessions/{id}/target at 20 Hz, as a
 teleoperating visitor would). After each addition every session runs `--seconds`; a session holds when fewer than
-0.5 % of its steps overran the period. The capacity is the largest count at which every session held.
+0.5 % of its steps overran the period. The capacity is the largest count up to which every session held; counts
+are added until one session overruns 5 % of its steps, to show how the load grows past it.
 With `--browsers N`, headless Chromium pages watch the first N sessions (their share links), as visitors' pages
 would draw them.
 
@@ -29,6 +30,7 @@ from bench.load import Client
 from bench.loop_jitter import FLAGS
 
 HOLD = 0.005  # the largest share of overrun steps at which a session still holds 1 kHz
+GIVE_UP = 0.05  # more sessions are not tried once one overruns this share of its steps
 TARGET_HZ = 20.0  # each visitor's target updates per second
 
 
@@ -111,12 +113,13 @@ def run(seconds: float, most: int, browsers: int = 0) -> dict[str, Any]:
                 rows.append(row)
                 print(f"{n:3d} sessions: worst overruns {100 * row['overrun_share_max']:.2f} %, slowest "
                       f"{row['rate_hz_min']:.0f} Hz, step {row['step_us_median']:.0f} us", flush=True)  # fmt: skip
-                if not row["held"]:
+                if row["overrun_share_max"] > GIVE_UP:
                     break
         finally:
             stop.set()
-    held = [r["sessions"] for r in rows if r["held"]]
-    return {"capacity": max(held, default=0), "browsers": browsers, "hold_below": HOLD, "seconds": seconds,
+    # the capacity is the count below the first that did not hold (a larger count can hold again by chance)
+    capacity = next((r["sessions"] - 1 for r in rows if not r["held"]), len(rows))
+    return {"capacity": capacity, "browsers": browsers, "hold_below": HOLD, "seconds": seconds,
             "rows": rows}  # fmt: skip
 
 

@@ -35,7 +35,7 @@ spec:
         - name: tb-demo
           image: tb-demo:latest
           args: ["tb-demo", "serve", "--host", "0.0.0.0", "--port", "8080", "--sessions", "per-visitor",
-                 "--max-sessions", "4", "--allowed-host", "tb-demo.example.org", "--token", "$(TB_TOKEN)"]
+                 "--max-sessions", "2", "--allowed-host", "tb-demo.example.org", "--token", "$(TB_TOKEN)"]
           env:
             - name: TB_TOKEN
               valueFrom:
@@ -45,7 +45,8 @@ spec:
           ports:
             - name: http
               containerPort: 8080
-          # two cores a replica: one for the visitors' loops, one for the page, the API and the shared session
+          # two cores a replica for two seats: bench/capacity.py measured two teleoperated sessions at about 1 %
+          # overrun steps each on two cores, three at 5 % (README, "Capacity")
           resources:
             requests:
               cpu: "2"

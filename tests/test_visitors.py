@@ -23,7 +23,7 @@ SEATS = 3
 
 @pytest.fixture(scope="module")
 def served() -> Iterator[tuple[App, httpx.Client]]:
-    """A per-visitor server with SEATS seats and a short idle timeout, its visitors' loops in one host process."""
+    """A per-visitor server with SEATS seats and a short idle timeout, its visitors' loops in one host per core."""
     app = App("127.0.0.1", free_port(), "lwr-teleop", mode="process", realtime=False, sessions="per-visitor",
               max_sessions=SEATS, idle_timeout=4.0)  # fmt: skip
     app.start()
