@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"{CHROMIUM} is missing: run scripts/bootstrap --test (it installs Debian's chromium)")
     with served(args.scenario) as api:
         stage_avoidance(api)
-        meshes = scenarios.load_config(args.scenario)["kind"] == "arm-teleop"
+        meshes = scenarios.load_config(args.scenario).get("kind") == "arm-teleop"
         loop = take(api, args.out, args.settle, args.width, args.height, meshes)
     log.info("%s written: loop %.0f Hz (target %.0f), step %.0f us median, %d overruns in %d steps", args.out,
              loop["rate_hz"], loop["target_hz"], loop["step_us_median"], loop["overruns"], loop["steps"])  # fmt: skip

@@ -11,6 +11,8 @@ proportional to the magnitude (eq. 23) and capped. The rings lie in the plane of
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import viser
 
@@ -26,6 +28,7 @@ EPS_STEP = 0.001  # m: the number field's step (app/ui/params_panel.py)
 CLEAR, ACTIVE, CLOSE = (130, 130, 130), (245, 140, 20), (220, 30, 30)  # beyond eps2, within eps2, within eps1
 RING_COLORS = {"eps1": CLOSE, "eps2": ACTIVE}
 UNIT_CIRCLE = polyline(np.column_stack((np.cos(s := np.linspace(0.0, 2 * np.pi, 65)), np.sin(s), np.zeros(65))))
+LABEL_AT = math.sqrt(0.5)  # x and y of the ring labels, in units of the ring's radius
 
 
 def avoidance_task(snap: Snapshot) -> dict | None:
@@ -78,7 +81,7 @@ class AvoidanceDrawing:
                                           visible=False)  # fmt: skip
         self.zone: viser.FrameHandle | None = None
         self.rings: dict[str, viser.LineSegmentsHandle] = {}
-        self.labels: dict[str, viser.LabelHandle] = {}  # each ring's name, on the ring at 45 degrees
+        self.labels: dict[str, viser.LabelHandle] = {}  # each ring's name, on the ring at 45 degrees (LABEL_AT)
         self.handles: dict[str, ParamHandle] = {}
         self._eps_shown: dict[str, float] = {}  # the radius each ring shows
         self._color = CLEAR
@@ -100,8 +103,8 @@ class AvoidanceDrawing:
         for eps in ("eps1", "eps2"):
             ring = scene.add_line_segments(f"/avoidance/{eps}_ring", UNIT_CIRCLE, colors=RING_COLORS[eps],
                                            thickness=2.0, thickness_units="screen")  # fmt: skip
-            self.labels[eps] = scene.add_label(f"/avoidance/{eps}_ring/label", eps, position=(0.71, 0.71, 0.0),
-                                               anchor="bottom-left")  # fmt: skip
+            # beside the ring, not under it: a ring's scale does not reach its children in viser
+            self.labels[eps] = scene.add_label(f"/avoidance/{eps}_label", eps, anchor="bottom-left")
             self.rings[eps] = ring
             self.handles[eps] = ParamHandle(scene, f"/avoidance/{eps}", self.commands, f"{task['name']}.{eps}",
                                             lambda v: np.array([v, 0.0, 0.0]), eps_value, scale=0.06,
@@ -174,6 +177,7 @@ class AvoidanceDrawing:
             if self._eps_shown.get(name) != value:
                 self._eps_shown[name] = value
                 self.rings[name].scale = value
+                self.labels[name].position = (LABEL_AT * value, LABEL_AT * value, 0.0)
             self.handles[name].update(value)
 
     def _remove_zone(self) -> None:

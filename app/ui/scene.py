@@ -28,23 +28,42 @@ CAMERA_OFFSET = np.array([1.0, -1.4, 1.1])  # from the look-at point, in units o
 PANEL_SHIFT = 0.45  # of the reach: the look-at point's shift to the right of the robot
 
 
+JOINT_RGB = (70, 70, 78)  # the joint housings between the links
+JOINT_SCALE = 1.08  # a housing's radius over its link's: it covers where two links meet, without a seam
+
+
+def link_mesh(radius: float, length: float, rgb: tuple[int, int, int]) -> trimesh.Trimesh:
+    """A link as the robot's makers draw it: a smooth cylinder of the link's colour between two joint housings
+    (spheres of one colour, so that where two links overlap, only one colour shows), centred on its axis (z)."""
+    body = trimesh.creation.cylinder(radius=radius, height=length, sections=40)
+    body.visual.vertex_colors = (*rgb, 255)
+    parts = [body]
+    for end in (-0.5 * length, 0.5 * length):
+        joint = trimesh.creation.icosphere(subdivisions=3, radius=JOINT_SCALE * radius)
+        joint.apply_translation((0.0, 0.0, end))
+        joint.visual.vertex_colors = (*JOINT_RGB, 255)
+        parts.append(joint)
+    return trimesh.util.concatenate(parts)
+
+
 class RobotDrawing:
-    """Capsules of the URDF collision cylinders, placed from the snapshot's pinocchio configuration."""
+    """The papers' robots, drawn from their URDF's visual cylinders (the controller's capsules) as links in their
+    material's colour (KUKA orange and grey for the LWR) between joint housings, placed from the snapshot's
+    pinocchio configuration."""
 
     def __init__(self, scene: viser.SceneApi, snap: Snapshot) -> None:
         root = snap.root if snap.root in ("fixed", "planar", "freeflyer") else "fixed"
         self.robot = RobotModel.from_urdf(snap.urdf_path, root=root)  # type: ignore[arg-type]
         model = self.robot.model
-        self.geom = pin.buildGeomFromUrdf(model, snap.urdf_path, pin.GeometryType.COLLISION)
+        self.geom = pin.buildGeomFromUrdf(model, snap.urdf_path, pin.GeometryType.VISUAL)
         self.geom_data = self.geom.createData()
         self.handles = []
         for i, obj in enumerate(self.geom.geometryObjects):
             radius = float(getattr(obj.geometry, "radius", 0.03))
             length = 2.0 * float(getattr(obj.geometry, "halfLength", 0.0))
-            mesh = trimesh.creation.capsule(height=length, radius=radius, count=[10, 10])
-            color = (230, 180, 30) if i % 2 == 0 else (240, 130, 40)
-            self.handles.append(scene.add_mesh_simple(f"/robot/g{i}", mesh.vertices, mesh.faces, color=color,
-                                                      cast_shadow=False, receive_shadow=False))  # fmt: skip
+            rgb = tuple(round(255 * float(c)) for c in obj.meshColor[:3])
+            self.handles.append(scene.add_mesh_trimesh(f"/robot/g{i}", link_mesh(radius, length, rgb),  # type: ignore[arg-type]
+                                                       cast_shadow=False, receive_shadow=False))  # fmt: skip
         self.robot.update(snap.q_pin)
         pin.updateGeometryPlacements(model, self.robot.data, self.geom, self.geom_data)
         self.floor_z = _lowest_point(self.geom, self.geom_data)
@@ -58,7 +77,7 @@ class RobotDrawing:
         return np.asarray(self.robot.data.oMi[1].translation)
 
     def update(self, snap: Snapshot) -> np.ndarray:
-        """Place the capsules; return the 3 x nv linear Jacobian of the EE (for the manipulability ellipsoid)."""
+        """Place the links; return the 3 x nv linear Jacobian of the EE (for the manipulability ellipsoid)."""
         self.robot.update(snap.q_pin)
         pin.updateGeometryPlacements(self.robot.model, self.robot.data, self.geom, self.geom_data)
         for handle, placement in zip(self.handles, self.geom_data.oMg, strict=True):
@@ -72,7 +91,8 @@ class RobotDrawing:
 
 
 def _lowest_point(geom: pin.GeometryModel, geom_data: pin.GeometryData) -> float:
-    """The lowest z of the capsules (along their local z, as pinocchio places them): where the floor grid goes."""
+    """The lowest z of the links (capsules along their local z, as pinocchio places them): where the floor grid
+    goes."""
     low = math.inf
     for obj, placement in zip(geom.geometryObjects, geom_data.oMg, strict=True):
         half, radius = float(getattr(obj.geometry, "halfLength", 0.0)), float(getattr(obj.geometry, "radius", 0.03))
