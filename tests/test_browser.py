@@ -69,9 +69,10 @@ def _project(page: Any, client: Any, point: np.ndarray) -> tuple[float, float]:
     return left + width / 2 + f * p[0] / p[2], top + height / 2 + f * p[1] / p[2]
 
 
-def drag_target_along_x(page: Any, client: Any, gizmo: Any, target: Callable[[], np.ndarray]) -> np.ndarray:
-    """Drag the target gizmo along its x arrow with the mouse until `target()` (the session's target) moves along
-    it; that target, or the test fails."""
+def drag_target_along_x(page: Any, client: Any, gizmo: Any, target: Callable[[], np.ndarray],
+                        length: float = 0.4) -> np.ndarray:  # fmt: skip
+    """Drag the target gizmo `length` m along its x arrow with the mouse until `target()` (the session's target)
+    moves along it by more than 5 cm; that target, or the test fails."""
     start = target().copy()
     # position first: the browser keeps its orbit offset when only the look-at point changes
     client.camera.position = start + np.array([0.0, -1.2, 2.2])
@@ -84,7 +85,7 @@ def drag_target_along_x(page: Any, client: Any, gizmo: Any, target: Callable[[],
     for fraction in (0.6, 0.75, 0.45, 0.9, 0.3, 0.65, 0.8, 0.5):
         start = target().copy()
         x0, y0 = _project(page, client, start + fraction * gizmo.scale * axis)
-        x1, y1 = _project(page, client, start + (fraction * gizmo.scale + 0.4) * axis)
+        x1, y1 = _project(page, client, start + (fraction * gizmo.scale + length) * axis)
         page.mouse.move(x0, y0)
         page.mouse.down()
         for i in range(1, 11):

@@ -5,7 +5,6 @@ following it.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -13,10 +12,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from browser import browser_context, wait
-from test_browser import _project
+from test_browser import drag_target_along_x
 
 from app.server import App, free_port
-from app.ui.geometry import quat_to_matrix
 from tb_core.urdf_robots import geometry_model
 
 pytestmark = pytest.mark.browser
@@ -63,30 +61,6 @@ def test_dragging_the_gizmo_moves_the_target_and_the_panda_follows(panda_page: t
     the Panda's EE then comes to within 1 cm of the new target."""
     app, page = panda_page
     client = next(iter(app.viser.get_clients().values()))
-    target = app.session.snapshot.target_position.copy()
-    client.camera.position = target + np.array([0.0, -1.2, 2.2])  # position first: the orbit offset is kept
-    client.camera.look_at = target
-    wait(lambda: np.allclose(client.camera.look_at, target, atol=1e-3), what="the browser's camera")
-    time.sleep(2.0)
-    gizmo = app.ui.target
-    axis = quat_to_matrix(np.asarray(gizmo.wxyz))[:, 0]
-    # a press can land on another handle of the gizmo or miss it while the software renderer catches up: each
-    # attempt starts from where the target is now and counts only as a move along the x arrow
-    for fraction in (0.6, 0.75, 0.45, 0.9, 0.3, 0.65):
-        start = app.session.snapshot.target_position.copy()
-        x0, y0 = _project(page, client, start + fraction * gizmo.scale * axis)
-        x1, y1 = _project(page, client, start + (fraction * gizmo.scale + 0.15) * axis)
-        page.mouse.move(x0, y0)
-        page.mouse.down()
-        for i in range(1, 11):
-            page.mouse.move(x0 + (x1 - x0) * i / 10, y0 + (y1 - y0) * i / 10)
-            time.sleep(0.05)
-        page.mouse.up()
-        time.sleep(0.5)
-        moved = app.session.snapshot.target_position.copy()
-        if float(np.dot(moved - start, axis)) > 0.05:
-            break
-    else:
-        pytest.fail("no drag along the gizmo's x arrow moved the target along it")
+    drag_target_along_x(page, client, app.ui.target, lambda: app.session.snapshot.target_position.copy(), 0.15)
     wait(lambda: np.linalg.norm(app.session.snapshot.ee_position - app.session.snapshot.target_position) < 0.01,
          timeout=30.0, what="the Panda's EE at the dragged target")  # fmt: skip

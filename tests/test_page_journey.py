@@ -615,14 +615,7 @@ def _drag_target(j: Journey) -> None:
     """One mouse drag along the target gizmo's x arrow (as test_browser's drag test, one attempt)."""
     start = j.snap.target_position.copy()
     axis = np.array([1.0, 0.0, 0.0])
-    x0, y0 = _pixel(j, start + 0.6 * j.app.ui.target.scale * axis)
-    x1, y1 = _pixel(j, start + (0.6 * j.app.ui.target.scale + 0.2) * axis)
-    j.page.mouse.move(x0, y0)
-    j.page.mouse.down()
-    for i in range(1, 6):
-        j.page.mouse.move(x0 + (x1 - x0) * i / 5, y0 + (y1 - y0) * i / 5)
-        time.sleep(0.05)
-    j.page.mouse.up()
+    _mouse_drag(j, start + 0.6 * j.app.ui.target.scale * axis, start + (0.6 * j.app.ui.target.scale + 0.2) * axis)
 
 
 def _use_scene_handles(j: Journey) -> None:

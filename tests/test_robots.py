@@ -13,6 +13,7 @@ import pinocchio as pin
 import pytest
 from models import random_q, robot
 
+from tb_core.relative_frames import PREFIX as RELATIVE
 from tb_core.robot import RobotModel
 from tb_core.robots import (
     LWR_ALPHA,
@@ -154,7 +155,10 @@ ROBOT_NAMES = ["lwr", "usm", "lwr_freeflyer"]
 
 
 def point_frames(rob: RobotModel) -> list[int]:
-    return [i for i, f in enumerate(rob.model.frames) if f.name not in ("universe", "root_joint")]
+    """The model's frames that move as pinocchio moves them: all but the root and the arms' relative frames (whose
+    Jacobian is one link's relative to another's, tested in test_arms.py)."""
+    return [i for i, f in enumerate(rob.model.frames)
+            if f.name not in ("universe", "root_joint") and not f.name.startswith(RELATIVE)]  # fmt: skip
 
 
 @pytest.mark.parametrize("name", [*ROBOT_NAMES, "panda", "ur5"])
@@ -267,14 +271,16 @@ def test_unknown_frame_is_a_key_error():
 @pytest.mark.parametrize("name", ["lwr", "usm", "panda", "ur5"])
 def test_frame_kinematics_equal_pinocchios_frame_jacobians(name):
     """RobotModel.frame (the Jacobian shifted from pinocchio's joint Jacobians, compiled) equals pinocchio's own
-    getFrameJacobian and getFrameJacobianTimeVariation (world-aligned axes) on every frame at random states."""
+    getFrameJacobian and getFrameJacobianTimeVariation (world-aligned axes) on every frame at random states (the
+    arms' relative frames aside: test_arms.py holds their Jacobian to finite differences of the self distance)."""
     robot, _ = load_robot(name)
     rng = np.random.default_rng(11)
     lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    frames = [f for f in range(robot.model.nframes) if not robot.model.frames[f].name.startswith(RELATIVE)]
     for _ in range(10):
         q, v = robot.random_configuration(rng), rng.normal(size=robot.nv)
         robot.update(q, v, with_jdot=True)
-        for f in range(robot.model.nframes):
+        for f in frames:
             fk = robot.frame(f)
             np.testing.assert_allclose(fk.jacobian, pin.getFrameJacobian(robot.model, robot.data, f, lwa), atol=1e-14)
             dJ = pin.getFrameJacobianTimeVariation(robot.model, robot.data, f, lwa)
