@@ -26,7 +26,6 @@ class SharePanel:
     """The owner's share link and "viewers may drive" switch, or the viewer's notice."""
 
     def __init__(self, gui: viser.GuiApi, sharing: Sharing) -> None:
-        self.sharing = sharing
         if sharing.viewer:
             gui.add_markdown("**You are watching** someone's session: only its owner drives it, unless they let "
                              "viewers drive.")  # fmt: skip

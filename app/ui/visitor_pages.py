@@ -39,8 +39,6 @@ class VisitorPages:
         self.viser_loop = ViserLoop(server)
         self._lock = threading.Lock()  # the tables below
         self._pages: dict[int, tuple[UI, VisitorSession]] = {}
-        self._connecting: set[int] = set()
-        self._left_while_connecting: set[int] = set()
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
         visitors.on_closed(self._session_closed)
@@ -78,33 +76,25 @@ class VisitorPages:
 
     # ------------------------------------------------------------------ viser's callbacks (its thread pool)
     def _connect(self, client: viser.ClientHandle) -> None:
+        session, viewer = self._session_of(connection_path(self.server, client))
+        if session is None:  # ended between the page's request and its websocket
+            self.viser_loop.run(lambda: _ended(client))
+            return
+        ui = UI(self.server, session, client, Sharing(session, viewer, self.share_link(session)))
         with self._lock:
-            self._connecting.add(client.client_id)
-        try:
-            session, viewer = self._session_of(connection_path(self.server, client))
-            if session is None:  # ended between the page's request and its websocket
-                self.viser_loop.run(lambda: _ended(client))
-                return
-            ui = UI(self.server, session, client, Sharing(session, viewer, self.share_link(session)))
-        finally:
-            with self._lock:
-                self._connecting.discard(client.client_id)
-                left = client.client_id in self._left_while_connecting
-                self._left_while_connecting.discard(client.client_id)
-        with self._lock:
-            if not left:
-                self._pages[client.client_id] = (ui, session)
-                session.page_opened()
-        if not left:
-            ui.start()
-            log.info("page %d opened on visitor session %s...%s", client.client_id, session.id[:6],
-                     " (viewer)" if viewer else "")  # fmt: skip
+            self._pages[client.client_id] = (ui, session)
+            session.page_opened()
+        ui.start()
+        log.info("page %d opened on visitor session %s...%s", client.client_id, session.id[:6],
+                 " (viewer)" if viewer else "")  # fmt: skip
+        # viser forgets a client before telling of its leaving: one that left while its page was built is gone
+        # from its clients now, whether or not `_disconnect` ran before the page was registered
+        if client.client_id not in self.server.get_clients():
+            self._disconnect(client)
 
     def _disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             entry = self._pages.pop(client.client_id, None)
-            if entry is None and client.client_id in self._connecting:
-                self._left_while_connecting.add(client.client_id)
         if entry is not None:
             ui, session = entry
             ui.stop()
