@@ -13,7 +13,42 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
+import numpy as np
+from numba import njit
+
 CA_NONE, CA_ABOVE_POSITION, CA_BELOW_POSITION, CA_LAST = 0, 1, 2, 3
+
+
+# the three tasks Algorithm 1 orders, as the compiled step numbers them
+POSITION_SLOT, AVOIDANCE_SLOT, POINTING_SLOT = 0, 1, 2
+
+
+@njit(cache=True)
+def algorithm1_kernel(has_critical: bool, d_minimal: float, d_min_ee: float, pointing_active: bool,
+                      eps1: float) -> tuple[np.ndarray, int]:  # fmt: skip
+    """The slots (POSITION_SLOT, ...) top first, and where the avoidance task went (CA_*), compiled."""
+    order = np.empty(3, dtype=np.int64)
+    n = 0
+    placement = CA_NONE
+    if has_critical and d_minimal <= eps1:
+        if d_minimal <= d_min_ee:
+            order[0], order[1] = AVOIDANCE_SLOT, POSITION_SLOT
+            placement = CA_ABOVE_POSITION
+        else:
+            order[0], order[1] = POSITION_SLOT, AVOIDANCE_SLOT
+            placement = CA_BELOW_POSITION
+        n = 2
+    else:
+        order[0] = POSITION_SLOT
+        n = 1
+    if pointing_active:
+        order[n] = POINTING_SLOT
+        n += 1
+    if has_critical and d_minimal > eps1:
+        order[n] = AVOIDANCE_SLOT
+        n += 1
+        placement = CA_LAST
+    return order[:n], placement
 
 
 def algorithm1_order(
@@ -22,24 +57,10 @@ def algorithm1_order(
 ) -> tuple[list[str], int]:
     """Task names top first, and where the avoidance task went (CA_NONE / ABOVE / BELOW position / LAST).
 
-    `names` are those of the position, avoidance and pointing tasks in the stack.
+    `names` are those of the position, avoidance and pointing tasks in the stack, in the order of the slots.
     """
-    position, avoidance, pointing = names
-    order = [position]
-    placement = CA_NONE
-    if has_critical and d_minimal <= eps1:
-        if d_minimal <= d_min_ee:
-            order.insert(0, avoidance)
-            placement = CA_ABOVE_POSITION
-        else:
-            order.append(avoidance)
-            placement = CA_BELOW_POSITION
-    if pointing_active:
-        order.append(pointing)
-    if has_critical and d_minimal > eps1:
-        order.append(avoidance)
-        placement = CA_LAST
-    return order, placement
+    slots, placement = algorithm1_kernel(has_critical, d_minimal, d_min_ee, pointing_active, eps1)
+    return [names[s] for s in slots.tolist()], int(placement)
 
 
 def avoidance_placement(order: Sequence[str], avoidance: str, position: str) -> int:

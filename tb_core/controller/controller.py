@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from tb_core import config as cfg
+from tb_core.controller.compiled_step import CompiledStep
 from tb_core.controller.proximity import Proximity, make_proximity
 from tb_core.controller.report import StepReport
 from tb_core.controller.saturation import Saturation
@@ -46,7 +47,13 @@ class Ordered(NamedTuple):
 
 
 class Controller:
-    """One controller configuration running on a robot among a scene's obstacles."""
+    """One controller configuration running on a robot among a scene's obstacles.
+
+    A stack of the TPM paper's family runs as one compiled call (`CompiledStep`) unless `use_compiled` is False
+    (read at every `configure`); every other stack, phase by phase.
+    """
+
+    use_compiled = True
 
     def __init__(self, robot: RobotModel, config: cfg.ControllerConfig, obstacles: Obstacles, *, ee_frame: str,
                  manipulability: tuple[str, list[int], str] | None = None) -> None:  # fmt: skip
@@ -88,6 +95,7 @@ class Controller:
         self.held = held_bounds(tasks)
         self.acceleration = config.level == "acceleration"
         self.with_jdot = self.acceleration and config.jdot == "analytic"
+        self.compiled = CompiledStep.plan(self) if self.use_compiled else None
         self.reset()
 
     def reset(self) -> None:
@@ -95,9 +103,13 @@ class Controller:
         self._previous_jacobians: dict[str, np.ndarray] = {}
         self._previous_kinematics: KinematicsSnapshot | None = None
         self._frozen: tuple[str, ...] = ()  # last step's frozen set-based tasks, for the hysteresis
+        if self.compiled is not None:
+            self.compiled.reset()
 
     # ------------------------------------------------------------------ one step
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
+        if self.compiled is not None:
+            return self.compiled.step(q, v, dt)
         sensed = self.sense(q, v, dt)
         levels = self.references(sensed, v)
         ordered = self.policy(sensed, levels)

@@ -37,12 +37,22 @@ class _ControlPointTask(Task):
 
     def set_repulsion(self, direction: np.ndarray, magnitude: float) -> None:
         n = np.asarray(direction, dtype=float)
-        norm = math.hypot(*n) if n.shape == (3,) else math.inf
-        if not math.isfinite(norm) or norm < 1e-12 or not math.isfinite(magnitude):
+        unit = repulsion_direction(n) if n.shape == (3,) else None
+        if unit is None or unit.shape[0] == 0 or not math.isfinite(magnitude):
             raise ValueError(f"{self.name}: bad repulsion direction {n.tolist()} or magnitude {magnitude}")
-        # a unit vector (as the geometry gives it) is kept as it is: dividing it by its norm only adds rounding
-        self.direction = n if abs(norm - 1.0) <= 4e-16 else n / norm
+        self.direction = unit
         self.magnitude = float(magnitude)
+
+
+@njit(cache=True)
+def repulsion_direction(n: np.ndarray) -> np.ndarray:
+    """The unit vector of a repulsion direction, or an empty array when it has none (not finite, or zero).
+
+    A unit vector (as the geometry gives it) is kept as it is: dividing it by its norm only adds rounding."""
+    norm = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+    if not math.isfinite(norm) or norm < 1e-12:
+        return np.zeros(0)
+    return n.copy() if abs(norm - 1.0) <= 4e-16 else n / norm
 
 
 class RelaxedAvoidanceTask(_ControlPointTask):

@@ -6,6 +6,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
 from tb_core.robot import RobotModel
 from tb_core.tasks.base import Task, TaskEval
@@ -53,15 +54,7 @@ class FramePositionTask(Task):
         inside it); a desired point at the reach's centre is pushed out along the frame's current direction."""
         if self.reach is None:
             return self.desired
-        center, r_min, r_max = self.reach
-        d = self.desired - center
-        r = math.sqrt(float(d @ d))
-        if r_min <= r <= r_max:
-            return self.desired
-        if r < 1e-9:
-            d = value - center
-            r = max(math.sqrt(float(d @ d)), 1e-9)
-        return center + d * (min(max(r, r_min), r_max) / r)
+        return nearest_reachable(self.desired, value, *self.reach)
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
         fk = robot.frame(self.frame_id)
@@ -69,3 +62,18 @@ class FramePositionTask(Task):
         value = fk.position[rows]
         jdot_v = None if fk.jdot_v is None else fk.jdot_v[rows]
         return TaskEval(value, self.reachable(value) - value, fk.jacobian[rows], jdot_v)
+
+
+@njit(cache=True)
+def nearest_reachable(desired: np.ndarray, value: np.ndarray, center: np.ndarray, r_min: float,
+                      r_max: float) -> np.ndarray:  # fmt: skip
+    """The nearest point of the shell r_min <= |p - center| <= r_max to `desired`; `value` (the frame's position)
+    gives the direction when `desired` sits at the centre."""
+    d = desired - center
+    r = math.sqrt(d @ d)
+    if r_min <= r <= r_max:
+        return desired
+    if r < 1e-9:
+        d = value - center
+        r = max(math.sqrt(d @ d), 1e-9)
+    return center + d * (min(max(r, r_min), r_max) / r)
