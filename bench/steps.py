@@ -3,7 +3,10 @@
 Two simulations of one scenario advance side by side from the same state: one through `sim.step()` (the whole
 step, timed as one), the other through its controller's own phases called one at a time (`ControllerPhases`: the
 schedule, sense, references, policy, solve, saturate, and the report with the trace row and the integration),
-each timed. The two alternate which goes first at every step; their states are compared after every step.
+each timed. The whole step runs compiled where the stack is of the compiled step's family (`compiled` in the
+figures: the TPM paper's scenarios), the phases always run phase by phase: for those scenarios `phased/step` is
+what the compiled step gains, and the state difference says both paths agree. The two alternate which goes first
+at every step; their states are compared after every step.
 `cpu_share` (process CPU time over wall time of the loop) below 1 means other jobs took the CPU away during the
 measurement.
 """
@@ -119,6 +122,9 @@ def lockstep(
 
 def _scenario_pair(name: str, n_steps: int, warmup: int) -> dict[str, Any]:
     whole, twin = scenarios.load(name), scenarios.load(name)
+    for c in twin.controllers.values():  # the phases exist on the phase-by-phase path only
+        c.use_compiled = False
+        c.configure(c.config)
     phased = ControllerPhases(twin)
 
     def state_diff() -> float:
@@ -126,7 +132,8 @@ def _scenario_pair(name: str, n_steps: int, warmup: int) -> dict[str, Any]:
 
     n = min(n_steps, whole.n_steps)  # past n_steps the trace would grow: an allocation the run never makes
     log.info("%s: %d steps, whole and phase by phase in lockstep", name, n)
-    return lockstep(whole.step, phased, state_diff, n, min(warmup, n // 10))
+    return {**lockstep(whole.step, phased, state_diff, n, min(warmup, n // 10)),
+            "compiled": whole.controller.compiled is not None}
 
 
 def _pose_posture_pair(n_steps: int, warmup: int) -> dict[str, Any]:

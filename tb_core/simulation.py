@@ -108,6 +108,9 @@ class Simulation(LiveEdits):
         self.k = 0
         self.trace = Trace(self.layout.columns, capacity=self.n_steps)
         self.path = self._path_points()
+        sched = config.schedule
+        self._ellipse_axes = np.array([sched.center, sched.cos, sched.sin]) \
+            if isinstance(sched, cfg.EllipseSchedule) else None  # fmt: skip
         self.reset()
 
     @property
@@ -203,7 +206,7 @@ class Simulation(LiveEdits):
         if task is None:
             return
         if isinstance(sched, cfg.EllipseSchedule):
-            p, pd, pdd = ellipse(sched, self.t)
+            p, pd, pdd = ellipse_kernel(self._ellipse_axes, sched.omega, self.t)
             # the task's own desired value, rate and acceleration: its reference follows (TPM paper, eq. 12)
             task.task.desired, task.task.desired_rate, task.task.desired_acceleration = p, pd, pdd
             return
@@ -282,13 +285,20 @@ class Simulation(LiveEdits):
 
 def ellipse(sched: cfg.EllipseSchedule, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """p_d, pd_d and pdd_d of the ellipse at time t."""
-    w = sched.omega
-    c, s = math.cos(w * t), math.sin(w * t)
-    # per axis in plain floats: three small arrays instead of a dozen numpy operations
-    rows = [(p0 + a * c + b * s, w * (b * c - a * s), -w * w * (a * c + b * s))
-            for p0, a, b in zip(sched.center, sched.cos, sched.sin, strict=True)]  # fmt: skip
-    p, pd, pdd = (np.array(col) for col in zip(*rows, strict=True))
+    p, pd, pdd = ellipse_kernel(np.array([sched.center, sched.cos, sched.sin]), sched.omega, t)
     return p, pd, pdd
+
+
+@njit(cache=True)
+def ellipse_kernel(axes: np.ndarray, omega: float, t: float) -> np.ndarray:
+    """Rows p_d, pd_d, pdd_d of p_d(t) = center + cos(omega t) a + sin(omega t) b, axes = (center, a, b)."""
+    c, s = math.cos(omega * t), math.sin(omega * t)
+    center, a, b = axes[0], axes[1], axes[2]
+    out = np.empty((3, 3))
+    out[0] = center + a * c + b * s
+    out[1] = omega * (b * c - a * s)
+    out[2] = -omega * omega * (a * c + b * s)
+    return out
 
 
 def _vector(values: list[float], n: int, what: str) -> np.ndarray:

@@ -5,7 +5,7 @@ of fixed control points, at either level, with Algorithm 1 or the user's order.
 configuration; `step` then runs sense, references, policy and solve in one numba call on pinocchio's live arrays
 (the saturation stage, when configured, stays the controller's). The kernel calls the same compiled functions as
 the phase-by-phase path (`point_kinematics`, `pointing_kernel`, `point_proximity`, `relaxed_rows`, the references,
-`algorithm1_kernel`, `solve_kernel`), so the math has one source; `tests/test_compiled_step.py` runs both on the
+`algorithm1_kernel`, `solve_kernel`), so the math has one source; `tests/test_compiled_stack.py` runs both on the
 same scenarios and checks that they agree step by step.
 
 What the step measured comes back in one array (`out`, laid out by `_Layout`) and one array of codes, from which
@@ -49,8 +49,8 @@ if TYPE_CHECKING:
  HAS_POINTING, PT_FRAME, PT_ENABLED, PT_EQUALITY, HAS_AVOIDANCE, AV_ENABLED, AV_RELAXED, AV_MEAN, AV_EE_REPULSION,
  LISTED0, LISTED1, LISTED2, N_LISTED,
  # where each output starts in `out`
- O_COMMAND, O_POS_VALUE, O_POS_ERROR, O_POS_J, O_POS_JDOT, O_PT_VALUE, O_PT_J, O_PT_JDOT, O_AV_VALUE, O_AV_J,
- O_AV_JDOT, O_AV_DIRECTION, O_POINTS, O_NORMAL, O_N_EE, O_SCALARS, N_PLAN_I) = range(40)  # fmt: skip
+ O_COMMAND, O_POS_VALUE, O_POS_ERROR, O_POS_J, O_POS_JDOT, O_PT_VALUE, O_PT_ERROR, O_PT_J, O_PT_JDOT, O_AV_VALUE,
+ O_AV_J, O_AV_JDOT, O_AV_DIRECTION, O_POINTS, O_NORMAL, O_N_EE, O_SCALARS, N_PLAN_I) = range(41)  # fmt: skip
 # plan_f: the numbers of a plan
 (NULL_DAMPING, TPM_EPS, TPM_LAMBDA, SMOOTHING, POS_KP, POS_KD, POS_K, REACH_X, REACH_Y, REACH_Z, REACH_MIN,
  REACH_MAX, PT_KP, PT_KD, PT_K, AXIS_X, AXIS_Y, AXIS_Z, EPS1, EPS2, EPS_EE, D_EE_ABSENT, BODY_RMAX, BODY_RHO,
@@ -82,9 +82,11 @@ class _NoPointing(NamedTuple):
 class CompiledStep:
     """A controller of the TPM paper's family, stepped in one compiled call."""
 
-    def __init__(self, controller: Controller, plan_i: np.ndarray, plan_f: np.ndarray, size: int) -> None:
+    def __init__(self, controller: Controller, plan_i: np.ndarray, plan_f: np.ndarray, size: int,
+                 views: dict[int, slice]) -> None:  # fmt: skip
         self.c = controller
         self.plan_i, self.plan_f, self.size = plan_i, plan_f, size
+        self.views = views  # where each output sits in `out`
         robot = controller.robot
         tasks = controller.by_name
         self.position = tasks[controller.position_name]
@@ -101,6 +103,7 @@ class CompiledStep:
         self.prev_J_world = np.zeros((6, nv), order="F")
         self.has_prev = np.zeros(3, dtype=np.int64)
         self.acceleration = bool(plan_i[ACCELERATION])
+        self.avoidance_rows = 1 if plan_i[AV_RELAXED] else 3  # eq. 29 or eq. 28
         # what the kernel reads of a pointing task, unread without one
         self._no_pointing = _NoPointing(np.zeros(3), np.ones(1), np.zeros(1), np.zeros(1))
 
@@ -165,14 +168,16 @@ class CompiledStep:
         nv, dim = robot.nv, int(i[POS_DIM])
         m = 1 if i[AV_RELAXED] else 3
         sizes = ((O_COMMAND, nv), (O_POS_VALUE, dim), (O_POS_ERROR, dim), (O_POS_J, dim * nv), (O_POS_JDOT, dim),
-                 (O_PT_VALUE, 1), (O_PT_J, nv), (O_PT_JDOT, 1), (O_AV_VALUE, m), (O_AV_J, m * nv), (O_AV_JDOT, m),
-                 (O_AV_DIRECTION, 3), (O_POINTS, 3 * n_points), (O_NORMAL, 3), (O_N_EE, 3),
+                 (O_PT_VALUE, 1), (O_PT_ERROR, 1), (O_PT_J, nv), (O_PT_JDOT, 1), (O_AV_VALUE, m), (O_AV_J, m * nv),
+                 (O_AV_JDOT, m), (O_AV_DIRECTION, 3), (O_POINTS, 3 * n_points), (O_NORMAL, 3), (O_N_EE, 3),
                  (O_SCALARS, N_SCALARS))  # fmt: skip
         start = 0
+        views = {}
         for key, size in sizes:
             i[key] = start
+            views[key] = slice(start, start + size)
             start += size
-        return cls(c, i, f, start)
+        return cls(c, i, f, start, views)
 
     def reset(self) -> None:
         """Forget the previous step (the backward differences start again from zero)."""
@@ -193,7 +198,7 @@ class CompiledStep:
                            self.has_prev, out, codes)  # fmt: skip
         code = codes.tolist()
         if code[C_BAD_REPULSION]:
-            d = out[self.plan_i[O_NORMAL] : self.plan_i[O_NORMAL] + 3]
+            d = out[self.views[O_NORMAL]]
             raise ValueError(f"{self.names.avoidance}: bad repulsion direction {d.tolist()}")
         evaluations, proximity = self._evaluations(out, code)
         command = out[: robot.nv]
@@ -210,45 +215,38 @@ class CompiledStep:
 
     def _evaluations(self, out: np.ndarray, code: list[int]) -> tuple[dict[str, TaskEval | None], Proximity | None]:
         """The step's evaluations and proximity, as views of `out`."""
-        i, nv, acc = self.plan_i.tolist(), self.c.robot.nv, self.acceleration
-        dim = i[POS_DIM]
+        at, nv, acc = self.views, self.c.robot.nv, self.acceleration
+        names = self.names
         evaluations: dict[str, TaskEval | None] = {
-            self.names.position: TaskEval(out[i[O_POS_VALUE] : i[O_POS_VALUE] + dim],
-                                          out[i[O_POS_ERROR] : i[O_POS_ERROR] + dim],
-                                          out[i[O_POS_J] : i[O_POS_J] + dim * nv].reshape(dim, nv),
-                                          out[i[O_POS_JDOT] : i[O_POS_JDOT] + dim] if acc else None)}  # fmt: skip
+            names.position: TaskEval(out[at[O_POS_VALUE]], out[at[O_POS_ERROR]], out[at[O_POS_J]].reshape(-1, nv),
+                                     out[at[O_POS_JDOT]] if acc else None)}  # fmt: skip
         if self.pointing is not None:
-            value = out[i[O_PT_VALUE] : i[O_PT_VALUE] + 1]
-            evaluations[self.names.pointing] = TaskEval(value, self.pointing.task.desired - value,
-                                                        out[i[O_PT_J] : i[O_PT_J] + nv].reshape(1, nv),
-                                                        out[i[O_PT_JDOT] : i[O_PT_JDOT] + 1] if acc else None)  # fmt: skip
+            evaluations[names.pointing] = TaskEval(out[at[O_PT_VALUE]], out[at[O_PT_ERROR]],
+                                                   out[at[O_PT_J]].reshape(1, nv),
+                                                   out[at[O_PT_JDOT]] if acc else None)  # fmt: skip
         avoidance = self.avoidance
         if avoidance is None:
             return evaluations, None
-        s = out[i[O_SCALARS] : i[O_SCALARS] + N_SCALARS].tolist()
-        points = out[i[O_POINTS] : i[O_POINTS] + 3 * len(self.cp_frames)].reshape(-1, 3)
-        C = points[:-1]
+        d_minimal, d_min_ee, magnitude = out[at[O_SCALARS]].tolist()
+        C = out[at[O_POINTS]].reshape(-1, 3)[:-1]
         critical = code[C_CRITICAL]
         if critical < 0:
-            evaluations[avoidance.name] = None
+            evaluations[names.avoidance] = None
             return evaluations, NO_OBSTACLE._replace(control_points=C)
-        n_ee = out[i[O_N_EE] : i[O_N_EE] + 3] if code[C_HAS_N_EE] else None
-        normal = out[i[O_NORMAL] : i[O_NORMAL] + 3] if code[C_HAS_NORMAL] else None
-        proximity = Proximity(critical, s[S_D_MINIMAL], int(self.cp_frames[critical]), self.cp_offsets[critical],
-                              normal, C[critical], self.c.obstacles.centres[code[C_NEAREST]], s[S_D_MIN_EE], n_ee,
-                              C)  # fmt: skip
+        n_ee = out[at[O_N_EE]] if code[C_HAS_N_EE] else None
+        normal = out[at[O_NORMAL]] if code[C_HAS_NORMAL] else None
+        offset = self.cp_offsets[critical]
+        proximity = Proximity(critical, d_minimal, int(self.cp_frames[critical]), offset, normal, C[critical],
+                              self.c.obstacles.centres[code[C_NEAREST]], d_min_ee, n_ee, C)  # fmt: skip
         ev = None
         if code[C_AV_EVALUATED]:
-            m = 1 if i[AV_RELAXED] else 3
-            value = out[i[O_AV_VALUE] : i[O_AV_VALUE] + m]
-            ev = TaskEval(value, np.zeros(m), out[i[O_AV_J] : i[O_AV_J] + m * nv].reshape(m, nv),
-                          out[i[O_AV_JDOT] : i[O_AV_JDOT] + m] if acc else None)  # fmt: skip
+            ev = TaskEval(out[at[O_AV_VALUE]], np.zeros(self.avoidance_rows),
+                          out[at[O_AV_J]].reshape(-1, nv), out[at[O_AV_JDOT]] if acc else None)  # fmt: skip
             # the task's repulsion, for viewers (repulsion_vector)
             task = avoidance.task
-            task.set_point(proximity.frame_id, proximity.offset_local)  # type: ignore[attr-defined]
-            task.direction = out[i[O_AV_DIRECTION] : i[O_AV_DIRECTION] + 3]  # type: ignore[attr-defined]
-            task.magnitude = s[S_MAGNITUDE]  # type: ignore[attr-defined]
-        evaluations[avoidance.name] = ev
+            task.set_point(proximity.frame_id, offset)  # type: ignore[attr-defined]
+            task.direction, task.magnitude = out[at[O_AV_DIRECTION]], magnitude  # type: ignore[attr-defined]
+        evaluations[names.avoidance] = ev
         return evaluations, proximity
 
 
@@ -411,7 +409,7 @@ def point_stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np
     out[plan_i[O_POS_ERROR] : plan_i[O_POS_ERROR] + dim] = pos_error
     out[plan_i[O_POS_J] : plan_i[O_POS_J] + dim * nv] = pos_J.ravel()
     out[plan_i[O_POS_JDOT] : plan_i[O_POS_JDOT] + dim] = pos_jdot
-    out[plan_i[O_PT_VALUE]] = pt_value[0]
+    out[plan_i[O_PT_VALUE]], out[plan_i[O_PT_ERROR]] = pt_value[0], pt_error[0]
     out[plan_i[O_PT_J] : plan_i[O_PT_J] + nv] = pt_J.ravel()
     out[plan_i[O_PT_JDOT]] = pt_jdot[0]
     out[plan_i[O_AV_VALUE] : plan_i[O_AV_VALUE] + m] = av_value

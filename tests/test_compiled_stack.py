@@ -1,0 +1,166 @@
+"""The compiled step of the TPM paper's stack (`tb_core.controller.compiled_step`) against the controller's phases run
+one by one: two simulations of one configuration, one on each path, must write the same trace rows and take every
+discrete decision (the solved order, Algorithm 1's placement of the avoidance task) on the same step."""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from tb_core import scenarios
+from tb_core.simulation import Simulation
+
+PAPER_SCENARIOS = ("lwr-ellipse", "lwr-ellipse-3d", "lwr-ellipse-velocity", "lwr-pointing-equality",
+                   "lwr-pointing-inequality")  # fmt: skip
+# both paths call the same compiled functions in the same order: their rows agree to the last bits
+ROW_TOLERANCE = 1e-12
+
+
+def twins(config: dict[str, Any]) -> tuple[Simulation, Simulation]:
+    """(compiled, phase by phase) simulations of one scenario configuration."""
+    compiled, phased = scenarios.build(copy.deepcopy(config)), scenarios.build(copy.deepcopy(config))
+    for c in phased.controllers.values():
+        c.use_compiled = False
+        c.configure(c.config)
+    assert compiled.controller.compiled is not None, "this configuration should run compiled"
+    assert phased.controller.compiled is None
+    return compiled, phased
+
+
+def run_both(compiled: Simulation, phased: Simulation, n_steps: int,
+             edit: Callable[[Simulation, int], None] | None = None) -> float:  # fmt: skip
+    """Step both n_steps times (applying `edit` to each before step k); the largest row difference."""
+    worst = 0.0
+    for k in range(n_steps):
+        if edit is not None:
+            edit(compiled, k)
+            edit(phased, k)
+        a, b = compiled.step(), phased.step()
+        assert compiled.last.order == phased.last.order, f"step {k}: order {compiled.last.order} != {phased.last.order}"
+        assert compiled.last.placement == phased.last.placement, f"step {k}: Algorithm 1's placement differs"
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=f"step {k}: NaN cells differ")
+        equal = (a == b) | np.isnan(a)  # (equal infinities too)
+        worst = max(worst, float(np.abs(a - b)[~equal].max(initial=0.0)))
+        assert worst <= ROW_TOLERANCE, f"step {k}: rows differ by {worst}"
+    return worst
+
+
+def lwr_ellipse_with(change: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
+    """lwr-ellipse's configuration with one change to its controller ("tpm-paper")."""
+    config = scenarios.load_config("lwr-ellipse")
+    change(config["controllers"]["tpm-paper"])
+    return config
+
+
+def _entry(controller: dict[str, Any], name: str) -> dict[str, Any]:
+    return next(e for e in controller["stack"] if e["name"] == name)
+
+
+@pytest.mark.parametrize("name", PAPER_SCENARIOS)
+def test_each_paper_scenario_runs_compiled_and_equals_its_phases_over_the_whole_run(name: str) -> None:
+    """The paper's LWR scenarios take the compiled step, and over the whole run its rows equal the phase-by-phase
+    path's to 1e-12 with every order and placement on the same step."""
+    compiled, phased = twins(scenarios.load_config(name))
+    run_both(compiled, phased, compiled.n_steps)
+    np.testing.assert_allclose(compiled.q, phased.q, rtol=0, atol=ROW_TOLERANCE)
+
+
+def _set(**fields: Any) -> Callable[[dict[str, Any]], None]:
+    """A change of the controller's fields; `task__field` changes an entry's field (task: the entry's name)."""
+
+    def change(controller: dict[str, Any]) -> None:
+        for key, value in fields.items():
+            name, _, field = key.partition("__")
+            if field:
+                _entry(controller, name)[field] = value
+            else:
+                controller[key] = value
+
+    return change
+
+
+def _without(kind: str) -> Callable[[dict[str, Any]], None]:
+    def change(controller: dict[str, Any]) -> None:
+        controller["stack"] = [e for e in controller["stack"] if e["kind"] != kind]
+
+    return change
+
+
+def _avoidance_on_top(controller: dict[str, Any]) -> None:
+    """The user's order with avoidance on top: the placement is read off the solved order."""
+    position, pointing, avoidance = controller["stack"]
+    controller.update(policy="fixed", stack=[avoidance, position, pointing])
+
+
+REACH = {"center": [0.0, 0.6, 0.0], "r_min": 0.05, "r_max": 0.15}  # the ellipse runs out of it and back
+VARIANTS: dict[str, Callable[[dict[str, Any]], None]] = {
+    "fixed order": _avoidance_on_top,
+    "analytic jdot": _set(jdot="analytic"),
+    "srmtp, velocity, smoothing": _set(solver="srmtp", level="velocity", smoothing=0.2),
+    "recursive, acceleration": _set(solver="recursive"),
+    "mean direction, no EE repulsion": _set(avoidance__direction_rule="mean", avoidance__ee_repulsion=None),
+    "3-D avoidance at the velocity level": _set(level="velocity", avoidance__form="3d"),
+    "a reach the ellipse leaves": _set(position__reach=REACH),
+    "pointing as an equality, disabled avoidance": _set(pointing__role="equality", avoidance__enabled=False),
+    "disabled pointing": _set(pointing__enabled=False),
+    "no pointing task": _without("pointing"),
+    "no avoidance task": _without("avoidance"),
+}
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_the_compiled_step_equals_the_phases_for_every_option_it_covers(variant: str) -> None:
+    """Each option of the family (policy, Jdot, solver, level, smoothing, direction rule, EE repulsion, form, reach,
+    roles, enabled flags, absent tasks) gives the same rows and decisions on both paths."""
+    compiled, phased = twins(lwr_ellipse_with(VARIANTS[variant]))
+    run_both(compiled, phased, 4000)
+
+
+def test_live_edits_reach_the_compiled_step() -> None:
+    """A target, a pointing direction and obstacles changed during the run (as a viewer does) change both paths
+    alike: the compiled step reads them every step, not once per configuration."""
+    config = scenarios.load_config("lwr-ellipse")
+    config["schedule"] = None  # a target the viewer holds
+    config["controls"] = {"target": True, "obstacles": True}
+    compiled, phased = twins(config)
+    added: dict[int, str] = {}
+
+    def edit(sim: Simulation, k: int) -> None:
+        if k == 200:
+            sim.set_target([0.1, 0.55, 0.1], direction=[0.0, 0.7, 0.7])
+        if k == 900:
+            added[id(sim)] = sim.add_obstacle([0.05, 0.45, 0.25], 0.05)
+        if k == 1500:
+            sim.move_obstacle(added[id(sim)], [0.0, 0.5, 0.3], 0.08)
+        if k == 2200:
+            sim.obstacles.clear()
+
+    run_both(compiled, phased, 3000, edit)
+    assert np.linalg.norm(compiled.q - compiled.q0) > 0.1, "the edits should have moved the arm"
+
+
+def test_a_control_point_on_an_obstacle_centre_is_a_value_error_on_both_paths() -> None:
+    """An obstacle centred on a control point leaves the repulsion without a direction: both paths raise a
+    ValueError naming the avoidance task, and neither the state nor the step count changes."""
+    for sim in twins(scenarios.load_config("lwr-ellipse")):
+        model, data = sim.robot.model, sim.robot.model.createData()
+        pin.framesForwardKinematics(model, data, sim.q)
+        sim.obstacles.add(data.oMf[model.getFrameId("dh3")].translation.copy(), 0.0)
+        q, k = sim.q.copy(), sim.k
+        with pytest.raises(ValueError, match="avoidance: bad repulsion direction"):
+            sim.step()
+        np.testing.assert_array_equal(sim.q, q)
+        assert sim.k == k
+
+
+@pytest.mark.parametrize("name", ["lwr-teleop", "usm-case4", "panda-teleop"])
+def test_stacks_outside_the_family_run_phase_by_phase(name: str) -> None:
+    """Witness distances, set-based tasks, a manipulability monitor or a floating base: no compiled plan, the
+    controller's phases run."""
+    sim = scenarios.load(name)
+    assert all(c.compiled is None for c in sim.controllers.values())
