@@ -1,423 +1,636 @@
-"""The TPM paper's stack as one compiled call: a position task, a pointing cone and the relaxed (or 3-D) avoidance
-of fixed control points, at either level, with Algorithm 1 or the user's order.
+"""A controller's step as one compiled call: every task evaluated, the references, the stack policy and the solve
+(with the set-based mode selection) in one numba kernel on pinocchio's live arrays.
 
-`CompiledStep.plan(controller)` packs a controller whose stack is of that family (or answers None), once per
-configuration; `step` then runs sense, references, policy and solve in one numba call on pinocchio's live arrays
-(the saturation stage, when configured, stays the controller's). The kernel calls the same compiled functions as
-the phase-by-phase path (`point_kinematics`, `pointing_kernel`, `point_proximity`, `relaxed_rows`, the references,
-`algorithm1_kernel`, `solve_kernel`), so the math has one source; `tests/test_compiled_stack.py` runs both on the
-same scenarios and checks that they agree step by step.
+`CompiledStep.plan(controller)` packs a controller's stack once per configuration into a plan, one row per entry
+(`plan_i`, `plan_f`; the set-based scalars in `sb_i`, `sb_f`), or answers None for a stack it does not run (an
+orientation task). `step` then makes three calls: pinocchio's kinematics, the distances when they need python-fcl
+(witness points; fixed control points are measured inside the kernel), and the kernel; the saturation stage, when
+configured, stays the controller's. The kernel calls the same compiled functions as the phase-by-phase path
+(`point_kinematics`, `pointing_kernel`, `manipulability_task_kernel`, `point_proximity`, `relaxed_rows`, the
+references, `algorithm1_kernel`, `solve_kernel`, `select_mode_kernel`), so the math has one source;
+`tests/test_compiled_stack.py` runs both paths on the same scenarios and checks that they agree step by step.
 
-What the step measured comes back in one array (`out`, laid out by `_Layout`) and one array of codes, from which
-the report's evaluations and proximity are views: one numba call and a dozen views instead of some fifty calls.
+What the step measured comes back in one array (`out`, laid out at planning) and one array of codes; the report's
+evaluations are views of `out`.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numba import njit
 
-from tb_core.controller.proximity import NO_OBSTACLE, Proximity, point_proximity
+from tb_core.controller.proximity import NO_OBSTACLE, PointProximity, Proximity, point_proximity
 from tb_core.controller.report import StepReport
 from tb_core.controller.stack_tasks import backward_jdot_v_kernel
 from tb_core.repulsion import magnitude_kernel
 from tb_core.robot import point_kinematics
-from tb_core.solvers.set_based import SOLVER_CODES, solve_kernel
-from tb_core.stack_policy import (
-    AVOIDANCE_SLOT,
-    CA_NONE,
-    POINTING_SLOT,
-    POSITION_SLOT,
-    algorithm1_kernel,
-    avoidance_placement,
-)
+from tb_core.solvers.set_based import SOLVER_CODES, select_mode_kernel, solve_kernel
+from tb_core.stack_policy import algorithm1_kernel, avoidance_placement
 from tb_core.tasks import TaskEval
-from tb_core.tasks.base import acceleration_reference_kernel
+from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
 from tb_core.tasks.collision import relaxed_rows, repulsion_direction
 from tb_core.tasks.frame_position import nearest_reachable
+from tb_core.tasks.manipulability import MEASURES, manipulability_task_kernel
 from tb_core.tasks.pointing import pointing_kernel
 from tb_core.validation import all_finite
 
 if TYPE_CHECKING:
     from tb_core.controller.controller import Controller
+    from tb_core.controller.stack_tasks import StackTask
 
-# plan_i: the integers of a plan
-(ACCELERATION, WITH_JDOT, BACKWARD, SOLVER, ALGORITHM1, POS_FRAME, POS_ROW, POS_DIM, POS_ENABLED, POS_REACH,
- HAS_POINTING, PT_FRAME, PT_ENABLED, PT_EQUALITY, HAS_AVOIDANCE, AV_ENABLED, AV_RELAXED, AV_MEAN, AV_EE_REPULSION,
- LISTED0, LISTED1, LISTED2, N_LISTED,
- # where each output starts in `out`
- O_COMMAND, O_POS_VALUE, O_POS_ERROR, O_POS_J, O_POS_JDOT, O_PT_VALUE, O_PT_ERROR, O_PT_J, O_PT_JDOT, O_AV_VALUE,
- O_AV_J, O_AV_JDOT, O_AV_DIRECTION, O_POINTS, O_NORMAL, O_N_EE, O_SCALARS, N_PLAN_I) = range(41)  # fmt: skip
-# plan_f: the numbers of a plan
-(NULL_DAMPING, TPM_EPS, TPM_LAMBDA, SMOOTHING, POS_KP, POS_KD, POS_K, REACH_X, REACH_Y, REACH_Z, REACH_MIN,
- REACH_MAX, PT_KP, PT_KD, PT_K, AXIS_X, AXIS_Y, AXIS_Z, EPS1, EPS2, EPS_EE, D_EE_ABSENT, BODY_RMAX, BODY_RHO,
- BODY_GAMMA, EE_RMAX, EE_RHO, EE_GAMMA, N_PLAN_F) = range(29)  # fmt: skip
+# task kinds and roles, as the kernel numbers them
+K_POSITION, K_PLANAR_POSE, K_POINTING, K_MANIPULABILITY, K_JOINT_LIMITS, K_AVOIDANCE = range(6)
+R_EQUALITY, R_INEQUALITY, R_SET_BASED = range(3)
+# plan_i, a row per entry: what it is, where its frame and rows are, where its outputs go
+(I_KIND, I_ROLE, I_ENABLED, I_FRAME, I_ROW0, I_ROWS, I_SHARES, I_SB0, I_N_SB, I_REACH, I_MEASURE, I_M_ROWS,
+ I_M_ROW0, O_VALUE, O_ERROR, O_J, O_JDOT, N_PLAN_I) = range(13 + 4 + 1)  # fmt: skip
+# plan_f, a row per entry: gains, reach, the pointing axis
+F_KP, F_KD, F_K, F_REACH, F_REACH_MIN, F_REACH_MAX, F_AXIS, N_PLAN_F = 0, 1, 2, 3, 6, 7, 8, 11
+# sb_i / sb_f, a row per set-based scalar: the joint of a joint limit; bounds, gain, bounds while frozen
+SB_Q, SB_V, N_SB_I = 0, 1, 2
+SB_LOWER, SB_UPPER, SB_GAIN, SB_HELD_LOWER, SB_HELD_UPPER, SB_HAS_HELD, N_SB_F = range(7)
+# ctrl_i / ctrl_f: the controller's settings
+(C_ACCELERATION, C_WITH_JDOT, C_BACKWARD, C_SOLVER, C_ALGORITHM1, C_POSITION, C_POINTING, C_AVOIDANCE, C_EE_TASK,
+ C_FIXED_POINTS, C_AV_RELAXED, C_AV_MEAN, C_EE_REPULSION, C_MANIPULABILITY, C_MONITOR, C_MONITOR_SHARED,
+ C_MONITOR_FRAME, C_MONITOR_MEASURE, C_MONITOR_FIRST, O_COMMAND, O_POINTS, O_NORMAL, O_N_EE, O_DIRECTION, O_SCALARS,
+ N_CTRL_I) = range(19 + 6 + 1)  # fmt: skip
+(G_NULL_DAMPING, G_TPM_EPS, G_TPM_LAMBDA, G_SMOOTHING, G_EPS1, G_EPS2, G_EPS_EE, G_D_EE_ABSENT, G_BODY, G_EE,
+ N_CTRL_F) = 0, 1, 2, 3, 4, 5, 6, 7, 8, 11, 14  # fmt: skip
 # the scalars at out[O_SCALARS:]
-S_D_MINIMAL, S_D_MIN_EE, S_MAGNITUDE, N_SCALARS = range(4)
-# codes: what the step decided
-(C_N_ORDER, C_ORDER0, C_ORDER1, C_ORDER2, C_PLACEMENT, C_CRITICAL, C_NEAREST, C_AV_EVALUATED, C_HAS_NORMAL,
- C_HAS_N_EE, C_BAD_REPULSION, N_CODES) = range(12)  # fmt: skip
-# rows of prev_J: the position's and the pointing's Jacobians at the previous step
-_PREV_POSITION, _PREV_POINTING = 0, 1
-
-
-class _Views(NamedTuple):
-    """Which task is which, by name, for the report."""
-
-    position: str
-    pointing: str
-    avoidance: str
-
-
-class _NoPointing(NamedTuple):
-    direction: np.ndarray
-    desired: np.ndarray
-    desired_rate: np.ndarray
-    desired_acceleration: np.ndarray
+S_D_MINIMAL, S_D_MIN_EE, S_MAGNITUDE, S_MANIPULABILITY, N_SCALARS = range(5)
+# codes: what the step decided; the levels in order from K_LEVELS on, each as entry * LEVEL_BASE + scalar
+(K_N_LEVELS, K_MODE, K_PLACEMENT, K_CRITICAL, K_NEAREST, K_AV_EVALUATED, K_HAS_NORMAL, K_HAS_N_EE, K_BAD_REPULSION,
+ K_LEVELS) = range(10)  # fmt: skip
+LEVEL_BASE = 1024
+# the dynamic inputs of an entry, a row per entry: desired value, its rate and acceleration, a direction
+IN_DESIRED, IN_RATE, IN_ACCELERATION, IN_DIRECTION, N_INPUTS = 0, 3, 6, 9, 12
+_KINDS = {"position": K_POSITION, "base_position": K_POSITION, "planar_pose": K_PLANAR_POSE, "pointing": K_POINTING,
+          "manipulability": K_MANIPULABILITY, "joint_limits": K_JOINT_LIMITS, "avoidance": K_AVOIDANCE}  # fmt: skip
+_ROLES = {"equality": R_EQUALITY, "inequality": R_INEQUALITY, "set-based": R_SET_BASED}
 
 
 class CompiledStep:
-    """A controller of the TPM paper's family, stepped in one compiled call."""
+    """A controller stepped in one compiled call (see the module)."""
 
-    def __init__(self, controller: Controller, plan_i: np.ndarray, plan_f: np.ndarray, size: int,
-                 views: dict[int, slice]) -> None:  # fmt: skip
+    def __init__(self, controller: Controller) -> None:
         self.c = controller
-        self.plan_i, self.plan_f, self.size = plan_i, plan_f, size
-        self.views = views  # where each output sits in `out`
-        robot = controller.robot
-        tasks = controller.by_name
-        self.position = tasks[controller.position_name]
-        self.pointing = tasks.get(controller.pointing_name)
-        self.avoidance = controller.avoidance
-        self.names = _Views(controller.position_name, controller.pointing_name,
-                            "" if self.avoidance is None else self.avoidance.name)  # fmt: skip
-        proximity = controller._proximity
-        self.cp_frames = proximity.frame_ids if proximity is not None else np.zeros(0, dtype=np.int64)
-        self.cp_offsets = proximity.offsets if proximity is not None else np.zeros((0, 3))
-        nv = robot.nv
-        self.prev_J = np.zeros((2, 3, nv))
+        robot, config, tasks = controller.robot, controller.config, controller.tasks
+        T, nv = len(tasks), robot.nv
+        self.plan_i, self.plan_f = np.zeros((T, N_PLAN_I), dtype=np.int64), np.zeros((T, N_PLAN_F))
+        self.ctrl_i, self.ctrl_f = np.full(N_CTRL_I, -1, dtype=np.int64), np.zeros(N_CTRL_F)
+        scalars = [sb for t in tasks if t.role == "set-based" for sb in t.set_based_tasks()]
+        self.sb_i, self.sb_f = np.full((len(scalars), N_SB_I), -1, dtype=np.int64), np.zeros((len(scalars), N_SB_F))
+        # per entry, the names of its levels (one, or a joint limit's per joint)
+        self.level_names: list[list[str]] = []
+        size, sb = 0, 0
+        for k, t in enumerate(tasks):
+            row, frow = self.plan_i[k], self.plan_f[k]
+            row[I_KIND], row[I_ROLE], row[I_ENABLED] = _KINDS[t.kind], _ROLES[t.role], t.entry.enabled
+            row[I_SHARES] = next((j for j in range(k) if t.key is not None and tasks[j].key == t.key), -1)
+            rows = _plan_task(t, row, frow, robot)
+            names = [s.name for s in t.set_based_tasks()] if t.role == "set-based" else [t.name]
+            self.level_names.append(names)
+            if t.role == "set-based":
+                row[I_SB0], row[I_N_SB] = sb, len(names)
+                for s in t.set_based_tasks():
+                    self._plan_set_based(sb, s, controller.held.get(s.name))
+                    sb += 1
+            for key, n in ((O_VALUE, rows), (O_ERROR, rows), (O_J, rows * nv), (O_JDOT, rows)):
+                row[key] = size
+                size += n
+        self.rows = self.plan_i[:, I_ROWS].tolist()
+        c = self.ctrl_i
+        c[C_ACCELERATION], c[C_WITH_JDOT] = config.level == "acceleration", controller.with_jdot
+        c[C_BACKWARD] = config.level == "acceleration" and config.jdot == "backward"
+        c[C_SOLVER], c[C_ALGORITHM1] = SOLVER_CODES[config.solver], config.policy == "algorithm1"
+        slot = {t.name: k for k, t in enumerate(tasks)}
+        c[C_POSITION] = slot.get(controller.position_name, -1)
+        c[C_POINTING] = slot.get(controller.pointing_name, -1)
+        f = self.ctrl_f
+        f[G_NULL_DAMPING], f[G_TPM_EPS], f[G_TPM_LAMBDA] = config.null_space_damping, config.tpm.eps, \
+            config.tpm.lambda_max  # fmt: skip
+        f[G_SMOOTHING] = config.smoothing
+        avoidance = controller.avoidance
+        n_points = 0
+        self.fixed_points: PointProximity | None = None
+        if avoidance is not None:
+            e = avoidance.entry
+            c[C_AVOIDANCE], c[C_EE_TASK] = slot[avoidance.name], slot.get(e.ee_task, -1)
+            c[C_AV_RELAXED], c[C_AV_MEAN] = e.form == "relaxed", e.direction_rule == "mean"
+            f[G_EPS1], f[G_EPS2], f[G_EPS_EE], f[G_D_EE_ABSENT] = e.eps1, e.eps2, e.eps_ee, avoidance.d_ee_absent
+            f[G_BODY : G_BODY + 3] = avoidance.body_repulsion
+            c[C_EE_REPULSION] = avoidance.ee_repulsion_params is not None
+            if avoidance.ee_repulsion_params is not None:
+                f[G_EE : G_EE + 3] = avoidance.ee_repulsion_params
+            if isinstance(controller._proximity, PointProximity):
+                self.fixed_points = controller._proximity
+                c[C_FIXED_POINTS] = 1
+                n_points = len(self.fixed_points.frame_ids)
+        self.cp_frames = np.zeros(0, dtype=np.int64) if self.fixed_points is None else self.fixed_points.frame_ids
+        self.cp_offsets = np.zeros((0, 3)) if self.fixed_points is None else self.fixed_points.offsets
+        # the manipulability reported: the monitor's (its own, or an entry's with the same measure), else the stack's
+        c[C_MANIPULABILITY] = slot.get(controller.manipulability_name, -1)
+        c[C_MONITOR] = controller.monitor is not None
+        self.monitor_rows = np.zeros(0, dtype=np.int64)
+        if controller.monitor is not None:
+            task, key = controller.monitor
+            c[C_MONITOR_SHARED] = next((k for k, t in enumerate(tasks) if t.key == key), -1)
+            c[C_MONITOR_FRAME], c[C_MONITOR_MEASURE] = task.frame_id, MEASURES[task.measure]
+            c[C_MONITOR_FIRST] = task.joints.start
+            self.monitor_rows = np.asarray(task.rows, dtype=np.int64)
+        for key, n in ((O_COMMAND, nv), (O_POINTS, 3 * n_points), (O_NORMAL, 3), (O_N_EE, 3), (O_DIRECTION, 3),
+                       (O_SCALARS, N_SCALARS)):  # fmt: skip
+            c[key] = size
+            size += n
+        self.size = size
+        self.m_rows = np.zeros((T, 6), dtype=np.int64)  # a manipulability entry's rows
+        for k, t in enumerate(tasks):
+            if t.kind == "manipulability":
+                rows = np.asarray(t.task.rows, dtype=np.int64)
+                self.m_rows[k, : len(rows)] = rows
+        self.inputs = np.zeros((T, N_INPUTS))
+        self.prev_J = np.zeros((T, 3, nv))
         self.prev_placements = np.zeros_like(robot.placements)
         self.prev_J_world = np.zeros((6, nv), order="F")
-        self.has_prev = np.zeros(3, dtype=np.int64)
-        self.acceleration = bool(plan_i[ACCELERATION])
-        self.avoidance_rows = 1 if plan_i[AV_RELAXED] else 3  # eq. 29 or eq. 28
-        # what the kernel reads of a pointing task, unread without one
-        self._no_pointing = _NoPointing(np.zeros(3), np.ones(1), np.zeros(1), np.zeros(1))
+        self.has_prev = np.zeros(T + 1, dtype=np.int64)  # per entry, then the kinematics
+        self.frozen_prev = np.zeros(len(scalars), dtype=np.int64)
+        self.codes_size = K_LEVELS + max(1, sum(len(n) for n in self.level_names))
+        self.acceleration = config.level == "acceleration"
+        self.roles = self.plan_i[:, I_ROLE].tolist()
+        self._feeds = [feed for k, t in enumerate(tasks) if (feed := _feed(t, k)) is not None]
+
+    def _plan_set_based(self, i: int, s: Any, held: Any) -> None:
+        task = s.task
+        if task is not None and hasattr(task, "q_index"):  # a joint limit
+            self.sb_i[i, SB_Q], self.sb_i[i, SB_V] = task.q_index, int(np.flatnonzero(task._jacobian[0])[0])
+        self.sb_f[i, SB_LOWER], self.sb_f[i, SB_UPPER], self.sb_f[i, SB_GAIN] = s.lower, s.upper, s.gain
+        if held is not None:
+            self.sb_f[i, SB_HELD_LOWER], self.sb_f[i, SB_HELD_UPPER], self.sb_f[i, SB_HAS_HELD] = held.lower, \
+                held.upper, 1.0  # fmt: skip
 
     @classmethod
     def plan(cls, c: Controller) -> CompiledStep | None:
-        """The compiled step of a controller, or None when its stack is not of the family this kernel runs."""
-        robot, config = c.robot, c.config
-        if robot.root != "fixed" or c.monitor is not None or c.manipulability_name:
-            return None
-        kinds = [t.kind for t in c.tasks]
-        if any(k not in ("position", "pointing", "avoidance") for k in kinds) or kinds.count("position") != 1 \
-                or kinds.count("pointing") > 1:  # fmt: skip
-            return None
-        position = next(t for t in c.tasks if t.kind == "position")
-        avoidance, pointing = c.avoidance, c.by_name.get(c.pointing_name)
-        rows = position.task._rows  # type: ignore[attr-defined]
-        if not isinstance(rows, slice) or position.name != c.position_name:
-            return None
-        if pointing is not None and pointing.role == "set-based":
-            return None
-        if avoidance is not None and (avoidance.role != "equality" or isinstance(avoidance.entry.control_points, str)):
-            return None
-        i = np.zeros(N_PLAN_I, dtype=np.int64)
-        f = np.zeros(N_PLAN_F)
-        acceleration = config.level == "acceleration"
-        i[ACCELERATION], i[WITH_JDOT] = acceleration, c.with_jdot
-        i[BACKWARD] = acceleration and config.jdot == "backward"
-        i[SOLVER], i[ALGORITHM1] = SOLVER_CODES[config.solver], config.policy == "algorithm1"
-        f[NULL_DAMPING], f[TPM_EPS], f[TPM_LAMBDA] = config.null_space_damping, config.tpm.eps, config.tpm.lambda_max
-        f[SMOOTHING] = config.smoothing
-        task = position.task
-        i[POS_FRAME], i[POS_ROW], i[POS_DIM] = task.frame_id, rows.start, rows.stop - rows.start  # type: ignore[attr-defined]
-        i[POS_ENABLED] = position.entry.enabled
-        f[POS_KP], f[POS_KD], f[POS_K] = task.gain, task.damping, task.velocity_gain
-        reach = task.reach  # type: ignore[attr-defined]
-        if reach is not None:
-            i[POS_REACH] = 1
-            f[REACH_X : REACH_Z + 1], f[REACH_MIN], f[REACH_MAX] = reach
-        if pointing is not None:
-            pt = pointing.task
-            i[HAS_POINTING], i[PT_FRAME] = 1, pt.frame_id  # type: ignore[attr-defined]
-            i[PT_ENABLED], i[PT_EQUALITY] = pointing.entry.enabled, pointing.role == "equality"
-            f[PT_KP], f[PT_KD], f[PT_K] = pt.gain, pt.damping, pt.velocity_gain
-            f[AXIS_X : AXIS_Z + 1] = pt.axis_local  # type: ignore[attr-defined]
-        n_points = 0
-        if avoidance is not None:
-            e = avoidance.entry
-            n_points = len(e.control_points) + 1  # and the EE point
-            i[HAS_AVOIDANCE], i[AV_ENABLED], i[AV_RELAXED] = 1, e.enabled, e.form == "relaxed"
-            i[AV_MEAN] = e.direction_rule == "mean"
-            f[EPS1], f[EPS2], f[EPS_EE], f[D_EE_ABSENT] = e.eps1, e.eps2, e.eps_ee, avoidance.d_ee_absent
-            f[BODY_RMAX : BODY_GAMMA + 1] = avoidance.body_repulsion
-            if avoidance.ee_repulsion_params is not None:
-                i[AV_EE_REPULSION] = 1
-                f[EE_RMAX : EE_GAMMA + 1] = avoidance.ee_repulsion_params
-        slot = {c.position_name: POSITION_SLOT, c.pointing_name: POINTING_SLOT}
-        if avoidance is not None:
-            slot[avoidance.name] = AVOIDANCE_SLOT
-        listed = [slot[t.name] for t in c.tasks]
-        i[LISTED0 : LISTED0 + len(listed)], i[N_LISTED] = listed, len(listed)
-        # the outputs' layout
-        nv, dim = robot.nv, int(i[POS_DIM])
-        m = 1 if i[AV_RELAXED] else 3
-        sizes = ((O_COMMAND, nv), (O_POS_VALUE, dim), (O_POS_ERROR, dim), (O_POS_J, dim * nv), (O_POS_JDOT, dim),
-                 (O_PT_VALUE, 1), (O_PT_ERROR, 1), (O_PT_J, nv), (O_PT_JDOT, 1), (O_AV_VALUE, m), (O_AV_J, m * nv),
-                 (O_AV_JDOT, m), (O_AV_DIRECTION, 3), (O_POINTS, 3 * n_points), (O_NORMAL, 3), (O_N_EE, 3),
-                 (O_SCALARS, N_SCALARS))  # fmt: skip
-        start = 0
-        views = {}
-        for key, size in sizes:
-            i[key] = start
-            views[key] = slice(start, start + size)
-            start += size
-        return cls(c, i, f, start, views)
+        """The compiled step of a controller, or None when its stack holds what the kernel does not run."""
+        for t in c.tasks:
+            if t.kind not in _KINDS:
+                return None
+            if t.task is not None and None in (t.task.gain, t.task.damping, t.task.velocity_gain):
+                return None
+            if t.kind in ("position", "base_position") and not isinstance(t.task._rows, slice):  # type: ignore[attr-defined]
+                return None
+            if t.kind == "avoidance" and t.role == "set-based" and t.entry.form != "relaxed":
+                return None
+        return cls(c)
 
     def reset(self) -> None:
-        """Forget the previous step (the backward differences start again from zero)."""
+        """Forget the previous step (the backward differences start again from zero, nothing was frozen)."""
         self.has_prev[:] = 0
+        self.frozen_prev[:] = 0
 
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
         c, robot = self.c, self.c.robot
         robot.update(q, v, with_jdot=c.with_jdot)
-        position = self.position.task
-        pointing = self.pointing.task if self.pointing is not None else self._no_pointing
+        inputs = self.inputs
+        for feed in self._feeds:
+            feed(inputs)
+        proximity, prox_i, prox_f = None, _NO_PROXIMITY_I, _NO_PROXIMITY_F
+        if c._proximity is not None and self.fixed_points is None:
+            e = c.avoidance.entry  # type: ignore[union-attr]
+            proximity = c._proximity.measure(robot, c.obstacles, e.eps2, e.eps_ee, always_normal=e.role == "set-based")
+            prox_i, prox_f = _pack_proximity(proximity)
+        out, codes = np.empty(self.size), np.zeros(self.codes_size, dtype=np.int64)
+        Rb = robot.base_rotation() if robot.root != "fixed" else _IDENTITY
         obstacles = c.obstacles
-        out, codes = np.empty(self.size), np.zeros(N_CODES, dtype=np.int64)
-        point_stack_kernel(robot.placements, robot.joint_jacobians, robot.joint_jacobian_rates, robot._supports,
-                           robot.v, dt, self.plan_i, self.plan_f, self.cp_frames, self.cp_offsets, position.desired,
-                           position.desired_rate, position.desired_acceleration,
-                           pointing.direction, pointing.desired, pointing.desired_rate, pointing.desired_acceleration,
-                           obstacles.centres, obstacles.radii, self.prev_J, self.prev_placements, self.prev_J_world,
-                           self.has_prev, out, codes)  # fmt: skip
+        stack_kernel(robot.placements, robot.joint_jacobians, robot.joint_jacobian_rates, robot._supports, robot.q,
+                     robot.v, dt, Rb, self.plan_i, self.plan_f, self.m_rows, self.sb_i, self.sb_f, self.ctrl_i,
+                     self.ctrl_f, self.monitor_rows, inputs, self.cp_frames, self.cp_offsets, obstacles.centres,
+                     obstacles.radii, prox_i, prox_f, self.prev_J, self.prev_placements, self.prev_J_world,
+                     self.has_prev, self.frozen_prev, out, codes)  # fmt: skip
         code = codes.tolist()
-        if code[C_BAD_REPULSION]:
-            d = out[self.views[O_NORMAL]]
-            raise ValueError(f"{self.names.avoidance}: bad repulsion direction {d.tolist()}")
-        evaluations, proximity = self._evaluations(out, code)
-        command = out[: robot.nv]
+        if code[K_BAD_REPULSION]:
+            raise ValueError(f"{c.avoidance.name}: bad repulsion direction "  # type: ignore[union-attr]
+                             f"{out[self._at(O_NORMAL, 3)].tolist()}")  # fmt: skip
+        command = out[self._at(O_COMMAND, robot.nv)]
         if not all_finite(command):
             raise FloatingPointError(f"{c.config.solver} returned a non-finite command {command.tolist()}")
-        slot_names = (self.names.position, self.names.avoidance, self.names.pointing)
-        order = tuple(slot_names[s] for s in code[C_ORDER0 : C_ORDER0 + code[C_N_ORDER]])
-        placement = code[C_PLACEMENT]
+        evaluations, proximity = self._evaluations(out, code, proximity)
+        # the solved stack: every equality level and the frozen set-based ones, top first
+        names, roles = self.level_names, self.roles
+        order, frozen = [], []
+        for level in code[K_LEVELS : K_LEVELS + code[K_N_LEVELS]]:
+            entry, scalar = divmod(level, LEVEL_BASE)
+            is_frozen = scalar >= LEVEL_BASE // 2
+            name = names[entry][scalar % (LEVEL_BASE // 2)]
+            if roles[entry] != R_SET_BASED or is_frozen:
+                order.append(name)
+            if is_frozen:
+                frozen.append(name)
+        placement = code[K_PLACEMENT]
         if placement < 0:
-            placement = CA_NONE if self.avoidance is None else avoidance_placement(order, self.names.avoidance,
-                                                                                   self.names.position)  # fmt: skip
-        return StepReport(c.saturate(command, q, v, dt), order, 0, (), proximity, placement, math.nan, evaluations,
-                          c.tasks)  # fmt: skip
+            avoid = c.avoidance
+            placement = avoidance_placement(order, avoid.name, c.position_name) if avoid is not None else 0
+        manipulability = out[self.ctrl_i[O_SCALARS] + S_MANIPULABILITY]
+        return StepReport(c.saturate(command, q, v, dt), tuple(order), code[K_MODE], tuple(frozen), proximity,
+                          placement, float(manipulability), evaluations, c.tasks)  # fmt: skip
 
-    def _evaluations(self, out: np.ndarray, code: list[int]) -> tuple[dict[str, TaskEval | None], Proximity | None]:
-        """The step's evaluations and proximity, as views of `out`."""
-        at, nv, acc = self.views, self.c.robot.nv, self.acceleration
-        names = self.names
-        evaluations: dict[str, TaskEval | None] = {
-            names.position: TaskEval(out[at[O_POS_VALUE]], out[at[O_POS_ERROR]], out[at[O_POS_J]].reshape(-1, nv),
-                                     out[at[O_POS_JDOT]] if acc else None)}  # fmt: skip
-        if self.pointing is not None:
-            evaluations[names.pointing] = TaskEval(out[at[O_PT_VALUE]], out[at[O_PT_ERROR]],
-                                                   out[at[O_PT_J]].reshape(1, nv),
-                                                   out[at[O_PT_JDOT]] if acc else None)  # fmt: skip
-        avoidance = self.avoidance
-        if avoidance is None:
+    def _at(self, key: int, n: int) -> slice:
+        start = int(self.ctrl_i[key])
+        return slice(start, start + n)
+
+    def _evaluations(self, out: np.ndarray, code: list[int],
+                     proximity: Proximity | None) -> tuple[dict[str, TaskEval | None], Proximity | None]:  # fmt: skip
+        """The step's evaluations, as views of `out`, and the proximity (measured in the kernel for fixed points)."""
+        c, nv, acc = self.c, self.c.robot.nv, self.acceleration
+        evaluations: dict[str, TaskEval | None] = {}
+        tasks = c.tasks
+        av = self.ctrl_i[C_AVOIDANCE]
+        for k, t in enumerate(tasks):
+            row = self.plan_i[k]
+            shares = row[I_SHARES]
+            if shares >= 0:
+                evaluations[t.name] = evaluations[tasks[shares].name]
+                continue
+            if k == av and not code[K_AV_EVALUATED]:
+                evaluations[t.name] = None
+                continue
+            n, v0, e0, j0, d0 = self.rows[k], row[O_VALUE], row[O_ERROR], row[O_J], row[O_JDOT]
+            jdot = out[d0 : d0 + n] if acc else None
+            evaluations[t.name] = TaskEval(out[v0 : v0 + n], out[e0 : e0 + n], out[j0 : j0 + n * nv].reshape(n, nv),
+                                           jdot)  # fmt: skip
+        if av < 0:
             return evaluations, None
-        d_minimal, d_min_ee, magnitude = out[at[O_SCALARS]].tolist()
-        C = out[at[O_POINTS]].reshape(-1, 3)[:-1]
-        critical = code[C_CRITICAL]
-        if critical < 0:
-            evaluations[names.avoidance] = None
-            return evaluations, NO_OBSTACLE._replace(control_points=C)
-        n_ee = out[at[O_N_EE]] if code[C_HAS_N_EE] else None
-        normal = out[at[O_NORMAL]] if code[C_HAS_NORMAL] else None
-        offset = self.cp_offsets[critical]
-        proximity = Proximity(critical, d_minimal, int(self.cp_frames[critical]), offset, normal, C[critical],
-                              self.c.obstacles.centres[code[C_NEAREST]], d_min_ee, n_ee, C)  # fmt: skip
-        ev = None
-        if code[C_AV_EVALUATED]:
-            ev = TaskEval(out[at[O_AV_VALUE]], np.zeros(self.avoidance_rows),
-                          out[at[O_AV_J]].reshape(-1, nv), out[at[O_AV_JDOT]] if acc else None)  # fmt: skip
-            # the task's repulsion, for viewers (repulsion_vector)
+        avoidance = c.avoidance
+        assert avoidance is not None
+        if self.fixed_points is not None:
+            proximity = self._fixed_proximity(out, code)
+        assert proximity is not None
+        if code[K_AV_EVALUATED]:
+            # the task's control point and repulsion, for viewers (repulsion_vector)
             task = avoidance.task
-            task.set_point(proximity.frame_id, offset)  # type: ignore[attr-defined]
-            task.direction, task.magnitude = out[at[O_AV_DIRECTION]], magnitude  # type: ignore[attr-defined]
-        evaluations[names.avoidance] = ev
+            task.set_point(proximity.frame_id, proximity.offset_local)  # type: ignore[attr-defined]
+            task.direction = out[self._at(O_DIRECTION, 3)]  # type: ignore[attr-defined]
+            task.magnitude = float(out[self.ctrl_i[O_SCALARS] + S_MAGNITUDE])  # type: ignore[attr-defined]
         return evaluations, proximity
+
+    def _fixed_proximity(self, out: np.ndarray, code: list[int]) -> Proximity:
+        """The fixed control points' proximity, as the kernel measured it (`PointProximity.measure`'s result)."""
+        C = out[self._at(O_POINTS, 3 * len(self.cp_frames))].reshape(-1, 3)[:-1]
+        critical = code[K_CRITICAL]
+        if critical < 0:
+            return NO_OBSTACLE._replace(control_points=C)
+        d_minimal, d_min_ee = out[self._at(O_SCALARS, 2)].tolist()
+        return Proximity(critical, d_minimal, int(self.cp_frames[critical]), self.cp_offsets[critical],
+                         out[self._at(O_NORMAL, 3)] if code[K_HAS_NORMAL] else None, C[critical],
+                         self.c.obstacles.centres[code[K_NEAREST]], d_min_ee,
+                         out[self._at(O_N_EE, 3)] if code[K_HAS_N_EE] else None, C)  # fmt: skip
+
+
+_IDENTITY = np.eye(3)
+# a proximity packed for the kernel: (critical, frame id, has normal, has n_ee); (d_minimal, d_min_ee, offset,
+# normal, n_ee)
+_NO_PROXIMITY_I = np.array([-1, 0, 0, 0], dtype=np.int64)
+_NO_PROXIMITY_F = np.array([math.inf, math.inf, *np.zeros(9)])  # (unread with fixed points)
+
+
+def _pack_proximity(p: Proximity) -> tuple[np.ndarray, np.ndarray]:
+    f = np.zeros(11)
+    f[0], f[1] = p.d_minimal, p.d_min_ee
+    if p.offset_local is not None:
+        f[2:5] = p.offset_local
+    if p.normal is not None:
+        f[5:8] = p.normal
+    if p.n_ee is not None:
+        f[8:11] = p.n_ee
+    return np.array([p.critical, max(p.frame_id, 0), p.normal is not None, p.n_ee is not None], dtype=np.int64), f
+
+
+def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray, robot: Any) -> int:
+    """Fill an entry's plan rows; the number of rows of its evaluation."""
+    task = t.task
+    if task is not None:
+        frow[F_KP], frow[F_KD], frow[F_K] = task.gain, task.damping, task.velocity_gain
+    if t.kind in ("position", "base_position"):
+        rows = task._rows  # type: ignore[attr-defined]
+        row[I_FRAME], row[I_ROW0], row[I_ROWS] = task.frame_id, rows.start, rows.stop - rows.start  # type: ignore[attr-defined]
+        if task.reach is not None:  # type: ignore[attr-defined]
+            row[I_REACH] = 1
+            frow[F_REACH : F_REACH + 3], frow[F_REACH_MIN], frow[F_REACH_MAX] = task.reach  # type: ignore[attr-defined]
+    elif t.kind == "planar_pose":
+        row[I_FRAME], row[I_ROWS] = task.frame_id, 3  # type: ignore[attr-defined]
+    elif t.kind == "pointing":
+        row[I_FRAME], row[I_ROWS] = task.frame_id, 1  # type: ignore[attr-defined]
+        frow[F_AXIS : F_AXIS + 3] = task.axis_local  # type: ignore[attr-defined]
+    elif t.kind == "manipulability":
+        row[I_FRAME], row[I_ROWS], row[I_MEASURE] = task.frame_id, 1, MEASURES[task.measure]  # type: ignore[attr-defined]
+        row[I_M_ROWS], row[I_M_ROW0] = len(task.rows), task.joints.start  # type: ignore[attr-defined]
+    elif t.kind == "joint_limits":
+        row[I_ROWS] = len(t.set_based_tasks())
+    else:  # avoidance
+        row[I_ROWS] = 1 if t.entry.form == "relaxed" else 3
+    return int(row[I_ROWS])
+
+
+def _feed(t: StackTask, k: int) -> Any:
+    """What the kernel reads of an entry every step (its desired value, rate, acceleration, direction), copied into
+    its row of the inputs; None when nothing of it changes between configurations."""
+    task = t.task
+    if t.kind in ("position", "base_position"):
+
+        def position(inputs: np.ndarray) -> None:
+            n = len(task.desired)
+            row = inputs[k]
+            row[IN_DESIRED : IN_DESIRED + n] = task.desired
+            row[IN_RATE : IN_RATE + n] = task.desired_rate
+            row[IN_ACCELERATION : IN_ACCELERATION + n] = task.desired_acceleration
+
+        return position
+    if t.kind == "planar_pose":
+
+        def planar_pose(inputs: np.ndarray) -> None:
+            row = inputs[k]
+            row[IN_DESIRED : IN_DESIRED + 2] = task.position.desired
+            row[IN_DESIRED + 2] = task.heading.desired[0]
+            row[IN_RATE : IN_RATE + 3] = task.desired_rate
+            row[IN_ACCELERATION : IN_ACCELERATION + 3] = task.desired_acceleration
+
+        return planar_pose
+    if t.kind == "pointing":
+
+        def pointing(inputs: np.ndarray) -> None:
+            row = inputs[k]
+            row[IN_DESIRED] = task.desired[0]
+            row[IN_RATE] = task.desired_rate[0]
+            row[IN_ACCELERATION] = task.desired_acceleration[0]
+            row[IN_DIRECTION : IN_DIRECTION + 3] = task.direction
+
+        return pointing
+    return None
 
 
 @njit(cache=True)
-def point_stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarray, supports: np.ndarray,
-                       v: np.ndarray, dt: float, plan_i: np.ndarray, plan_f: np.ndarray, cp_frames: np.ndarray,
-                       cp_offsets: np.ndarray, p_d: np.ndarray, pd_d: np.ndarray, pdd_d: np.ndarray, z_d: np.ndarray,
-                       pt_desired: np.ndarray, pt_rate: np.ndarray, pt_acceleration: np.ndarray, O: np.ndarray,
-                       radii: np.ndarray, prev_J: np.ndarray, prev_placements: np.ndarray, prev_J_world: np.ndarray,
-                       has_prev: np.ndarray, out: np.ndarray, codes: np.ndarray) -> None:  # fmt: skip
-    """One step of the family (see the module): sense, references, policy and solve, into `out` and `codes`."""
-    nv = v.shape[0]
+def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarray, supports: np.ndarray,
+                 q: np.ndarray, v: np.ndarray, dt: float, Rb: np.ndarray, plan_i: np.ndarray, plan_f: np.ndarray,
+                 m_rows: np.ndarray, sb_i: np.ndarray, sb_f: np.ndarray, ctrl_i: np.ndarray, ctrl_f: np.ndarray,
+                 monitor_rows: np.ndarray, inputs: np.ndarray, cp_frames: np.ndarray, cp_offsets: np.ndarray,
+                 O: np.ndarray, radii: np.ndarray, prox_i: np.ndarray, prox_f: np.ndarray, prev_J: np.ndarray,
+                 prev_placements: np.ndarray, prev_J_world: np.ndarray, has_prev: np.ndarray,
+                 frozen_prev: np.ndarray, out: np.ndarray, codes: np.ndarray) -> None:  # fmt: skip
+    """One control step (see the module): sense, references, policy and solve, into `out` and `codes`."""
+    nv, T = v.shape[0], plan_i.shape[0]
     origin, empty = np.zeros(3), np.zeros(0)
-    acceleration, with_jdot = plan_i[ACCELERATION] == 1, plan_i[WITH_JDOT] == 1
-    backward = plan_i[BACKWARD] == 1
-    # ---- sense: the position task
-    f = plan_i[POS_FRAME]
-    p, R, J_frame, jdot_frame = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin,
-                                                 with_jdot)  # fmt: skip
-    r0, dim = plan_i[POS_ROW], plan_i[POS_DIM]
-    pos_value = p[r0 : r0 + dim].copy()
-    pos_J = np.ascontiguousarray(J_frame[r0 : r0 + dim])
-    pos_jdot = jdot_frame[r0 : r0 + dim].copy()
-    target = p_d
-    if plan_i[POS_REACH] == 1:
-        target = nearest_reachable(p_d, pos_value, plan_f[REACH_X : REACH_Z + 1], plan_f[REACH_MIN],
-                                   plan_f[REACH_MAX])  # fmt: skip
-    pos_error = target - pos_value
-    # ---- the pointing cone (TPM paper, eqs. 16-21)
-    has_pointing = plan_i[HAS_POINTING] == 1
-    pt_value, pt_J, pt_jdot = np.zeros(1), np.zeros((1, nv)), np.zeros(1)
-    if has_pointing:
-        g = plan_i[PT_FRAME]
-        if g != f:
-            _, R, J_frame, jdot_frame = point_kinematics(placements[g], J_world, dJ_world, v, supports[g], origin,
-                                                         with_jdot)  # fmt: skip
-        pt_value, pt_J, pt_jdot = pointing_kernel(R, J_frame, jdot_frame, v, plan_f[AXIS_X : AXIS_Z + 1], z_d,
-                                                  with_jdot)  # fmt: skip
-    pt_error = pt_desired - pt_value
-    # ---- the critical point (TPM paper, eq. 22) and its avoidance (eqs. 23, 28, 29)
-    has_avoidance = plan_i[HAS_AVOIDANCE] == 1
-    relaxed = plan_i[AV_RELAXED] == 1
-    m = 1 if relaxed else 3
-    crit, d_minimal, d_min_ee = -1, math.inf, math.inf
-    n_ee, magnitude, direction = empty, 0.0, np.zeros(3)
-    av_evaluated = False
-    av_value, av_J, av_jdot = np.zeros(m), np.zeros((m, nv)), np.zeros(m)
-    point_J = np.zeros((3, nv))
-    frame, offset = 0, origin
-    eps2, eps_ee = plan_f[EPS2], plan_f[EPS_EE]
-    if has_avoidance:
+    acceleration, with_jdot = ctrl_i[C_ACCELERATION] == 1, ctrl_i[C_WITH_JDOT] == 1
+    # ---- the critical point (TPM paper, eq. 22): measured here on fixed points, else handed in
+    av = ctrl_i[C_AVOIDANCE]
+    relaxed = ctrl_i[C_AV_RELAXED] == 1
+    eps2, eps_ee = ctrl_f[G_EPS2], ctrl_f[G_EPS_EE]
+    crit, frame, d_minimal, d_min_ee = -1, 0, math.inf, math.inf
+    offset, normal, n_ee = origin, empty, empty
+    if av >= 0 and ctrl_i[C_FIXED_POINTS] == 1:
         points, crit, d_minimal, nearest, normal, d_min_ee, n_ee = point_proximity(
-            placements, cp_frames, cp_offsets, O, radii, eps2, eps_ee, False, plan_i[AV_MEAN] == 1)
-        out[plan_i[O_POINTS] : plan_i[O_POINTS] + points.size] = points.ravel()
-        codes[C_CRITICAL], codes[C_NEAREST] = crit, nearest
-        codes[C_HAS_NORMAL], codes[C_HAS_N_EE] = int(normal.shape[0] != 0), int(n_ee.shape[0] != 0)
-        if normal.shape[0] != 0:
-            out[plan_i[O_NORMAL] : plan_i[O_NORMAL] + 3] = normal
-        if n_ee.shape[0] != 0:
-            out[plan_i[O_N_EE] : plan_i[O_N_EE] + 3] = n_ee
-        if crit >= 0 and d_minimal < eps2:
+            placements, cp_frames, cp_offsets, O, radii, eps2, eps_ee, plan_i[av, I_ROLE] == R_SET_BASED,
+            ctrl_i[C_AV_MEAN] == 1)  # fmt: skip
+        out[ctrl_i[O_POINTS] : ctrl_i[O_POINTS] + points.size] = points.ravel()
+        codes[K_NEAREST] = nearest
+        if crit >= 0:
             frame, offset = cp_frames[crit], cp_offsets[crit]
-            magnitude = magnitude_kernel(d_minimal, plan_f[BODY_RMAX], plan_f[BODY_RHO], plan_f[BODY_GAMMA], eps2)
-            direction = repulsion_direction(normal)
+    elif av >= 0:
+        crit, frame, d_minimal, d_min_ee = prox_i[0], prox_i[1], prox_f[0], prox_f[1]
+        offset = prox_f[2:5].copy()
+        if prox_i[2] == 1:
+            normal = prox_f[5:8].copy()
+        if prox_i[3] == 1:
+            n_ee = prox_f[8:11].copy()
+    codes[K_CRITICAL], codes[K_HAS_NORMAL], codes[K_HAS_N_EE] = crit, int(normal.shape[0] != 0), int(n_ee.shape[0] != 0)
+    if normal.shape[0] != 0:
+        out[ctrl_i[O_NORMAL] : ctrl_i[O_NORMAL] + 3] = normal
+    if n_ee.shape[0] != 0:
+        out[ctrl_i[O_N_EE] : ctrl_i[O_N_EE] + 3] = n_ee
+    # ---- every entry evaluated: value, error, Jacobian and Jdot v, into its place in `out`
+    av_evaluated, magnitude, direction, point_J = False, 0.0, np.zeros(3), np.zeros((3, nv))
+    for k in range(T):
+        kind, n = plan_i[k, I_KIND], plan_i[k, I_ROWS]
+        v0, e0, j0, d0 = plan_i[k, O_VALUE], plan_i[k, O_ERROR], plan_i[k, O_J], plan_i[k, O_JDOT]
+        value, error, jdot = out[v0 : v0 + n], out[e0 : e0 + n], out[d0 : d0 + n]
+        J = out[j0 : j0 + n * nv].reshape(n, nv)
+        share = plan_i[k, I_SHARES]
+        if share >= 0:  # the same measure as an earlier entry's
+            s0 = plan_i[share]
+            value[:], error[:], jdot[:] = out[s0[O_VALUE] : s0[O_VALUE] + n], out[s0[O_ERROR] : s0[O_ERROR] + n], \
+                out[s0[O_JDOT] : s0[O_JDOT] + n]  # fmt: skip
+            J[:] = out[s0[O_J] : s0[O_J] + n * nv].reshape(n, nv)
+            continue
+        jdot[:] = 0.0
+        error[:] = 0.0
+        J[:] = 0.0
+        row_in, f = inputs[k], plan_i[k, I_FRAME]
+        if kind == K_POSITION:
+            p, _, J_f, jdot_f = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
+            r0 = plan_i[k, I_ROW0]
+            value[:], J[:], jdot[:] = p[r0 : r0 + n], J_f[r0 : r0 + n], jdot_f[r0 : r0 + n]
+            target = row_in[IN_DESIRED : IN_DESIRED + n].copy()
+            if plan_i[k, I_REACH] == 1:
+                target = nearest_reachable(target, value.copy(), plan_f[k, F_REACH : F_REACH + 3].copy(),
+                                           plan_f[k, F_REACH_MIN], plan_f[k, F_REACH_MAX])  # fmt: skip
+            error[:] = target - value
+        elif kind == K_PLANAR_POSE:
+            # set-based paper, eqs. 18-20: (x, y) and the heading psi = atan2(R_10, R_00), its error wrapped
+            p, R, J_f, jdot_f = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
+            psi = math.atan2(R[1, 0], R[0, 0])
+            value[0], value[1], value[2] = p[0], p[1], psi
+            error[0], error[1] = row_in[IN_DESIRED] - p[0], row_in[IN_DESIRED + 1] - p[1]
+            error[2] = wrap_scalar(row_in[IN_DESIRED + 2] - psi)
+            J[0], J[1], J[2] = J_f[0], J_f[1], J_f[5]
+            jdot[0], jdot[1], jdot[2] = jdot_f[0], jdot_f[1], jdot_f[5]
+        elif kind == K_POINTING:
+            _, R, J_f, jdot_f = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
+            pv, pJ, pjdot = pointing_kernel(R, J_f, jdot_f, v, plan_f[k, F_AXIS : F_AXIS + 3].copy(),
+                                            row_in[IN_DIRECTION : IN_DIRECTION + 3].copy(), with_jdot)  # fmt: skip
+            value[0], J[0], jdot[0] = pv[0], pJ[0], pjdot[0]
+            error[0] = row_in[IN_DESIRED] - pv[0]
+        elif kind == K_MANIPULABILITY:
+            _, _, J_f, _ = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
+            mv, mJ = manipulability_task_kernel(J_f, plan_i[k, I_M_ROW0], Rb, m_rows[k, : plan_i[k, I_M_ROWS]].copy(),
+                                                plan_i[k, I_MEASURE])  # fmt: skip
+            value[0], J[0] = mv, mJ[0]
+            error[0] = 0.0 - mv  # (its desired value is 0: only its set matters)
+        elif kind == K_JOINT_LIMITS:
+            for s in range(n):
+                i = plan_i[k, I_SB0] + s
+                value[s] = q[sb_i[i, SB_Q]]
+                J[s, sb_i[i, SB_V]] = 1.0
+        else:  # the critical point's avoidance (TPM paper, eqs. 23, 28, 29; a distance in [eps1, inf) set-based)
+            role = plan_i[k, I_ROLE]
+            value[:] = 0.0
+            if crit < 0 or (role == R_EQUALITY and not d_minimal < eps2):
+                continue
+            g = ctrl_f[G_BODY : G_BODY + 3]
+            magnitude = magnitude_kernel(d_minimal, g[0], g[1], g[2], eps2)
+            direction = repulsion_direction(normal) if normal.shape[0] == 3 else empty
             if direction.shape[0] == 0 or not math.isfinite(magnitude):
-                codes[C_BAD_REPULSION] = 1
+                codes[K_BAD_REPULSION] = 1
                 return
             av_evaluated = True
             p_c, _, J_c, jdot_c = point_kinematics(placements[frame], J_world, dJ_world, v, supports[frame], offset,
                                                    with_jdot)  # fmt: skip
             point_J = np.ascontiguousarray(J_c[:3])
             if relaxed:
-                av_value, av_J, av_jdot = relaxed_rows(direction, p_c, point_J, jdot_c[:3].copy())
+                rv, rA, rjdot = relaxed_rows(direction, p_c, point_J, jdot_c[:3].copy())
+                value[0], J[0], jdot[0] = rv[0], rA[0], rjdot[0]
             else:
-                av_value, av_J, av_jdot = p_c, point_J, jdot_c[:3].copy()
+                value[:], J[:], jdot[:] = p_c, point_J, jdot_c[:3]
+            if role == R_SET_BASED:
+                value[0] = d_minimal  # the relaxed row n^T J_c is the distance's gradient
+    out[ctrl_i[O_DIRECTION] : ctrl_i[O_DIRECTION] + 3] = direction if direction.shape[0] == 3 else origin
+    codes[K_AV_EVALUATED] = int(av_evaluated)
+    scalars = ctrl_i[O_SCALARS]
+    out[scalars + S_D_MINIMAL], out[scalars + S_D_MIN_EE], out[scalars + S_MAGNITUDE] = d_minimal, d_min_ee, magnitude
+    # ---- the manipulability reported
+    manipulability = math.nan
+    if ctrl_i[C_MONITOR] == 1 and ctrl_i[C_MONITOR_SHARED] >= 0:
+        manipulability = out[plan_i[ctrl_i[C_MONITOR_SHARED], O_VALUE]]
+    elif ctrl_i[C_MONITOR] == 1:
+        f = ctrl_i[C_MONITOR_FRAME]
+        _, _, J_f, _ = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
+        manipulability, _ = manipulability_task_kernel(J_f, ctrl_i[C_MONITOR_FIRST], Rb, monitor_rows,
+                                                       ctrl_i[C_MONITOR_MEASURE])  # fmt: skip
+    elif ctrl_i[C_MANIPULABILITY] >= 0:
+        manipulability = out[plan_i[ctrl_i[C_MANIPULABILITY], O_VALUE]]
+    out[scalars + S_MANIPULABILITY] = manipulability
     # ---- Jdot v by backward differences (the TPM paper's authors' discretisation), zero at the first step
-    if backward:
-        pos_jdot = np.zeros(dim) if has_prev[0] == 0 else backward_jdot_v_kernel(pos_J, prev_J[_PREV_POSITION, :dim],
-                                                                                  dt, v)  # fmt: skip
-        prev_J[_PREV_POSITION, :dim] = pos_J
-        has_prev[0] = 1
-        if has_pointing:
-            pt_jdot = np.zeros(1) if has_prev[1] == 0 else backward_jdot_v_kernel(pt_J, prev_J[_PREV_POINTING, :1],
-                                                                                   dt, v)  # fmt: skip
-            prev_J[_PREV_POINTING, :1] = pt_J
-            has_prev[1] = 1
-        if av_evaluated:
-            if has_prev[2] == 0:
-                av_jdot = np.zeros(m)
-            else:
+    if ctrl_i[C_BACKWARD] == 1:
+        for k in range(T):
+            if k == av and not av_evaluated:
+                continue
+            n, d0 = plan_i[k, I_ROWS], plan_i[k, O_JDOT]
+            J = out[plan_i[k, O_J] : plan_i[k, O_J] + n * nv].reshape(n, nv)
+            if k == av:
                 # the point critical now, on the previous step's frames (it may have changed since)
-                _, _, J_prev, _ = point_kinematics(prev_placements[frame], prev_J_world, prev_J_world, np.zeros(nv),
-                                                   supports[frame], offset, False)  # fmt: skip
-                jdot = backward_jdot_v_kernel(point_J, np.ascontiguousarray(J_prev[:3]), dt, v)
-                av_jdot = np.array([direction @ jdot]) if relaxed else jdot
+                if has_prev[T] == 0:
+                    out[d0 : d0 + n] = 0.0
+                else:
+                    _, _, J_prev, _ = point_kinematics(prev_placements[frame], prev_J_world, prev_J_world,
+                                                       np.zeros(nv), supports[frame], offset, False)  # fmt: skip
+                    jd = backward_jdot_v_kernel(point_J, np.ascontiguousarray(J_prev[:3]), dt, v)
+                    if relaxed:
+                        out[d0] = direction @ jd
+                    else:
+                        out[d0 : d0 + n] = jd
+                continue
+            if has_prev[k] == 0:
+                out[d0 : d0 + n] = 0.0
+            else:
+                out[d0 : d0 + n] = backward_jdot_v_kernel(J, np.ascontiguousarray(prev_J[k, :n]), dt, v)
+            prev_J[k, :n] = J
+            has_prev[k] = 1
         prev_placements[:] = placements
         prev_J_world[:] = J_world
-        has_prev[2] = 1
-    # ---- references (TPM paper, eq. 12; set-based paper, eq. 7) of the tasks in the stack
-    pos_in = plan_i[POS_ENABLED] == 1
-    pt_in = has_pointing and plan_i[PT_ENABLED] == 1 and (plan_i[PT_EQUALITY] == 1 or pt_error[0] > 0.0)
-    av_in = has_avoidance and plan_i[AV_ENABLED] == 1 and av_evaluated
-    if acceleration:
-        pos_rate = acceleration_reference_kernel(pdd_d, plan_f[POS_KD], pd_d, pos_J, v, plan_f[POS_KP], pos_error,
-                                                 pos_jdot)  # fmt: skip
-        pt_rate_ = acceleration_reference_kernel(pt_acceleration, plan_f[PT_KD], pt_rate, pt_J, v, plan_f[PT_KP],
-                                                 pt_error, pt_jdot)  # fmt: skip
-        av_rate = (np.array([magnitude]) if relaxed else magnitude * direction) - av_jdot
+        has_prev[T] = 1
+    # ---- references (TPM paper, eq. 12; set-based paper, eq. 7) of the entries in the stack
+    in_levels = np.zeros(T, dtype=np.bool_)
+    rates = np.zeros((T, 3))
+    for k in range(T):
+        role = plan_i[k, I_ROLE]
+        in_levels[k] = plan_i[k, I_ENABLED] == 1 and not (k == av and not av_evaluated) and \
+            (role != R_INEQUALITY or out[plan_i[k, O_ERROR]] > 0.0)  # fmt: skip
+        if not in_levels[k] or role == R_SET_BASED:
+            continue
+        n, row_in = plan_i[k, I_ROWS], inputs[k]
+        error, jdot = out[plan_i[k, O_ERROR] : plan_i[k, O_ERROR] + n], out[plan_i[k, O_JDOT] : plan_i[k, O_JDOT] + n]
+        J = out[plan_i[k, O_J] : plan_i[k, O_J] + n * nv].reshape(n, nv)
+        if k == av:
+            push = np.array([magnitude]) if relaxed else magnitude * direction
+            rates[k, :n] = push - jdot if acceleration else push
+        elif acceleration:
+            rates[k, :n] = acceleration_reference_kernel(
+                row_in[IN_ACCELERATION : IN_ACCELERATION + n].copy(), plan_f[k, F_KD],
+                row_in[IN_RATE : IN_RATE + n].copy(), J, v, plan_f[k, F_KP], error.copy(), jdot.copy())  # fmt: skip
+        else:
+            rates[k, :n] = row_in[IN_RATE : IN_RATE + n] + plan_f[k, F_K] * error
+    ee = ctrl_i[C_EE_TASK]
+    if av >= 0 and plan_i[av, I_ENABLED] == 1 and ctrl_i[C_EE_REPULSION] == 1 and n_ee.shape[0] != 0 and ee >= 0 \
+            and in_levels[ee] and plan_i[ee, I_ROLE] != R_SET_BASED and plan_i[ee, I_ROWS] == 3:  # fmt: skip
+        # TPM paper, eq. 30: the EE's repulsion on the EE task's reference
+        g = ctrl_f[G_EE : G_EE + 3]
+        rates[ee] = rates[ee] + magnitude_kernel(d_min_ee, g[0], g[1], g[2], eps_ee) * n_ee
+    # ---- policy: Algorithm 1 (TPM paper) over position, avoidance and pointing, the rest after them; or as listed
+    order = np.empty(T, dtype=np.int64)
+    n_order, placement = 0, -1
+    pos, pt = ctrl_i[C_POSITION], ctrl_i[C_POINTING]
+    if ctrl_i[C_ALGORITHM1] == 1 and av >= 0 and pos >= 0 and in_levels[pos]:
+        d_ee = d_min_ee if n_ee.shape[0] != 0 else ctrl_f[G_D_EE_ABSENT]
+        slots, placement = algorithm1_kernel(in_levels[av], d_minimal, d_ee, pt >= 0 and in_levels[pt],
+                                             ctrl_f[G_EPS1])  # fmt: skip
+        for s in slots:
+            order[n_order] = pos if s == 0 else (av if s == 1 else pt)
+            n_order += 1
+        for k in range(T):
+            if in_levels[k] and k != pos and k != av and k != pt:
+                order[n_order] = k
+                n_order += 1
     else:
-        pos_rate = pd_d + plan_f[POS_K] * pos_error
-        pt_rate_ = pt_rate + plan_f[PT_K] * pt_error
-        av_rate = np.array([magnitude]) if relaxed else magnitude * direction
-    if has_avoidance and plan_i[AV_ENABLED] == 1 and plan_i[AV_EE_REPULSION] == 1 and n_ee.shape[0] != 0 \
-            and pos_in and dim == 3:  # fmt: skip
-        # TPM paper, eq. 30: the EE's repulsion on the position task's reference
-        pos_rate = pos_rate + magnitude_kernel(d_min_ee, plan_f[EE_RMAX], plan_f[EE_RHO], plan_f[EE_GAMMA],
-                                               eps_ee) * n_ee  # fmt: skip
-    # ---- policy: Algorithm 1 (TPM paper) or the user's order
-    if plan_i[ALGORITHM1] == 1 and has_avoidance and pos_in:
-        d_ee = d_min_ee if n_ee.shape[0] != 0 else plan_f[D_EE_ABSENT]
-        order, placement = algorithm1_kernel(av_in, d_minimal, d_ee, pt_in, plan_f[EPS1])
-    else:
-        order = np.empty(plan_i[N_LISTED], dtype=np.int64)
-        n = 0
-        for k in range(plan_i[N_LISTED]):
-            s = plan_i[LISTED0 + k]
-            if (s == POSITION_SLOT and pos_in) or (s == POINTING_SLOT and pt_in) or (s == AVOIDANCE_SLOT and av_in):
-                order[n] = s
-                n += 1
-        order, placement = order[:n], -1
-    # ---- solve: the levels packed top first
-    rows = 0
-    for s in order:
-        rows += dim if s == POSITION_SLOT else (1 if s == POINTING_SLOT else m)
-    A, b, ends = np.empty((rows, nv)), np.empty(rows), np.empty(order.shape[0], dtype=np.int64)
-    r = 0
-    for k in range(order.shape[0]):
-        s = order[k]
-        J_s, rate_s = (pos_J, pos_rate) if s == POSITION_SLOT else ((pt_J, pt_rate_) if s == POINTING_SLOT
-                                                                     else (av_J, av_rate))  # fmt: skip
-        A[r : r + J_s.shape[0]] = J_s
-        b[r : r + J_s.shape[0]] = rate_s
-        r += J_s.shape[0]
-        ends[k] = r
-    solver, eps, lambda_max = plan_i[SOLVER], plan_f[TPM_EPS], plan_f[TPM_LAMBDA]
+        for k in range(T):
+            if in_levels[k]:
+                order[n_order] = k
+                n_order += 1
+    # ---- the levels packed top first: an equality entry is one level, a set-based entry one per scalar
+    n_levels, n_rows = 0, 0
+    for k in order[:n_order]:
+        if plan_i[k, I_ROLE] == R_SET_BASED:
+            n_levels += plan_i[k, I_N_SB]
+            n_rows += plan_i[k, I_N_SB]
+        else:
+            n_levels += 1
+            n_rows += plan_i[k, I_ROWS]
+    A, b, ends = np.empty((n_rows, nv)), np.empty(n_rows), np.empty(n_levels, dtype=np.int64)
+    sb = np.zeros((n_levels, 5))  # per level (is set-based, value, lower, upper, gain)
+    level_codes = np.empty(n_levels, dtype=np.int64)
+    sb_ids = np.full(n_levels, -1, dtype=np.int64)
+    r, lv = 0, 0
+    for k in order[:n_order]:
+        n = plan_i[k, I_ROWS]
+        J = out[plan_i[k, O_J] : plan_i[k, O_J] + n * nv].reshape(n, nv)
+        if plan_i[k, I_ROLE] == R_SET_BASED:
+            for s in range(plan_i[k, I_N_SB]):
+                i = plan_i[k, I_SB0] + s
+                # while frozen, a task with a hysteresis is held by bounds moved inside its set
+                held = frozen_prev[i] == 1 and sb_f[i, SB_HAS_HELD] == 1.0
+                lower = sb_f[i, SB_HELD_LOWER] if held else sb_f[i, SB_LOWER]
+                upper = sb_f[i, SB_HELD_UPPER] if held else sb_f[i, SB_UPPER]
+                sb[lv, 0], sb[lv, 1], sb[lv, 2], sb[lv, 3], sb[lv, 4] = 1.0, out[plan_i[k, O_VALUE] + s], lower, \
+                    upper, sb_f[i, SB_GAIN]  # fmt: skip
+                A[r], b[r] = J[s], 0.0
+                r += 1
+                ends[lv], level_codes[lv], sb_ids[lv] = r, k * LEVEL_BASE + s, i
+                lv += 1
+        else:
+            A[r : r + n], b[r : r + n] = J, rates[k, :n]
+            r += n
+            ends[lv], level_codes[lv] = r, k * LEVEL_BASE
+            lv += 1
+    # ---- solve
+    solver, eps, lambda_max = ctrl_i[C_SOLVER], ctrl_f[G_TPM_EPS], ctrl_f[G_TPM_LAMBDA]
+    mode = 0
     if acceleration:
         # TPM paper, eqs. 14-15: the null space of the stack damps the motion
-        null_term = -plan_f[NULL_DAMPING] * v
-        command = null_term if rows == 0 else solve_kernel(A, ends, b, solver, eps, lambda_max, null_term)
-    elif rows == 0:
+        null_term = -ctrl_f[G_NULL_DAMPING] * v
+        command = null_term if n_levels == 0 else solve_kernel(A, ends, b, solver, eps, lambda_max, null_term)
+    elif n_levels == 0:
         command = np.zeros(nv)
     else:
-        command = solve_kernel(A, ends, b, solver, eps, lambda_max, empty)
-        if plan_f[SMOOTHING] > 0.0:
+        # the set-based mode selection (set-based paper, section III-B)
+        command, mode, frozen, _ = select_mode_kernel(A, ends, b, sb, solver, eps, lambda_max)
+        frozen_prev[:] = 0
+        for lv in range(n_levels):
+            if frozen[lv]:
+                frozen_prev[sb_ids[lv]] = 1
+                level_codes[lv] += LEVEL_BASE // 2
+        smoothing = ctrl_f[G_SMOOTHING]
+        if smoothing > 0.0:
             # first-order filter against mode chattering (set-based paper, section V-B)
-            command = plan_f[SMOOTHING] * v + (1.0 - plan_f[SMOOTHING]) * command
-    # ---- outputs
-    out[plan_i[O_COMMAND] : plan_i[O_COMMAND] + nv] = command
-    out[plan_i[O_POS_VALUE] : plan_i[O_POS_VALUE] + dim] = pos_value
-    out[plan_i[O_POS_ERROR] : plan_i[O_POS_ERROR] + dim] = pos_error
-    out[plan_i[O_POS_J] : plan_i[O_POS_J] + dim * nv] = pos_J.ravel()
-    out[plan_i[O_POS_JDOT] : plan_i[O_POS_JDOT] + dim] = pos_jdot
-    out[plan_i[O_PT_VALUE]], out[plan_i[O_PT_ERROR]] = pt_value[0], pt_error[0]
-    out[plan_i[O_PT_J] : plan_i[O_PT_J] + nv] = pt_J.ravel()
-    out[plan_i[O_PT_JDOT]] = pt_jdot[0]
-    out[plan_i[O_AV_VALUE] : plan_i[O_AV_VALUE] + m] = av_value
-    out[plan_i[O_AV_J] : plan_i[O_AV_J] + m * nv] = np.ascontiguousarray(av_J).ravel()
-    out[plan_i[O_AV_JDOT] : plan_i[O_AV_JDOT] + m] = av_jdot
-    out[plan_i[O_AV_DIRECTION] : plan_i[O_AV_DIRECTION] + 3] = direction
-    scalars = plan_i[O_SCALARS]
-    out[scalars + S_D_MINIMAL], out[scalars + S_D_MIN_EE], out[scalars + S_MAGNITUDE] = d_minimal, d_min_ee, magnitude
-    codes[C_N_ORDER], codes[C_PLACEMENT], codes[C_AV_EVALUATED] = order.shape[0], placement, int(av_evaluated)
-    for k in range(order.shape[0]):
-        codes[C_ORDER0 + k] = order[k]
+            command = smoothing * v + (1.0 - smoothing) * command
+    out[ctrl_i[O_COMMAND] : ctrl_i[O_COMMAND] + nv] = command
+    codes[K_N_LEVELS], codes[K_MODE], codes[K_PLACEMENT] = n_levels, mode, placement
+    codes[K_LEVELS : K_LEVELS + n_levels] = level_codes

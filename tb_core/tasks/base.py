@@ -85,10 +85,16 @@ def acceleration_reference_kernel(desired_acceleration: np.ndarray, damping: flo
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     """Angle wrapped to (-pi, pi]."""
     if np.ndim(a) == 1 and len(a) == 1:
-        # one angle, the control step's case: plain floats
-        w = math.fmod(float(a[0]) + math.pi, 2 * math.pi)
-        w = w + 2 * math.pi if w < 0 else w
-        return np.array([math.pi if w == 0.0 else w - math.pi])
+        # one angle, the control step's case
+        return np.array([wrap_scalar(float(a[0]))])
     a = np.asarray(a, dtype=float)
     w = np.mod(a + np.pi, 2 * np.pi) - np.pi
     return np.where(w == -np.pi, np.pi, w)
+
+
+@njit(cache=True)
+def wrap_scalar(a: float) -> float:
+    """One angle wrapped to (-pi, pi], compiled."""
+    w = np.fmod(a + math.pi, 2 * math.pi)  # (C fmod, as math.fmod)
+    w = w + 2 * math.pi if w < 0 else w
+    return math.pi if w == 0.0 else w - math.pi
