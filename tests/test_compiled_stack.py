@@ -1,6 +1,7 @@
-"""The compiled step of the TPM paper's stack (`tb_core.controller.compiled_step`) against the controller's phases run
-one by one: two simulations of one configuration, one on each path, must write the same trace rows and take every
-discrete decision (the solved order, Algorithm 1's placement of the avoidance task) on the same step."""
+"""The compiled step (`tb_core.controller.compiled_step`) against the controller's phases run one by one: two
+simulations of one configuration, one on each path, must write the same trace rows and take every discrete decision
+(the solved order, Algorithm 1's placement of the avoidance task, the set-based mode and the frozen tasks) on the
+same step."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from tb_core import scenarios
 from tb_core.simulation import Simulation
 
 PAPER_SCENARIOS = ("lwr-ellipse", "lwr-ellipse-3d", "lwr-ellipse-velocity", "lwr-pointing-equality",
-                   "lwr-pointing-inequality")  # fmt: skip
+                   "lwr-pointing-inequality", "usm-case1", "usm-case2", "usm-case3", "usm-case4")  # fmt: skip
 # both paths call the same compiled functions in the same order: their rows agree to the last bits
 ROW_TOLERANCE = 1e-12
 
@@ -43,9 +44,12 @@ def run_both(compiled: Simulation, phased: Simulation, n_steps: int,
         a, b = compiled.step(), phased.step()
         assert compiled.last.order == phased.last.order, f"step {k}: order {compiled.last.order} != {phased.last.order}"
         assert compiled.last.placement == phased.last.placement, f"step {k}: Algorithm 1's placement differs"
+        assert compiled.last.mode == phased.last.mode, f"step {k}: mode {compiled.last.mode} != {phased.last.mode}"
+        assert compiled.last.frozen == phased.last.frozen, f"step {k}: frozen tasks differ"
+        assert compiled.last.manipulability == phased.last.manipulability or np.isnan(phased.last.manipulability)
         np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=f"step {k}: NaN cells differ")
         equal = (a == b) | np.isnan(a)  # (equal infinities too)
-        worst = max(worst, float(np.abs(a - b)[~equal].max(initial=0.0)))
+        worst = max(worst, float(np.abs(a[~equal] - b[~equal]).max(initial=0.0)))
         assert worst <= ROW_TOLERANCE, f"step {k}: rows differ by {worst}"
     return worst
 
@@ -63,11 +67,13 @@ def _entry(controller: dict[str, Any], name: str) -> dict[str, Any]:
 
 @pytest.mark.parametrize("name", PAPER_SCENARIOS)
 def test_each_paper_scenario_runs_compiled_and_equals_its_phases_over_the_whole_run(name: str) -> None:
-    """The paper's LWR scenarios take the compiled step, and over the whole run its rows equal the phase-by-phase
-    path's to 1e-12 with every order and placement on the same step."""
+    """The papers' scenarios take the compiled step, and over the whole run its rows equal the phase-by-phase path's
+    to 1e-12 with every order, placement and set-based mode on the same step."""
     compiled, phased = twins(scenarios.load_config(name))
     run_both(compiled, phased, compiled.n_steps)
     np.testing.assert_allclose(compiled.q, phased.q, rtol=0, atol=ROW_TOLERANCE)
+    if name == "usm-case4":
+        assert compiled.mode_switches > 0, "the run should switch set-based modes"
 
 
 def _set(**fields: Any) -> Callable[[dict[str, Any]], None]:
@@ -158,9 +164,67 @@ def test_a_control_point_on_an_obstacle_centre_is_a_value_error_on_both_paths() 
         assert sim.k == k
 
 
-@pytest.mark.parametrize("name", ["lwr-teleop", "usm-case4", "panda-teleop"])
-def test_stacks_outside_the_family_run_phase_by_phase(name: str) -> None:
-    """Witness distances, set-based tasks, a manipulability monitor or a floating base: no compiled plan, the
-    controller's phases run."""
-    sim = scenarios.load(name)
-    assert all(c.compiled is None for c in sim.controllers.values())
+def _drive_arm(controller: str) -> Callable[[Simulation, int], None]:
+    """A viewer's session on an arm: the controller chosen, a sphere brought to the middle of the arm in three
+    pushes, then a target at the edge of the reach, then back."""
+    state: dict[str, Any] = {}
+
+    def edit(sim: Simulation, k: int) -> None:
+        if k == 0:
+            sim.set_params({"controller": controller})
+            for ob in sim.obstacle_list():
+                sim.remove_obstacle(ob["id"])
+            ee = sim.status().ee_position
+            base = sim.robot.placements[1, 9:12].copy()
+            state["mid"], state["ee"] = 0.5 * (ee + base), ee
+            state["far"] = ee / np.linalg.norm(ee) * 0.97 * sim.config.target_range
+            state["id"] = sim.add_obstacle(state["mid"] + np.array([0.0, 0.0, 0.25]), 0.03)
+        for step, height in ((300, 0.16), (800, 0.13), (1300, 0.11)):
+            if k == step:
+                sim.move_obstacle(state["id"], state["mid"] + np.array([0.0, 0.0, height]), None)
+        if k == 1800:
+            sim.set_target(state["far"])
+        if k == 3000:
+            sim.set_target(state["ee"])
+
+    return edit
+
+
+@pytest.mark.parametrize("controller", ["tpm-paper", "set-based"])
+@pytest.mark.parametrize("name", ["lwr-teleop", "panda-teleop", "ur5-teleop"])
+def test_teleoperated_arms_equal_their_phases_with_witness_points(name: str, controller: str) -> None:
+    """The teleoperated arms (witness points by python-fcl and closed form, self-collision pairs, the saturation
+    stage, the manipulability monitor, the set-based controller's hysteresis) give the same rows and decisions on
+    both paths while an obstacle closes in and the target moves to the edge of the reach."""
+    compiled, phased = twins(scenarios.load_config(name))
+    run_both(compiled, phased, 4000, _drive_arm(controller))
+    if controller == "set-based":
+        assert compiled.mode_switches > 0, "the drive should switch set-based modes"
+
+
+def test_the_swimming_manipulator_teleoperated_equals_its_phases() -> None:
+    """usm-teleop (saturation, hysteresis) driven to a far target: the same rows and modes on both paths."""
+    compiled, phased = twins(scenarios.load_config("usm-teleop"))
+
+    def edit(sim: Simulation, k: int) -> None:
+        if k == 0:
+            sim.set_target([3.0, 2.5, 0.0], heading=1.5)
+        if k == 1500:
+            sim.set_target([-1.0, 1.0, 0.0], heading=-2.0)
+
+    run_both(compiled, phased, 3000, edit)
+    assert compiled.mode_switches > 0, "the drive should switch set-based modes"
+
+
+def test_a_stack_with_an_orientation_task_runs_phase_by_phase() -> None:
+    """The kernel has no orientation task: adding one switches the controller to its phases, removing it switches
+    it back to the compiled step, and the arm keeps stepping throughout."""
+    sim = scenarios.load("lwr-teleop")
+    assert sim.controller.compiled is not None
+    name = sim.add_task("orientation")
+    assert sim.controller.compiled is None
+    sim.run(50)
+    sim.remove_task(name)
+    assert sim.controller.compiled is not None
+    sim.run(50)
+    assert np.all(np.isfinite(sim.q))

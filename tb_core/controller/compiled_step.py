@@ -160,6 +160,17 @@ class CompiledStep:
         self.codes_size = K_LEVELS + max(1, sum(len(n) for n in self.level_names))
         self.acceleration = config.level == "acceleration"
         self.roles = self.plan_i[:, I_ROLE].tolist()
+        self._plan_globals()
+        # per entry: its name, the name of the entry whose evaluation it shares ("" for none), whether it is the
+        # avoidance, and where its value, error, Jacobian (and its shape) and Jdot v are in `out`
+        self._views = []
+        for k, t in enumerate(tasks):
+            row, n = self.plan_i[k].tolist(), self.rows[k]
+            at = {key: slice(row[key], row[key] + size) for key, size in
+                  ((O_VALUE, n), (O_ERROR, n), (O_J, n * nv), (O_JDOT, n))}  # fmt: skip
+            shares = tasks[row[I_SHARES]].name if row[I_SHARES] >= 0 else ""
+            self._views.append((t.name, shares, t.kind == "avoidance", at[O_VALUE], at[O_ERROR], at[O_J], (n, nv),
+                                at[O_JDOT]))  # fmt: skip
         self._feeds = [feed for k, t in enumerate(tasks) if (feed := _feed(t, k)) is not None]
 
     def _plan_set_based(self, i: int, s: Any, held: Any) -> None:
@@ -212,8 +223,8 @@ class CompiledStep:
         code = codes.tolist()
         if code[K_BAD_REPULSION]:
             raise ValueError(f"{c.avoidance.name}: bad repulsion direction "  # type: ignore[union-attr]
-                             f"{out[self._at(O_NORMAL, 3)].tolist()}")  # fmt: skip
-        command = out[self._at(O_COMMAND, robot.nv)]
+                             f"{out[self.at_normal].tolist()}")  # fmt: skip
+        command = out[self.at_command]
         if not all_finite(command):
             raise FloatingPointError(f"{c.config.solver} returned a non-finite command {command.tolist()}")
         evaluations, proximity = self._evaluations(out, code, proximity)
@@ -232,7 +243,7 @@ class CompiledStep:
         if placement < 0:
             avoid = c.avoidance
             placement = avoidance_placement(order, avoid.name, c.position_name) if avoid is not None else 0
-        manipulability = out[self.ctrl_i[O_SCALARS] + S_MANIPULABILITY]
+        manipulability = out[self.at_scalars][S_MANIPULABILITY]
         return StepReport(c.saturate(command, q, v, dt), tuple(order), code[K_MODE], tuple(frozen), proximity,
                           placement, float(manipulability), evaluations, c.tasks)  # fmt: skip
 
@@ -240,30 +251,29 @@ class CompiledStep:
         start = int(self.ctrl_i[key])
         return slice(start, start + n)
 
+    def _plan_globals(self) -> None:
+        """Where the step's outputs other than the entries' are in `out`."""
+        nv, at = self.c.robot.nv, self._at
+        self.at_command, self.at_normal, self.at_n_ee = at(O_COMMAND, nv), at(O_NORMAL, 3), at(O_N_EE, 3)
+        self.at_direction, self.at_points = at(O_DIRECTION, 3), at(O_POINTS, 3 * len(self.cp_frames))
+        self.at_scalars = at(O_SCALARS, N_SCALARS)
+        self.cp_frame_list = self.cp_frames.tolist()
+
     def _evaluations(self, out: np.ndarray, code: list[int],
                      proximity: Proximity | None) -> tuple[dict[str, TaskEval | None], Proximity | None]:  # fmt: skip
         """The step's evaluations, as views of `out`, and the proximity (measured in the kernel for fixed points)."""
-        c, nv, acc = self.c, self.c.robot.nv, self.acceleration
+        acc = self.acceleration
         evaluations: dict[str, TaskEval | None] = {}
-        tasks = c.tasks
-        av = self.ctrl_i[C_AVOIDANCE]
-        for k, t in enumerate(tasks):
-            row = self.plan_i[k]
-            shares = row[I_SHARES]
-            if shares >= 0:
-                evaluations[t.name] = evaluations[tasks[shares].name]
-                continue
-            if k == av and not code[K_AV_EVALUATED]:
-                evaluations[t.name] = None
-                continue
-            n, v0, e0, j0, d0 = self.rows[k], row[O_VALUE], row[O_ERROR], row[O_J], row[O_JDOT]
-            jdot = out[d0 : d0 + n] if acc else None
-            evaluations[t.name] = TaskEval(out[v0 : v0 + n], out[e0 : e0 + n], out[j0 : j0 + n * nv].reshape(n, nv),
-                                           jdot)  # fmt: skip
-        if av < 0:
+        for name, shares, is_avoidance, value, error, J, shape, jdot in self._views:
+            if shares:
+                evaluations[name] = evaluations[shares]
+            elif is_avoidance and not code[K_AV_EVALUATED]:
+                evaluations[name] = None
+            else:
+                evaluations[name] = TaskEval(out[value], out[error], out[J].reshape(shape), out[jdot] if acc else None)
+        avoidance = self.c.avoidance
+        if avoidance is None:
             return evaluations, None
-        avoidance = c.avoidance
-        assert avoidance is not None
         if self.fixed_points is not None:
             proximity = self._fixed_proximity(out, code)
         assert proximity is not None
@@ -271,21 +281,21 @@ class CompiledStep:
             # the task's control point and repulsion, for viewers (repulsion_vector)
             task = avoidance.task
             task.set_point(proximity.frame_id, proximity.offset_local)  # type: ignore[attr-defined]
-            task.direction = out[self._at(O_DIRECTION, 3)]  # type: ignore[attr-defined]
-            task.magnitude = float(out[self.ctrl_i[O_SCALARS] + S_MAGNITUDE])  # type: ignore[attr-defined]
+            task.direction = out[self.at_direction]  # type: ignore[attr-defined]
+            task.magnitude = float(out[self.at_scalars][S_MAGNITUDE])  # type: ignore[attr-defined]
         return evaluations, proximity
 
     def _fixed_proximity(self, out: np.ndarray, code: list[int]) -> Proximity:
         """The fixed control points' proximity, as the kernel measured it (`PointProximity.measure`'s result)."""
-        C = out[self._at(O_POINTS, 3 * len(self.cp_frames))].reshape(-1, 3)[:-1]
+        C = out[self.at_points].reshape(-1, 3)[:-1]
         critical = code[K_CRITICAL]
         if critical < 0:
             return NO_OBSTACLE._replace(control_points=C)
-        d_minimal, d_min_ee = out[self._at(O_SCALARS, 2)].tolist()
-        return Proximity(critical, d_minimal, int(self.cp_frames[critical]), self.cp_offsets[critical],
-                         out[self._at(O_NORMAL, 3)] if code[K_HAS_NORMAL] else None, C[critical],
+        d_minimal, d_min_ee = out[self.at_scalars][:2].tolist()
+        return Proximity(critical, d_minimal, self.cp_frame_list[critical], self.cp_offsets[critical],
+                         out[self.at_normal] if code[K_HAS_NORMAL] else None, C[critical],
                          self.c.obstacles.centres[code[K_NEAREST]], d_min_ee,
-                         out[self._at(O_N_EE, 3)] if code[K_HAS_N_EE] else None, C)  # fmt: skip
+                         out[self.at_n_ee] if code[K_HAS_N_EE] else None, C)  # fmt: skip
 
 
 _IDENTITY = np.eye(3)
