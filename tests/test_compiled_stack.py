@@ -216,15 +216,21 @@ def test_the_swimming_manipulator_teleoperated_equals_its_phases() -> None:
     assert compiled.mode_switches > 0, "the drive should switch set-based modes"
 
 
-def test_a_stack_with_an_orientation_task_runs_phase_by_phase() -> None:
-    """The kernel has no orientation task: adding one switches the controller to its phases, removing it switches
-    it back to the compiled step, and the arm keeps stepping throughout."""
-    sim = scenarios.load("lwr-teleop")
-    assert sim.controller.compiled is not None
-    name = sim.add_task("orientation")
-    assert sim.controller.compiled is None
-    sim.run(50)
-    sim.remove_task(name)
-    assert sim.controller.compiled is not None
-    sim.run(50)
-    assert np.all(np.isfinite(sim.q))
+def test_tasks_added_live_equal_their_phases() -> None:
+    """lwr-teleop with an orientation task and joint limits added by a viewer, the avoidance made the 3-D task and
+    the pointing cone set-based: the same rows and decisions on both paths."""
+    config = scenarios.load_config("lwr-teleop")
+    for c in config["controllers"].values():
+        for e in c["stack"]:
+            if e["kind"] == "avoidance" and e.get("role", "equality") == "equality":
+                e["form"] = "3d"
+    compiled, phased = twins(config)
+    for sim in (compiled, phased):
+        sim.add_task("orientation")
+        sim.set_params({"controller": "set-based"})
+        sim.add_task("joint_limits")
+    assert compiled.controller.compiled is not None and phased.controller.compiled is None
+    run_both(compiled, phased, 3000, _drive_arm("set-based"))
+    for sim in (compiled, phased):
+        sim.set_params({"controller": "tpm-paper"})
+    run_both(compiled, phased, 2000)

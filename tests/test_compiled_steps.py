@@ -105,3 +105,23 @@ def test_pointing_and_relaxed_kernels_match_their_definitions() -> None:
     assert ev.jdot_v[0] == pytest.approx(n @ jdot_v, abs=1e-14)
     lwr.update(q)
     assert relaxed.evaluate(lwr).jdot_v is None
+
+
+def test_log3_equals_pinocchio_and_inverts_exp3_near_zero_and_pi() -> None:
+    """The compiled log3 (the orientation task's value and error) gives pinocchio's rotation vector to 1e-10, and
+    exp3 of it is the rotation again to 1e-11, for random axes at any angle, at tiny angles and within 2e-3 rad of
+    pi (at pi exactly, either sign of the axis is the same rotation)."""
+    from tb_core.tasks.frame_orientation import log3
+
+    rng = np.random.default_rng(5)
+    for k in range(6000):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        theta = (rng.uniform(0, np.pi), rng.uniform(0, 1e-3), np.pi - rng.uniform(0, 2e-3), 0.0, np.pi)[k % 5]
+        R = pin.exp3(axis * theta)
+        w, w_pin = log3(np.ascontiguousarray(R)), pin.log3(R)
+        gap = np.abs(w - w_pin).max()
+        if theta == np.pi:
+            gap = min(gap, np.abs(w + w_pin).max())
+        assert gap < 1e-10, (theta, w, w_pin)
+        np.testing.assert_allclose(pin.exp3(w), R, atol=1e-11)

@@ -32,6 +32,7 @@ from tb_core.stack_policy import algorithm1_kernel, avoidance_placement
 from tb_core.tasks import TaskEval
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
 from tb_core.tasks.collision import relaxed_rows, repulsion_direction
+from tb_core.tasks.frame_orientation import orientation_kernel
 from tb_core.tasks.frame_position import nearest_reachable
 from tb_core.tasks.manipulability import MEASURES, manipulability_task_kernel
 from tb_core.tasks.pointing import pointing_kernel
@@ -42,7 +43,7 @@ if TYPE_CHECKING:
     from tb_core.controller.stack_tasks import StackTask
 
 # task kinds and roles, as the kernel numbers them
-K_POSITION, K_PLANAR_POSE, K_POINTING, K_MANIPULABILITY, K_JOINT_LIMITS, K_AVOIDANCE = range(6)
+K_POSITION, K_PLANAR_POSE, K_ORIENTATION, K_POINTING, K_MANIPULABILITY, K_JOINT_LIMITS, K_AVOIDANCE = range(7)
 R_EQUALITY, R_INEQUALITY, R_SET_BASED = range(3)
 # plan_i, a row per entry: what it is, where its frame and rows are, where its outputs go
 (I_KIND, I_ROLE, I_ENABLED, I_FRAME, I_ROW0, I_ROWS, I_SHARES, I_SB0, I_N_SB, I_REACH, I_MEASURE, I_M_ROWS,
@@ -65,10 +66,12 @@ S_D_MINIMAL, S_D_MIN_EE, S_MAGNITUDE, S_MANIPULABILITY, N_SCALARS = range(5)
 (K_N_LEVELS, K_MODE, K_PLACEMENT, K_CRITICAL, K_NEAREST, K_AV_EVALUATED, K_HAS_NORMAL, K_HAS_N_EE, K_BAD_REPULSION,
  K_LEVELS) = range(10)  # fmt: skip
 LEVEL_BASE = 1024
-# the dynamic inputs of an entry, a row per entry: desired value, its rate and acceleration, a direction
-IN_DESIRED, IN_RATE, IN_ACCELERATION, IN_DIRECTION, N_INPUTS = 0, 3, 6, 9, 12
-_KINDS = {"position": K_POSITION, "base_position": K_POSITION, "planar_pose": K_PLANAR_POSE, "pointing": K_POINTING,
-          "manipulability": K_MANIPULABILITY, "joint_limits": K_JOINT_LIMITS, "avoidance": K_AVOIDANCE}  # fmt: skip
+# the dynamic inputs of an entry, a row per entry: desired value (a rotation's 9 numbers), its rate and
+# acceleration, a direction
+IN_DESIRED, IN_RATE, IN_ACCELERATION, IN_DIRECTION, N_INPUTS = 0, 9, 12, 15, 18
+_KINDS = {"position": K_POSITION, "base_position": K_POSITION, "planar_pose": K_PLANAR_POSE,
+          "orientation": K_ORIENTATION, "pointing": K_POINTING, "manipulability": K_MANIPULABILITY,
+          "joint_limits": K_JOINT_LIMITS, "avoidance": K_AVOIDANCE}  # fmt: skip
 _ROLES = {"equality": R_EQUALITY, "inequality": R_INEQUALITY, "set-based": R_SET_BASED}
 
 
@@ -330,6 +333,8 @@ def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray, robot: Any) -> i
             frow[F_REACH : F_REACH + 3], frow[F_REACH_MIN], frow[F_REACH_MAX] = task.reach  # type: ignore[attr-defined]
     elif t.kind == "planar_pose":
         row[I_FRAME], row[I_ROWS] = task.frame_id, 3  # type: ignore[attr-defined]
+    elif t.kind == "orientation":
+        row[I_FRAME], row[I_ROWS] = task.frame_id, 3  # type: ignore[attr-defined]
     elif t.kind == "pointing":
         row[I_FRAME], row[I_ROWS] = task.frame_id, 1  # type: ignore[attr-defined]
         frow[F_AXIS : F_AXIS + 3] = task.axis_local  # type: ignore[attr-defined]
@@ -367,6 +372,15 @@ def _feed(t: StackTask, k: int) -> Any:
             row[IN_ACCELERATION : IN_ACCELERATION + 3] = task.desired_acceleration
 
         return planar_pose
+    if t.kind == "orientation":
+
+        def orientation(inputs: np.ndarray) -> None:
+            row = inputs[k]
+            row[IN_DESIRED : IN_DESIRED + 9] = task.desired.reshape(9)
+            row[IN_RATE : IN_RATE + 3] = task.desired_rate
+            row[IN_ACCELERATION : IN_ACCELERATION + 3] = task.desired_acceleration
+
+        return orientation
     if t.kind == "pointing":
 
         def pointing(inputs: np.ndarray) -> None:
@@ -454,6 +468,10 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
             error[2] = wrap_scalar(row_in[IN_DESIRED + 2] - psi)
             J[0], J[1], J[2] = J_f[0], J_f[1], J_f[5]
             jdot[0], jdot[1], jdot[2] = jdot_f[0], jdot_f[1], jdot_f[5]
+        elif kind == K_ORIENTATION:
+            _, R, J_f, jdot_f = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
+            ov, oe = orientation_kernel(R, row_in[IN_DESIRED : IN_DESIRED + 9].copy().reshape(3, 3))
+            value[:], error[:], J[:], jdot[:] = ov, oe, J_f[3:], jdot_f[3:]
         elif kind == K_POINTING:
             _, R, J_f, jdot_f = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
             pv, pJ, pjdot = pointing_kernel(R, J_f, jdot_f, v, plan_f[k, F_AXIS : F_AXIS + 3].copy(),

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-import pinocchio as pin
+from numba import njit
 
 from tb_core.robot import RobotModel
 from tb_core.tasks.base import Task, TaskEval
@@ -33,7 +35,46 @@ class FrameOrientationTask(Task):
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
         fk = robot.frame(self.frame_id)
-        # the world-frame angular velocity w drives log(R_d R^T) at -w near the goal: the error is that rotation vector
-        error = pin.log3(self.desired @ fk.rotation.T)
+        value, error = orientation_kernel(fk.rotation, self.desired)
         jdot_v = None if fk.jdot_v is None else fk.jdot_v[3:]
-        return TaskEval(pin.log3(fk.rotation), error, fk.jacobian[3:], jdot_v)
+        return TaskEval(value, error, fk.jacobian[3:], jdot_v)
+
+
+@njit(cache=True)
+def orientation_kernel(R: np.ndarray, R_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation vector log(R) and the error log(R_d R^T): the world-frame angular velocity w drives that
+    rotation vector at -w near the goal."""
+    return log3(R), log3(R_d @ R.T)
+
+
+# below this angle (rad) the rotation vector takes the series of theta / (2 sin theta); above pi minus it, the axis
+# comes from the symmetric part of R, where R - R^T vanishes
+_SMALL_ANGLE = 1e-4
+_NEAR_PI = 1e-3
+
+
+@njit(cache=True)
+def log3(R: np.ndarray) -> np.ndarray:
+    """The rotation vector theta a of a rotation matrix (theta in [0, pi]), compiled.
+
+    R - R^T = 2 sin(theta) [a]x gives theta / (2 sin theta) vee(R - R^T) away from 0 and pi; near pi,
+    (R + R^T) / 2 - cos(theta) I = (1 - cos theta) a a^T gives the axis, its sign from vee(R - R^T).
+    """
+    c = min(1.0, max(-1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
+    vee = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    # from sin and cos together: acos alone loses half the digits near 0 and pi
+    theta = math.atan2(0.5 * math.sqrt(vee @ vee), c)
+    if theta < _SMALL_ANGLE:
+        return (0.5 + theta * theta / 12.0) * vee
+    if math.pi - theta > _NEAR_PI:
+        return theta / (2.0 * math.sin(theta)) * vee
+    B = 0.5 * (R + R.T)
+    i = 0
+    for j in range(1, 3):
+        if B[j, j] > B[i, i]:
+            i = j
+    axis = (B[:, i] - np.array([c if r == i else 0.0 for r in range(3)])) / (1.0 - c)
+    axis = axis / math.sqrt(axis @ axis)
+    if axis @ vee < 0.0:
+        axis = -axis
+    return theta * axis
