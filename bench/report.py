@@ -96,8 +96,8 @@ def _fmt(x: float | None, spec: str = ".1f") -> str:
 
 
 def step_table(results: dict[str, Any], names: Iterable[str]) -> str:
-    """One row per control step: whether the whole step runs compiled, its median and p99, then each phase's median
-    (every phase of any row, in order, on the phase-by-phase path), and the sum of the phased run."""
+    """One row per control step: whole-step median and p99, then each phase's median (every phase of any row, in
+    order), and the sum of the phased run."""
     names = list(names)
     phases = list(dict.fromkeys(p for name in names for p in results[name]["phases_us_median"]))
     rows = []
@@ -105,12 +105,12 @@ def step_table(results: dict[str, Any], names: Iterable[str]) -> str:
         r = results[name]
         ph = r["phases_us_median"]
         rows.append((
-            name, "yes" if r.get("compiled") else "no", _fmt(r["step_us_median"]), _fmt(r["step_us_p99"]),
+            name, _fmt(r["step_us_median"]), _fmt(r["step_us_p99"]),
             *(_fmt(ph.get(p)) for p in phases),
             _fmt(r["phased_us_median"]), _fmt(r["phased_over_step"], ".2f"), _fmt(r["phased_max_state_diff"], ".0e"),
             _fmt(r["cpu_share"], ".2f"),
         ))  # fmt: skip
-    header = ("control step (us)", "compiled", "median", "p99", *phases, "phased", "phased/step", "state diff",
+    header = ("control step (us)", "median", "p99", *phases, "phased", "phased/step", "state diff",
               "cpu/wall")  # fmt: skip
     return _table(header, rows)
 

@@ -1,12 +1,9 @@
 """Control step cost: the whole `sim.step()` against the same step run phase by phase, in lockstep.
 
 Two simulations of one scenario advance side by side from the same state: one through `sim.step()` (the whole
-step, timed as one), the other through its controller's own phases called one at a time (`ControllerPhases`: the
-schedule, sense, references, policy, solve, saturate, and the report with the trace row and the integration),
-each timed. The whole step runs compiled where the stack is of the compiled step's family (`compiled` in the
-figures: the TPM paper's scenarios), the phases always run phase by phase: for those scenarios `phased/step` is
-what the compiled step gains, and the state difference says both paths agree. The two alternate which goes first
-at every step; their states are compared after every step.
+step, timed as one), the other through its compiled step's parts called one at a time (`ControllerPhases`: the
+schedule, the kinematics and distances, the kernel, the report, and the trace row with the integration),
+each timed. The two alternate which goes first at every step; their states are compared after every step.
 `cpu_share` (process CPU time over wall time of the loop) below 1 means other jobs took the CPU away during the
 measurement.
 """
@@ -35,36 +32,31 @@ class Phased(Protocol):
 
 
 class ControllerPhases:
-    """A scenario stepped through its controller's own phases one call at a time, so that each can be timed: the
-    same code as `Simulation.step`, which runs them in one call."""
+    """A scenario stepped through its compiled step's parts one call at a time, so that each can be timed: the same
+    code as `Simulation.step`, which runs them in one call."""
 
-    phases = ("schedule", "sense", "references", "policy", "solve", "saturate", "record")
+    phases = ("schedule", "sense", "kernel", "report", "record")
 
     def __init__(self, sim: Simulation) -> None:
-        self.sim, self.c = sim, sim.controller
+        self.sim, self.step = sim, sim.controller.running
 
     def schedule(self) -> None:
         self.sim.apply_schedule()
 
     def sense(self) -> None:
-        self.sensed = self.c.sense(self.sim.q_pin(), self.sim.v, self.sim.dt)
+        """Pinocchio's kinematics, the entries' inputs, the witness distances (python-fcl) where there are some."""
+        self.proximity = self.step.sense(self.sim.q_pin(), self.sim.v)
 
-    def references(self) -> None:
-        self.levels = self.c.references(self.sensed, self.sim.v)
+    def kernel(self) -> None:
+        self.solved = self.step.solve(self.sim.dt, self.proximity)
 
-    def policy(self) -> None:
-        self.ordered = self.c.policy(self.sensed, self.levels)
-
-    def solve(self) -> None:
-        self.solved = self.c.solve(self.ordered.levels, self.sim.v)
-
-    def saturate(self) -> None:
-        command, mode, frozen = self.solved
-        self.solved = (self.c.saturate(command, self.sim.q_pin(), self.sim.v, self.sim.dt), mode, frozen)
+    def report(self) -> None:
+        """The saturation stage and the step's record."""
+        self.report_ = self.step.report(*self.solved, self.sim.q_pin(), self.sim.v, self.sim.dt)
 
     def record(self) -> None:
-        """The report, the trace row and the integration."""
-        self.sim.record_and_integrate(self.c.report(self.sensed, self.ordered, *self.solved))
+        """The trace row and the integration."""
+        self.sim.record_and_integrate(self.report_)
 
 
 def lockstep(
@@ -122,9 +114,6 @@ def lockstep(
 
 def _scenario_pair(name: str, n_steps: int, warmup: int) -> dict[str, Any]:
     whole, twin = scenarios.load(name), scenarios.load(name)
-    for c in twin.controllers.values():  # the phases exist on the phase-by-phase path only
-        c.use_compiled = False
-        c.configure(c.config)
     phased = ControllerPhases(twin)
 
     def state_diff() -> float:
@@ -132,8 +121,7 @@ def _scenario_pair(name: str, n_steps: int, warmup: int) -> dict[str, Any]:
 
     n = min(n_steps, whole.n_steps)  # past n_steps the trace would grow: an allocation the run never makes
     log.info("%s: %d steps, whole and phase by phase in lockstep", name, n)
-    return {**lockstep(whole.step, phased, state_diff, n, min(warmup, n // 10)),
-            "compiled": whole.controller.compiled is not None}
+    return lockstep(whole.step, phased, state_diff, n, min(warmup, n // 10))
 
 
 def _pose_posture_pair(n_steps: int, warmup: int) -> dict[str, Any]:

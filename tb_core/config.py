@@ -209,6 +209,9 @@ class AvoidanceEntry(_Entry):
     def _eps_ordered(self) -> AvoidanceEntry:
         if self.eps1 >= self.eps2:
             raise ValueError(f"eps1 ({self.eps1}) must be below eps2 ({self.eps2})")
+        if self.role == "set-based" and self.form != "relaxed":
+            # the set-based task is the distance, whose gradient is the relaxed row n^T J_c
+            raise ValueError(f"a set-based avoidance is the critical distance: form 'relaxed', not {self.form!r}")
         return self
 
 

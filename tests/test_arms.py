@@ -423,7 +423,7 @@ def _fold(name: str, controller: str, self_collision: bool) -> float:
     sim = arm_sim(name, controller)
     robot = sim.robot
     if not self_collision:
-        sim.controller._proximity = ShapeProximity(collision_shapes(robot.source, robot), sim.controller.ee_frame_id,
+        sim.controller.distances = ShapeProximity(collision_shapes(robot.source, robot), sim.controller.ee_frame_id,
                                                    self_collision=False)  # fmt: skip
     reach = sim.controller.by_name["position"].entry.reach
     direction = np.asarray(FOLDING[name]) / np.linalg.norm(FOLDING[name])

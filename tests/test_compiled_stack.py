@@ -12,8 +12,10 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
+from phased_step import PhasedStep
 
 from tb_core import scenarios
+from tb_core.controller.compiled_step import CompiledStep
 from tb_core.simulation import Simulation
 
 PAPER_SCENARIOS = ("lwr-ellipse", "lwr-ellipse-3d", "lwr-ellipse-velocity", "lwr-pointing-equality",
@@ -26,10 +28,10 @@ def twins(config: dict[str, Any]) -> tuple[Simulation, Simulation]:
     """(compiled, phase by phase) simulations of one scenario configuration."""
     compiled, phased = scenarios.build(copy.deepcopy(config)), scenarios.build(copy.deepcopy(config))
     for c in phased.controllers.values():
-        c.use_compiled = False
+        c.stepper = PhasedStep  # type: ignore[assignment]
         c.configure(c.config)
-    assert compiled.controller.compiled is not None, "this configuration should run compiled"
-    assert phased.controller.compiled is None
+    assert isinstance(compiled.controller.running, CompiledStep)
+    assert isinstance(phased.controller.running, PhasedStep)
     return compiled, phased
 
 
@@ -125,6 +127,14 @@ def test_the_compiled_step_equals_the_phases_for_every_option_it_covers(variant:
     roles, enabled flags, absent tasks) gives the same rows and decisions on both paths."""
     compiled, phased = twins(lwr_ellipse_with(VARIANTS[variant]))
     run_both(compiled, phased, 4000)
+
+
+def test_a_position_task_on_two_axes_equals_its_phases() -> None:
+    """A position task on the x and z axes only (a target without y): the kernel picks the same rows."""
+    config = lwr_ellipse_with(_set(position__axes=[0, 2], position__target=[0.15, 0.1]))
+    config["schedule"] = None
+    compiled, phased = twins(config)
+    run_both(compiled, phased, 2000)
 
 
 def test_live_edits_reach_the_compiled_step() -> None:
@@ -229,7 +239,7 @@ def test_tasks_added_live_equal_their_phases() -> None:
         sim.add_task("orientation")
         sim.set_params({"controller": "set-based"})
         sim.add_task("joint_limits")
-    assert compiled.controller.compiled is not None and phased.controller.compiled is None
+    assert isinstance(compiled.controller.running, CompiledStep) and isinstance(phased.controller.running, PhasedStep)
     run_both(compiled, phased, 3000, _drive_arm("set-based"))
     for sim in (compiled, phased):
         sim.set_params({"controller": "tpm-paper"})

@@ -154,7 +154,7 @@ def test_a_command_that_timed_out_is_never_applied(usm: Session) -> None:
     import threading
 
     before = usm.snapshot.target_position.copy()
-    stepping = threading.Thread(target=lambda: usm.call("step", timeout=60.0, n=10000))
+    stepping = threading.Thread(target=lambda: usm.call("step", timeout=60.0, n=100_000))  # seconds of work
     stepping.start()
     time.sleep(0.2)
     with pytest.raises(SessionError, match="will not be applied"):

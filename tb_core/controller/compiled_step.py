@@ -1,14 +1,15 @@
 """A controller's step as one compiled call: every task evaluated, the references, the stack policy and the solve
 (with the set-based mode selection) in one numba kernel on pinocchio's live arrays.
 
-`CompiledStep.plan(controller)` packs a controller's stack once per configuration into a plan, one row per entry
-(`plan_i`, `plan_f`; the set-based scalars in `sb_i`, `sb_f`), or answers None for a stack it does not run (an
-orientation task). `step` then makes three calls: pinocchio's kinematics, the distances when they need python-fcl
+`CompiledStep(controller)` packs a controller's stack once per configuration into a plan, one row per entry
+(`plan_i`, `plan_f`; the set-based scalars in `sb_i`, `sb_f`), for every task kind of the configuration.
+`step` then makes three calls: pinocchio's kinematics, the distances when they need python-fcl
 (witness points; fixed control points are measured inside the kernel), and the kernel; the saturation stage, when
 configured, stays the controller's. The kernel calls the same compiled functions as the phase-by-phase path
 (`point_kinematics`, `pointing_kernel`, `manipulability_task_kernel`, `point_proximity`, `relaxed_rows`, the
-references, `algorithm1_kernel`, `solve_kernel`, `select_mode_kernel`), so the math has one source;
-`tests/test_compiled_stack.py` runs both paths on the same scenarios and checks that they agree step by step.
+references, `algorithm1_kernel`, `solve_kernel`, `select_mode_kernel`), so the math has one source; the tasks'
+own phase-by-phase step in Python (`tests/phased_step.py`) is the reference `tests/test_compiled_stack.py` holds it
+to, step by step.
 
 What the step measured comes back in one array (`out`, laid out at planning) and one array of codes; the report's
 evaluations are views of `out`.
@@ -28,7 +29,7 @@ from tb_core.controller.stack_tasks import backward_jdot_v_kernel
 from tb_core.repulsion import magnitude_kernel
 from tb_core.robot import point_kinematics
 from tb_core.solvers.set_based import SOLVER_CODES, select_mode_kernel, solve_kernel
-from tb_core.stack_policy import algorithm1_kernel, avoidance_placement
+from tb_core.stack_policy import CA_NONE, algorithm1_kernel, avoidance_placement
 from tb_core.tasks import TaskEval
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
 from tb_core.tasks.collision import relaxed_rows, repulsion_direction
@@ -46,8 +47,8 @@ if TYPE_CHECKING:
 K_POSITION, K_PLANAR_POSE, K_ORIENTATION, K_POINTING, K_MANIPULABILITY, K_JOINT_LIMITS, K_AVOIDANCE = range(7)
 R_EQUALITY, R_INEQUALITY, R_SET_BASED = range(3)
 # plan_i, a row per entry: what it is, where its frame and rows are, where its outputs go
-(I_KIND, I_ROLE, I_ENABLED, I_FRAME, I_ROW0, I_ROWS, I_SHARES, I_SB0, I_N_SB, I_REACH, I_MEASURE, I_M_ROWS,
- I_M_ROW0, O_VALUE, O_ERROR, O_J, O_JDOT, N_PLAN_I) = range(13 + 4 + 1)  # fmt: skip
+(I_KIND, I_ROLE, I_ENABLED, I_FRAME, I_ROWS, I_FRAME_ROWS, I_SHARES, I_SB0, I_N_SB, I_REACH, I_MEASURE,
+ I_FIRST_JOINT, O_VALUE, O_ERROR, O_J, O_JDOT, N_PLAN_I) = range(12 + 4 + 1)  # fmt: skip
 # plan_f, a row per entry: gains, reach, the pointing axis
 F_KP, F_KD, F_K, F_REACH, F_REACH_MIN, F_REACH_MAX, F_AXIS, N_PLAN_F = 0, 1, 2, 3, 6, 7, 8, 11
 # sb_i / sb_f, a row per set-based scalar: the joint of a joint limit; bounds, gain, bounds while frozen
@@ -128,8 +129,8 @@ class CompiledStep:
             c[C_EE_REPULSION] = avoidance.ee_repulsion_params is not None
             if avoidance.ee_repulsion_params is not None:
                 f[G_EE : G_EE + 3] = avoidance.ee_repulsion_params
-            if isinstance(controller._proximity, PointProximity):
-                self.fixed_points = controller._proximity
+            if isinstance(controller.distances, PointProximity):
+                self.fixed_points = controller.distances
                 c[C_FIXED_POINTS] = 1
                 n_points = len(self.fixed_points.frame_ids)
         self.cp_frames = np.zeros(0, dtype=np.int64) if self.fixed_points is None else self.fixed_points.frame_ids
@@ -149,11 +150,13 @@ class CompiledStep:
             c[key] = size
             size += n
         self.size = size
-        self.m_rows = np.zeros((T, 6), dtype=np.int64)  # a manipulability entry's rows
+        # per entry, the rows it takes of its frame's (6 x nv) Jacobian: a position's axes, a manipulability's rows
+        self.frame_rows = np.zeros((T, 6), dtype=np.int64)
         for k, t in enumerate(tasks):
-            if t.kind == "manipulability":
-                rows = np.asarray(t.task.rows, dtype=np.int64)
-                self.m_rows[k, : len(rows)] = rows
+            rows = t.task.axes if t.kind in ("position", "base_position") else \
+                t.task.rows if t.kind == "manipulability" else []  # type: ignore[attr-defined]  # fmt: skip
+            self.frame_rows[k, : len(rows)] = rows
+            self.plan_i[k, I_FRAME_ROWS] = len(rows)
         self.inputs = np.zeros((T, N_INPUTS))
         self.prev_J = np.zeros((T, 3, nv))
         self.prev_placements = np.zeros_like(robot.placements)
@@ -185,48 +188,48 @@ class CompiledStep:
             self.sb_f[i, SB_HELD_LOWER], self.sb_f[i, SB_HELD_UPPER], self.sb_f[i, SB_HAS_HELD] = held.lower, \
                 held.upper, 1.0  # fmt: skip
 
-    @classmethod
-    def plan(cls, c: Controller) -> CompiledStep | None:
-        """The compiled step of a controller, or None when its stack holds what the kernel does not run."""
-        for t in c.tasks:
-            if t.kind not in _KINDS:
-                return None
-            if t.task is not None and None in (t.task.gain, t.task.damping, t.task.velocity_gain):
-                return None
-            if t.kind in ("position", "base_position") and not isinstance(t.task._rows, slice):  # type: ignore[attr-defined]
-                return None
-            if t.kind == "avoidance" and t.role == "set-based" and t.entry.form != "relaxed":
-                return None
-        return cls(c)
-
     def reset(self) -> None:
         """Forget the previous step (the backward differences start again from zero, nothing was frozen)."""
         self.has_prev[:] = 0
         self.frozen_prev[:] = 0
 
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
+        proximity = self.sense(q, v)
+        return self.report(*self.solve(dt, proximity), q, v, dt)
+
+    def sense(self, q: np.ndarray, v: np.ndarray) -> Proximity | None:
+        """Pinocchio's kinematics, the entries' inputs, and the distances when python-fcl measures them."""
         c, robot = self.c, self.c.robot
         robot.update(q, v, with_jdot=c.with_jdot)
-        inputs = self.inputs
         for feed in self._feeds:
-            feed(inputs)
-        proximity, prox_i, prox_f = None, _NO_PROXIMITY_I, _NO_PROXIMITY_F
-        if c._proximity is not None and self.fixed_points is None:
-            e = c.avoidance.entry  # type: ignore[union-attr]
-            proximity = c._proximity.measure(robot, c.obstacles, e.eps2, e.eps_ee, always_normal=e.role == "set-based")
-            prox_i, prox_f = _pack_proximity(proximity)
+            feed(self.inputs)
+        if c.distances is None or self.fixed_points is not None:
+            return None
+        e = c.avoidance.entry  # type: ignore[union-attr]
+        return c.distances.measure(robot, c.obstacles, e.eps2, e.eps_ee, always_normal=e.role == "set-based")
+
+    def solve(self, dt: float, proximity: Proximity | None) -> tuple[np.ndarray, list[int], Proximity | None]:
+        """The kernel: every entry evaluated, the references, the policy and the solve, into (out, codes)."""
+        c, robot = self.c, self.c.robot
+        prox_i, prox_f = (_NO_PROXIMITY_I, _NO_PROXIMITY_F) if proximity is None else _pack_proximity(proximity)
         out, codes = np.empty(self.size), np.zeros(self.codes_size, dtype=np.int64)
         Rb = robot.base_rotation() if robot.root != "fixed" else _IDENTITY
         obstacles = c.obstacles
         stack_kernel(robot.placements, robot.joint_jacobians, robot.joint_jacobian_rates, robot._supports, robot.q,
-                     robot.v, dt, Rb, self.plan_i, self.plan_f, self.m_rows, self.sb_i, self.sb_f, self.ctrl_i,
-                     self.ctrl_f, self.monitor_rows, inputs, self.cp_frames, self.cp_offsets, obstacles.centres,
+                     robot.v, dt, Rb, self.plan_i, self.plan_f, self.frame_rows, self.sb_i, self.sb_f, self.ctrl_i,
+                     self.ctrl_f, self.monitor_rows, self.inputs, self.cp_frames, self.cp_offsets, obstacles.centres,
                      obstacles.radii, prox_i, prox_f, self.prev_J, self.prev_placements, self.prev_J_world,
                      self.has_prev, self.frozen_prev, out, codes)  # fmt: skip
         code = codes.tolist()
         if code[K_BAD_REPULSION]:
             raise ValueError(f"{c.avoidance.name}: bad repulsion direction "  # type: ignore[union-attr]
                              f"{out[self.at_normal].tolist()}")  # fmt: skip
+        return out, code, proximity
+
+    def report(self, out: np.ndarray, code: list[int], proximity: Proximity | None, q: np.ndarray, v: np.ndarray,
+               dt: float) -> StepReport:  # fmt: skip
+        """The saturated command and the step's record, as views of `out`."""
+        c = self.c
         command = out[self.at_command]
         if not all_finite(command):
             raise FloatingPointError(f"{c.config.solver} returned a non-finite command {command.tolist()}")
@@ -245,7 +248,7 @@ class CompiledStep:
         placement = code[K_PLACEMENT]
         if placement < 0:
             avoid = c.avoidance
-            placement = avoidance_placement(order, avoid.name, c.position_name) if avoid is not None else 0
+            placement = CA_NONE if avoid is None else avoidance_placement(order, avoid.name, c.position_name)
         manipulability = out[self.at_scalars][S_MANIPULABILITY]
         return StepReport(c.saturate(command, q, v, dt), tuple(order), code[K_MODE], tuple(frozen), proximity,
                           placement, float(manipulability), evaluations, c.tasks)  # fmt: skip
@@ -326,21 +329,18 @@ def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray, robot: Any) -> i
     if task is not None:
         frow[F_KP], frow[F_KD], frow[F_K] = task.gain, task.damping, task.velocity_gain
     if t.kind in ("position", "base_position"):
-        rows = task._rows  # type: ignore[attr-defined]
-        row[I_FRAME], row[I_ROW0], row[I_ROWS] = task.frame_id, rows.start, rows.stop - rows.start  # type: ignore[attr-defined]
+        row[I_FRAME], row[I_ROWS] = task.frame_id, len(task.axes)  # type: ignore[attr-defined]
         if task.reach is not None:  # type: ignore[attr-defined]
             row[I_REACH] = 1
             frow[F_REACH : F_REACH + 3], frow[F_REACH_MIN], frow[F_REACH_MAX] = task.reach  # type: ignore[attr-defined]
-    elif t.kind == "planar_pose":
-        row[I_FRAME], row[I_ROWS] = task.frame_id, 3  # type: ignore[attr-defined]
-    elif t.kind == "orientation":
+    elif t.kind == "planar_pose" or t.kind == "orientation":
         row[I_FRAME], row[I_ROWS] = task.frame_id, 3  # type: ignore[attr-defined]
     elif t.kind == "pointing":
         row[I_FRAME], row[I_ROWS] = task.frame_id, 1  # type: ignore[attr-defined]
         frow[F_AXIS : F_AXIS + 3] = task.axis_local  # type: ignore[attr-defined]
     elif t.kind == "manipulability":
         row[I_FRAME], row[I_ROWS], row[I_MEASURE] = task.frame_id, 1, MEASURES[task.measure]  # type: ignore[attr-defined]
-        row[I_M_ROWS], row[I_M_ROW0] = len(task.rows), task.joints.start  # type: ignore[attr-defined]
+        row[I_FIRST_JOINT] = task.joints.start  # type: ignore[attr-defined]
     elif t.kind == "joint_limits":
         row[I_ROWS] = len(t.set_based_tasks())
     else:  # avoidance
@@ -397,7 +397,7 @@ def _feed(t: StackTask, k: int) -> Any:
 @njit(cache=True)
 def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarray, supports: np.ndarray,
                  q: np.ndarray, v: np.ndarray, dt: float, Rb: np.ndarray, plan_i: np.ndarray, plan_f: np.ndarray,
-                 m_rows: np.ndarray, sb_i: np.ndarray, sb_f: np.ndarray, ctrl_i: np.ndarray, ctrl_f: np.ndarray,
+                 frame_rows: np.ndarray, sb_i: np.ndarray, sb_f: np.ndarray, ctrl_i: np.ndarray, ctrl_f: np.ndarray,
                  monitor_rows: np.ndarray, inputs: np.ndarray, cp_frames: np.ndarray, cp_offsets: np.ndarray,
                  O: np.ndarray, radii: np.ndarray, prox_i: np.ndarray, prox_f: np.ndarray, prev_J: np.ndarray,
                  prev_placements: np.ndarray, prev_J_world: np.ndarray, has_prev: np.ndarray,
@@ -452,8 +452,9 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
         row_in, f = inputs[k], plan_i[k, I_FRAME]
         if kind == K_POSITION:
             p, _, J_f, jdot_f = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
-            r0 = plan_i[k, I_ROW0]
-            value[:], J[:], jdot[:] = p[r0 : r0 + n], J_f[r0 : r0 + n], jdot_f[r0 : r0 + n]
+            for i in range(n):
+                a = frame_rows[k, i]
+                value[i], J[i], jdot[i] = p[a], J_f[a], jdot_f[a]
             target = row_in[IN_DESIRED : IN_DESIRED + n].copy()
             if plan_i[k, I_REACH] == 1:
                 target = nearest_reachable(target, value.copy(), plan_f[k, F_REACH : F_REACH + 3].copy(),
@@ -480,8 +481,8 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
             error[0] = row_in[IN_DESIRED] - pv[0]
         elif kind == K_MANIPULABILITY:
             _, _, J_f, _ = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
-            mv, mJ = manipulability_task_kernel(J_f, plan_i[k, I_M_ROW0], Rb, m_rows[k, : plan_i[k, I_M_ROWS]].copy(),
-                                                plan_i[k, I_MEASURE])  # fmt: skip
+            rows = frame_rows[k, : plan_i[k, I_FRAME_ROWS]].copy()
+            mv, mJ = manipulability_task_kernel(J_f, plan_i[k, I_FIRST_JOINT], Rb, rows, plan_i[k, I_MEASURE])
             value[0], J[0] = mv, mJ[0]
             error[0] = 0.0 - mv  # (its desired value is 0: only its set matters)
         elif kind == K_JOINT_LIMITS:

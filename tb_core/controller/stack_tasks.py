@@ -1,7 +1,9 @@
-"""The live form of a task entry: the library task it builds, how it is measured and the levels it adds.
+"""The live form of a task entry: the library task it builds and the parameters the step reads of it.
 
 One class per role family, one builder per kind (`build`). An entry is rebuilt whenever its configuration changes,
-so the entry (`config.py`) is the only source of its parameters.
+so the entry (`config.py`) is the only source of its parameters. The step itself is the controller's
+(`compiled_step`); how each family is measured and referenced is written out, one entry at a time, in the
+reference the step is tested against (`tests/phased_step.py`).
 """
 
 from __future__ import annotations
@@ -15,10 +17,8 @@ import pinocchio as pin
 from numba import njit
 
 from tb_core import config as cfg
-from tb_core.controller.proximity import Proximity
-from tb_core.repulsion import check_repulsion, magnitude_kernel
-from tb_core.robot import KinematicsSnapshot, RobotModel
-from tb_core.solvers.set_based import EqualityLevel, Level, SetBasedLevel
+from tb_core.repulsion import check_repulsion
+from tb_core.robot import RobotModel
 from tb_core.tasks import (
     AvoidanceTask3D,
     BasePositionTask,
@@ -36,7 +36,8 @@ from tb_core.tasks import (
 
 
 class StackTask:
-    """An equality task of the stack: its reference at the controller's level (TPM paper, eq. 12; set-based eq. 7)."""
+    """An equality task of the stack, with its reference at the controller's level (TPM paper, eq. 12; set-based
+    paper, eq. 7)."""
 
     def __init__(self, entry: Any, task: Task) -> None:
         self.entry = entry
@@ -46,24 +47,12 @@ class StackTask:
         # evaluations are shared between entries (and the manipulability monitor) with equal keys
         self.key: tuple | None = None
 
-    def evaluate(self, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
-        """This step's value, error, Jacobian and Jdot v; None when the task cannot be measured now."""
-        return self.task.evaluate(robot)
-
-    def in_stack(self, ev: TaskEval) -> bool:
-        return True
-
     def set_based_tasks(self) -> list[SetBasedTask]:
         """The scalar set-based tasks of this entry in its set-based role (none for an equality)."""
         set_based = getattr(self, "set_based", None)
         if set_based is None:
             return []
         return set_based if isinstance(set_based, list) else [set_based]
-
-    def levels(self, ev: TaskEval, acceleration: bool, v: np.ndarray) -> list[Level]:
-        task = self.task
-        rate = task.acceleration_reference(ev, v) if acceleration else task.velocity_reference(ev)
-        return [EqualityLevel(self.name, ev.jacobian, rate)]
 
     def summary(self, ev: TaskEval | None) -> tuple[float, float]:
         """(value, error) as one number each, for reports: the norm of a vector."""
@@ -73,29 +62,14 @@ class StackTask:
             return float(ev.value[0]), float(ev.error[0])
         return float(np.linalg.norm(ev.value)), float(math.sqrt(float(ev.error @ ev.error)))
 
-    def backward_jdot_v(self, ev: TaskEval, v: np.ndarray, dt: float, previous: np.ndarray | None,
-                        previous_kinematics: KinematicsSnapshot | None) -> np.ndarray:  # fmt: skip
-        """Jdot v as (J_k - J_k-1) / dt v from the Jacobian recorded at the previous step (zero at the first)."""
-        if previous is None:
-            return np.zeros(ev.jacobian.shape[0])
-        return backward_jdot_v_kernel(ev.jacobian, previous, dt, v)
-
 
 class PointingStackTask(StackTask):
     """The pointing cone: an equality on its surface (eq. 16), an inequality in the stack only while the axis is
     outside (eq. 21), or cos(alpha) >= cos(alpha_d) as a set-based task."""
 
-    def in_stack(self, ev: TaskEval) -> bool:
-        return self.role != "inequality" or self.task.is_active(ev)  # type: ignore[attr-defined]
-
     def __init__(self, entry: cfg.PointingEntry, task: PointingTask) -> None:
         super().__init__(entry, task)
         self.set_based = SetBasedTask(None, math.cos(task.half_angle), math.inf, name=entry.name, gain=entry.gains.k)
-
-    def levels(self, ev: TaskEval, acceleration: bool, v: np.ndarray) -> list[Level]:
-        if self.role == "set-based":
-            return [SetBasedLevel(self.set_based, float(ev.value[0]), ev.jacobian)]
-        return super().levels(ev, acceleration, v)
 
 
 class SetBasedStackTask(StackTask):
@@ -107,17 +81,6 @@ class SetBasedStackTask(StackTask):
         self.task = task  # type: ignore[assignment]
         self.set_based = set_based
         self.key = None
-
-    def evaluate(self, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
-        if self.task is not None:
-            return self.task.evaluate(robot)
-        # joint limits: every joint its own scalar task, stacked here in one evaluation
-        evs = [sb.task.evaluate(robot) for sb in self.set_based]  # type: ignore[union-attr]
-        return TaskEval(np.concatenate([e.value for e in evs]), np.zeros(len(evs)),
-                        np.vstack([e.jacobian for e in evs]), None)  # fmt: skip
-
-    def levels(self, ev: TaskEval, acceleration: bool, v: np.ndarray) -> list[Level]:
-        return [SetBasedLevel(sb, float(ev.value[i]), ev.jacobian[i : i + 1]) for i, sb in enumerate(self.set_based)]
 
     def summary(self, ev: TaskEval | None) -> tuple[float, float]:
         if ev is None:
@@ -141,29 +104,6 @@ class AvoidanceStackTask(StackTask):
         # repulsion itself)
         self.body_repulsion = _repulsion_params(entry.body_repulsion)
         self.ee_repulsion_params = None if entry.ee_repulsion is None else _repulsion_params(entry.ee_repulsion)
-        self._point: tuple[int, np.ndarray] | None = None
-
-    def evaluate(self, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
-        e = self.entry
-        if proximity is None or proximity.critical < 0:
-            return None
-        if self.role == "equality" and not proximity.d_minimal < e.eps2:
-            return None
-        task = self.task
-        task.set_point(proximity.frame_id, proximity.offset_local)  # type: ignore[attr-defined]
-        magnitude = magnitude_kernel(proximity.d_minimal, *self.body_repulsion, e.eps2)  # TPM paper, eq. 23
-        task.set_repulsion(proximity.normal, magnitude)  # type: ignore[attr-defined]
-        self._point = (proximity.frame_id, proximity.offset_local)
-        ev = task.evaluate(robot)
-        if self.role == "set-based":
-            # d(distance)/dt = n . pdot of the critical point: the relaxed row n^T J_c is the distance's gradient
-            return ev._replace(value=np.array([proximity.d_minimal]))
-        return ev
-
-    def levels(self, ev: TaskEval, acceleration: bool, v: np.ndarray) -> list[Level]:
-        if self.role == "set-based":
-            return [SetBasedLevel(self.set_based, float(ev.value[0]), ev.jacobian)]
-        return super().levels(ev, acceleration, v)
 
     def summary(self, ev: TaskEval | None) -> tuple[float, float]:
         """The critical distance and how far it is below eps1 (as a set-based task; an equality has no error)."""
@@ -172,28 +112,9 @@ class AvoidanceStackTask(StackTask):
         d = float(ev.value[0])
         return d, max(0.0, self.entry.eps1 - d)
 
-    def ee_repulsion(self, proximity: Proximity) -> np.ndarray | None:
-        """TPM paper, eq. 30: the EE's repulsion r(D_min_ee) n_ee, added to the EE position task's reference."""
-        e = self.entry
-        if self.ee_repulsion_params is None or proximity.n_ee is None:
-            return None
-        return magnitude_kernel(proximity.d_min_ee, *self.ee_repulsion_params, e.eps_ee) * proximity.n_ee
-
     def repulsion_vector(self) -> np.ndarray:
         task = self.task
         return task.magnitude * task.direction  # type: ignore[attr-defined]
-
-    def backward_jdot_v(self, ev: TaskEval, v: np.ndarray, dt: float, previous: np.ndarray | None,
-                        previous_kinematics: KinematicsSnapshot | None) -> np.ndarray:  # fmt: skip
-        """The point critical now, its Jacobian on this step's and on the previous step's frame (as the authors'
-        backward differences take it: the critical point may have changed since)."""
-        assert self._point is not None
-        frame_id, offset = self._point
-        if previous_kinematics is None:
-            return np.zeros(ev.jacobian.shape[0])
-        J = self.task.point_jacobian  # type: ignore[attr-defined]  # this step's, from the evaluation
-        jdot_v = backward_jdot_v_kernel(J, previous_kinematics.point_jacobian(frame_id, offset), dt, v)
-        return np.array([self.task.direction @ jdot_v]) if self.entry.form == "relaxed" else jdot_v  # type: ignore[attr-defined]
 
 
 def _repulsion_params(repulsion: cfg.Repulsion) -> tuple[float, float, float]:
