@@ -28,7 +28,7 @@ from pink.exceptions import PinkError
 from pink.tasks import FrameTask, PostureTask
 from qpsolvers.exceptions import QPError
 
-from bench.pose_posture import DT, POSE_GAIN, POSTURE_GAIN, Q0, EEProbe, SrmtpPosePosture, ellipse, target_rotation
+from bench.pose_posture import DT, POSE_GAIN, POSTURE_GAIN, Q0, CompiledPosePosture, EEProbe, ellipse, target_rotation
 from bench.report import us_stats
 from tb_core.robots import LWR_EE_FRAME, load_lwr
 
@@ -102,7 +102,7 @@ def run(quick: bool) -> dict[str, Any]:
     solver, solver_medians = fastest_solver(model, rotation_d, 150 if quick else 400)
     log.info("pink: fastest QP solver %s (%s)", solver, ", ".join(f"{k} {v:.0f} us" for k, v in solver_medians.items()))
     controllers = {
-        "ours": SrmtpPosePosture(robot, rotation_d),
+        "ours": CompiledPosePosture(robot, rotation_d),
         "pink": PinkPosePosture(model, rotation_d, solver, []),
         "pink_limits": PinkPosePosture(model, rotation_d, solver, None),
     }

@@ -14,10 +14,11 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from tb_core.config import ControllerConfig
+from tb_core.controller import Controller
+from tb_core.obstacles import Obstacles
 from tb_core.robot import RobotModel
-from tb_core.robots import LWR_EE_FRAME
-from tb_core.solvers import srmtp
-from tb_core.tasks import FrameOrientationTask, FramePositionTask, PostureTask
+from tb_core.robots import LWR_EE_FRAME, load_lwr
 
 # TPM paper, section IV-A: initial configuration of the LWR
 Q0 = np.array([0.923, -0.854, 0.903, 1.195, 0.971, 1.796, 0.0])
@@ -57,40 +58,48 @@ class EEProbe:
         return float(np.linalg.norm(ellipse(t) - p))
 
 
-class SrmtpPosePosture:
-    """One control step in phases: kinematics, stack assembly, srmtp solve, integration."""
+def pose_posture_controller(robot: RobotModel | None = None, rotation_d: np.ndarray | None = None) -> Controller:
+    """The EE pose (position and R_d, gain POSE_GAIN) above the posture (toward q0, gain POSTURE_GAIN), srmtp at the
+    velocity level: the library's controller, its step compiled."""
+    robot = load_lwr() if robot is None else robot
+    rotation = target_rotation(robot.model) if rotation_d is None else rotation_d
+    q = pin.Quaternion(rotation)
+    config = ControllerConfig(solver="srmtp", level="velocity", stack=[
+        {"name": "pose", "kind": "pose", "frame": LWR_EE_FRAME, "position": ellipse(0.0).tolist(),
+         "orientation": [q.w, q.x, q.y, q.z], "gains": {"k": POSE_GAIN}},
+        {"name": "posture", "kind": "posture", "target": Q0.tolist(), "gains": {"k": POSTURE_GAIN}},
+    ])  # fmt: skip
+    return Controller(robot, config, Obstacles(), ee_frame=LWR_EE_FRAME)
 
-    phases = ("kinematics", "assembly", "solve", "integrate")
+
+class CompiledPosePosture:
+    """One control step of `pose_posture_controller`, whole or in its parts: sense, kernel, report, integration."""
+
+    phases = ("sense", "kernel", "report", "integrate")
 
     def __init__(self, robot: RobotModel, rotation_d: np.ndarray) -> None:
-        self.robot = robot
-        self.position = FramePositionTask("ee_position", robot, LWR_EE_FRAME, ellipse(0.0), gain=POSE_GAIN)
-        self.orientation = FrameOrientationTask("ee_orientation", robot, LWR_EE_FRAME, rotation_d, gain=POSE_GAIN)
-        self.posture = PostureTask("posture", robot, Q0, gain=POSTURE_GAIN)
+        self.controller = pose_posture_controller(robot, rotation_d)
+        self.running = self.controller.running
+        self.pose = self.controller.by_name["pose"].task
+        self.zero = np.zeros(robot.nv)  # the joint velocity, unread at the velocity level
         self.q = Q0.copy()
         self.k = 0
 
-    def kinematics(self) -> None:
-        r = self.robot
-        self.position.set_desired(ellipse(self.k * DT))
-        r.update(self.q)
-        self._evals = (self.position.evaluate(r), self.orientation.evaluate(r), self.posture.evaluate(r))
+    def sense(self) -> None:
+        self.pose.set_desired(ellipse(self.k * DT))
+        self.proximity = self.running.sense(self.q, self.zero)
 
-    def assembly(self) -> None:
-        ev_p, ev_o, ev_q = self._evals
-        J_pose = np.vstack((ev_p.jacobian, ev_o.jacobian))
-        rate_pose = np.concatenate((self.position.velocity_reference(ev_p), self.orientation.velocity_reference(ev_o)))
-        self._stack = ([J_pose, ev_q.jacobian], [rate_pose, self.posture.velocity_reference(ev_q)])
+    def kernel(self) -> None:
+        self.solved = self.running.solve(DT, self.proximity)
 
-    def solve(self) -> None:
-        self._v = srmtp(*self._stack)
+    def report(self) -> None:
+        self._v = self.running.report(*self.solved, self.q, self.zero, DT).command
 
     def integrate(self) -> None:
         self.q = self.q + self._v * DT
         self.k += 1
 
     def step(self) -> None:
-        self.kinematics()
-        self.assembly()
-        self.solve()
+        self.pose.set_desired(ellipse(self.k * DT))
+        self._v = self.controller.step(self.q, self.zero, DT).command
         self.integrate()

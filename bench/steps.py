@@ -18,7 +18,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from bench.pose_posture import SrmtpPosePosture, target_rotation
+from bench.pose_posture import CompiledPosePosture, target_rotation
 from bench.report import us_stats
 from tb_core import scenarios
 from tb_core.robots import load_lwr
@@ -127,7 +127,7 @@ def _scenario_pair(name: str, n_steps: int, warmup: int) -> dict[str, Any]:
 def _pose_posture_pair(n_steps: int, warmup: int) -> dict[str, Any]:
     robots = load_lwr(), load_lwr()
     rotation_d = target_rotation(robots[0].model)
-    whole, phased = (SrmtpPosePosture(r, rotation_d) for r in robots)
+    whole, phased = (CompiledPosePosture(r, rotation_d) for r in robots)
 
     def state_diff() -> float:
         return float(np.abs(whole.q - phased.q).max())

@@ -144,6 +144,22 @@ class OrientationEntry(_Entry):
     target: Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)] = [1.0, 0.0, 0.0, 0.0]
 
 
+class PoseEntry(_Entry):
+    """A frame's position and orientation (a quaternion w, x, y, z) as one level of six rows."""
+
+    kind: Literal["pose"] = "pose"
+    frame: str
+    position: Vector3
+    orientation: Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)] = [1.0, 0.0, 0.0, 0.0]
+
+
+class PostureEntry(_Entry):
+    """The joints' configuration (a floating root's excepted), toward `target` (one number per joint)."""
+
+    kind: Literal["posture"] = "posture"
+    target: list[FiniteFloat] = Field(min_length=1)
+
+
 class PointingEntry(_Entry):
     """z_d . z_e of a frame's axis (TPM paper, eqs. 16-21): on the cone (equality), inside it (inequality), or
     cos(alpha) in [cos(half_angle), 1] as a set-based task."""
@@ -216,12 +232,12 @@ class AvoidanceEntry(_Entry):
 
 
 TaskEntry = Annotated[
-    PositionEntry | PlanarPoseEntry | BasePositionEntry | OrientationEntry | PointingEntry | ManipulabilityEntry
-    | JointLimitsEntry | AvoidanceEntry,
+    PositionEntry | PlanarPoseEntry | BasePositionEntry | OrientationEntry | PoseEntry | PostureEntry | PointingEntry
+    | ManipulabilityEntry | JointLimitsEntry | AvoidanceEntry,
     Field(discriminator="kind"),
 ]
-TASK_KINDS = ("position", "planar_pose", "base_position", "orientation", "pointing", "manipulability",
-              "joint_limits", "avoidance")  # fmt: skip
+TASK_KINDS = ("position", "planar_pose", "base_position", "orientation", "pose", "posture", "pointing",
+              "manipulability", "joint_limits", "avoidance")  # fmt: skip
 
 
 class Saturation(Strict):

@@ -194,7 +194,8 @@ class LiveEdits:
         """The task kinds this robot supports."""
         if self.robot.root == "planar":  # type: ignore[attr-defined]
             return ("planar_pose", "base_position", "manipulability", "joint_limits")
-        return ("position", "orientation", "pointing", "manipulability", "joint_limits", "avoidance")
+        return ("position", "orientation", "pose", "posture", "pointing", "manipulability", "joint_limits",
+                "avoidance")  # fmt: skip
 
     def add_task(self, kind: str) -> str:
         """Append a task of `kind` at the bottom of the stack, with defaults taken from the robot's current pose."""
@@ -238,6 +239,13 @@ class LiveEdits:
         if kind == "orientation":
             q = pin.Quaternion(ee.rotation)
             return {"kind": kind, "frame": frame, "target": [q.w, q.x, q.y, q.z], "gains": gains}
+        if kind == "pose":
+            q = pin.Quaternion(ee.rotation)
+            return {"kind": kind, "frame": frame, "position": ee.position.tolist(),
+                    "orientation": [q.w, q.x, q.y, q.z], "gains": gains}  # fmt: skip
+        if kind == "posture":  # the joints where they are, gently (below the other tasks, it takes what they leave)
+            return {"kind": kind, "target": robot.q[robot.n_base_q :].tolist(), "gains": {"kp": 1.0, "kd": 2.0,
+                                                                                          "k": 1.0}}  # fmt: skip
         if kind == "pointing":
             return {"kind": kind, "frame": frame, "direction": ee.rotation[:, 2].tolist(), "half_angle_deg": 20.0,
                     "gains": {"kp": 5.0, "kd": 2.0, "k": 5.0}}  # fmt: skip

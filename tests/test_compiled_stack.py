@@ -227,8 +227,9 @@ def test_the_swimming_manipulator_teleoperated_equals_its_phases() -> None:
 
 
 def test_tasks_added_live_equal_their_phases() -> None:
-    """lwr-teleop with an orientation task and joint limits added by a viewer, the avoidance made the 3-D task and
-    the pointing cone set-based: the same rows and decisions on both paths."""
+    """lwr-teleop with the avoidance made the 3-D task, and tasks added by a viewer: an orientation and a posture to
+    the TPM paper's controller, joint limits, a pose and a posture to the set-based one: the same rows and decisions
+    on both paths."""
     config = scenarios.load_config("lwr-teleop")
     for c in config["controllers"].values():
         for e in c["stack"]:
@@ -237,10 +238,32 @@ def test_tasks_added_live_equal_their_phases() -> None:
     compiled, phased = twins(config)
     for sim in (compiled, phased):
         sim.add_task("orientation")
+        sim.add_task("posture")
         sim.set_params({"controller": "set-based"})
         sim.add_task("joint_limits")
+        sim.add_task("pose")
+        sim.add_task("posture")
     assert isinstance(compiled.controller.running, CompiledStep) and isinstance(phased.controller.running, PhasedStep)
     run_both(compiled, phased, 3000, _drive_arm("set-based"))
     for sim in (compiled, phased):
         sim.set_params({"controller": "tpm-paper"})
     run_both(compiled, phased, 2000)
+
+
+def test_a_pose_over_a_posture_equals_its_phases() -> None:
+    """The benchmark's problem (an EE pose task above a posture task, srmtp at the velocity level) with the pose
+    target moving every step: the same command on both paths, and the pose error shrinks."""
+    from bench.pose_posture import Q0, pose_posture_controller
+
+    compiled, phased = pose_posture_controller(), pose_posture_controller()
+    phased.stepper = PhasedStep  # type: ignore[assignment]
+    phased.configure(phased.config)
+    pose = compiled.by_name["pose"].task, phased.by_name["pose"].task
+    q, dt = Q0.copy(), 0.005
+    for k in range(400):
+        for task in pose:
+            task.set_desired(task.position + np.array([0.0, 2e-4, 0.0]))
+        a, b = compiled.step(q, np.zeros(7), dt), phased.step(q, np.zeros(7), dt)
+        np.testing.assert_allclose(a.command, b.command, rtol=0, atol=ROW_TOLERANCE, err_msg=f"step {k}")
+        q = q + a.command * dt
+    assert np.linalg.norm(a.evaluations["pose"].error) < 0.05

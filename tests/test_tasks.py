@@ -22,6 +22,7 @@ from tb_core.tasks import (
     AvoidanceTask3D,
     BasePositionTask,
     FrameOrientationTask,
+    FramePoseTask,
     FramePositionTask,
     JointPositionTask,
     ManipulabilityTask,
@@ -68,6 +69,9 @@ def make_task(name: str, kind: str):
         return FramePositionTask("pos_sub", rob, MID[name], np.full(len(axes), 0.1), axes=axes)
     if kind == "orientation":
         return FrameOrientationTask("ori", rob, EE[name], random_rotation(np.random.default_rng(3)))
+    if kind == "pose":
+        return None if planar else FramePoseTask("pose", rob, EE[name], (0.2, 0.1, 0.3),
+                                                 random_rotation(np.random.default_rng(4)))  # fmt: skip
     if kind == "heading":
         return PlanarHeadingTask("psi", rob, EE[name], 0.3) if planar else None
     if kind == "posture":
@@ -102,6 +106,7 @@ VALUE_KINDS = [
     "position",
     "position_axes",
     "orientation",
+    "pose",
     "heading",
     "posture",
     "pointing",
@@ -131,6 +136,11 @@ def value_difference(task, rob: RobotModel, q_p: np.ndarray, q_m: np.ndarray) ->
     ev_m = task.evaluate(rob)
     if isinstance(task, FrameOrientationTask):
         return pin.log3(R_p @ rob.frame(task.frame_id).rotation.T)
+    if isinstance(task, FramePoseTask):  # the position's difference, then the rotation's
+        rob.update(q_p)
+        R_p = rob.frame(task.frame_id).rotation
+        rob.update(q_m)
+        return np.concatenate((ev_p.value[:3] - ev_m.value[:3], pin.log3(R_p @ rob.frame(task.frame_id).rotation.T)))
     if isinstance(task, PlanarHeadingTask):
         return np.angle(np.exp(1j * (ev_p.value - ev_m.value)))
     return ev_p.value - ev_m.value
@@ -542,7 +552,7 @@ def test_manipulability_has_no_acceleration_level():
 # ---------------------------------------------------------------------------------------------------- references
 
 
-REFERENCE_KINDS = ["position", "orientation", "heading", "posture", "pointing", "base_position", "joint"]
+REFERENCE_KINDS = ["position", "orientation", "pose", "heading", "posture", "pointing", "base_position", "joint"]
 
 
 @pytest.mark.parametrize(("name", "kind"), cases(REFERENCE_KINDS))
@@ -780,3 +790,18 @@ def test_posture_and_joint_limits_with_a_continuous_joint(tmp_path):
     assert len(limits) == 1 and (limits[0].lower, limits[0].upper) == (-1.0, 1.0)
     assert limits[0].task.evaluate(rob).value[0] == pytest.approx(0.2)
     np.testing.assert_array_equal(limits[0].task.evaluate(rob).jacobian, [[0.0, 1.0]])
+
+
+def test_pose_task_is_the_position_and_orientation_tasks_stacked():
+    """A pose task's value, error, Jacobian and Jdot v are the position task's above the orientation task's, on
+    the same frame and targets."""
+    rob = robot("lwr")
+    R_d = random_rotation(np.random.default_rng(7))
+    pose = FramePoseTask("pose", rob, EE["lwr"], (0.2, 0.1, 0.3), R_d)
+    position = FramePositionTask("p", rob, EE["lwr"], (0.2, 0.1, 0.3))
+    orientation = FrameOrientationTask("o", rob, EE["lwr"], R_d)
+    rng = np.random.default_rng(8)
+    rob.update(random_q(rob, rng), rng.normal(size=rob.nv), with_jdot=True)
+    ev, ev_p, ev_o = pose.evaluate(rob), position.evaluate(rob), orientation.evaluate(rob)
+    for field in ("value", "error", "jacobian", "jdot_v"):
+        np.testing.assert_array_equal(getattr(ev, field), np.concatenate((getattr(ev_p, field), getattr(ev_o, field))))

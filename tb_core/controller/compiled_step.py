@@ -44,7 +44,8 @@ if TYPE_CHECKING:
     from tb_core.controller.stack_tasks import StackTask
 
 # task kinds and roles, as the kernel numbers them
-K_POSITION, K_PLANAR_POSE, K_ORIENTATION, K_POINTING, K_MANIPULABILITY, K_JOINT_LIMITS, K_AVOIDANCE = range(7)
+(K_POSITION, K_PLANAR_POSE, K_ORIENTATION, K_POSE, K_POSTURE, K_POINTING, K_MANIPULABILITY, K_JOINT_LIMITS,
+ K_AVOIDANCE) = range(9)
 R_EQUALITY, R_INEQUALITY, R_SET_BASED = range(3)
 # plan_i, a row per entry: what it is, where its frame and rows are, where its outputs go
 (I_KIND, I_ROLE, I_ENABLED, I_FRAME, I_ROWS, I_FRAME_ROWS, I_SHARES, I_SB0, I_N_SB, I_REACH, I_MEASURE,
@@ -57,8 +58,8 @@ SB_LOWER, SB_UPPER, SB_GAIN, SB_HELD_LOWER, SB_HELD_UPPER, SB_HAS_HELD, N_SB_F =
 # ctrl_i / ctrl_f: the controller's settings
 (C_ACCELERATION, C_WITH_JDOT, C_BACKWARD, C_SOLVER, C_ALGORITHM1, C_POSITION, C_POINTING, C_AVOIDANCE, C_EE_TASK,
  C_FIXED_POINTS, C_AV_RELAXED, C_AV_MEAN, C_EE_REPULSION, C_MANIPULABILITY, C_MONITOR, C_MONITOR_SHARED,
- C_MONITOR_FRAME, C_MONITOR_MEASURE, C_MONITOR_FIRST, O_COMMAND, O_POINTS, O_NORMAL, O_N_EE, O_DIRECTION, O_SCALARS,
- N_CTRL_I) = range(19 + 6 + 1)  # fmt: skip
+ C_MONITOR_FRAME, C_MONITOR_MEASURE, C_MONITOR_FIRST, C_IN_RATE, C_IN_ACCELERATION, C_IN_DIRECTION, O_COMMAND,
+ O_POINTS, O_NORMAL, O_N_EE, O_DIRECTION, O_SCALARS, N_CTRL_I) = range(22 + 6 + 1)  # fmt: skip
 (G_NULL_DAMPING, G_TPM_EPS, G_TPM_LAMBDA, G_SMOOTHING, G_EPS1, G_EPS2, G_EPS_EE, G_D_EE_ABSENT, G_BODY, G_EE,
  N_CTRL_F) = 0, 1, 2, 3, 4, 5, 6, 7, 8, 11, 14  # fmt: skip
 # the scalars at out[O_SCALARS:]
@@ -67,12 +68,12 @@ S_D_MINIMAL, S_D_MIN_EE, S_MAGNITUDE, S_MANIPULABILITY, N_SCALARS = range(5)
 (K_N_LEVELS, K_MODE, K_PLACEMENT, K_CRITICAL, K_NEAREST, K_AV_EVALUATED, K_HAS_NORMAL, K_HAS_N_EE, K_BAD_REPULSION,
  K_LEVELS) = range(10)  # fmt: skip
 LEVEL_BASE = 1024
-# the dynamic inputs of an entry, a row per entry: desired value (a rotation's 9 numbers), its rate and
-# acceleration, a direction
-IN_DESIRED, IN_RATE, IN_ACCELERATION, IN_DIRECTION, N_INPUTS = 0, 9, 12, 15, 18
+# the dynamic inputs of an entry, a row per entry: its desired value first (a pose's position and rotation are 12
+# numbers), then its rate, its acceleration and a direction, where ctrl_i's C_IN_* say
+IN_DESIRED = 0
 _KINDS = {"position": K_POSITION, "base_position": K_POSITION, "planar_pose": K_PLANAR_POSE,
-          "orientation": K_ORIENTATION, "pointing": K_POINTING, "manipulability": K_MANIPULABILITY,
-          "joint_limits": K_JOINT_LIMITS, "avoidance": K_AVOIDANCE}  # fmt: skip
+          "orientation": K_ORIENTATION, "pose": K_POSE, "posture": K_POSTURE, "pointing": K_POINTING,
+          "manipulability": K_MANIPULABILITY, "joint_limits": K_JOINT_LIMITS, "avoidance": K_AVOIDANCE}  # fmt: skip
 _ROLES = {"equality": R_EQUALITY, "inequality": R_INEQUALITY, "set-based": R_SET_BASED}
 
 
@@ -157,8 +158,11 @@ class CompiledStep:
                 t.task.rows if t.kind == "manipulability" else []  # type: ignore[attr-defined]  # fmt: skip
             self.frame_rows[k, : len(rows)] = rows
             self.plan_i[k, I_FRAME_ROWS] = len(rows)
-        self.inputs = np.zeros((T, N_INPUTS))
-        self.prev_J = np.zeros((T, 3, nv))
+        most = max(3, *self.rows)  # rows of the largest entry
+        desired = max(12, most)
+        c[C_IN_RATE], c[C_IN_ACCELERATION], c[C_IN_DIRECTION] = desired, desired + most, desired + 2 * most
+        self.inputs = np.zeros((T, desired + 2 * most + 3))
+        self.prev_J = np.zeros((T, most, nv))
         self.prev_placements = np.zeros_like(robot.placements)
         self.prev_J_world = np.zeros((6, nv), order="F")
         self.has_prev = np.zeros(T + 1, dtype=np.int64)  # per entry, then the kinematics
@@ -177,7 +181,8 @@ class CompiledStep:
             shares = tasks[row[I_SHARES]].name if row[I_SHARES] >= 0 else ""
             self._views.append((t.name, shares, t.kind == "avoidance", at[O_VALUE], at[O_ERROR], at[O_J], (n, nv),
                                 at[O_JDOT]))  # fmt: skip
-        self._feeds = [feed for k, t in enumerate(tasks) if (feed := _feed(t, k)) is not None]
+        at = (int(c[C_IN_RATE]), int(c[C_IN_ACCELERATION]), int(c[C_IN_DIRECTION]))
+        self._feeds = [feed for k, t in enumerate(tasks) if (feed := _feed(t, k, *at)) is not None]
 
     def _plan_set_based(self, i: int, s: Any, held: Any) -> None:
         task = s.task
@@ -333,8 +338,12 @@ def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray, robot: Any) -> i
         if task.reach is not None:  # type: ignore[attr-defined]
             row[I_REACH] = 1
             frow[F_REACH : F_REACH + 3], frow[F_REACH_MIN], frow[F_REACH_MAX] = task.reach  # type: ignore[attr-defined]
-    elif t.kind == "planar_pose" or t.kind == "orientation":
+    elif t.kind in ("planar_pose", "orientation"):
         row[I_FRAME], row[I_ROWS] = task.frame_id, 3  # type: ignore[attr-defined]
+    elif t.kind == "pose":
+        row[I_FRAME], row[I_ROWS] = task.frame_id, 6  # type: ignore[attr-defined]
+    elif t.kind == "posture":
+        row[I_FRAME], row[I_FIRST_JOINT], row[I_ROWS] = task.q_offset, task.n_base, task.dim  # type: ignore[attr-defined]
     elif t.kind == "pointing":
         row[I_FRAME], row[I_ROWS] = task.frame_id, 1  # type: ignore[attr-defined]
         frow[F_AXIS : F_AXIS + 3] = task.axis_local  # type: ignore[attr-defined]
@@ -348,7 +357,7 @@ def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray, robot: Any) -> i
     return int(row[I_ROWS])
 
 
-def _feed(t: StackTask, k: int) -> Any:
+def _feed(t: StackTask, k: int, rate: int, acceleration: int, direction: int) -> Any:
     """What the kernel reads of an entry every step (its desired value, rate, acceleration, direction), copied into
     its row of the inputs; None when nothing of it changes between configurations."""
     task = t.task
@@ -358,8 +367,8 @@ def _feed(t: StackTask, k: int) -> Any:
             n = len(task.desired)
             row = inputs[k]
             row[IN_DESIRED : IN_DESIRED + n] = task.desired
-            row[IN_RATE : IN_RATE + n] = task.desired_rate
-            row[IN_ACCELERATION : IN_ACCELERATION + n] = task.desired_acceleration
+            row[rate : rate + n] = task.desired_rate
+            row[acceleration : acceleration + n] = task.desired_acceleration
 
         return position
     if t.kind == "planar_pose":
@@ -368,8 +377,8 @@ def _feed(t: StackTask, k: int) -> Any:
             row = inputs[k]
             row[IN_DESIRED : IN_DESIRED + 2] = task.position.desired
             row[IN_DESIRED + 2] = task.heading.desired[0]
-            row[IN_RATE : IN_RATE + 3] = task.desired_rate
-            row[IN_ACCELERATION : IN_ACCELERATION + 3] = task.desired_acceleration
+            row[rate : rate + 3] = task.desired_rate
+            row[acceleration : acceleration + 3] = task.desired_acceleration
 
         return planar_pose
     if t.kind == "orientation":
@@ -377,18 +386,38 @@ def _feed(t: StackTask, k: int) -> Any:
         def orientation(inputs: np.ndarray) -> None:
             row = inputs[k]
             row[IN_DESIRED : IN_DESIRED + 9] = task.desired.reshape(9)
-            row[IN_RATE : IN_RATE + 3] = task.desired_rate
-            row[IN_ACCELERATION : IN_ACCELERATION + 3] = task.desired_acceleration
+            row[rate : rate + 3] = task.desired_rate
+            row[acceleration : acceleration + 3] = task.desired_acceleration
 
         return orientation
+    if t.kind == "pose":
+
+        def pose(inputs: np.ndarray) -> None:
+            row = inputs[k]
+            row[IN_DESIRED : IN_DESIRED + 3] = task.position
+            row[IN_DESIRED + 3 : IN_DESIRED + 12] = task.rotation.reshape(9)
+            row[rate : rate + 6] = task.desired_rate
+            row[acceleration : acceleration + 6] = task.desired_acceleration
+
+        return pose
+    if t.kind == "posture":
+
+        def posture(inputs: np.ndarray) -> None:
+            n = len(task.desired)
+            row = inputs[k]
+            row[IN_DESIRED : IN_DESIRED + n] = task.desired
+            row[rate : rate + n] = task.desired_rate
+            row[acceleration : acceleration + n] = task.desired_acceleration
+
+        return posture
     if t.kind == "pointing":
 
         def pointing(inputs: np.ndarray) -> None:
             row = inputs[k]
             row[IN_DESIRED] = task.desired[0]
-            row[IN_RATE] = task.desired_rate[0]
-            row[IN_ACCELERATION] = task.desired_acceleration[0]
-            row[IN_DIRECTION : IN_DIRECTION + 3] = task.direction
+            row[rate] = task.desired_rate[0]
+            row[acceleration] = task.desired_acceleration[0]
+            row[direction : direction + 3] = task.direction
 
         return pointing
     return None
@@ -406,6 +435,7 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
     nv, T = v.shape[0], plan_i.shape[0]
     origin, empty = np.zeros(3), np.zeros(0)
     acceleration, with_jdot = ctrl_i[C_ACCELERATION] == 1, ctrl_i[C_WITH_JDOT] == 1
+    in_rate, in_acceleration, in_direction = ctrl_i[C_IN_RATE], ctrl_i[C_IN_ACCELERATION], ctrl_i[C_IN_DIRECTION]
     # ---- the critical point (TPM paper, eq. 22): measured here on fixed points, else handed in
     av = ctrl_i[C_AVOIDANCE]
     relaxed = ctrl_i[C_AV_RELAXED] == 1
@@ -473,10 +503,22 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
             _, R, J_f, jdot_f = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
             ov, oe = orientation_kernel(R, row_in[IN_DESIRED : IN_DESIRED + 9].copy().reshape(3, 3))
             value[:], error[:], J[:], jdot[:] = ov, oe, J_f[3:], jdot_f[3:]
+        elif kind == K_POSE:
+            p, R, J_f, jdot_f = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
+            ov, oe = orientation_kernel(R, row_in[IN_DESIRED + 3 : IN_DESIRED + 12].copy().reshape(3, 3))
+            value[:3], value[3:], J[:], jdot[:] = p, ov, J_f, jdot_f
+            error[:3], error[3:] = row_in[IN_DESIRED : IN_DESIRED + 3] - p, oe
+        elif kind == K_POSTURE:
+            # the joints after a floating root: [0 | I], its Jdot v zero
+            q0, v0 = plan_i[k, I_FRAME], plan_i[k, I_FIRST_JOINT]
+            for i in range(n):
+                value[i] = q[q0 + i]
+                error[i] = row_in[IN_DESIRED + i] - value[i]
+                J[i, v0 + i] = 1.0
         elif kind == K_POINTING:
             _, R, J_f, jdot_f = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
             pv, pJ, pjdot = pointing_kernel(R, J_f, jdot_f, v, plan_f[k, F_AXIS : F_AXIS + 3].copy(),
-                                            row_in[IN_DIRECTION : IN_DIRECTION + 3].copy(), with_jdot)  # fmt: skip
+                                            row_in[in_direction : in_direction + 3].copy(), with_jdot)  # fmt: skip
             value[0], J[0], jdot[0] = pv[0], pJ[0], pjdot[0]
             error[0] = row_in[IN_DESIRED] - pv[0]
         elif kind == K_MANIPULABILITY:
@@ -559,7 +601,7 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
         has_prev[T] = 1
     # ---- references (TPM paper, eq. 12; set-based paper, eq. 7) of the entries in the stack
     in_levels = np.zeros(T, dtype=np.bool_)
-    rates = np.zeros((T, 3))
+    rates = np.zeros((T, prev_J.shape[1]))
     for k in range(T):
         role = plan_i[k, I_ROLE]
         in_levels[k] = plan_i[k, I_ENABLED] == 1 and not (k == av and not av_evaluated) and \
@@ -574,10 +616,10 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
             rates[k, :n] = push - jdot if acceleration else push
         elif acceleration:
             rates[k, :n] = acceleration_reference_kernel(
-                row_in[IN_ACCELERATION : IN_ACCELERATION + n].copy(), plan_f[k, F_KD],
-                row_in[IN_RATE : IN_RATE + n].copy(), J, v, plan_f[k, F_KP], error.copy(), jdot.copy())  # fmt: skip
+                row_in[in_acceleration : in_acceleration + n].copy(), plan_f[k, F_KD],
+                row_in[in_rate : in_rate + n].copy(), J, v, plan_f[k, F_KP], error.copy(), jdot.copy())  # fmt: skip
         else:
-            rates[k, :n] = row_in[IN_RATE : IN_RATE + n] + plan_f[k, F_K] * error
+            rates[k, :n] = row_in[in_rate : in_rate + n] + plan_f[k, F_K] * error
     ee = ctrl_i[C_EE_TASK]
     if av >= 0 and plan_i[av, I_ENABLED] == 1 and ctrl_i[C_EE_REPULSION] == 1 and n_ee.shape[0] != 0 and ee >= 0 \
             and in_levels[ee] and plan_i[ee, I_ROLE] != R_SET_BASED and plan_i[ee, I_ROWS] == 3:  # fmt: skip

@@ -23,10 +23,12 @@ from tb_core.tasks import (
     AvoidanceTask3D,
     BasePositionTask,
     FrameOrientationTask,
+    FramePoseTask,
     FramePositionTask,
     ManipulabilityTask,
     PlanarPoseTask,
     PointingTask,
+    PostureTask,
     RelaxedAvoidanceTask,
     SetBasedTask,
     Task,
@@ -148,6 +150,19 @@ def _orientation(entry: cfg.OrientationEntry, robot: RobotModel, ee_frame: str) 
     return StackTask(entry, FrameOrientationTask(entry.name, robot, entry.frame, _rotation(entry.target)))
 
 
+def _pose(entry: cfg.PoseEntry, robot: RobotModel, ee_frame: str) -> StackTask:
+    return StackTask(entry, FramePoseTask(entry.name, robot, entry.frame, entry.position,
+                                          _rotation(entry.orientation)))  # fmt: skip
+
+
+def _posture(entry: cfg.PostureEntry, robot: RobotModel, ee_frame: str) -> StackTask:
+    task = PostureTask(entry.name, robot, entry.target)
+    if not task.one_dof:
+        raise ValueError(f"{entry.name}: a posture needs one-dof joints; {robot.name} has a continuous or "
+                         "spherical joint")  # fmt: skip
+    return StackTask(entry, task)
+
+
 def _rotation(wxyz: list[float]) -> np.ndarray:
     w, x, y, z = wxyz
     return pin.Quaternion(w, x, y, z).normalized().matrix()
@@ -187,6 +202,8 @@ BUILDERS: dict[str, Callable[[Any, RobotModel, str], StackTask]] = {
     "planar_pose": _planar_pose,
     "base_position": _base_position,
     "orientation": _orientation,
+    "pose": _pose,
+    "posture": _posture,
     "pointing": _pointing,
     "manipulability": _manipulability,
     "joint_limits": _joint_limits,

@@ -4,6 +4,7 @@ from tb_core.tasks.base import Task, TaskEval, wrap_angle
 from tb_core.tasks.base_position import BasePositionTask
 from tb_core.tasks.collision import AvoidanceTask3D, RelaxedAvoidanceTask
 from tb_core.tasks.frame_orientation import FrameOrientationTask
+from tb_core.tasks.frame_pose import FramePoseTask
 from tb_core.tasks.frame_position import FramePositionTask
 from tb_core.tasks.joint_limits import JointPositionTask, joint_limit_tasks
 from tb_core.tasks.manipulability import ManipulabilityTask
@@ -17,6 +18,7 @@ __all__ = [
     "AvoidanceTask3D",
     "BasePositionTask",
     "FrameOrientationTask",
+    "FramePoseTask",
     "FramePositionTask",
     "JointPositionTask",
     "ManipulabilityTask",

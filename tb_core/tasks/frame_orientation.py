@@ -26,18 +26,23 @@ class FrameOrientationTask(Task):
         self.set_desired(desired)
 
     def set_desired(self, desired: np.ndarray) -> None:
-        R = np.asarray(desired, dtype=float)
-        if R.shape != (3, 3) or not np.all(np.isfinite(R)):
-            raise ValueError(f"{self.name}.desired must be a finite 3x3 rotation matrix, got shape {R.shape}")
-        if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
-            raise ValueError(f"{self.name}.desired is not a rotation matrix: {R.tolist()}")
-        self.desired = R
+        self.desired = checked_rotation(desired, f"{self.name}.desired")
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
         fk = robot.frame(self.frame_id)
         value, error = orientation_kernel(fk.rotation, self.desired)
         jdot_v = None if fk.jdot_v is None else fk.jdot_v[3:]
         return TaskEval(value, error, fk.jacobian[3:], jdot_v)
+
+
+def checked_rotation(desired: np.ndarray, what: str) -> np.ndarray:
+    """A finite 3 x 3 rotation matrix, C-ordered; a ValueError naming `what` otherwise."""
+    R = np.ascontiguousarray(desired, dtype=float)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        raise ValueError(f"{what} must be a finite 3x3 rotation matrix, got shape {R.shape}")
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        raise ValueError(f"{what} is not a rotation matrix: {R.tolist()}")
+    return R
 
 
 @njit(cache=True)
