@@ -30,8 +30,10 @@ def warm_up(steps: int = 3) -> float:
             continue
         for controller in sim.controllers:  # every controller: each has its own solver, level and task mix
             sim.controller_name = controller
+            sim.status()  # what a viewer reads before the first step (the monitor measured on its own)
             for _ in range(steps):
                 sim.step()
+            sim.status()
     J, b = [np.eye(2, 7), np.ones((1, 7))], [np.zeros(2), np.zeros(1)]
     solvers.tpm(J, b, null_space_term=np.zeros(7))
     solvers.srmtp(J, b)
