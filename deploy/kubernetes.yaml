@@ -45,8 +45,8 @@ spec:
           ports:
             - name: http
               containerPort: 8080
-          # two cores a replica for two seats: bench/capacity.py measured two teleoperated sessions at about 1 %
-          # overrun steps each on two cores, three at 5 % (README, "Capacity")
+          # two cores a replica for two seats: bench/capacity.py measured two teleoperated sessions at 0.2-0.3 %
+          # overrun steps each on two cores, three at 1-1.3 % (README, "Capacity")
           resources:
             requests:
               cpu: "2"

@@ -30,7 +30,7 @@ from tb_core.repulsion import magnitude_kernel
 from tb_core.robot import point_kinematics
 from tb_core.solvers.set_based import SOLVER_CODES, select_mode_kernel, solve_kernel
 from tb_core.stack_policy import CA_NONE, algorithm1_kernel, avoidance_placement
-from tb_core.tasks import TaskEval
+from tb_core.tasks import JointPositionTask, TaskEval
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
 from tb_core.tasks.collision import relaxed_rows, repulsion_direction
 from tb_core.tasks.frame_orientation import orientation_kernel
@@ -42,6 +42,7 @@ from tb_core.validation import all_finite
 if TYPE_CHECKING:
     from tb_core.controller.controller import Controller
     from tb_core.controller.stack_tasks import StackTask
+    from tb_core.tasks import SetBasedTask
 
 # task kinds and roles, as the kernel numbers them
 (K_POSITION, K_PLANAR_POSE, K_ORIENTATION, K_POSE, K_POSTURE, K_POINTING, K_MANIPULABILITY, K_JOINT_LIMITS,
@@ -82,44 +83,71 @@ class CompiledStep:
 
     def __init__(self, controller: Controller) -> None:
         self.c = controller
-        robot, config, tasks = controller.robot, controller.config, controller.tasks
-        T, nv = len(tasks), robot.nv
+        self.acceleration = controller.config.level == "acceleration"
+        self._plan_entries()
+        self._plan_controller()
+        self._plan_outputs()
+
+    def _plan_entries(self) -> None:
+        """A plan row per entry, a row of sb_i / sb_f per set-based scalar, and where each entry's outputs go."""
+        c, tasks, nv = self.c, self.c.tasks, self.c.robot.nv
+        T = len(tasks)
         self.plan_i, self.plan_f = np.zeros((T, N_PLAN_I), dtype=np.int64), np.zeros((T, N_PLAN_F))
-        self.ctrl_i, self.ctrl_f = np.full(N_CTRL_I, -1, dtype=np.int64), np.zeros(N_CTRL_F)
         scalars = [sb for t in tasks if t.role == "set-based" for sb in t.set_based_tasks()]
         self.sb_i, self.sb_f = np.full((len(scalars), N_SB_I), -1, dtype=np.int64), np.zeros((len(scalars), N_SB_F))
-        # per entry, the names of its levels (one, or a joint limit's per joint)
-        self.level_names: list[list[str]] = []
-        size, sb = 0, 0
+        # per entry, the rows it takes of its frame's (6 x nv) Jacobian: a position's axes, a manipulability's rows
+        self.frame_rows = np.zeros((T, 6), dtype=np.int64)
+        self.level_names: list[list[str]] = []  # per entry, its levels' names (a joint limit's per joint)
+        self.size, sb = 0, 0
         for k, t in enumerate(tasks):
             row, frow = self.plan_i[k], self.plan_f[k]
             row[I_KIND], row[I_ROLE], row[I_ENABLED] = _KINDS[t.kind], _ROLES[t.role], t.entry.enabled
             row[I_SHARES] = next((j for j in range(k) if t.key is not None and tasks[j].key == t.key), -1)
-            rows = _plan_task(t, row, frow, robot)
+            rows = _plan_task(t, row, frow)
+            frame_rows = t.task.axes if t.kind in ("position", "base_position") else \
+                t.task.rows if t.kind == "manipulability" else []  # type: ignore[attr-defined]  # fmt: skip
+            self.frame_rows[k, : len(frame_rows)] = frame_rows
+            row[I_FRAME_ROWS] = len(frame_rows)
             names = [s.name for s in t.set_based_tasks()] if t.role == "set-based" else [t.name]
             self.level_names.append(names)
             if t.role == "set-based":
                 row[I_SB0], row[I_N_SB] = sb, len(names)
                 for s in t.set_based_tasks():
-                    self._plan_set_based(sb, s, controller.held.get(s.name))
+                    self._plan_set_based(sb, s, c.held.get(s.name))
                     sb += 1
             for key, n in ((O_VALUE, rows), (O_ERROR, rows), (O_J, rows * nv), (O_JDOT, rows)):
-                row[key] = size
-                size += n
+                row[key] = self.size
+                self.size += n
         self.rows = self.plan_i[:, I_ROWS].tolist()
-        c = self.ctrl_i
-        c[C_ACCELERATION], c[C_WITH_JDOT] = config.level == "acceleration", controller.with_jdot
-        c[C_BACKWARD] = config.level == "acceleration" and config.jdot == "backward"
+        self.roles = self.plan_i[:, I_ROLE].tolist()
+        # per entry: its name, the name of the entry whose evaluation it shares ("" for none), whether it is the
+        # avoidance, and where its value, error, Jacobian (and its shape) and Jdot v are in `out`
+        self._views = []
+        for k, t in enumerate(tasks):
+            row, n = self.plan_i[k].tolist(), self.rows[k]
+            at = {key: slice(row[key], row[key] + size) for key, size in
+                  ((O_VALUE, n), (O_ERROR, n), (O_J, n * nv), (O_JDOT, n))}  # fmt: skip
+            shares = tasks[row[I_SHARES]].name if row[I_SHARES] >= 0 else ""
+            self._views.append((t.name, shares, t.kind == "avoidance", at[O_VALUE], at[O_ERROR], at[O_J], (n, nv),
+                                at[O_JDOT]))  # fmt: skip
+        self.frozen_prev = np.zeros(len(scalars), dtype=np.int64)
+
+    def _plan_controller(self) -> None:
+        """ctrl_i / ctrl_f: the level, solver and policy, the avoidance's distances and repulsion, the monitor."""
+        controller, tasks = self.c, self.c.tasks
+        config = controller.config
+        self.ctrl_i, self.ctrl_f = np.full(N_CTRL_I, -1, dtype=np.int64), np.zeros(N_CTRL_F)
+        c, f = self.ctrl_i, self.ctrl_f
+        c[C_ACCELERATION], c[C_WITH_JDOT] = self.acceleration, controller.with_jdot
+        c[C_BACKWARD] = self.acceleration and config.jdot == "backward"
         c[C_SOLVER], c[C_ALGORITHM1] = SOLVER_CODES[config.solver], config.policy == "algorithm1"
         slot = {t.name: k for k, t in enumerate(tasks)}
         c[C_POSITION] = slot.get(controller.position_name, -1)
         c[C_POINTING] = slot.get(controller.pointing_name, -1)
-        f = self.ctrl_f
         f[G_NULL_DAMPING], f[G_TPM_EPS], f[G_TPM_LAMBDA] = config.null_space_damping, config.tpm.eps, \
             config.tpm.lambda_max  # fmt: skip
         f[G_SMOOTHING] = config.smoothing
         avoidance = controller.avoidance
-        n_points = 0
         self.fixed_points: PointProximity | None = None
         if avoidance is not None:
             e = avoidance.entry
@@ -133,7 +161,6 @@ class CompiledStep:
             if isinstance(controller.distances, PointProximity):
                 self.fixed_points = controller.distances
                 c[C_FIXED_POINTS] = 1
-                n_points = len(self.fixed_points.frame_ids)
         self.cp_frames = np.zeros(0, dtype=np.int64) if self.fixed_points is None else self.fixed_points.frame_ids
         self.cp_offsets = np.zeros((0, 3)) if self.fixed_points is None else self.fixed_points.offsets
         # the manipulability reported: the monitor's (its own, or an entry's with the same measure), else the stack's
@@ -146,48 +173,45 @@ class CompiledStep:
             c[C_MONITOR_FRAME], c[C_MONITOR_MEASURE] = task.frame_id, MEASURES[task.measure]
             c[C_MONITOR_FIRST] = task.joints.start
             self.monitor_rows = np.asarray(task.rows, dtype=np.int64)
-        for key, n in ((O_COMMAND, nv), (O_POINTS, 3 * n_points), (O_NORMAL, 3), (O_N_EE, 3), (O_DIRECTION, 3),
-                       (O_SCALARS, N_SCALARS)):  # fmt: skip
-            c[key] = size
-            size += n
-        self.size = size
-        # per entry, the rows it takes of its frame's (6 x nv) Jacobian: a position's axes, a manipulability's rows
-        self.frame_rows = np.zeros((T, 6), dtype=np.int64)
-        for k, t in enumerate(tasks):
-            rows = t.task.axes if t.kind in ("position", "base_position") else \
-                t.task.rows if t.kind == "manipulability" else []  # type: ignore[attr-defined]  # fmt: skip
-            self.frame_rows[k, : len(rows)] = rows
-            self.plan_i[k, I_FRAME_ROWS] = len(rows)
+
+    def _plan_outputs(self) -> None:
+        """Where the step's other outputs go in `out`, the inputs' layout, the state kept between steps."""
+        c, robot, T = self.ctrl_i, self.c.robot, len(self.c.tasks)
+        nv = robot.nv
+        for key, n in ((O_COMMAND, nv), (O_POINTS, 3 * len(self.cp_frames)), (O_NORMAL, 3), (O_N_EE, 3),
+                       (O_DIRECTION, 3), (O_SCALARS, N_SCALARS)):  # fmt: skip
+            c[key] = self.size
+            self.size += n
+        self.codes_size = K_LEVELS + max(1, sum(len(n) for n in self.level_names))
         most = max(3, *self.rows)  # rows of the largest entry
         desired = max(12, most)
         c[C_IN_RATE], c[C_IN_ACCELERATION], c[C_IN_DIRECTION] = desired, desired + most, desired + 2 * most
         self.inputs = np.zeros((T, desired + 2 * most + 3))
+        at = (int(c[C_IN_RATE]), int(c[C_IN_ACCELERATION]), int(c[C_IN_DIRECTION]))
+        self._feeds = [feed for k, t in enumerate(self.c.tasks) if (feed := _feed(t, k, *at)) is not None]
+        # for the backward differences: each entry's last Jacobian, the last step's kinematics
         self.prev_J = np.zeros((T, most, nv))
         self.prev_placements = np.zeros_like(robot.placements)
         self.prev_J_world = np.zeros((6, nv), order="F")
         self.has_prev = np.zeros(T + 1, dtype=np.int64)  # per entry, then the kinematics
-        self.frozen_prev = np.zeros(len(scalars), dtype=np.int64)
-        self.codes_size = K_LEVELS + max(1, sum(len(n) for n in self.level_names))
-        self.acceleration = config.level == "acceleration"
-        self.roles = self.plan_i[:, I_ROLE].tolist()
         self._plan_globals()
-        # per entry: its name, the name of the entry whose evaluation it shares ("" for none), whether it is the
-        # avoidance, and where its value, error, Jacobian (and its shape) and Jdot v are in `out`
-        self._views = []
-        for k, t in enumerate(tasks):
-            row, n = self.plan_i[k].tolist(), self.rows[k]
-            at = {key: slice(row[key], row[key] + size) for key, size in
-                  ((O_VALUE, n), (O_ERROR, n), (O_J, n * nv), (O_JDOT, n))}  # fmt: skip
-            shares = tasks[row[I_SHARES]].name if row[I_SHARES] >= 0 else ""
-            self._views.append((t.name, shares, t.kind == "avoidance", at[O_VALUE], at[O_ERROR], at[O_J], (n, nv),
-                                at[O_JDOT]))  # fmt: skip
-        at = (int(c[C_IN_RATE]), int(c[C_IN_ACCELERATION]), int(c[C_IN_DIRECTION]))
-        self._feeds = [feed for k, t in enumerate(tasks) if (feed := _feed(t, k, *at)) is not None]
 
-    def _plan_set_based(self, i: int, s: Any, held: Any) -> None:
+    def _at(self, key: int, n: int) -> slice:
+        start = int(self.ctrl_i[key])
+        return slice(start, start + n)
+
+    def _plan_globals(self) -> None:
+        """Where the step's outputs other than the entries' are in `out`."""
+        nv, at = self.c.robot.nv, self._at
+        self.at_command, self.at_normal, self.at_n_ee = at(O_COMMAND, nv), at(O_NORMAL, 3), at(O_N_EE, 3)
+        self.at_direction, self.at_points = at(O_DIRECTION, 3), at(O_POINTS, 3 * len(self.cp_frames))
+        self.at_scalars = at(O_SCALARS, N_SCALARS)
+        self.cp_frame_list = self.cp_frames.tolist()
+
+    def _plan_set_based(self, i: int, s: SetBasedTask, held: SetBasedTask | None) -> None:
         task = s.task
-        if task is not None and hasattr(task, "q_index"):  # a joint limit
-            self.sb_i[i, SB_Q], self.sb_i[i, SB_V] = task.q_index, int(np.flatnonzero(task._jacobian[0])[0])
+        if isinstance(task, JointPositionTask):  # a joint limit
+            self.sb_i[i, SB_Q], self.sb_i[i, SB_V] = task.q_index, task.v_index
         self.sb_f[i, SB_LOWER], self.sb_f[i, SB_UPPER], self.sb_f[i, SB_GAIN] = s.lower, s.upper, s.gain
         if held is not None:
             self.sb_f[i, SB_HELD_LOWER], self.sb_f[i, SB_HELD_UPPER], self.sb_f[i, SB_HAS_HELD] = held.lower, \
@@ -258,18 +282,6 @@ class CompiledStep:
         return StepReport(c.saturate(command, q, v, dt), tuple(order), code[K_MODE], tuple(frozen), proximity,
                           placement, float(manipulability), evaluations, c.tasks)  # fmt: skip
 
-    def _at(self, key: int, n: int) -> slice:
-        start = int(self.ctrl_i[key])
-        return slice(start, start + n)
-
-    def _plan_globals(self) -> None:
-        """Where the step's outputs other than the entries' are in `out`."""
-        nv, at = self.c.robot.nv, self._at
-        self.at_command, self.at_normal, self.at_n_ee = at(O_COMMAND, nv), at(O_NORMAL, 3), at(O_N_EE, 3)
-        self.at_direction, self.at_points = at(O_DIRECTION, 3), at(O_POINTS, 3 * len(self.cp_frames))
-        self.at_scalars = at(O_SCALARS, N_SCALARS)
-        self.cp_frame_list = self.cp_frames.tolist()
-
     def _evaluations(self, out: np.ndarray, code: list[int],
                      proximity: Proximity | None) -> tuple[dict[str, TaskEval | None], Proximity | None]:  # fmt: skip
         """The step's evaluations, as views of `out`, and the proximity (measured in the kernel for fixed points)."""
@@ -328,7 +340,7 @@ def _pack_proximity(p: Proximity) -> tuple[np.ndarray, np.ndarray]:
     return np.array([p.critical, max(p.frame_id, 0), p.normal is not None, p.n_ee is not None], dtype=np.int64), f
 
 
-def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray, robot: Any) -> int:
+def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray) -> int:
     """Fill an entry's plan rows; the number of rows of its evaluation."""
     task = t.task
     if task is not None:
@@ -361,16 +373,16 @@ def _feed(t: StackTask, k: int, rate: int, acceleration: int, direction: int) ->
     """What the kernel reads of an entry every step (its desired value, rate, acceleration, direction), copied into
     its row of the inputs; None when nothing of it changes between configurations."""
     task = t.task
-    if t.kind in ("position", "base_position"):
+    if t.kind in ("position", "base_position", "posture"):
 
-        def position(inputs: np.ndarray) -> None:
+        def vector(inputs: np.ndarray) -> None:
             n = len(task.desired)
             row = inputs[k]
             row[IN_DESIRED : IN_DESIRED + n] = task.desired
             row[rate : rate + n] = task.desired_rate
             row[acceleration : acceleration + n] = task.desired_acceleration
 
-        return position
+        return vector
     if t.kind == "planar_pose":
 
         def planar_pose(inputs: np.ndarray) -> None:
@@ -400,16 +412,6 @@ def _feed(t: StackTask, k: int, rate: int, acceleration: int, direction: int) ->
             row[acceleration : acceleration + 6] = task.desired_acceleration
 
         return pose
-    if t.kind == "posture":
-
-        def posture(inputs: np.ndarray) -> None:
-            n = len(task.desired)
-            row = inputs[k]
-            row[IN_DESIRED : IN_DESIRED + n] = task.desired
-            row[rate : rate + n] = task.desired_rate
-            row[acceleration : acceleration + n] = task.desired_acceleration
-
-        return posture
     if t.kind == "pointing":
 
         def pointing(inputs: np.ndarray) -> None:

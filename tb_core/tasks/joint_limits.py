@@ -19,9 +19,9 @@ class JointPositionTask(Task):
         n_joints = len(robot.scalar_joints)
         if not 0 <= joint < n_joints:
             raise ValueError(f"{name}: joint index must be in 0..{n_joints - 1}, got {joint}")
-        self.q_index, v_index = robot.scalar_joints[joint]
+        self.q_index, self.v_index = robot.scalar_joints[joint]
         self._jacobian = np.zeros((1, robot.nv))
-        self._jacobian[0, v_index] = 1.0
+        self._jacobian[0, self.v_index] = 1.0
         self.desired = np.zeros(1)
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
