@@ -370,59 +370,49 @@ def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray) -> int:
 
 
 def _feed(t: StackTask, k: int, rate: int, acceleration: int, direction: int) -> Any:
-    """What the kernel reads of an entry every step (its desired value, rate, acceleration, direction), copied into
-    its row of the inputs; None when nothing of it changes between configurations."""
+    """What the kernel reads of an entry every step (its desired value, rate and acceleration, a pointing
+    direction), copied into its row of the inputs; None for an entry with nothing to read."""
+    write = _DESIRED.get(t.kind)
+    if write is None:
+        return None
     task = t.task
-    if t.kind in ("position", "base_position", "posture"):
+    n = task.dim
 
-        def vector(inputs: np.ndarray) -> None:
-            n = len(task.desired)
-            row = inputs[k]
-            row[IN_DESIRED : IN_DESIRED + n] = task.desired
-            row[rate : rate + n] = task.desired_rate
-            row[acceleration : acceleration + n] = task.desired_acceleration
+    def feed(inputs: np.ndarray) -> None:
+        row = inputs[k]
+        write(row, task, direction)
+        row[rate : rate + n] = task.desired_rate
+        row[acceleration : acceleration + n] = task.desired_acceleration
 
-        return vector
-    if t.kind == "planar_pose":
+    return feed
 
-        def planar_pose(inputs: np.ndarray) -> None:
-            row = inputs[k]
-            row[IN_DESIRED : IN_DESIRED + 2] = task.position.desired
-            row[IN_DESIRED + 2] = task.heading.desired[0]
-            row[rate : rate + 3] = task.desired_rate
-            row[acceleration : acceleration + 3] = task.desired_acceleration
 
-        return planar_pose
-    if t.kind == "orientation":
+def _vector(row: np.ndarray, task: Any, direction: int) -> None:
+    row[IN_DESIRED : IN_DESIRED + len(task.desired)] = task.desired
 
-        def orientation(inputs: np.ndarray) -> None:
-            row = inputs[k]
-            row[IN_DESIRED : IN_DESIRED + 9] = task.desired.reshape(9)
-            row[rate : rate + 3] = task.desired_rate
-            row[acceleration : acceleration + 3] = task.desired_acceleration
 
-        return orientation
-    if t.kind == "pose":
+def _planar_pose(row: np.ndarray, task: Any, direction: int) -> None:
+    row[IN_DESIRED : IN_DESIRED + 2] = task.position.desired
+    row[IN_DESIRED + 2] = task.heading.desired[0]
 
-        def pose(inputs: np.ndarray) -> None:
-            row = inputs[k]
-            row[IN_DESIRED : IN_DESIRED + 3] = task.position
-            row[IN_DESIRED + 3 : IN_DESIRED + 12] = task.rotation.reshape(9)
-            row[rate : rate + 6] = task.desired_rate
-            row[acceleration : acceleration + 6] = task.desired_acceleration
 
-        return pose
-    if t.kind == "pointing":
+def _orientation(row: np.ndarray, task: Any, direction: int) -> None:
+    row[IN_DESIRED : IN_DESIRED + 9] = task.desired.reshape(9)
 
-        def pointing(inputs: np.ndarray) -> None:
-            row = inputs[k]
-            row[IN_DESIRED] = task.desired[0]
-            row[rate] = task.desired_rate[0]
-            row[acceleration] = task.desired_acceleration[0]
-            row[direction : direction + 3] = task.direction
 
-        return pointing
-    return None
+def _pose(row: np.ndarray, task: Any, direction: int) -> None:
+    row[IN_DESIRED : IN_DESIRED + 3] = task.position
+    row[IN_DESIRED + 3 : IN_DESIRED + 12] = task.rotation.reshape(9)
+
+
+def _pointing(row: np.ndarray, task: Any, direction: int) -> None:
+    row[IN_DESIRED] = task.desired[0]
+    row[direction : direction + 3] = task.direction
+
+
+# how each kind's desired value is laid out in its row of the inputs
+_DESIRED = {"position": _vector, "base_position": _vector, "posture": _vector, "planar_pose": _planar_pose,
+            "orientation": _orientation, "pose": _pose, "pointing": _pointing}  # fmt: skip
 
 
 @njit(cache=True)
