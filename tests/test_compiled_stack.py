@@ -15,7 +15,11 @@ import pytest
 from phased_step import PhasedStep
 
 from tb_core import scenarios
+from tb_core.config import ControllerConfig
+from tb_core.controller import Controller
 from tb_core.controller.compiled_step import CompiledStep
+from tb_core.obstacles import Obstacles
+from tb_core.robots import load_lwr
 from tb_core.simulation import Simulation
 
 PAPER_SCENARIOS = ("lwr-ellipse", "lwr-ellipse-3d", "lwr-ellipse-velocity", "lwr-pointing-equality",
@@ -250,20 +254,31 @@ def test_tasks_added_live_equal_their_phases() -> None:
     run_both(compiled, phased, 2000)
 
 
-def test_a_pose_over_a_posture_equals_its_phases() -> None:
-    """The benchmark's problem (an EE pose task above a posture task, srmtp at the velocity level) with the pose
-    target moving every step: the same command on both paths, and the pose error shrinks."""
-    from bench.pose_posture import Q0, pose_posture_controller
+def _pose_over_posture() -> Controller:
+    """An LWR pose task above a posture task, srmtp at the velocity level (the benchmark against Pink's problem)."""
+    q0 = scenarios.load_config("lwr-ellipse")["initial"]
+    config = ControllerConfig(solver="srmtp", level="velocity", stack=[
+        {"name": "pose", "kind": "pose", "frame": "dh7", "position": [0.2, 0.5, 0.1],
+         "orientation": [0.0, 0.7071067811865476, 0.0, 0.7071067811865476], "gains": {"k": 50.0}},
+        {"name": "posture", "kind": "posture", "target": q0, "gains": {"k": 1.0}},
+    ])  # fmt: skip
+    return Controller(load_lwr(), config, Obstacles(), ee_frame="dh7")
 
-    compiled, phased = pose_posture_controller(), pose_posture_controller()
+
+def test_a_pose_over_a_posture_equals_its_phases() -> None:
+    """A pose task above a posture task with the pose target moving every step: the same command on both paths,
+    and the pose error shrinks."""
+    compiled, phased = _pose_over_posture(), _pose_over_posture()
     phased.stepper = PhasedStep  # type: ignore[assignment]
     phased.configure(phased.config)
     pose = compiled.by_name["pose"].task, phased.by_name["pose"].task
-    q, dt = Q0.copy(), 0.005
+    q, dt = np.array(scenarios.load_config("lwr-ellipse")["initial"]), 0.005
+    error0 = None
     for k in range(400):
         for task in pose:
             task.set_desired(task.position + np.array([0.0, 2e-4, 0.0]))
         a, b = compiled.step(q, np.zeros(7), dt), phased.step(q, np.zeros(7), dt)
         np.testing.assert_allclose(a.command, b.command, rtol=0, atol=ROW_TOLERANCE, err_msg=f"step {k}")
+        error0 = np.linalg.norm(a.evaluations["pose"].error) if error0 is None else error0
         q = q + a.command * dt
-    assert np.linalg.norm(a.evaluations["pose"].error) < 0.05
+    assert np.linalg.norm(a.evaluations["pose"].error) < 0.1 * error0
