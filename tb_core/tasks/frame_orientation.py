@@ -78,8 +78,9 @@ def log3(R: np.ndarray) -> np.ndarray:
     for j in range(1, 3):
         if B[j, j] > B[i, i]:
             i = j
-    axis = (B[:, i] - np.array([c if r == i else 0.0 for r in range(3)])) / (1.0 - c)
-    axis = axis / math.sqrt(axis @ axis)
+    axis = B[:, i].copy()  # (1 - cos theta) a_i a, the largest of the three columns
+    axis[i] -= c
+    axis /= math.sqrt(axis @ axis)
     if axis @ vee < 0.0:
         axis = -axis
     return theta * axis
