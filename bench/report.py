@@ -105,13 +105,11 @@ def step_table(results: dict[str, Any], names: Iterable[str]) -> str:
         r = results[name]
         ph = r["phases_us_median"]
         rows.append((
-            name, _fmt(r["step_us_median"]), _fmt(r["step_us_p99"]),
-            *(_fmt(ph.get(p)) for p in phases),
+            name, _fmt(r["step_us_median"]), _fmt(r["step_us_p99"]), *(_fmt(ph.get(p)) for p in phases),
             _fmt(r["phased_us_median"]), _fmt(r["phased_over_step"], ".2f"), _fmt(r["phased_max_state_diff"], ".0e"),
             _fmt(r["cpu_share"], ".2f"),
         ))  # fmt: skip
-    header = ("control step (us)", "median", "p99", *phases, "phased", "phased/step", "state diff",
-              "cpu/wall")  # fmt: skip
+    header = ("control step (us)", "median", "p99", *phases, "phased", "phased/step", "state diff", "cpu/wall")
     return _table(header, rows)
 
 
