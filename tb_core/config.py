@@ -299,6 +299,9 @@ def check_stack(stack: list[Any], level: str) -> None:
     avoid = [e for e in stack if e.kind == "avoidance"]
     if len(avoid) > 1:
         raise ValueError(f"one avoidance task per stack, got {[e.name for e in avoid]}")
+    limits = [e.name for e in stack if e.kind == "joint_limits"]
+    if len(limits) > 1:  # (their joints' tasks would share names, joint1_limits, ...)
+        raise ValueError(f"one joint-limits task per stack, got {limits}")
 
 
 class EllipseSchedule(Strict):

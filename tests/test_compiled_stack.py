@@ -127,10 +127,22 @@ VARIANTS: dict[str, Callable[[dict[str, Any]], None]] = {
 
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_the_compiled_step_equals_the_phases_for_every_option_it_covers(variant: str) -> None:
-    """Each option of the family (policy, Jdot, solver, level, smoothing, direction rule, EE repulsion, form, reach,
+    """Each option of the stack (policy, Jdot, solver, level, smoothing, direction rule, EE repulsion, form, reach,
     roles, enabled flags, absent tasks) gives the same rows and decisions on both paths."""
     compiled, phased = twins(lwr_ellipse_with(VARIANTS[variant]))
     run_both(compiled, phased, 4000)
+
+
+def test_the_ee_repulsion_beside_an_entry_of_more_than_three_rows() -> None:
+    """lwr-ellipse with a posture (7 rows) below its tasks, through the stretch where the EE repulsion (eq. 30)
+    acts on the 3-row position task: the same rows on both paths."""
+    def add_posture(controller: dict[str, Any]) -> None:
+        q0 = scenarios.load_config("lwr-ellipse")["initial"]
+        controller["stack"].append({"name": "posture", "kind": "posture", "target": q0, "gains": {"kp": 1.0}})
+
+    compiled, phased = twins(lwr_ellipse_with(add_posture))
+    run_both(compiled, phased, 6000)
+    assert np.nansum(compiled.trace.column("ee_rep_active")) > 100, "the EE repulsion should have acted"
 
 
 def test_a_position_task_on_two_axes_equals_its_phases() -> None:
@@ -282,3 +294,21 @@ def test_a_pose_over_a_posture_equals_its_phases() -> None:
         error0 = np.linalg.norm(a.evaluations["pose"].error) if error0 is None else error0
         q = q + a.command * dt
     assert np.linalg.norm(a.evaluations["pose"].error) < 0.1 * error0
+
+
+def test_a_configuration_that_fails_changes_nothing() -> None:
+    """A stack that passes the schema but not the controller (a hysteresis leaving no set inside the joint limits)
+    raises, and the controller keeps stepping its old stack with its old plan; a second joint-limits task is
+    refused by the schema, naming both."""
+    sim = scenarios.load("lwr-teleop")
+    sim.set_params({"controller": "set-based"})
+    sim.run(20)
+    before = (sim.controller.tasks, sim.controller.running, sim.controller.config)
+    stack = sim.tasks()
+    with pytest.raises(ValueError, match="hysteresis"):
+        sim.set_tasks([*stack, {"name": "limits", "kind": "joint_limits", "hysteresis": 5.0}])
+    assert (sim.controller.tasks, sim.controller.running, sim.controller.config) == before
+    sim.run(20)
+    assert [e["name"] for e in sim.tasks()] == [e["name"] for e in stack]
+    with pytest.raises(ValueError, match="one joint-limits task per stack"):
+        sim.set_tasks([*stack, {"name": "a", "kind": "joint_limits"}, {"name": "b", "kind": "joint_limits"}])

@@ -96,7 +96,8 @@ class CompiledStep:
         scalars = [sb for t in tasks if t.role == "set-based" for sb in t.set_based_tasks()]
         self.sb_i, self.sb_f = np.full((len(scalars), N_SB_I), -1, dtype=np.int64), np.zeros((len(scalars), N_SB_F))
         # per entry, the rows it takes of its frame's (6 x nv) Jacobian: a position's axes, a manipulability's rows
-        self.frame_rows = np.zeros((T, 6), dtype=np.int64)
+        widest = max([6, *(len(t.task.rows) for t in tasks if t.kind == "manipulability")])  # type: ignore[attr-defined]
+        self.frame_rows = np.zeros((T, widest), dtype=np.int64)
         self.level_names: list[list[str]] = []  # per entry, its levels' names (a joint limit's per joint)
         self.size, sb = 0, 0
         for k, t in enumerate(tasks):
@@ -251,8 +252,9 @@ class CompiledStep:
                      self.has_prev, self.frozen_prev, out, codes)  # fmt: skip
         code = codes.tolist()
         if code[K_BAD_REPULSION]:
+            magnitude = out[self.at_scalars][S_MAGNITUDE]
             raise ValueError(f"{c.avoidance.name}: bad repulsion direction "  # type: ignore[union-attr]
-                             f"{out[self.at_normal].tolist()}")  # fmt: skip
+                             f"{out[self.at_normal].tolist()} or magnitude {magnitude}")  # fmt: skip
         return out, code, proximity
 
     def report(self, out: np.ndarray, code: list[int], proximity: Proximity | None, q: np.ndarray, v: np.ndarray,
@@ -534,6 +536,9 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
             direction = repulsion_direction(normal) if normal.shape[0] == 3 else empty
             if direction.shape[0] == 0 or not math.isfinite(magnitude):
                 codes[K_BAD_REPULSION] = 1
+                out[ctrl_i[O_SCALARS] + S_MAGNITUDE] = magnitude
+                if normal.shape[0] != 3:
+                    out[ctrl_i[O_NORMAL] : ctrl_i[O_NORMAL] + 3] = math.nan
                 return
             av_evaluated = True
             p_c, _, J_c, jdot_c = point_kinematics(placements[frame], J_world, dJ_world, v, supports[frame], offset,
@@ -617,7 +622,7 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
             and in_levels[ee] and plan_i[ee, I_ROLE] != R_SET_BASED and plan_i[ee, I_ROWS] == 3:  # fmt: skip
         # TPM paper, eq. 30: the EE's repulsion on the EE task's reference
         g = ctrl_f[G_EE : G_EE + 3]
-        rates[ee] = rates[ee] + magnitude_kernel(d_min_ee, g[0], g[1], g[2], eps_ee) * n_ee
+        rates[ee, :3] = rates[ee, :3] + magnitude_kernel(d_min_ee, g[0], g[1], g[2], eps_ee) * n_ee
     # ---- policy: Algorithm 1 (TPM paper) over position, avoidance and pointing, the rest after them; or as listed
     order = np.empty(T, dtype=np.int64)
     n_order, placement = 0, -1

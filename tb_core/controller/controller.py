@@ -59,6 +59,16 @@ class Controller:
     # ------------------------------------------------------------------ configuration
     def configure(self, config: cfg.ControllerConfig) -> None:
         """Make `config` the controller (validated whole first: a bad one raises and changes nothing)."""
+        previous = dict(self.__dict__)
+        try:
+            self._configure(config)
+        except Exception:
+            # the stack, its distances, its plan and the step's state as they were
+            self.__dict__.clear()
+            self.__dict__.update(previous)
+            raise
+
+    def _configure(self, config: cfg.ControllerConfig) -> None:
         tasks = [build(entry, self.robot, self.ee_frame) for entry in config.stack]
         avoidance = next((t for t in tasks if isinstance(t, AvoidanceStackTask)), None)
         proximity = None
