@@ -107,10 +107,10 @@ class Simulation(LiveEdits):
         self.layout = layout_for(self)
         self.k = 0
         self.trace = Trace(self.layout.columns, capacity=self.n_steps)
-        self.path = self._path_points()
         sched = config.schedule
         self._ellipse_axes = np.array([sched.center, sched.cos, sched.sin]) \
             if isinstance(sched, cfg.EllipseSchedule) else None  # fmt: skip
+        self.path = self._path_points()
         self.reset()
 
     @property
@@ -223,7 +223,8 @@ class Simulation(LiveEdits):
         sched = self.config.schedule
         if not isinstance(sched, cfg.EllipseSchedule):
             return None
-        return np.array([ellipse(sched, t)[0] for t in np.linspace(0, 2 * np.pi / sched.omega, 120)])
+        return np.array([ellipse_kernel(self._ellipse_axes, sched.omega, t)[0]
+                         for t in np.linspace(0, 2 * np.pi / sched.omega, 120)])  # fmt: skip
 
     # ------------------------------------------------------------------ viewing
     def status(self) -> Status:
@@ -281,12 +282,6 @@ class Simulation(LiveEdits):
 
     def _target_task(self) -> Any:
         return next((t for t in self.controller.tasks if t.kind in ("position", "planar_pose")), None)
-
-
-def ellipse(sched: cfg.EllipseSchedule, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """p_d, pd_d and pdd_d of the ellipse at time t."""
-    p, pd, pdd = ellipse_kernel(np.array([sched.center, sched.cos, sched.sin]), sched.omega, t)
-    return p, pd, pdd
 
 
 @njit(cache=True)
