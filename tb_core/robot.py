@@ -32,22 +32,6 @@ class FrameKinematics(NamedTuple):
     jdot_v: np.ndarray | None
 
 
-class KinematicsSnapshot(NamedTuple):
-    """Placements and joint Jacobians of one update, kept past the next one (backward differences need them)."""
-
-    placements: np.ndarray
-    joint_jacobians: np.ndarray
-    supports: np.ndarray
-
-    def point_jacobian(self, frame_id: int, offset_local: np.ndarray) -> np.ndarray:
-        """The 3 x nv linear Jacobian, at that update, of a point fixed in a frame."""
-        J = self.joint_jacobians
-        _, _, jacobian, _ = point_kinematics(self.placements[frame_id], J, J, np.zeros(J.shape[1]),
-                                             self.supports[frame_id], np.asarray(offset_local, dtype=float),
-                                             False)  # fmt: skip
-        return jacobian[:3]
-
-
 _ORIGIN = np.zeros(3)
 
 
@@ -140,10 +124,6 @@ class RobotModel:
         fk = FrameKinematics(p, R, J, jdot_v if self._with_jdot else None)
         self._frame_cache[frame_id] = fk
         return fk
-
-    def snapshot(self) -> KinematicsSnapshot:
-        """A copy of this update's placements and joint Jacobians, to read any frame of this step later."""
-        return KinematicsSnapshot(self.placements.copy(), self.joint_jacobians.copy(order="F"), self._supports)
 
     def point(self, frame_id: int, offset_local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Position, 3 x nv linear Jacobian and linear `Jdot v` of a point fixed in a frame (see

@@ -51,18 +51,6 @@ def algorithm1_kernel(has_critical: bool, d_minimal: float, d_min_ee: float, poi
     return order[:n], placement
 
 
-def algorithm1_order(
-    has_critical: bool, d_minimal: float, d_min_ee: float, pointing_active: bool, eps1: float,
-    names: tuple[str, str, str] = ("position", "avoidance", "pointing"),
-) -> tuple[list[str], int]:
-    """Task names top first, and where the avoidance task went (CA_NONE / ABOVE / BELOW position / LAST).
-
-    `names` are those of the position, avoidance and pointing tasks in the stack, in the order of the slots.
-    """
-    slots, placement = algorithm1_kernel(has_critical, d_minimal, d_min_ee, pointing_active, eps1)
-    return [names[s] for s in slots.tolist()], int(placement)
-
-
 def avoidance_placement(order: Sequence[str], avoidance: str, position: str) -> int:
     """Where the avoidance task sits in a user's order, in the codes of Algorithm 1 (CA_*)."""
     if avoidance not in order:

@@ -28,9 +28,9 @@ from tb_core.controller.stack_tasks import (
     backward_jdot_v_kernel,
 )
 from tb_core.repulsion import magnitude_kernel
-from tb_core.robot import KinematicsSnapshot, RobotModel
+from tb_core.robot import RobotModel, point_kinematics
 from tb_core.solvers.set_based import EqualityLevel, Level, SetBasedLevel, select_mode, solve_equalities
-from tb_core.stack_policy import CA_NONE, algorithm1_order, avoidance_placement
+from tb_core.stack_policy import CA_NONE, algorithm1_kernel, avoidance_placement
 from tb_core.tasks import TaskEval
 from tb_core.validation import all_finite
 
@@ -48,6 +48,22 @@ class Ordered(NamedTuple):
 
     levels: list[Level]
     placement: int | None  # None: read off the solved order
+
+
+class KinematicsSnapshot(NamedTuple):
+    """Placements and joint Jacobians of one update, kept past the next one (backward differences need them)."""
+
+    placements: np.ndarray
+    joint_jacobians: np.ndarray
+    supports: np.ndarray
+
+    def point_jacobian(self, frame_id: int, offset_local: np.ndarray) -> np.ndarray:
+        """The 3 x nv linear Jacobian, at that update, of a point fixed in a frame."""
+        J = self.joint_jacobians
+        _, _, jacobian, _ = point_kinematics(self.placements[frame_id], J, J, np.zeros(J.shape[1]),
+                                             self.supports[frame_id], np.asarray(offset_local, dtype=float),
+                                             False)  # fmt: skip
+        return jacobian[:3]
 
 
 class PhasedStep:
@@ -110,7 +126,9 @@ class PhasedStep:
                 evaluations[task.name] = TaskEval(ev.value, ev.error, ev.jacobian, jdot_v)
                 previous[task.name] = ev.jacobian
         # the next step's critical point may sit on any frame: keep this step's kinematics whole
-        self._previous_kinematics = self.c.robot.snapshot()
+        robot = self.c.robot
+        self._previous_kinematics = KinematicsSnapshot(robot.placements.copy(), robot.joint_jacobians.copy(order="F"),
+                                                       robot._supports)  # fmt: skip
         return evaluations
 
     def references(self, sensed: Sensed, v: np.ndarray) -> dict[str, list[Level]]:
@@ -255,3 +273,15 @@ def ee_repulsion(t: AvoidanceStackTask, proximity: Proximity) -> np.ndarray | No
     if t.ee_repulsion_params is None or proximity.n_ee is None:
         return None
     return magnitude_kernel(proximity.d_min_ee, *t.ee_repulsion_params, t.entry.eps_ee) * proximity.n_ee
+
+
+def algorithm1_order(
+    has_critical: bool, d_minimal: float, d_min_ee: float, pointing_active: bool, eps1: float,
+    names: tuple[str, str, str] = ("position", "avoidance", "pointing"),
+) -> tuple[list[str], int]:
+    """Task names top first, and where the avoidance task went (CA_NONE / ABOVE / BELOW position / LAST).
+
+    `names` are those of the position, avoidance and pointing tasks in the stack, in the order of the slots.
+    """
+    slots, placement = algorithm1_kernel(has_critical, d_minimal, d_min_ee, pointing_active, eps1)
+    return [names[s] for s in slots.tolist()], int(placement)

@@ -29,7 +29,7 @@ from tb_core.controller.stack_tasks import backward_jdot_v_kernel
 from tb_core.repulsion import magnitude_kernel
 from tb_core.robot import point_kinematics
 from tb_core.solvers.set_based import SOLVER_CODES, select_mode_kernel, solve_kernel
-from tb_core.stack_policy import CA_NONE, algorithm1_kernel, avoidance_placement
+from tb_core.stack_policy import AVOIDANCE_SLOT, CA_NONE, POSITION_SLOT, algorithm1_kernel, avoidance_placement
 from tb_core.tasks import JointPositionTask, TaskEval
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
 from tb_core.tasks.collision import relaxed_rows, repulsion_direction
@@ -632,7 +632,7 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
         slots, placement = algorithm1_kernel(in_levels[av], d_minimal, d_ee, pt >= 0 and in_levels[pt],
                                              ctrl_f[G_EPS1])  # fmt: skip
         for s in slots:
-            order[n_order] = pos if s == 0 else (av if s == 1 else pt)
+            order[n_order] = pos if s == POSITION_SLOT else (av if s == AVOIDANCE_SLOT else pt)
             n_order += 1
         for k in range(T):
             if in_levels[k] and k != pos and k != av and k != pt:
