@@ -83,7 +83,6 @@ class CompiledStep:
 
     def __init__(self, controller: Controller) -> None:
         self.c = controller
-        self.acceleration = controller.config.level == "acceleration"
         self._plan_entries()
         self._plan_controller()
         self._plan_outputs()
@@ -104,11 +103,7 @@ class CompiledStep:
             row, frow = self.plan_i[k], self.plan_f[k]
             row[I_KIND], row[I_ROLE], row[I_ENABLED] = _KINDS[t.kind], _ROLES[t.role], t.entry.enabled
             row[I_SHARES] = next((j for j in range(k) if t.key is not None and tasks[j].key == t.key), -1)
-            rows = _plan_task(t, row, frow)
-            frame_rows = t.task.axes if t.kind in ("position", "base_position") else \
-                t.task.rows if t.kind == "manipulability" else []  # type: ignore[attr-defined]  # fmt: skip
-            self.frame_rows[k, : len(frame_rows)] = frame_rows
-            row[I_FRAME_ROWS] = len(frame_rows)
+            rows = _plan_task(t, row, frow, self.frame_rows[k])
             names = [s.name for s in t.set_based_tasks()] if t.role == "set-based" else [t.name]
             self.level_names.append(names)
             if t.role == "set-based":
@@ -139,8 +134,8 @@ class CompiledStep:
         config = controller.config
         self.ctrl_i, self.ctrl_f = np.full(N_CTRL_I, -1, dtype=np.int64), np.zeros(N_CTRL_F)
         c, f = self.ctrl_i, self.ctrl_f
-        c[C_ACCELERATION], c[C_WITH_JDOT] = self.acceleration, controller.with_jdot
-        c[C_BACKWARD] = self.acceleration and config.jdot == "backward"
+        c[C_ACCELERATION], c[C_WITH_JDOT] = controller.acceleration, controller.with_jdot
+        c[C_BACKWARD] = controller.acceleration and config.jdot == "backward"
         c[C_SOLVER], c[C_ALGORITHM1] = SOLVER_CODES[config.solver], config.policy == "algorithm1"
         slot = {t.name: k for k, t in enumerate(tasks)}
         c[C_POSITION] = slot.get(controller.position_name, -1)
@@ -287,7 +282,7 @@ class CompiledStep:
     def _evaluations(self, out: np.ndarray, code: list[int],
                      proximity: Proximity | None) -> tuple[dict[str, TaskEval | None], Proximity | None]:  # fmt: skip
         """The step's evaluations, as views of `out`, and the proximity (measured in the kernel for fixed points)."""
-        acc = self.acceleration
+        acc = self.c.acceleration
         evaluations: dict[str, TaskEval | None] = {}
         for name, shares, is_avoidance, value, error, J, shape, jdot in self._views:
             if shares:
@@ -342,13 +337,15 @@ def _pack_proximity(p: Proximity) -> tuple[np.ndarray, np.ndarray]:
     return np.array([p.critical, max(p.frame_id, 0), p.normal is not None, p.n_ee is not None], dtype=np.int64), f
 
 
-def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray) -> int:
-    """Fill an entry's plan rows; the number of rows of its evaluation."""
+def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray, frame_rows: np.ndarray) -> int:
+    """Fill an entry's plan rows and the rows it takes of its frame's Jacobian; the number of rows of its
+    evaluation."""
     task = t.task
     if task is not None:
         frow[F_KP], frow[F_KD], frow[F_K] = task.gain, task.damping, task.velocity_gain
     if t.kind in ("position", "base_position"):
         row[I_FRAME], row[I_ROWS] = task.frame_id, len(task.axes)  # type: ignore[attr-defined]
+        row[I_FRAME_ROWS], frame_rows[: len(task.axes)] = len(task.axes), task.axes  # type: ignore[attr-defined]
         if task.reach is not None:  # type: ignore[attr-defined]
             row[I_REACH] = 1
             frow[F_REACH : F_REACH + 3], frow[F_REACH_MIN], frow[F_REACH_MAX] = task.reach  # type: ignore[attr-defined]
@@ -364,6 +361,7 @@ def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray) -> int:
     elif t.kind == "manipulability":
         row[I_FRAME], row[I_ROWS], row[I_MEASURE] = task.frame_id, 1, MEASURES[task.measure]  # type: ignore[attr-defined]
         row[I_FIRST_JOINT] = task.joints.start  # type: ignore[attr-defined]
+        row[I_FRAME_ROWS], frame_rows[: len(task.rows)] = len(task.rows), task.rows  # type: ignore[attr-defined]
     elif t.kind == "joint_limits":
         row[I_ROWS] = len(t.set_based_tasks())
     else:  # avoidance
