@@ -66,9 +66,12 @@ class ArmLayout:
         )  # fmt: skip
         row[v] = prox.d_min_ee if prox is not None else math.nan
         target = c.by_name.get(c.position_name)
-        row[v + 1 : v + 4] = math.nan
-        if target is not None:  # on the task's axes (all three, or some)
-            row[v + 1 + target.task.axes] = target.task.desired  # type: ignore[attr-defined]
+        if target is not None and len(target.task.desired) == 3:  # type: ignore[attr-defined]
+            row[v + 1 : v + 4] = target.task.desired  # type: ignore[attr-defined]
+        else:  # none, or on some axes only: NaN on the others
+            row[v + 1 : v + 4] = math.nan
+            if target is not None:
+                row[v + 1 + target.task.axes] = target.task.desired  # type: ignore[attr-defined]
         pointing_task = c.by_name.get(pointing)
         row[v + 4 : v + 7] = pointing_task.task.direction if pointing_task is not None else math.nan  # type: ignore[attr-defined]
         row[v + 7 :] = self._obstacles.cells(sim)
