@@ -18,7 +18,7 @@ import viser
 from app.session import Snapshot
 from app.ui.commands import Commands
 from app.ui.geometry import matrix_to_quat, quat_to_matrix, rotation_from_z
-from app.ui.param_handle import ParamHandle
+from app.ui.param_handle import ParamHandle, param_value
 
 CONE_HEIGHT = 0.2  # m, display only: the rim handle slides on the circle at this height above the apex
 CONE_MAX_HALF_ANGLE = 80.0  # deg: the widest cone drawn and dragged (a wider one is a huge flat disc)
@@ -117,9 +117,9 @@ class PointingCone:
                 self.turn.wxyz = wxyz
             radius = CONE_HEIGHT * math.tan(min(half, math.radians(CONE_MAX_HALF_ANGLE)))
             self.mesh.scale = (max(radius, 1e-4), max(radius, 1e-4), CONE_HEIGHT)
-        value = snap.params.get(self.rim.param)
-        if isinstance(value, int | float):
-            self.rim.update(float(value))
+        value = param_value(snap, self.rim.param)
+        if value is not None:
+            self.rim.update(value)
 
     def _on_turn(self, event: viser.TransformControlsEvent) -> None:
         """A turn of the rings: the gizmo's z axis is the new pointing direction, the target keeps its position."""

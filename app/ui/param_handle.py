@@ -52,13 +52,13 @@ class ParamHandle:
         if event.phase == "start":
             self._dragging, self._rejected = True, False
         value = self._value(np.asarray(self.handle.position, dtype=float))
-        current = _current(self.commands.snapshot, self.param)
+        current = param_value(self.commands.snapshot, self.param)
         if current is not None and value != current and (not self._rejected or event.phase == "end"):
             self._rejected = not self.commands.send(event.client, "set_params", values={self.param: value})
         if event.phase == "end":
             self._dragging = False
             self._followed = None
-            held = _current(self.commands.snapshot, self.param)
+            held = param_value(self.commands.snapshot, self.param)
             if held is not None:  # at once: a paused loop draws no frame until its next command
                 self.commands.show(lambda: self.update(held))
 
@@ -66,6 +66,7 @@ class ParamHandle:
         self.handle.remove()
 
 
-def _current(snap: Snapshot, param: str) -> float | None:
+def param_value(snap: Snapshot, param: str) -> float | None:
+    """A numeric parameter's value in a snapshot (None when absent or not a number)."""
     value = snap.params.get(param)
     return float(value) if isinstance(value, int | float) and not isinstance(value, bool) else None
