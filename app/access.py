@@ -35,8 +35,11 @@ MAX_BODY = 1 << 20  # bytes of a request body (1 MiB)
 MUTATING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 OPEN_PATHS = frozenset({"/api/health"})  # answer without a token (health checks)
 PAGE_PREFIXES = (VISIT, WATCH)  # a visitor's page, its owner's and its viewers'
-SECURITY_HEADERS = [(b"x-content-type-options", b"nosniff"),
-                    (b"content-security-policy", b"frame-ancestors 'none'"), (b"x-frame-options", b"DENY")]  # fmt: skip
+SECURITY_HEADERS = [
+    (b"x-content-type-options", b"nosniff"),
+    (b"content-security-policy", b"frame-ancestors 'none'"),
+    (b"x-frame-options", b"DENY"),
+]
 WILDCARD_HOSTS = frozenset({"0.0.0.0", "::", ""})
 
 Scope = MutableMapping[str, Any]
@@ -78,8 +81,16 @@ class AccessPolicy:
         object.__setattr__(self, "cookie", f"tb_token_{self.port}")  # cookies ignore ports: one name per server
 
     @classmethod
-    def for_bind(cls, host: str, port: int, *, token: str | None = None, no_token: bool = False,
-                 allowed_hosts: Iterable[str] = (), allow_origins: Iterable[str] = ()) -> AccessPolicy:  # fmt: skip
+    def for_bind(
+        cls,
+        host: str,
+        port: int,
+        *,
+        token: str | None = None,
+        no_token: bool = False,
+        allowed_hosts: Iterable[str] = (),
+        allow_origins: Iterable[str] = (),
+    ) -> AccessPolicy:
         """A token is asked for unless the server binds to loopback only or `no_token` is set; one is generated
         when none is given. An explicit token is asked for even on loopback."""
         if token is not None and not token:
@@ -95,8 +106,9 @@ class AccessPolicy:
             hosts |= {socket.gethostname().lower(), socket.getfqdn().lower()}
         else:
             hosts.add(host.lower())
-        return cls(None if no_token else token, frozenset(hosts), wildcard,
-                   tuple(o.rstrip("/") for o in allow_origins), port)  # fmt: skip
+        return cls(
+            None if no_token else token, frozenset(hosts), wildcard, tuple(o.rstrip("/") for o in allow_origins), port
+        )
 
     def host_allowed(self, host_header: str) -> bool:
         name = host_header.strip().lower()
@@ -158,19 +170,24 @@ class AccessMiddleware:
         host = headers.get("host", "")
         path, method = scope.get("path", ""), scope.get("method", "GET")
         if not policy.host_allowed(host):
-            await self._deny(scope, send, 400, f"Host {host!r} is not one this server answers to "
-                             "(add it with --allowed-host)")  # fmt: skip
+            await self._deny(
+                scope, send, 400, f"Host {host!r} is not one this server answers to (add it with --allowed-host)"
+            )
             return
         origin = headers.get("origin")
-        if (origin is not None and (kind == "websocket" or method in MUTATING)
-                and not policy.origin_allowed(origin, scope.get("scheme", "http"), host)):  # fmt: skip
+        if (
+            origin is not None
+            and (kind == "websocket" or method in MUTATING)
+            and not policy.origin_allowed(origin, scope.get("scheme", "http"), host)
+        ):
             await self._deny(scope, send, 403, f"Origin {origin!r} may not use this server (see --allow-origin)")
             return
         tokens = _given_tokens(scope, headers, policy.cookie)
         token_ok = policy.token is None or any(policy.token_ok(t) for t in tokens)
         # a CORS preflight never carries credentials; the request it announces does
-        needs_token = kind == "websocket" or (method != "OPTIONS" and (
-            (path.startswith("/api/") and path not in OPEN_PATHS) or is_page(path)))  # fmt: skip
+        needs_token = kind == "websocket" or (
+            method != "OPTIONS" and ((path.startswith("/api/") and path not in OPEN_PATHS) or is_page(path))
+        )
         if needs_token and not token_ok:
             missing = "a token is required: Authorization: Bearer TOKEN, or the page's URL with ?token=TOKEN"
             await self._deny(scope, send, 401, "wrong token" if tokens else missing)
@@ -201,8 +218,9 @@ class AccessMiddleware:
     def _with_headers(self, send: Send, cookie_token: str | None) -> Send:
         extra = list(SECURITY_HEADERS)
         if cookie_token is not None:  # the page's websocket authenticates with it
-            extra.append((b"set-cookie", f"{self.policy.cookie}={cookie_token}; Path=/; HttpOnly; "
-                                         "SameSite=Strict".encode()))  # fmt: skip
+            extra.append(
+                (b"set-cookie", f"{self.policy.cookie}={cookie_token}; Path=/; HttpOnly; SameSite=Strict".encode())
+            )
 
         async def send_with(message: Message) -> None:
             if message["type"] == "http.response.start":
@@ -219,8 +237,11 @@ class AccessMiddleware:
             await send({"type": "websocket.close", "code": 1008, "reason": detail[:120]})  # answered as a 403
             return
         body = json.dumps({"detail": detail}).encode()
-        headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
-                   *SECURITY_HEADERS]  # fmt: skip
+        headers = [
+            (b"content-type", b"application/json"),
+            (b"content-length", str(len(body)).encode()),
+            *SECURITY_HEADERS,
+        ]
         if status == 401:
             headers.append((b"www-authenticate", b"Bearer"))
         start = "websocket.http.response.start" if kind == "websocket" else "http.response.start"

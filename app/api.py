@@ -33,15 +33,15 @@ from app.access import MAX_BODY, AccessMiddleware, AccessPolicy
 from app.session import SPEED_RANGE, LoopHealth, Session, SessionError, Snapshot
 from app.viser_proxy import VISER_INDEX
 from app.visitors import SeatsTakenError, Visitors, visit_path, watch_path
-from tb_core import config as cfg
-from tb_core import scenarios, stack_policy
-from tb_core.obstacles import MAX_OBSTACLES, MAX_RADIUS
-from tb_core.scenarios import set_path
-from tb_core.simulation import Status
-from tb_core.trace import rows_to_csv
+from tb_core.collision.obstacles import MAX_OBSTACLES, MAX_RADIUS
+from tb_core.controller import policy as stack_policy
+from tb_core.scenario import files as scenarios
+from tb_core.scenario import schema as cfg
+from tb_core.scenario.keys import set_path
+from tb_core.scenario.simulation import Status
+from tb_core.scenario.trace import rows_to_csv
 
 log = logging.getLogger(__name__)
-
 
 
 # ---------------------------------------------------------------------- models
@@ -52,19 +52,29 @@ class Strict(BaseModel):
 
 
 class TargetIn(Strict):
-    position: list[FiniteFloat] = Field(min_length=2, max_length=3, description=(
-        "x, y[, z] in metres, at most `target_range` (GET /api/state) from the base frame's origin: 422 beyond"))
+    position: list[FiniteFloat] = Field(
+        min_length=2,
+        max_length=3,
+        description=(
+            "x, y[, z] in metres, at most `target_range` (GET /api/state) from the base frame's origin: 422 beyond"
+        ),
+    )
     heading: FiniteFloat | None = Field(None, description="planar heading in radians (swimming manipulator)")
-    direction: list[FiniteFloat] | None = Field(None, min_length=3, max_length=3,
-                                                description="pointing direction (LWR), need not be unit")  # fmt: skip
+    direction: list[FiniteFloat] | None = Field(
+        None, min_length=3, max_length=3, description="pointing direction (LWR), need not be unit"
+    )
     orientation: list[FiniteFloat] | None = Field(
         None, min_length=4, max_length=4, description="quaternion wxyz; its z axis is the pointing direction"
     )
 
 
 class ObstacleIn(Strict):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={
-        "description": f"A new sphere obstacle; a scene holds at most {MAX_OBSTACLES} (422 beyond)."})
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "description": f"A new sphere obstacle; a scene holds at most {MAX_OBSTACLES} (422 beyond)."
+        },
+    )
 
     position: list[FiniteFloat] = Field(min_length=3, max_length=3)
     radius: FiniteFloat = Field(0.05, ge=0.0, le=MAX_RADIUS)
@@ -191,8 +201,11 @@ def _out_type(tp: Any) -> Any:
 def _model_of(cls: type) -> type[BaseModel]:
     """A response model generated from a dataclass of the library, so that the two cannot drift apart."""
     hints = typing.get_type_hints(cls, vars(sys.modules[cls.__module__]))
-    return create_model(f"{cls.__name__}Out", __doc__=cls.__doc__,
-                        **{f.name: (_out_type(hints[f.name]), ...) for f in dataclasses.fields(cls)})  # fmt: skip
+    return create_model(
+        f"{cls.__name__}Out",
+        __doc__=cls.__doc__,
+        **{f.name: (_out_type(hints[f.name]), ...) for f in dataclasses.fields(cls)},
+    )
 
 
 class _LoopState(BaseModel):
@@ -212,12 +225,16 @@ class _LoopState(BaseModel):
 
 
 StatusOut = _model_of(Status)
-StateOut = create_model("StateOut", __base__=(_LoopState, StatusOut),
-                        __doc__="The loop's state and the simulation's status after the last step.")  # fmt: skip
+StateOut = create_model(
+    "StateOut",
+    __base__=(_LoopState, StatusOut),
+    __doc__="The loop's state and the simulation's status after the last step.",
+)
 
 
 class TaskEntryOut(BaseModel):
-    """A task entry of the stack (`tb_core.config`): its name, kind, role, enabled flag, gains and parameters."""
+    """A task entry of the stack (`tb_core.scenario.schema`): its name, kind, role, enabled flag, gains and
+    parameters."""
 
     model_config = ConfigDict(extra="allow")
     name: str
@@ -283,20 +300,31 @@ def json_safe(x: Any) -> Any:
 
 def state_of(snap: Snapshot) -> dict[str, Any]:
     """The snapshot as the `/api/state` document: the loop's state and every field of the status."""
-    return json_safe({
-        "scenario": snap.scenario, "description": snap.description, "dt": snap.dt, "duration": snap.duration,
-        "paused": snap.paused, "finished": snap.finished, "speed": snap.speed, "obstacles": list(snap.obstacles),
-        "params": snap.params, "controls": snap.controls, "loop": snap.loop.__dict__,
-        "fault": None if snap.fault is None else snap.fault.__dict__, **dataclasses.asdict(snap.status),
-    })  # fmt: skip
+    return json_safe(
+        {
+            "scenario": snap.scenario,
+            "description": snap.description,
+            "dt": snap.dt,
+            "duration": snap.duration,
+            "paused": snap.paused,
+            "finished": snap.finished,
+            "speed": snap.speed,
+            "obstacles": list(snap.obstacles),
+            "params": snap.params,
+            "controls": snap.controls,
+            "loop": snap.loop.__dict__,
+            "fault": None if snap.fault is None else snap.fault.__dict__,
+            **dataclasses.asdict(snap.status),
+        }
+    )
 
 
 _TASK_ENTRY: TypeAdapter[Any] = TypeAdapter(cfg.TaskEntry)
 
 
 def check_params(snap: Snapshot, values: dict[str, Any]) -> None:
-    """Each new value against its field in the scenario schema (`tb_core.config`, where the bounds are declared),
-    so that a bad one is a 422 naming it before it reaches the loop."""
+    """Each new value against its field in the scenario schema (`tb_core.scenario.schema`, where the bounds are
+    declared), so that a bad one is a 422 naming it before it reaches the loop."""
     entries = {e["name"]: e for e in snap.stack}
     bad = []
     for key, value in values.items():
@@ -323,9 +351,10 @@ def check_params(snap: Snapshot, values: dict[str, Any]) -> None:
 
 
 def placement_order(snap: Snapshot, placement: dict[str, str]) -> list[str]:
-    """The stack's order after moving set-based tasks high or low (`tb_core.stack_policy.placement_order`)."""
-    return stack_policy.placement_order([e["name"] for e in snap.stack], {e["name"]: e["role"] for e in snap.stack},
-                                        placement)  # fmt: skip
+    """The stack's order after moving set-based tasks high or low (`tb_core.controller.policy.placement_order`)."""
+    return stack_policy.placement_order(
+        [e["name"] for e in snap.stack], {e["name"]: e["role"] for e in snap.stack}, placement
+    )
 
 
 # ---------------------------------------------------------------------- routes
@@ -369,8 +398,9 @@ class StateDocuments:
     itself and the supervisor's record, the two things the document is made of."""
 
     def __init__(self) -> None:
-        self._cache: weakref.WeakKeyDictionary[Session, tuple[Snapshot, LoopHealth, bytes]] = \
-            weakref.WeakKeyDictionary()  # fmt: skip
+        self._cache: weakref.WeakKeyDictionary[Session, tuple[Snapshot, LoopHealth, bytes]] = (
+            weakref.WeakKeyDictionary()
+        )
 
     def render(self, session: Session) -> Response:
         snap, health = session.snapshot, session.health
@@ -402,10 +432,18 @@ def health(request: Request, session: SessionDep) -> Any:
     """200 while the loop runs; 503 while none does (being restarted, or given up after dying too often)."""
     snap, supervisor = session.snapshot, session.health
     fault = None if snap.fault is None else snap.fault.__dict__
-    body = json_safe({"status": "ok" if supervisor.running else "error", "reason": supervisor.reason,
-                      "clients": request.app.state.clients(), "scenario": snap.scenario, "paused": snap.paused,
-                      "loop": snap.loop.__dict__, "fault": fault,
-                      "supervisor": dataclasses.asdict(supervisor)})  # fmt: skip
+    body = json_safe(
+        {
+            "status": "ok" if supervisor.running else "error",
+            "reason": supervisor.reason,
+            "clients": request.app.state.clients(),
+            "scenario": snap.scenario,
+            "paused": snap.paused,
+            "loop": snap.loop.__dict__,
+            "fault": fault,
+            "supervisor": dataclasses.asdict(supervisor),
+        }
+    )
     visitors: Visitors | None = request.app.state.visitors
     if visitors is not None and "session_id" not in request.path_params:
         body["visitors"] = json_safe(visitors.load())
@@ -432,8 +470,11 @@ def target_command(body: TargetIn, snap: Snapshot) -> dict[str, Any]:
     """The `set_target` arguments of a target, or a 422 naming what is out of bounds (also the stream's check)."""
     position = body.position[:2] if snap.root == "planar" else body.position
     if math.hypot(*position) > snap.target_range:
-        raise HTTPException(422, f"position: {body.position} is out of reach (> {snap.target_range} m from the base "
-                                 f"frame's origin in {snap.scenario})")  # fmt: skip
+        raise HTTPException(
+            422,
+            f"position: {body.position} is out of reach (> {snap.target_range} m from the base "
+            f"frame's origin in {snap.scenario})",
+        )
     direction = body.direction
     if body.orientation is not None:
         norm = math.hypot(*body.orientation)  # hypot: no overflow of the squares
@@ -478,8 +519,7 @@ def put_obstacle(obstacle_id: str, body: ObstacleMove, session: SessionDep) -> l
     return json_safe(list(session.snapshot.obstacles))
 
 
-@router.delete("/api/obstacles/{obstacle_id}", response_model=list[ObstacleOut],
-                responses={**COMMAND, **errors(404)})
+@router.delete("/api/obstacles/{obstacle_id}", response_model=list[ObstacleOut], responses={**COMMAND, **errors(404)})
 def delete_obstacle(obstacle_id: str, session: SessionDep) -> list[dict[str, Any]]:
     known_obstacle(session, obstacle_id)
     call(session, "remove_obstacle", id=obstacle_id)
@@ -513,9 +553,16 @@ def get_tasks(session: SessionDep) -> list[dict[str, Any]]:
 
 @router.put("/api/params", response_model=StateOut, responses=COMMAND)
 def put_params(
-    values: Annotated[dict[str, FiniteFloat | bool | str], Body(description=(
-        "parameter name (GET /api/state: params) -> new value; each is checked against its field's bounds in the "
-        "scenario schema (tb_core.config: gains in [0, 1000], bounds, eps...), 422 naming it otherwise"))],
+    values: Annotated[
+        dict[str, FiniteFloat | bool | str],
+        Body(
+            description=(
+                "parameter name (GET /api/state: params) -> new value; each is checked against its field's bounds "
+                "in the scenario schema (tb_core.scenario.schema: gains in [0, 1000], bounds, eps...), "
+                "422 naming it otherwise"
+            )
+        ),
+    ],
     session: SessionDep,
 ) -> Response:
     check_params(session.snapshot, values)
@@ -534,8 +581,11 @@ def _bodiless_command(op: str, doc: str) -> None:
     router.post(f"/api/{op}", response_model=StateOut, responses=COMMAND)(route)
 
 
-for _op, _doc in (("pause", "Hold the simulation between steps."), ("resume", "Run in real time again."),
-                  ("reset", "Back to the scenario's initial state; the trace is cleared.")):  # fmt: skip
+for _op, _doc in (
+    ("pause", "Hold the simulation between steps."),
+    ("resume", "Run in real time again."),
+    ("reset", "Back to the scenario's initial state; the trace is cleared."),
+):
     _bodiless_command(_op, _doc)
 
 
@@ -561,15 +611,20 @@ def csv_chunks(columns: list[str], data: np.ndarray) -> Iterator[str]:
         yield rows_to_csv(columns, data[start : start + CSV_CHUNK_ROWS]).split("\n", 1)[1]
 
 
-@router.get("/api/trace.csv", response_class=StreamingResponse,
-            responses={200: {"content": {"text/csv": {}}, "description": "the trace, one row a step"}, **READ,
-                       **errors(503)})  # fmt: skip
+@router.get(
+    "/api/trace.csv",
+    response_class=StreamingResponse,
+    responses={200: {"content": {"text/csv": {}}, "description": "the trace, one row a step"}, **READ, **errors(503)},
+)
 def get_trace(session: SessionDep) -> StreamingResponse:
     """The recorded trace, streamed as it is written."""
     columns, data = call(session, "trace", timeout=30.0)
     name = session.snapshot.scenario
-    return StreamingResponse(csv_chunks(columns, data), media_type="text/csv",
-                             headers={"Content-Disposition": f'attachment; filename="{name}.csv"'})  # fmt: skip
+    return StreamingResponse(
+        csv_chunks(columns, data),
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="{name}.csv"'},
+    )
 
 
 @test_hooks_router.post("/api/test/fault", response_model=StateOut, responses=COMMAND)
@@ -587,13 +642,16 @@ def docs_page(openapi: dict[str, Any]) -> str:
         for method, op in item.items():
             codes = ", ".join(op.get("responses", {}))
             doc = html.escape(op.get("description") or op.get("summary", ""))
-            rows.append(f"<tr><td><code>{method.upper()} {html.escape(path)}</code></td><td>{doc}</td>"
-                        f"<td>{codes}</td></tr>")  # fmt: skip
-    return (f"<!doctype html><meta charset=utf-8><title>{openapi['info']['title']} API</title>"
-            f"<h1>{openapi['info']['title']} API</h1><p>{html.escape(openapi['info'].get('description', ''))} "
-            "The schema of every body: <a href=openapi.json>openapi.json</a>.</p>"
-            f"<table border=1 cellpadding=4><tr><th>route</th><th>what</th><th>status codes</th></tr>{''.join(rows)}"
-            "</table>")  # fmt: skip
+            rows.append(
+                f"<tr><td><code>{method.upper()} {html.escape(path)}</code></td><td>{doc}</td><td>{codes}</td></tr>"
+            )
+    return (
+        f"<!doctype html><meta charset=utf-8><title>{openapi['info']['title']} API</title>"
+        f"<h1>{openapi['info']['title']} API</h1><p>{html.escape(openapi['info'].get('description', ''))} "
+        "The schema of every body: <a href=openapi.json>openapi.json</a>.</p>"
+        f"<table border=1 cellpadding=4><tr><th>route</th><th>what</th><th>status codes</th></tr>{''.join(rows)}"
+        "</table>"
+    )
 
 
 @router.get("/docs", include_in_schema=False)
@@ -629,9 +687,15 @@ def _visitors(request: Request) -> Visitors:
     return request.app.state.visitors
 
 
-@sessions_router.post("/api/sessions", status_code=201, response_model=SessionCreated,
-                      responses={**errors(400, 422), 503: {"model": ErrorOut, "description": "every seat taken, or "
-                                                           "the session's loop did not start"}})
+@sessions_router.post(
+    "/api/sessions",
+    status_code=201,
+    response_model=SessionCreated,
+    responses={
+        **errors(400, 422),
+        503: {"model": ErrorOut, "description": "every seat taken, or the session's loop did not start"},
+    },
+)
 def create_session(request: Request, body: SessionIn | None = None) -> dict[str, Any]:
     """A session of your own: its id is the only way to reach it."""
     scenario = (body or SessionIn()).scenario
@@ -667,11 +731,18 @@ def scoped_routes(routes: APIRouter) -> APIRouter:
         if not isinstance(route, APIRoute) or not route.path.startswith("/api/"):
             continue
         scoped.add_api_route(
-            SESSION_PREFIX + route.path.removeprefix("/api"), route.endpoint, methods=list(route.methods),
-            response_model=route.response_model, status_code=route.status_code, summary=route.summary,
-            description=route.description, name=f"session_{route.name}", response_class=route.response_class,
-            responses={**route.responses, **errors(404)}, dependencies=[Depends(_visitor_path)],
-        )  # fmt: skip
+            SESSION_PREFIX + route.path.removeprefix("/api"),
+            route.endpoint,
+            methods=list(route.methods),
+            response_model=route.response_model,
+            status_code=route.status_code,
+            summary=route.summary,
+            description=route.description,
+            name=f"session_{route.name}",
+            response_class=route.response_class,
+            responses={**route.responses, **errors(404)},
+            dependencies=[Depends(_visitor_path)],
+        )
     return scoped
 
 
@@ -679,16 +750,28 @@ def _visitor_path(session_id: Annotated[str, FastAPIPath(description="the id POS
     """Declares the session id of a scoped route (`get_session` reads it and answers 404 for an unknown one)."""
 
 
-def create_app(session: Session, viser_port: int, clients: Callable[[], int], *, test_hooks: bool = False,
-               policy: AccessPolicy | None = None, visitors: Visitors | None = None,
-               scenario: str = "lwr-teleop") -> FastAPI:  # fmt: skip
+def create_app(
+    session: Session,
+    viser_port: int,
+    clients: Callable[[], int],
+    *,
+    test_hooks: bool = False,
+    policy: AccessPolicy | None = None,
+    visitors: Visitors | None = None,
+    scenario: str = "lwr-teleop",
+) -> FastAPI:
     """The FastAPI app: `/api/*`, viser's page and its websocket forwarded to viser on loopback, behind the access
     checks of `policy` (app/access.py; loopback defaults without one). The page is the shared session's at `/`;
     with `visitors`, `/` seats a new visitor on `scenario` and each visitor's page is its own
     (app/visitor_routes.py)."""
     policy = policy or AccessPolicy()
-    app = FastAPI(title="tb-demo", version="0.1.0", docs_url=None, redoc_url=None,
-                  description="Live task-priority control: state, targets, obstacles, tasks, parameters.")  # fmt: skip
+    app = FastAPI(
+        title="tb-demo",
+        version="0.1.0",
+        docs_url=None,
+        redoc_url=None,
+        description="Live task-priority control: state, targets, obstacles, tasks, parameters.",
+    )
     app.state.session = session
     app.state.visitors = visitors
     app.state.clients = clients
@@ -707,7 +790,11 @@ def create_app(session: Session, viser_port: int, clients: Callable[[], int], *,
         app.include_router(sessions_router)
         app.include_router(scoped_routes(router))
     if policy.allow_origins:  # no CORS headers at all unless an origin is named
-        app.add_middleware(CORSMiddleware, allow_origins=list(policy.allow_origins), allow_methods=["*"],
-                           allow_headers=["authorization", "content-type"])  # fmt: skip
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=list(policy.allow_origins),
+            allow_methods=["*"],
+            allow_headers=["authorization", "content-type"],
+        )
     app.add_middleware(AccessMiddleware, policy=policy)  # outermost: before anything reads the request
     return app

@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from tb_core import scenarios
+from tb_core.scenario import files as scenarios
 
 log = logging.getLogger("tb-demo")
 
@@ -29,8 +29,14 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--out", type=Path, help="trace CSV path (default: out/NAME.csv)")
     run.add_argument("--plot", type=Path, help="figure PNG path (default: out/NAME.png)")
     run.add_argument("--no-plot", action="store_true", help="skip the figure")
-    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                     help="override a number of the scenario file, e.g. --set gains.Kp=60 (repeatable)")
+    run.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a number of the scenario file, e.g. --set gains.Kp=60 (repeatable)",
+    )
 
     serve = sub.add_parser("serve", help="start the live teleoperation server (viser page + API)")
     serve.add_argument("--host", default="127.0.0.1", help="interface to bind (default: loopback only)")
@@ -39,23 +45,50 @@ def main(argv: list[str] | None = None) -> int:
     serve.add_argument("--robot", help="serve the arm's NAME-teleop scenario (see `tb-demo robots`)")
     serve.add_argument("--urdf", type=Path, help="serve any arm from its URDF, with both controllers (arm-teleop)")
     serve.add_argument("--ee", help="the end-effector frame of --urdf (default: its last link)")
-    serve.add_argument("--package-dir", dest="package_dirs", action="append", default=[], type=Path, metavar="DIR",
-                       help="a folder that package:// mesh paths of --urdf resolve in (repeatable)")
+    serve.add_argument(
+        "--package-dir",
+        dest="package_dirs",
+        action="append",
+        default=[],
+        type=Path,
+        metavar="DIR",
+        help="a folder that package:// mesh paths of --urdf resolve in (repeatable)",
+    )
     serve.add_argument("--token", help="the token clients must send (default: none on loopback, else generated)")
     serve.add_argument("--no-token", action="store_true", help="ask no token even off loopback (warns)")
-    serve.add_argument("--allowed-host", dest="allowed_hosts", action="append", default=[], metavar="NAME",
-                       help="a Host name the server answers to besides its address and localhost (repeatable)")
-    serve.add_argument("--allow-origin", dest="allow_origins", action="append", default=[], metavar="ORIGIN",
-                       help="a web origin (https://example.org) that may call the API, with CORS (repeatable)")
-    serve.add_argument("--sessions", choices=("shared", "per-visitor"),
-                       help="one session for everyone (default on loopback), or one per visitor (default elsewhere)")
+    serve.add_argument(
+        "--allowed-host",
+        dest="allowed_hosts",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a Host name the server answers to besides its address and localhost (repeatable)",
+    )
+    serve.add_argument(
+        "--allow-origin",
+        dest="allow_origins",
+        action="append",
+        default=[],
+        metavar="ORIGIN",
+        help="a web origin (https://example.org) that may call the API, with CORS (repeatable)",
+    )
+    serve.add_argument(
+        "--sessions",
+        choices=("shared", "per-visitor"),
+        help="one session for everyone (default on loopback), or one per visitor (default elsewhere)",
+    )
     serve.add_argument("--max-sessions", type=int, help="per-visitor seats (default: from the cores)")
-    serve.add_argument("--idle-timeout", type=float, default=600.0,
-                       help="seconds before an idle visitor's session is closed (default 600)")
+    serve.add_argument(
+        "--idle-timeout",
+        type=float,
+        default=600.0,
+        help="seconds before an idle visitor's session is closed (default 600)",
+    )
 
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
     # viser's websocket server logs its internal loopback port, which is not the one to open
     logging.getLogger("websockets").setLevel(logging.WARNING)
     if args.command == "list":
@@ -73,10 +106,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from app.server import serve as serve_main
 
-    code = serve_main(host=args.host, port=args.port, scenario=scenario, token=args.token,
-                      no_token=args.no_token, allowed_hosts=tuple(args.allowed_hosts),
-                      allow_origins=tuple(args.allow_origins), sessions=args.sessions,
-                      max_sessions=args.max_sessions, idle_timeout=args.idle_timeout)  # fmt: skip
+    code = serve_main(
+        host=args.host,
+        port=args.port,
+        scenario=scenario,
+        token=args.token,
+        no_token=args.no_token,
+        allowed_hosts=tuple(args.allowed_hosts),
+        allow_origins=tuple(args.allow_origins),
+        sessions=args.sessions,
+        max_sessions=args.max_sessions,
+        idle_timeout=args.idle_timeout,
+    )
     # the server and its loop processes are stopped; the interpreter's teardown (joining viser's callback threads,
     # one of which may wait on the loop) can take seconds that SIGTERM does not have
     sys.stdout.flush()
@@ -86,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _robots() -> int:
-    from tb_core.robot_catalog import INSTALL_HINT, available
+    from tb_core.robot.catalog import INSTALL_HINT, available
 
     arms = available()
     for arm, installed in arms:
@@ -105,7 +146,7 @@ def _served_scenario(args: argparse.Namespace) -> str:
         raise ValueError("--ee and --package-dir describe a --urdf robot")
     scenario = args.scenario
     if args.robot is not None:
-        from tb_core.robot_catalog import arm
+        from tb_core.robot.catalog import arm
 
         scenario = f"{arm(args.robot).name}-teleop"
     elif args.urdf is not None:
@@ -153,10 +194,16 @@ def _run(args: argparse.Namespace) -> int:
         trace = sim.run(progress=bar.update)
     wall = time.perf_counter() - t0
     trace.to_csv(out)
-    log.info("%s: %d steps in %.2f s (%.0f steps/s), trace %s", args.name, trace.n_rows, wall,
-             trace.n_rows / wall if wall > 0 else float("inf"), out)  # fmt: skip
+    log.info(
+        "%s: %d steps in %.2f s (%.0f steps/s), trace %s",
+        args.name,
+        trace.n_rows,
+        wall,
+        trace.n_rows / wall if wall > 0 else float("inf"),
+        out,
+    )
     if not args.no_plot:
-        from tb_core.figures import plot_trace
+        from tb_core.scenario.figures import plot_trace
 
         png = args.plot or out.with_suffix(".png")
         png.parent.mkdir(parents=True, exist_ok=True)

@@ -50,12 +50,17 @@ class _SharedPipe:
 class _HostedLoop:
     """One session's loop thread and its inbox."""
 
-    def __init__(self, session_id: str, scenario: str, pipe: _SharedPipe, opened: Command, test_hooks: bool,
-                 realtime: bool) -> None:  # fmt: skip
+    def __init__(
+        self, session_id: str, scenario: str, pipe: _SharedPipe, opened: Command, test_hooks: bool, realtime: bool
+    ) -> None:
         self.session_id = session_id
         self.inbox: queue.SimpleQueue[Command] = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._run, args=(scenario, pipe, opened, test_hooks, realtime),
-                                        name=f"tb-loop-{session_id[:6]}", daemon=True)  # fmt: skip
+        self._thread = threading.Thread(
+            target=self._run,
+            args=(scenario, pipe, opened, test_hooks, realtime),
+            name=f"tb-loop-{session_id[:6]}",
+            daemon=True,
+        )
         self._thread.start()
 
     def _receive(self, timeout: float | None) -> Command | None:

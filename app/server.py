@@ -29,7 +29,7 @@ from app.session import Mode, Session
 from app.ui import UI
 from app.ui.visitor_pages import VisitorPages
 from app.visitors import IDLE_TIMEOUT, Visitors
-from tb_core import scenarios
+from tb_core.scenario import files as scenarios
 
 SessionsMode = Literal["shared", "per-visitor"]
 
@@ -51,10 +51,20 @@ def free_port(host: str = "127.0.0.1") -> int:
 class App:
     """Everything `serve` runs, startable and stoppable in-process (the tests use it on a free port)."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8080, scenario: str = "lwr-teleop", *,
-                 mode: Mode | None = None, test_hooks: bool = False, realtime: bool = True,
-                 policy: AccessPolicy | None = None, sessions: SessionsMode = "shared",
-                 max_sessions: int | None = None, idle_timeout: float = IDLE_TIMEOUT) -> None:  # fmt: skip
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        scenario: str = "lwr-teleop",
+        *,
+        mode: Mode | None = None,
+        test_hooks: bool = False,
+        realtime: bool = True,
+        policy: AccessPolicy | None = None,
+        sessions: SessionsMode = "shared",
+        max_sessions: int | None = None,
+        idle_timeout: float = IDLE_TIMEOUT,
+    ) -> None:
         if sessions not in ("shared", "per-visitor"):
             raise ValueError(f"sessions must be 'shared' or 'per-visitor', got {sessions!r}")
         self.host, self.port = host, port
@@ -62,26 +72,44 @@ class App:
         mode = mode or os.environ.get("TB_LOOP_MODE", DEFAULT_MODE)  # type: ignore[assignment]
         # per visitor, no page shows the shared session: it starts paused, leaving the cores to the visitors' loops
         # (POST /api/run runs it)
-        self.session = Session(scenario, mode=mode, test_hooks=test_hooks, realtime=realtime,
-                               paused=sessions == "per-visitor")  # fmt: skip
+        self.session = Session(
+            scenario, mode=mode, test_hooks=test_hooks, realtime=realtime, paused=sessions == "per-visitor"
+        )
         self.visitors: Visitors | None = None
         try:
             if sessions == "per-visitor":
-                self.visitors = Visitors(max_sessions=max_sessions, idle_timeout=idle_timeout, test_hooks=test_hooks,
-                                         realtime=realtime)  # fmt: skip
+                self.visitors = Visitors(
+                    max_sessions=max_sessions, idle_timeout=idle_timeout, test_hooks=test_hooks, realtime=realtime
+                )
             # viser prints a banner with its internal port, which is not the one to open: keep it off the terminal
             with contextlib.redirect_stdout(io.StringIO()):
                 self.viser = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
             # one page for every browser on the shared session, or each browser's own on its visitor session
-            self.ui: UI | VisitorPages = (UI(self.viser, self.session) if self.visitors is None
-                                          else VisitorPages(self.viser, self.visitors, self.policy.token))  # fmt: skip
-            api = create_app(self.session, self.viser.get_port(), lambda: len(self.viser.get_clients()),
-                             test_hooks=test_hooks, policy=self.policy, visitors=self.visitors,
-                             scenario=scenario)  # fmt: skip
+            self.ui: UI | VisitorPages = (
+                UI(self.viser, self.session)
+                if self.visitors is None
+                else VisitorPages(self.viser, self.visitors, self.policy.token)
+            )
+            api = create_app(
+                self.session,
+                self.viser.get_port(),
+                lambda: len(self.viser.get_clients()),
+                test_hooks=test_hooks,
+                policy=self.policy,
+                visitors=self.visitors,
+                scenario=scenario,
+            )
             api.include_router(stream.router)
             # open websockets (browsers) and slow requests get half a second, so that SIGTERM exits within 2 s
-            config = uvicorn.Config(api, host=host, port=port, log_level="warning", ws_per_message_deflate=False,
-                                    lifespan="off", timeout_graceful_shutdown=SHUTDOWN_GRACE)  # fmt: skip
+            config = uvicorn.Config(
+                api,
+                host=host,
+                port=port,
+                log_level="warning",
+                ws_per_message_deflate=False,
+                lifespan="off",
+                timeout_graceful_shutdown=SHUTDOWN_GRACE,
+            )
             self.uvicorn = _Server(config, on_exit=self._stop_loop_soon)
         except BaseException:
             self.session.close()
@@ -192,19 +220,31 @@ def _raise_stop(signum: int, _frame: object) -> None:
     raise _ShutdownSignalError(signal.Signals(signum).name)
 
 
-def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str = "lwr-teleop", *, token: str | None = None,
-          no_token: bool = False, allowed_hosts: tuple[str, ...] = (), allow_origins: tuple[str, ...] = (),
-          sessions: SessionsMode | None = None, max_sessions: int | None = None,
-          idle_timeout: float = IDLE_TIMEOUT) -> int:  # fmt: skip
+def serve(
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    scenario: str = "lwr-teleop",
+    *,
+    token: str | None = None,
+    no_token: bool = False,
+    allowed_hosts: tuple[str, ...] = (),
+    allow_origins: tuple[str, ...] = (),
+    sessions: SessionsMode | None = None,
+    max_sessions: int | None = None,
+    idle_timeout: float = IDLE_TIMEOUT,
+) -> int:
     """Run the live server; the exit code of `tb-demo serve`. Sessions are shared on loopback (one person drives,
     a room watches) and per visitor elsewhere, unless told."""
     if scenario not in scenarios.scenario_names():
-        print(f"tb-demo serve: unknown scenario {scenario!r}; scenarios are {', '.join(scenarios.scenario_names())}",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"tb-demo serve: unknown scenario {scenario!r}; scenarios are {', '.join(scenarios.scenario_names())}",
+            file=sys.stderr,
+        )
         return 2
     try:
-        policy = AccessPolicy.for_bind(host, port, token=token, no_token=no_token, allowed_hosts=allowed_hosts,
-                                       allow_origins=allow_origins)  # fmt: skip
+        policy = AccessPolicy.for_bind(
+            host, port, token=token, no_token=no_token, allowed_hosts=allowed_hosts, allow_origins=allow_origins
+        )
     except ValueError as exc:
         print(f"tb-demo serve: {exc}", file=sys.stderr)
         return 2
@@ -212,8 +252,9 @@ def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str = "lwr-teleop
         log.warning("--no-token on %s: anyone who can reach port %d can drive the robot", host, port)
     try:
         sessions = sessions or ("shared" if is_loopback(host) else "per-visitor")
-        app = App(host, port, scenario, policy=policy, sessions=sessions, max_sessions=max_sessions,
-                  idle_timeout=idle_timeout)  # fmt: skip
+        app = App(
+            host, port, scenario, policy=policy, sessions=sessions, max_sessions=max_sessions, idle_timeout=idle_timeout
+        )
     except (ValueError, OSError) as exc:
         print(f"tb-demo serve: {exc}", file=sys.stderr)
         return 1

@@ -35,10 +35,10 @@ from app.transport import (
     Reply,
     SessionError,
     ThreadTransport,
-    Transport,  # fmt: skip
+    Transport,
 )
-from tb_core import scenarios
-from tb_core.simulation import Simulation, Status
+from tb_core.scenario import files as scenarios
+from tb_core.scenario.simulation import Simulation, Status
 
 log = logging.getLogger(__name__)
 
@@ -125,7 +125,7 @@ class Snapshot:
     loop: LoopStats = field(default_factory=LoopStats)
     teleop_seq: int | None = None  # the `seq` of the streamed target the loop steps towards (app/stream.py)
     wall: float = 0.0  # time.monotonic() when the loop took this snapshot (one clock for every process here)
-    robot_source: Any = None  # how the page rebuilds a URDF arm (tb_core.urdf_robots.RobotSource); None: LWR, USM
+    robot_source: Any = None  # how the page rebuilds a URDF arm (tb_core.robot.urdf.RobotSource); None: LWR, USM
 
     def __getattr__(self, name: str) -> Any:
         if name == "status":  # not set yet (unpickling): no recursion
@@ -203,8 +203,9 @@ class LoopTimer:
 class _Loop:
     """The real-time loop. Only this object touches the simulation."""
 
-    def __init__(self, scenario: str, publish: Callable[[Snapshot], None], test_hooks: bool = False,
-                 paused: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self, scenario: str, publish: Callable[[Snapshot], None], test_hooks: bool = False, paused: bool = False
+    ) -> None:
         self.publish = publish
         self.test_hooks = test_hooks
         self.paused = paused
@@ -278,8 +279,9 @@ class _Loop:
         self.sim = self._build(name)
         self._reset_counters()
 
-    def _cmd_set_target(self, position: Sequence[float], heading: float | None = None,
-                        direction: Sequence[float] | None = None) -> None:  # fmt: skip
+    def _cmd_set_target(
+        self, position: Sequence[float], heading: float | None = None, direction: Sequence[float] | None = None
+    ) -> None:
         self.sim.set_target(position, heading, direction)  # type: ignore[arg-type]  # it checks and converts
 
     def _cmd_add_obstacle(self, position: Sequence[float], radius: float) -> str:
@@ -360,14 +362,30 @@ class _Loop:
         self.seq += 1
         params, stack = sim.described()  # shared, read-only: the snapshot is immutable too
         return Snapshot(
-            seq=self.seq, scenario=sim.name, description=sim.description, dt=sim.dt, duration=sim.duration,
-            urdf_path=str(sim.robot.urdf_path or ""), root=sim.robot.root, status=sim.status(),
-            stack=tuple(stack), task_kinds=sim.task_kinds(), obstacles=tuple(sim.obstacle_list()),
-            params=params, param_choices=sim.param_choices(),
-            controls=sim.controls.model_dump(), target_range=sim.config.target_range, paused=self.paused,
-            finished=self.finished, speed=self.speed, fault=self.fault, loop=self.timer.stats(self.speed / sim.dt),
-            teleop_seq=self.teleop_seq, wall=time.monotonic(), robot_source=sim.robot.source,
-        )  # fmt: skip
+            seq=self.seq,
+            scenario=sim.name,
+            description=sim.description,
+            dt=sim.dt,
+            duration=sim.duration,
+            urdf_path=str(sim.robot.urdf_path or ""),
+            root=sim.robot.root,
+            status=sim.status(),
+            stack=tuple(stack),
+            task_kinds=sim.task_kinds(),
+            obstacles=tuple(sim.obstacle_list()),
+            params=params,
+            param_choices=sim.param_choices(),
+            controls=sim.controls.model_dump(),
+            target_range=sim.config.target_range,
+            paused=self.paused,
+            finished=self.finished,
+            speed=self.speed,
+            fault=self.fault,
+            loop=self.timer.stats(self.speed / sim.dt),
+            teleop_seq=self.teleop_seq,
+            wall=time.monotonic(),
+            robot_source=sim.robot.source,
+        )
 
     def _publish(self) -> None:
         try:
@@ -528,8 +546,16 @@ class Session:
     DEATH_WINDOW seconds it stops restarting. `health` says which, and the snapshot's fault shows it to the page.
     """
 
-    def __init__(self, scenario: str, *, mode: Mode = "process", test_hooks: bool = False,
-                 realtime: bool = True, timeout: float = 5.0, paused: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scenario: str,
+        *,
+        mode: Mode = "process",
+        test_hooks: bool = False,
+        realtime: bool = True,
+        timeout: float = 5.0,
+        paused: bool = False,
+    ) -> None:
         if mode not in ("thread", "process"):
             raise ValueError(f"mode must be 'thread' or 'process', got {mode!r}")
         self.mode = mode
@@ -578,14 +604,26 @@ class Session:
         return self._failed is None
 
     def _new_process(self, scenario: str) -> ProcessTransport:
-        return ProcessTransport(_child_main, (scenario, self._test_hooks, self._realtime, self._paused), self._store,
-                                self._fail, on_exit=self._exited.set)  # fmt: skip
+        return ProcessTransport(
+            _child_main,
+            (scenario, self._test_hooks, self._realtime, self._paused),
+            self._store,
+            self._fail,
+            on_exit=self._exited.set,
+        )
 
     def _store(self, snap: Snapshot) -> None:
         health = self._health
         if health.last_failure is not None and snap.fault is None:  # the page shows the last restart as a fault
-            snap = replace(snap, fault=Fault(f"{health.last_failure}; restarted ({health.restarts} so far)",
-                                             snap.t, health.restarts, active=False))  # fmt: skip
+            snap = replace(
+                snap,
+                fault=Fault(
+                    f"{health.last_failure}; restarted ({health.restarts} so far)",
+                    snap.t,
+                    health.restarts,
+                    active=False,
+                ),
+            )
         self._snapshot = snap  # one reference assignment: readers see the old or the new snapshot, whole
         self._ready.set()
 
@@ -664,12 +702,18 @@ class Session:
         """The loop process's pid (process mode), for tests and operators."""
         return getattr(self._transport, "pid", None)
 
-    def stream_target(self, position: list[float], heading: float | None = None,
-                      direction: list[float] | None = None, seq: int | None = None) -> None:  # fmt: skip
+    def stream_target(
+        self,
+        position: list[float],
+        heading: float | None = None,
+        direction: list[float] | None = None,
+        seq: int | None = None,
+    ) -> None:
         """Hand the loop a target without waiting: it steps towards the newest one it has (`seq` then shows in the
         snapshot's `teleop_seq`). SessionError if no loop runs."""
-        self._transport.post(STREAM_TARGET, {"position": position, "heading": heading, "direction": direction,
-                                             "seq": seq})  # fmt: skip
+        self._transport.post(
+            STREAM_TARGET, {"position": position, "heading": heading, "direction": direction, "seq": seq}
+        )
 
     def call(self, op: str, timeout: float | None = None, **kwargs: Any) -> Any:
         """Queue a command for the loop and wait for its result; ValueError if the loop rejected it.

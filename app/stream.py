@@ -45,12 +45,24 @@ class StreamIn(TargetIn):
 
 def state_message(snap: Snapshot) -> str:
     """The compact state a teleoperation client needs, as JSON."""
-    return json.dumps(json_safe({
-        "type": "state", "t": snap.t, "seq": snap.teleop_seq, "at": snap.wall,
-        "target_position": snap.target_position, "ee_position": snap.ee_position, "q": snap.q, "qdot": snap.qdot,
-        "paused": snap.paused, "fault": None if snap.fault is None else snap.fault.__dict__,
-        "overruns": snap.loop.overruns, "steps": snap.loop.steps,
-    }))  # fmt: skip
+    return json.dumps(
+        json_safe(
+            {
+                "type": "state",
+                "t": snap.t,
+                "seq": snap.teleop_seq,
+                "at": snap.wall,
+                "target_position": snap.target_position,
+                "ee_position": snap.ee_position,
+                "q": snap.q,
+                "qdot": snap.qdot,
+                "paused": snap.paused,
+                "fault": None if snap.fault is None else snap.fault.__dict__,
+                "overruns": snap.loop.overruns,
+                "steps": snap.loop.steps,
+            }
+        )
+    )
 
 
 def _apply(session: Session, raw: str) -> float | None:
@@ -135,4 +147,3 @@ async def _send_states(ws: WebSocket, session: Session, period: list[float], rat
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(rate.wait(), next_t - loop.time())  # a new rate applies at once
         rate.clear()
-

@@ -125,8 +125,14 @@ class ProcessTransport:
     of a loop that could not start. The child's end of the pipe is `ChildPipe`.
     """
 
-    def __init__(self, target: Callable[..., None], args: tuple[Any, ...], on_snapshot: Callable[[Any], None],
-                 on_failed: Callable[[str], None], on_exit: Callable[[], None] = lambda: None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        target: Callable[..., None],
+        args: tuple[Any, ...],
+        on_snapshot: Callable[[Any], None],
+        on_failed: Callable[[str], None],
+        on_exit: Callable[[], None] = lambda: None,
+    ) -> None:
         self._on_snapshot = on_snapshot
         self._on_failed = on_failed
         self._on_exit = on_exit

@@ -45,9 +45,12 @@ async def forward_to_viser(ws: WebSocket, path: str) -> None:
     await ws.accept(subprotocol=protocol)
     try:
         async with websockets.connect(
-            f"ws://127.0.0.1:{ws.app.state.viser_port}{path}", subprotocols=[protocol] if protocol else None,
-            max_size=None, compression=None, open_timeout=10,
-        ) as upstream:  # fmt: skip
+            f"ws://127.0.0.1:{ws.app.state.viser_port}{path}",
+            subprotocols=[protocol] if protocol else None,
+            max_size=None,
+            compression=None,
+            open_timeout=10,
+        ) as upstream:
             await _forward(ws, upstream)
     except (WebSocketDisconnect, websockets.ConnectionClosed, OSError) as exc:
         log.debug("websocket forward ended: %s", exc)

@@ -15,7 +15,7 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from app.session import SessionError
 from app.viser_proxy import forward_to_viser
 from app.visitors import VISIT, WATCH, SeatsTakenError, Visitors, visit_path
-from tb_core import scenarios
+from tb_core.scenario import files as scenarios
 
 router = APIRouter()
 
@@ -24,9 +24,11 @@ RETRY_AFTER_S = 60  # a seat frees when a visitor leaves or idles out; a minute 
 
 def _notice(title: str, text: str, status: int, headers: dict[str, str] | None = None) -> HTMLResponse:
     """A plain page that says what happened and what to do: never a hung page."""
-    body = (f"<!doctype html><html><head><meta charset=utf-8><title>tb-demo: {html.escape(title)}</title></head>"
-            f"<body style='font-family:sans-serif;max-width:40em;margin:4em auto'><h1>{html.escape(title)}</h1>"
-            f"<p>{html.escape(text)}</p><p><a href='/'>Start a session of your own</a></p></body></html>")  # fmt: skip
+    body = (
+        f"<!doctype html><html><head><meta charset=utf-8><title>tb-demo: {html.escape(title)}</title></head>"
+        f"<body style='font-family:sans-serif;max-width:40em;margin:4em auto'><h1>{html.escape(title)}</h1>"
+        f"<p>{html.escape(text)}</p><p><a href='/'>Start a session of your own</a></p></body></html>"
+    )
     return HTMLResponse(body, status_code=status, headers=headers)
 
 
@@ -39,15 +41,17 @@ def new_visitor(request: Request, scenario: str | None = None) -> Response:
     """Seat a new visitor on `scenario` (the server's default without one) and send it to its page."""
     name = scenario or request.app.state.scenario
     if name not in scenarios.scenario_names():
-        return _notice("Unknown scenario", f"scenario {name!r} is not one of {', '.join(scenarios.scenario_names())}",
-                       404)  # fmt: skip
+        return _notice(
+            "Unknown scenario", f"scenario {name!r} is not one of {', '.join(scenarios.scenario_names())}", 404
+        )
     try:
         session = _visitors(request).create(name, claim=True)
     except SeatsTakenError as exc:
         return _notice("Every seat is taken", str(exc), 503, {"Retry-After": str(RETRY_AFTER_S)})
     except SessionError as exc:
-        return _notice("The session did not start", f"{exc}; try again in a minute", 503,
-                       {"Retry-After": str(RETRY_AFTER_S)})  # fmt: skip
+        return _notice(
+            "The session did not start", f"{exc}; try again in a minute", 503, {"Retry-After": str(RETRY_AFTER_S)}
+        )
     token = request.query_params.get("token")  # kept in the URL, as the server printed it
     query = "" if token is None else f"?token={urllib.parse.quote(token, safe='')}"
     return RedirectResponse(visit_path(session) + query, status_code=303)

@@ -96,11 +96,17 @@ class VisitorSession:
             fut.cancel()
             raise SessionError(f"the loop did not answer {op!r} within {timeout} s; it will not be applied") from None
 
-    def stream_target(self, position: list[float], heading: float | None = None,
-                      direction: list[float] | None = None, seq: int | None = None) -> None:  # fmt: skip
+    def stream_target(
+        self,
+        position: list[float],
+        heading: float | None = None,
+        direction: list[float] | None = None,
+        seq: int | None = None,
+    ) -> None:
         self.touch()
-        self._host.post(self.id, STREAM_TARGET, {"position": position, "heading": heading, "direction": direction,
-                                                 "seq": seq})  # fmt: skip
+        self._host.post(
+            self.id, STREAM_TARGET, {"position": position, "heading": heading, "direction": direction, "seq": seq}
+        )
 
     @property
     def snapshot(self) -> Snapshot:
@@ -154,11 +160,15 @@ class VisitorSession:
 class _Host:
     """One host process and the ids of the sessions in it."""
 
-    def __init__(self, on_snapshot: Callable[[tuple[str, Snapshot]], None], on_exit: Callable[[], None],
-                 test_hooks: bool, realtime: bool) -> None:  # fmt: skip
+    def __init__(
+        self,
+        on_snapshot: Callable[[tuple[str, Snapshot]], None],
+        on_exit: Callable[[], None],
+        test_hooks: bool,
+        realtime: bool,
+    ) -> None:
         self.sessions: set[str] = set()
-        self.transport = ProcessTransport(host_main, (test_hooks, realtime), on_snapshot, self._failed,
-                                          on_exit=on_exit)  # fmt: skip
+        self.transport = ProcessTransport(host_main, (test_hooks, realtime), on_snapshot, self._failed, on_exit=on_exit)
         self.transport.start()
 
     def _failed(self, message: str) -> None:
@@ -201,8 +211,15 @@ class _Host:
 class Visitors:
     """The per-visitor sessions of a server: create, find by id, list, close, and reap the idle ones."""
 
-    def __init__(self, *, max_sessions: int | None = None, idle_timeout: float = IDLE_TIMEOUT, hosts: int | None = None,
-                 test_hooks: bool = False, realtime: bool = True) -> None:  # fmt: skip
+    def __init__(
+        self,
+        *,
+        max_sessions: int | None = None,
+        idle_timeout: float = IDLE_TIMEOUT,
+        hosts: int | None = None,
+        test_hooks: bool = False,
+        realtime: bool = True,
+    ) -> None:
         self.max_sessions = default_max_sessions() if max_sessions is None else int(max_sessions)
         if self.max_sessions < 1:
             raise ValueError(f"max_sessions must be at least 1, got {max_sessions}")
@@ -251,8 +268,13 @@ class Visitors:
         session.touch()  # idle from now, not from before its loop was built
         if claim:
             session.claim_by = session.last_seen + CLAIM_TIMEOUT
-        log.info("visitor session %s... opened on %s (%d of %d seats)", session.id[:6], scenario,
-                 len(self._sessions), self.max_sessions)  # fmt: skip
+        log.info(
+            "visitor session %s... opened on %s (%d of %d seats)",
+            session.id[:6],
+            scenario,
+            len(self._sessions),
+            self.max_sessions,
+        )
         return session
 
     def ids(self) -> list[str]:
@@ -268,8 +290,9 @@ class Visitors:
 
     def watched(self, viewer_key: str) -> VisitorSession | None:
         """The session a share link's viewer key names, or None; watching is not activity (only the pages are)."""
-        return next((s for s in list(self._sessions.values()) if secrets.compare_digest(s.viewer_key, viewer_key)),
-                    None)  # fmt: skip
+        return next(
+            (s for s in list(self._sessions.values()) if secrets.compare_digest(s.viewer_key, viewer_key)), None
+        )
 
     def on_closed(self, listener: Callable[[VisitorSession], None]) -> None:
         """Call `listener(session)` after a session is closed (by its owner, or reaped): its pages say so."""
@@ -281,8 +304,9 @@ class Visitors:
 
     def listing(self) -> list[VisitorInfo]:
         now = time.monotonic()
-        return [VisitorInfo(s.snapshot.scenario, s.snapshot.t, s.viewers, round(s.idle_s(now), 1))
-                for s in self._open()]  # fmt: skip
+        return [
+            VisitorInfo(s.snapshot.scenario, s.snapshot.t, s.viewers, round(s.idle_s(now), 1)) for s in self._open()
+        ]
 
     def close(self, session_id: str) -> bool:
         """End a session and free its loop; False if there was none of that id."""
@@ -316,11 +340,23 @@ class Visitors:
     def load(self) -> dict[str, Any]:
         """Per-session and total loop load, for /api/health."""
         sessions = self._open()
-        per = [{"scenario": s.snapshot.scenario, "rate_hz": s.snapshot.loop.rate_hz,
-                "step_us_median": s.snapshot.loop.step_us_median, "overruns": s.snapshot.loop.overruns,
-                "steps": s.snapshot.loop.steps} for s in sessions]  # fmt: skip
-        return {"sessions": len(sessions), "max_sessions": self.max_sessions, "hosts": len(self._hosts),
-                "step_us_per_s": sum(p["rate_hz"] * p["step_us_median"] for p in per), "per_session": per}
+        per = [
+            {
+                "scenario": s.snapshot.scenario,
+                "rate_hz": s.snapshot.loop.rate_hz,
+                "step_us_median": s.snapshot.loop.step_us_median,
+                "overruns": s.snapshot.loop.overruns,
+                "steps": s.snapshot.loop.steps,
+            }
+            for s in sessions
+        ]
+        return {
+            "sessions": len(sessions),
+            "max_sessions": self.max_sessions,
+            "hosts": len(self._hosts),
+            "step_us_per_s": sum(p["rate_hz"] * p["step_us_median"] for p in per),
+            "per_session": per,
+        }
 
     # ------------------------------------------------------------------ supervision
     def _supervise(self) -> None:
@@ -334,8 +370,9 @@ class Visitors:
         for i, host in enumerate(self._hosts):
             if host.alive() or self._closing.is_set():
                 continue
-            log.error("a session host died (%s); reopening its %d sessions", host.transport.exit_cause(),
-                      len(host.sessions))  # fmt: skip
+            log.error(
+                "a session host died (%s); reopening its %d sessions", host.transport.exit_cause(), len(host.sessions)
+            )
             host.transport.close()
             new = self._hosts[i] = self._new_host()
             for sid in list(host.sessions):

@@ -38,9 +38,25 @@ TARGET_HZ = 20.0  # each visitor's target updates per second
 def served(max_sessions: int) -> Iterator[int]:
     """A per-visitor `tb-demo serve` on a free loopback port, once it answers; killed at the end."""
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--sessions",
-                             "per-visitor", "--max-sessions", str(max_sessions), "--idle-timeout", "3600"],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "serve",
+            "--port",
+            str(port),
+            "--sessions",
+            "per-visitor",
+            "--max-sessions",
+            str(max_sessions),
+            "--idle-timeout",
+            "3600",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
     try:
         if "serving" not in (line := proc.stdout.readline()):  # type: ignore[union-attr]
             raise SystemExit(f"the server did not start: {line!r}")
@@ -55,8 +71,11 @@ def drive(port: int, session_id: str, stop: threading.Event, phase: float) -> No
     client, k = Client(port), 0
     while not stop.wait(1.0 / TARGET_HZ):
         a = phase + 2.0 * math.pi * k / (4.0 * TARGET_HZ)  # one turn in 4 s
-        client.request("PUT", f"/api/sessions/{session_id}/target",
-                       {"position": [0.2 + 0.1 * math.cos(a), 0.6, 0.2 + 0.1 * math.sin(a)]})  # fmt: skip
+        client.request(
+            "PUT",
+            f"/api/sessions/{session_id}/target",
+            {"position": [0.2 + 0.1 * math.cos(a), 0.6, 0.2 + 0.1 * math.sin(a)]},
+        )
         k += 1
 
 
@@ -108,19 +127,26 @@ def run(seconds: float, most: int, browsers: int = 0) -> dict[str, Any]:
                 after = [counters(port, sid) for sid in ids]
                 shares = [(o1 - o0) / max(1, s1 - s0) for (s0, o0, _), (s1, o1, _) in zip(before, after, strict=True)]
                 steps_per_s = [(s1 - s0) / seconds for (s0, _, _), (s1, _, _) in zip(before, after, strict=True)]
-                row = {"sessions": n, "overrun_share_max": max(shares), "rate_hz_min": min(steps_per_s),
-                       "step_us_median": max(a[2] for a in after), "held": max(shares) < HOLD}  # fmt: skip
+                row = {
+                    "sessions": n,
+                    "overrun_share_max": max(shares),
+                    "rate_hz_min": min(steps_per_s),
+                    "step_us_median": max(a[2] for a in after),
+                    "held": max(shares) < HOLD,
+                }
                 rows.append(row)
-                print(f"{n:3d} sessions: worst overruns {100 * row['overrun_share_max']:.2f} %, slowest "
-                      f"{row['rate_hz_min']:.0f} Hz, step {row['step_us_median']:.0f} us", flush=True)  # fmt: skip
+                print(
+                    f"{n:3d} sessions: worst overruns {100 * row['overrun_share_max']:.2f} %, slowest "
+                    f"{row['rate_hz_min']:.0f} Hz, step {row['step_us_median']:.0f} us",
+                    flush=True,
+                )
                 if row["overrun_share_max"] > GIVE_UP:
                     break
         finally:
             stop.set()
     # the capacity is the count below the first that did not hold (a larger count can hold again by chance)
     capacity = next((r["sessions"] - 1 for r in rows if not r["held"]), len(rows))
-    return {"capacity": capacity, "browsers": browsers, "hold_below": HOLD, "seconds": seconds,
-            "rows": rows}  # fmt: skip
+    return {"capacity": capacity, "browsers": browsers, "hold_below": HOLD, "seconds": seconds, "rows": rows}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -131,8 +157,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", help="write the figures here too")
     args = parser.parse_args(argv)
     result = run(args.seconds, args.max, args.browsers)
-    print(f"capacity: {result['capacity']} lwr-teleop sessions at 1 kHz with < {100 * HOLD:.1f} % overruns each, "
-          f"{args.browsers} browsers watching")  # fmt: skip
+    print(
+        f"capacity: {result['capacity']} lwr-teleop sessions at 1 kHz with < {100 * HOLD:.1f} % overruns each, "
+        f"{args.browsers} browsers watching"
+    )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from tb_core import scenarios
-from tb_core.simulation import Simulation
+from tb_core.scenario import files as scenarios
+from tb_core.scenario.simulation import Simulation
 
 log = logging.getLogger("bench.chattering")
 
@@ -70,8 +70,13 @@ def drag(sim: Simulation, seconds: float) -> dict[str, float]:
         peak_a = max(peak_a, float(np.abs(sim.v - v_before).max()) / sim.dt)
         if sim.last is not None and sim.last.proximity is not None:
             d_min = min(d_min, sim.last.proximity.d_minimal)
-    return {"mode_switches_per_s": sim.mode_switches / seconds, "peak_joint_speed": peak_v,
-            "peak_joint_acceleration": peak_a, "d_minimal_min": d_min, "faults": float(faults)}  # fmt: skip
+    return {
+        "mode_switches_per_s": sim.mode_switches / seconds,
+        "peak_joint_speed": peak_v,
+        "peak_joint_acceleration": peak_a,
+        "d_minimal_min": d_min,
+        "faults": float(faults),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,13 +84,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=60.0, help="simulated seconds of dragging")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s", stream=sys.stderr)
-    runs = {"before": scenarios.build(without_new_stages(scenarios.load_config("lwr-teleop"))),
-            "after": scenarios.load("lwr-teleop")}  # fmt: skip
+    runs = {
+        "before": scenarios.build(without_new_stages(scenarios.load_config("lwr-teleop"))),
+        "after": scenarios.load("lwr-teleop"),
+    }
     print(f"{'':8}{'switches/s':>12}{'peak |qd| rad/s':>17}{'peak |qdd| rad/s^2':>20}{'min d m':>10}{'faults':>8}")
     for name, sim in runs.items():
         f = drag(sim, args.seconds)
-        print(f"{name:8}{f['mode_switches_per_s']:12.2f}{f['peak_joint_speed']:17.3g}"
-              f"{f['peak_joint_acceleration']:20.3g}{f['d_minimal_min']:10.4f}{f['faults']:8.0f}")  # fmt: skip
+        print(
+            f"{name:8}{f['mode_switches_per_s']:12.2f}{f['peak_joint_speed']:17.3g}"
+            f"{f['peak_joint_acceleration']:20.3g}{f['d_minimal_min']:10.4f}{f['faults']:8.0f}"
+        )
     return 0
 
 

@@ -72,8 +72,9 @@ def put_stream(port: int, seconds: float, rate: float | None) -> dict[str, Any]:
             time.sleep(start + k / rate - now)
         phase = 2 * np.pi * k / 1000
         t0 = time.perf_counter()
-        status, _ = client.request("PUT", "/api/target", {"position": [0.4 + 0.1 * np.cos(phase), 0.3,
-                                                                       0.4 + 0.1 * np.sin(phase)]})  # fmt: skip
+        status, _ = client.request(
+            "PUT", "/api/target", {"position": [0.4 + 0.1 * np.cos(phase), 0.3, 0.4 + 0.1 * np.sin(phase)]}
+        )
         latencies.append(time.perf_counter() - t0)
         errors += status != 200
         k += 1
@@ -128,8 +129,12 @@ def trace_download(port: int) -> dict[str, Any]:
     total = time.perf_counter() - t0
     stop.set()
     poller.join()
-    return {"first_byte_s": t_first, "total_s": total, "megabytes": size / 1e6,
-            "health_max_ms": max(health) * 1e3 if health else float("nan")}  # fmt: skip
+    return {
+        "first_byte_s": t_first,
+        "total_s": total,
+        "megabytes": size / 1e6,
+        "health_max_ms": max(health) * 1e3 if health else float("nan"),
+    }
 
 
 def sigterm_under_load(proc: subprocess.Popen[str], port: int) -> dict[str, Any]:
@@ -161,8 +166,12 @@ def sigterm_under_load(proc: subprocess.Popen[str], port: int) -> dict[str, Any]
 def served(scenario: str) -> Iterator[tuple[subprocess.Popen[str], int]]:
     """`tb-demo serve` on a free loopback port, once it answers and its spare loop is built; killed at the end."""
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--scenario", scenario],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--scenario", scenario],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
     try:
         line = proc.stdout.readline()  # type: ignore[union-attr]
         if "serving" not in line:
@@ -198,8 +207,10 @@ def main(argv: list[str] | None = None) -> int:
         results["sigterm_under_load"] = sigterm_under_load(proc, port)
     for name, figures in results.items():
         if isinstance(figures, dict):
-            print(f"{name:24s} " + "  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
-                                             for k, v in figures.items()))  # fmt: skip
+            print(
+                f"{name:24s} "
+                + "  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in figures.items())
+            )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)

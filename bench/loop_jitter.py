@@ -31,8 +31,16 @@ with httpx.Client() as c:
         time.sleep(max(0.0, nxt - time.monotonic()))
 print(n)
 """
-FLAGS = ["--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--enable-unsafe-swiftshader",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 def collect(app: App, seconds: float) -> tuple[np.ndarray, np.ndarray, int, int, float]:
@@ -55,8 +63,15 @@ def collect(app: App, seconds: float) -> tuple[np.ndarray, np.ndarray, int, int,
     return np.concatenate(errors), np.concatenate(steps_us), seen - first, overruns - overruns0, wall
 
 
-def measure(scenario: str = "lwr-teleop", *, mode: str = "process", seconds: float = 20.0, browsers: int = 2,
-            poll_hz: float = 50.0, realtime: bool = True) -> dict[str, Any]:  # fmt: skip
+def measure(
+    scenario: str = "lwr-teleop",
+    *,
+    mode: str = "process",
+    seconds: float = 20.0,
+    browsers: int = 2,
+    poll_hz: float = 50.0,
+    realtime: bool = True,
+) -> dict[str, Any]:
     """The loop's period error, step time and overruns over `seconds` with `browsers` pages on it and the API
     polled at `poll_hz`."""
     port = free_port()
@@ -73,8 +88,11 @@ def measure(scenario: str = "lwr-teleop", *, mode: str = "process", seconds: flo
             while len(app.viser.get_clients()) < browsers and time.monotonic() < deadline:
                 time.sleep(0.2)
             time.sleep(3.0)  # let the pages build the scene before measuring
-            poller = subprocess.Popen([sys.executable, "-c", POLLER, app.url + "api/state", str(poll_hz),
-                                       str(seconds + 2)], stdout=subprocess.PIPE, text=True)  # fmt: skip
+            poller = subprocess.Popen(
+                [sys.executable, "-c", POLLER, app.url + "api/state", str(poll_hz), str(seconds + 2)],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
             time.sleep(1.0)
             err, step_us, n, overruns, wall = collect(app, seconds)
             polls = int(poller.communicate(timeout=60)[0].strip() or 0)
@@ -84,13 +102,22 @@ def measure(scenario: str = "lwr-teleop", *, mode: str = "process", seconds: flo
     finally:
         app.stop()
     return {
-        "scenario": scenario, "mode": mode, "seconds": wall, "viewers": viewers, "api_polls": polls,
-        "steps": n, "rate_hz": n / wall, "target_hz": rate, "overruns": overruns,
+        "scenario": scenario,
+        "mode": mode,
+        "seconds": wall,
+        "viewers": viewers,
+        "api_polls": polls,
+        "steps": n,
+        "rate_hz": n / wall,
+        "target_hz": rate,
+        "overruns": overruns,
         "overrun_fraction": overruns / max(n, 1),
-        "period_error_us_p50": float(np.percentile(err, 50)), "period_error_us_p99": float(np.percentile(err, 99)),
+        "period_error_us_p50": float(np.percentile(err, 50)),
+        "period_error_us_p99": float(np.percentile(err, 99)),
         "period_error_us_max": float(err.max()),
-        "step_us_p50": float(np.percentile(step_us, 50)), "step_us_p99": float(np.percentile(step_us, 99)),
-    }  # fmt: skip
+        "step_us_p50": float(np.percentile(step_us, 50)),
+        "step_us_p99": float(np.percentile(step_us, 99)),
+    }
 
 
 def run(quick: bool) -> dict[str, Any]:
@@ -110,14 +137,26 @@ def main() -> int:
     args = parser.parse_args()
     if args.switch_interval:
         sys.setswitchinterval(args.switch_interval)
-    r = measure(args.scenario, mode=args.mode, seconds=args.seconds, browsers=args.browsers, poll_hz=args.poll_hz,
-                realtime=not args.no_realtime)  # fmt: skip
-    print(f"scenario={r['scenario']} mode={r['mode']} switchinterval={sys.getswitchinterval()} "
-          f"browsers={r['viewers']} api_polls={r['api_polls']}")
-    print(f"steps={r['steps']} in {r['seconds']:.1f} s -> {r['rate_hz']:.0f} Hz (target {r['target_hz']:.0f} Hz); "
-          f"overruns={r['overruns']} ({100 * r['overrun_fraction']:.2f} %)")
-    print(f"period error us: p50={r['period_error_us_p50']:.0f} p99={r['period_error_us_p99']:.0f} "
-          f"max={r['period_error_us_max']:.0f}")
+    r = measure(
+        args.scenario,
+        mode=args.mode,
+        seconds=args.seconds,
+        browsers=args.browsers,
+        poll_hz=args.poll_hz,
+        realtime=not args.no_realtime,
+    )
+    print(
+        f"scenario={r['scenario']} mode={r['mode']} switchinterval={sys.getswitchinterval()} "
+        f"browsers={r['viewers']} api_polls={r['api_polls']}"
+    )
+    print(
+        f"steps={r['steps']} in {r['seconds']:.1f} s -> {r['rate_hz']:.0f} Hz (target {r['target_hz']:.0f} Hz); "
+        f"overruns={r['overruns']} ({100 * r['overrun_fraction']:.2f} %)"
+    )
+    print(
+        f"period error us: p50={r['period_error_us_p50']:.0f} p99={r['period_error_us_p99']:.0f} "
+        f"max={r['period_error_us_max']:.0f}"
+    )
     print(f"step time us:    p50={r['step_us_p50']:.0f} p99={r['step_us_p99']:.0f}")
     return 0
 

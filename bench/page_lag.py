@@ -27,8 +27,16 @@ import httpx
 
 from app.server import free_port
 
-FLAGS = ["--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--enable-unsafe-swiftshader",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 STATUS_T = re.compile(r"· t = ([0-9.]+) s ·")
 CONNECT_TIMEOUT = 120.0  # s
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -106,8 +114,11 @@ def ages(client: httpx.Client, url: str, pages: list[Any], seconds: float) -> li
 
 def serve(scenario: str, port: int) -> subprocess.Popen[bytes]:
     tb_demo = Path(sys.executable).with_name("tb-demo")
-    return subprocess.Popen([str(tb_demo), "serve", "--port", str(port), "--scenario", scenario],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    return subprocess.Popen(
+        [str(tb_demo), "serve", "--port", str(port), "--scenario", scenario],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
 
 
 def wait_healthy(url: str, process: subprocess.Popen[bytes]) -> None:
@@ -160,8 +171,10 @@ def summary(samples: list[float]) -> str:
         return "no samples"
     ordered = sorted(samples)
     p95 = ordered[min(len(ordered) - 1, int(0.95 * len(ordered)))]
-    return (f"median {statistics.median(samples):.0f} ms, p95 {p95:.0f} ms, max {max(samples):.0f} ms "
-            f"({len(samples)} samples)")  # fmt: skip
+    return (
+        f"median {statistics.median(samples):.0f} ms, p95 {p95:.0f} ms, max {max(samples):.0f} ms "
+        f"({len(samples)} samples)"
+    )
 
 
 def main() -> int:

@@ -30,7 +30,7 @@ from qpsolvers.exceptions import QPError
 
 from bench.pose_posture import DT, POSE_GAIN, POSTURE_GAIN, Q0, CompiledPosePosture, EEProbe, ellipse, target_rotation
 from bench.report import us_stats
-from tb_core.robots import LWR_EE_FRAME, load_lwr
+from tb_core.robot.papers import LWR_EE_FRAME, load_lwr
 
 log = logging.getLogger(__name__)
 

@@ -14,11 +14,11 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from tb_core.config import ControllerConfig
+from tb_core.collision.obstacles import Obstacles
 from tb_core.controller import Controller
-from tb_core.obstacles import Obstacles
-from tb_core.robot import RobotModel
-from tb_core.robots import LWR_EE_FRAME, load_lwr
+from tb_core.robot.model import RobotModel
+from tb_core.robot.papers import LWR_EE_FRAME, load_lwr
+from tb_core.scenario.schema import ControllerConfig
 
 # TPM paper, section IV-A: initial configuration of the LWR
 Q0 = np.array([0.923, -0.854, 0.903, 1.195, 0.971, 1.796, 0.0])
@@ -64,11 +64,21 @@ def pose_posture_controller(robot: RobotModel | None = None, rotation_d: np.ndar
     robot = load_lwr() if robot is None else robot
     rotation = target_rotation(robot.model) if rotation_d is None else rotation_d
     q = pin.Quaternion(rotation)
-    config = ControllerConfig(solver="srmtp", level="velocity", stack=[
-        {"name": "pose", "kind": "pose", "frame": LWR_EE_FRAME, "position": ellipse(0.0).tolist(),
-         "orientation": [q.w, q.x, q.y, q.z], "gains": {"k": POSE_GAIN}},
-        {"name": "posture", "kind": "posture", "target": Q0.tolist(), "gains": {"k": POSTURE_GAIN}},
-    ])  # fmt: skip
+    config = ControllerConfig(
+        solver="srmtp",
+        level="velocity",
+        stack=[
+            {
+                "name": "pose",
+                "kind": "pose",
+                "frame": LWR_EE_FRAME,
+                "position": ellipse(0.0).tolist(),
+                "orientation": [q.w, q.x, q.y, q.z],
+                "gains": {"k": POSE_GAIN},
+            },
+            {"name": "posture", "kind": "posture", "target": Q0.tolist(), "gains": {"k": POSTURE_GAIN}},
+        ],
+    )
     return Controller(robot, config, Obstacles(), ee_frame=LWR_EE_FRAME)
 
 

@@ -84,9 +84,10 @@ TARGETS = (
 def _table(header: tuple[str, ...], rows: Iterable[tuple[str, ...]]) -> str:
     rows = [header, *rows]
     widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
-    lines = ["  ".join(cell.ljust(w) if i == 0 else cell.rjust(w) for i, (cell, w) in enumerate(zip(r, widths,
-                                                                                                    strict=True)))
-             for r in rows]  # fmt: skip
+    lines = [
+        "  ".join(cell.ljust(w) if i == 0 else cell.rjust(w) for i, (cell, w) in enumerate(zip(r, widths, strict=True)))
+        for r in rows
+    ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
 
@@ -104,11 +105,18 @@ def step_table(results: dict[str, Any], names: Iterable[str]) -> str:
     for name in names:
         r = results[name]
         ph = r["phases_us_median"]
-        rows.append((
-            name, _fmt(r["step_us_median"]), _fmt(r["step_us_p99"]), *(_fmt(ph.get(p)) for p in phases),
-            _fmt(r["phased_us_median"]), _fmt(r["phased_over_step"], ".2f"), _fmt(r["phased_max_state_diff"], ".0e"),
-            _fmt(r["cpu_share"], ".2f"),
-        ))  # fmt: skip
+        rows.append(
+            (
+                name,
+                _fmt(r["step_us_median"]),
+                _fmt(r["step_us_p99"]),
+                *(_fmt(ph.get(p)) for p in phases),
+                _fmt(r["phased_us_median"]),
+                _fmt(r["phased_over_step"], ".2f"),
+                _fmt(r["phased_max_state_diff"], ".0e"),
+                _fmt(r["cpu_share"], ".2f"),
+            )
+        )
     header = ("control step (us)", "median", "p99", *phases, "phased", "phased/step", "state diff", "cpu/wall")
     return _table(header, rows)
 
@@ -116,14 +124,28 @@ def step_table(results: dict[str, Any], names: Iterable[str]) -> str:
 def pink_table(p: dict[str, Any]) -> str:
     """srmtp against Pink: step times and EE position tracking errors after the transient."""
     rows = [
-        ("srmtp (tb_core)", _fmt(p["ours_us_median"]), _fmt(p["ours_us_p99"]), _fmt(p["ours_err_max"] * 1e3, ".3f"),
-         _fmt(p["ours_err_rms"] * 1e3, ".3f")),
-        (f"pink solve_ik ({p['solver']})", _fmt(p["pink_us_median"]), _fmt(p["pink_us_p99"]),
-         _fmt(p["pink_err_max"] * 1e3, ".3f"), _fmt(p["pink_err_rms"] * 1e3, ".3f")),
-        (f"pink solve_ik ({p['solver']}, default limits)", _fmt(p["pink_limits_us_median"]),
-         _fmt(p["pink_limits_us_p99"]), _fmt(p["pink_limits_err_max"] * 1e3, ".3f"),
-         _fmt(p["pink_limits_err_rms"] * 1e3, ".3f")),
-    ]  # fmt: skip
+        (
+            "srmtp (tb_core)",
+            _fmt(p["ours_us_median"]),
+            _fmt(p["ours_us_p99"]),
+            _fmt(p["ours_err_max"] * 1e3, ".3f"),
+            _fmt(p["ours_err_rms"] * 1e3, ".3f"),
+        ),
+        (
+            f"pink solve_ik ({p['solver']})",
+            _fmt(p["pink_us_median"]),
+            _fmt(p["pink_us_p99"]),
+            _fmt(p["pink_err_max"] * 1e3, ".3f"),
+            _fmt(p["pink_err_rms"] * 1e3, ".3f"),
+        ),
+        (
+            f"pink solve_ik ({p['solver']}, default limits)",
+            _fmt(p["pink_limits_us_median"]),
+            _fmt(p["pink_limits_us_p99"]),
+            _fmt(p["pink_limits_err_max"] * 1e3, ".3f"),
+            _fmt(p["pink_limits_err_rms"] * 1e3, ".3f"),
+        ),
+    ]
     solvers = ", ".join(f"{k} {v:.0f}" for k, v in sorted(p["solvers_us_median"].items(), key=lambda kv: kv[1]))
     return (
         _table(("pose + posture step", "median us", "p99 us", "err max mm", "err rms mm"), rows)
@@ -134,8 +156,10 @@ def pink_table(p: dict[str, Any]) -> str:
 
 
 def runs_table(runs: dict[str, Any]) -> str:
-    rows = [(name, _fmt(r["wall_s"], ".2f"), _fmt(r["loop_s"], ".2f"), str(r["steps"]), _fmt(r["steps_per_s"], ".0f"))
-            for name, r in runs.items()]  # fmt: skip
+    rows = [
+        (name, _fmt(r["wall_s"], ".2f"), _fmt(r["loop_s"], ".2f"), str(r["steps"]), _fmt(r["steps_per_s"], ".0f"))
+        for name, r in runs.items()
+    ]
     return _table(("tb-demo run (subprocess)", "wall s", "loop s", "steps", "steps/s"), rows)
 
 

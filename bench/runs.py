@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tb_core import scenarios
+from tb_core.scenario import files as scenarios
 
 log = logging.getLogger(__name__)
 
@@ -46,8 +46,9 @@ def run_scenario(name: str, out_dir: Path) -> dict[str, Any]:
 
 def run(quick: bool) -> dict[str, dict[str, Any]]:
     """lwr-ellipse and every usm-case* (quick: lwr-ellipse and usm-case4)."""
-    names = ["lwr-ellipse"] + (["usm-case4"] if quick else [n for n in scenarios.scenario_names()
-                                                            if n.startswith("usm-case")])  # fmt: skip
+    names = ["lwr-ellipse"] + (
+        ["usm-case4"] if quick else [n for n in scenarios.scenario_names() if n.startswith("usm-case")]
+    )
     results = {}
     with tempfile.TemporaryDirectory(prefix="tb-bench-") as tmp:
         for name in names:

@@ -20,9 +20,9 @@ import numpy as np
 
 from bench.pose_posture import CompiledPosePosture, target_rotation
 from bench.report import us_stats
-from tb_core import scenarios
-from tb_core.robots import load_lwr
-from tb_core.simulation import Simulation
+from tb_core.robot.papers import load_lwr
+from tb_core.scenario import files as scenarios
+from tb_core.scenario.simulation import Simulation
 
 log = logging.getLogger(__name__)
 

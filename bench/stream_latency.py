@@ -48,8 +48,15 @@ def stream(port: int, seconds: float, rate: float) -> dict[str, Any]:
         while (now := time.monotonic()) - start < seconds:
             a = 2 * math.pi * seq / 2000
             sent.append(time.monotonic())
-            ws.send(json.dumps({"seq": seq, "position": [0.4 + 0.1 * math.cos(a), 0.3, 0.4 + 0.1 * math.sin(a)],
-                                "direction": [1.0, 0.0, 0.0]}))  # fmt: skip
+            ws.send(
+                json.dumps(
+                    {
+                        "seq": seq,
+                        "position": [0.4 + 0.1 * math.cos(a), 0.3, 0.4 + 0.1 * math.sin(a)],
+                        "direction": [1.0, 0.0, 0.0],
+                    }
+                )
+            )
             seq += 1
             time.sleep(max(0.0, start + seq / rate - now - 1e-4))
         time.sleep(0.2)
@@ -63,9 +70,14 @@ def stream(port: int, seconds: float, rate: float) -> dict[str, Any]:
         if newest >= 0 and msg["seq"] <= newest:
             lags.append((sent[newest] - sent[msg["seq"]]) * 1e3)
     lag = np.asarray(lags)
-    return {"targets_sent": len(sent), "sent_per_s": len(sent) / seconds, "states": len(lags),
-            "lag_ms_median": float(np.median(lag)), "lag_ms_p99": float(np.percentile(lag, 99)),
-            "lag_ms_max": float(lag.max())}  # fmt: skip
+    return {
+        "targets_sent": len(sent),
+        "sent_per_s": len(sent) / seconds,
+        "states": len(lags),
+        "lag_ms_median": float(np.median(lag)),
+        "lag_ms_p99": float(np.percentile(lag, 99)),
+        "lag_ms_max": float(lag.max()),
+    }
 
 
 def overruns_during(port: int, run: Any) -> tuple[float, Any]:

@@ -8,24 +8,29 @@ from __future__ import annotations
 
 import numpy as np
 
-from tb_core.config import ControllerConfig
+from tb_core.collision.obstacles import Obstacles
 from tb_core.controller import Controller
-from tb_core.obstacles import Obstacles
-from tb_core.robots import USM_EE_FRAME, load_usm, planar_to_pin
-from tb_core.simulation import integrate_planar
+from tb_core.robot.papers import USM_EE_FRAME, load_usm, planar_to_pin
+from tb_core.scenario.schema import ControllerConfig
+from tb_core.scenario.simulation import integrate_planar
 
 
 def main(steps: int = 3000) -> dict[str, float]:
     robot = load_usm()
     manipulability = {"kind": "manipulability", "frame": USM_EE_FRAME, "measure": "w2", "rows": [0, 1, 5]}
     # set-based paper, eq. 7 with a high-priority set-based task sigma >= 0.4 and tangent-cone mode selection
-    config = ControllerConfig(solver="srmtp", level="velocity", stack=[
-        {"name": "sigma_a", **manipulability, "lower": 0.4},
-        {"name": "ee", "kind": "planar_pose", "frame": USM_EE_FRAME, "target": [2.847, 0.386, -1.2]},
-        {"name": "base", "kind": "base_position", "target": [0.0, 0.0]},
-    ])  # fmt: skip
-    controller = Controller(robot, config, Obstacles(), ee_frame=USM_EE_FRAME,
-                            manipulability=(USM_EE_FRAME, [0, 1, 5], "w2"))  # fmt: skip
+    config = ControllerConfig(
+        solver="srmtp",
+        level="velocity",
+        stack=[
+            {"name": "sigma_a", **manipulability, "lower": 0.4},
+            {"name": "ee", "kind": "planar_pose", "frame": USM_EE_FRAME, "target": [2.847, 0.386, -1.2]},
+            {"name": "base", "kind": "base_position", "target": [0.0, 0.0]},
+        ],
+    )
+    controller = Controller(
+        robot, config, Obstacles(), ee_frame=USM_EE_FRAME, manipulability=(USM_EE_FRAME, [0, 1, 5], "w2")
+    )
     xi, zeta = np.array([0.0, 0.0, 0.0, 0.4, 0.6, 0.6, 0.4]), np.zeros(7)
     sigma_min, switches, mode = np.inf, 0, 0
     for _ in range(steps):

@@ -31,17 +31,25 @@ import httpx
 import numpy as np
 
 from app.server import free_port
-from tb_core import scenarios
-from tb_core.collision_model import collision_shapes
-from tb_core.controller.shape_proximity import ShapeProximity
-from tb_core.obstacles import Obstacles
-from tb_core.urdf_robots import load_arm
+from tb_core.collision.link_shapes import collision_shapes
+from tb_core.collision.obstacles import Obstacles
+from tb_core.collision.shape_proximity import ShapeProximity
+from tb_core.robot.urdf import load_arm
+from tb_core.scenario import files as scenarios
 
 log = logging.getLogger("screenshot")
 
 CHROMIUM = Path("/usr/bin/chromium")
-FLAGS = ["--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--enable-unsafe-swiftshader",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 RATE_SHARE = 0.95  # the loop must run at this share of its target rate when the picture is taken
 
 
@@ -98,8 +106,12 @@ def stage_avoidance(api: httpx.Client) -> None:
     away /= np.linalg.norm(away)
     position = np.asarray(witness) + away * (obstacle["radius"] + 0.5 * (eps1 + eps2))
     api.put(f"/api/obstacles/{obstacle['id']}", json={"position": position.tolist()}).raise_for_status()
-    log.info("obstacle %s moved to %s, %.3f m from the critical link", obstacle["id"], position.round(3).tolist(),
-             0.5 * (eps1 + eps2))  # fmt: skip
+    log.info(
+        "obstacle %s moved to %s, %.3f m from the critical link",
+        obstacle["id"],
+        position.round(3).tolist(),
+        0.5 * (eps1 + eps2),
+    )
 
 
 def stage_arm(api: httpx.Client, config: dict[str, Any], state: dict[str, Any], eps1: float, gap: float) -> None:
@@ -119,8 +131,14 @@ def stage_arm(api: httpx.Client, config: dict[str, Any], state: dict[str, Any], 
         found = links.measure(robot, scene, 0.0, 0.0, True)
         position = found.witness + found.normal * (radius + gap)
     api.put(f"/api/obstacles/{obstacle['id']}", json={"position": position.tolist()}).raise_for_status()
-    log.info("obstacle %s moved to %s, %.3f m from the nearest link (eps1 %.3f, the links' own gap %.3f)",
-             obstacle["id"], position.round(3).tolist(), gap, eps1, state["d_minimal"])  # fmt: skip
+    log.info(
+        "obstacle %s moved to %s, %.3f m from the nearest link (eps1 %.3f, the links' own gap %.3f)",
+        obstacle["id"],
+        position.round(3).tolist(),
+        gap,
+        eps1,
+        state["d_minimal"],
+    )
 
 
 def meshes_drawn(page: Any) -> bool:
@@ -137,8 +155,9 @@ def take(api: httpx.Client, out: Path, settle: float, width: int, height: int, m
     profile = tempfile.mkdtemp(prefix="tb-screenshot-")
     try:
         with sync_playwright() as pw:
-            context = pw.chromium.launch_persistent_context(profile, executable_path=str(CHROMIUM), args=FLAGS,
-                                                            viewport={"width": width, "height": height})  # fmt: skip
+            context = pw.chromium.launch_persistent_context(
+                profile, executable_path=str(CHROMIUM), args=FLAGS, viewport={"width": width, "height": height}
+            )
             page = context.new_page()
             page.goto(str(api.base_url))
             page.get_by_role("button", name="Pause").wait_for(timeout=60_000)
@@ -179,8 +198,15 @@ def main(argv: list[str] | None = None) -> int:
         stage_avoidance(api)
         meshes = scenarios.load_config(args.scenario).get("kind") == "arm-teleop"
         loop = take(api, args.out, args.settle, args.width, args.height, meshes)
-    log.info("%s written: loop %.0f Hz (target %.0f), step %.0f us median, %d overruns in %d steps", args.out,
-             loop["rate_hz"], loop["target_hz"], loop["step_us_median"], loop["overruns"], loop["steps"])  # fmt: skip
+    log.info(
+        "%s written: loop %.0f Hz (target %.0f), step %.0f us median, %d overruns in %d steps",
+        args.out,
+        loop["rate_hz"],
+        loop["target_hz"],
+        loop["step_us_median"],
+        loop["overruns"],
+        loop["steps"],
+    )
     return 0
 
 

@@ -13,8 +13,9 @@ import time
 
 import numpy as np
 
-from tb_core import scenarios, solvers
-from tb_core.swept_distance import segment_distance
+from tb_core import solvers
+from tb_core.collision.swept_distance import segment_distance
+from tb_core.scenario import files as scenarios
 
 log = logging.getLogger(__name__)
 

@@ -26,3 +26,14 @@ def api(live_app: App) -> Iterator[httpx.Client]:
     """An HTTP client on the live server (real sockets, not a test transport)."""
     with httpx.Client(base_url=live_app.url.rstrip("/"), timeout=30.0) as client:
         yield client
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark by folder: tests/browser/ drives Chromium, tests/app/ starts servers (`-m "not browser and not server"`
+    is the library alone)."""
+    for item in items:
+        parts = item.path.parts
+        if "browser" in parts[-2:-1]:
+            item.add_marker(pytest.mark.browser)
+        if "app" in parts[-2:-1]:
+            item.add_marker(pytest.mark.server)

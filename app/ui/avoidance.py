@@ -69,16 +69,25 @@ class AvoidanceDrawing:
     def __init__(self, scene: viser.SceneApi, commands: Commands) -> None:
         self.scene = scene
         self.commands = commands
-        self.points = scene.add_point_cloud("/control_points", np.zeros((1, 3)), colors=(30, 30, 30),
-                                            point_size=0.02, visible=False)  # fmt: skip
-        self.pair = scene.add_line_segments("/critical", polyline(np.zeros((2, 3))), colors=CLEAR, thickness=0.01,
-                                            visible=False)  # fmt: skip
-        self.ends = scene.add_point_cloud("/critical/ends", np.zeros((2, 3)), colors=CLEAR, point_size=0.03,
-                                          point_shape="circle")  # fmt: skip
+        self.points = scene.add_point_cloud(
+            "/control_points", np.zeros((1, 3)), colors=(30, 30, 30), point_size=0.02, visible=False
+        )
+        self.pair = scene.add_line_segments(
+            "/critical", polyline(np.zeros((2, 3))), colors=CLEAR, thickness=0.01, visible=False
+        )
+        self.ends = scene.add_point_cloud(
+            "/critical/ends", np.zeros((2, 3)), colors=CLEAR, point_size=0.03, point_shape="circle"
+        )
         self.distance = scene.add_label("/critical/distance", "", anchor="bottom-left")
-        self.repulsion = scene.add_arrows("/repulsion", np.zeros((1, 2, 3)), colors=(230, 0, 230),
-                                          shaft_radius=0.006, head_radius=0.016, head_length=0.03,
-                                          visible=False)  # fmt: skip
+        self.repulsion = scene.add_arrows(
+            "/repulsion",
+            np.zeros((1, 2, 3)),
+            colors=(230, 0, 230),
+            shaft_radius=0.006,
+            head_radius=0.016,
+            head_length=0.03,
+            visible=False,
+        )
         self.zone: viser.FrameHandle | None = None
         self.rings: dict[str, viser.LineSegmentsHandle] = {}
         self.labels: dict[str, viser.LabelHandle] = {}  # each ring's name, on the ring at 45 degrees (LABEL_AT)
@@ -101,14 +110,22 @@ class AvoidanceDrawing:
         scene = self.scene
         self.zone = scene.add_frame("/avoidance", show_axes=False, visible=False)
         for eps in ("eps1", "eps2"):
-            ring = scene.add_line_segments(f"/avoidance/{eps}_ring", UNIT_CIRCLE, colors=RING_COLORS[eps],
-                                           thickness=2.0, thickness_units="screen")  # fmt: skip
+            ring = scene.add_line_segments(
+                f"/avoidance/{eps}_ring", UNIT_CIRCLE, colors=RING_COLORS[eps], thickness=2.0, thickness_units="screen"
+            )
             # beside the ring, not under it: a ring's scale does not reach its children in viser
             self.labels[eps] = scene.add_label(f"/avoidance/{eps}_label", eps, anchor="bottom-left")
             self.rings[eps] = ring
-            self.handles[eps] = ParamHandle(scene, f"/avoidance/{eps}", self.commands, f"{task['name']}.{eps}",
-                                            lambda v: np.array([v, 0.0, 0.0]), eps_value, scale=0.06,
-                                            movable=snap.controls.get("params", False))  # fmt: skip
+            self.handles[eps] = ParamHandle(
+                scene,
+                f"/avoidance/{eps}",
+                self.commands,
+                f"{task['name']}.{eps}",
+                lambda v: np.array([v, 0.0, 0.0]),
+                eps_value,
+                scale=0.06,
+                movable=snap.controls.get("params", False),
+            )
 
     def update(self, snap: Snapshot) -> None:
         C = snap.control_points
@@ -128,8 +145,12 @@ class AvoidanceDrawing:
                 self.repulsion.visible = False
             return
         c, o = pair
-        drawn = (c.tobytes(), o.tobytes(), None if snap.repulsion is None else snap.repulsion.tobytes(),
-                 tuple(eps.items()))  # fmt: skip
+        drawn = (
+            c.tobytes(),
+            o.tobytes(),
+            None if snap.repulsion is None else snap.repulsion.tobytes(),
+            tuple(eps.items()),
+        )
         if drawn == self._drawn:
             return  # a paused loop or a still arm: nothing moved
         self._drawn = drawn

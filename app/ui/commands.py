@@ -45,9 +45,14 @@ class Commands:
         if not self.may_drive():
             log.info("UI command %s from a viewer's page: not sent", op)
             if client is not None:
-                self.show(lambda: client.add_notification(
-                    title="You are watching", body="Only this session's owner drives it (they can let viewers drive).",
-                    color="yellow", auto_close_seconds=6.0))  # fmt: skip
+                self.show(
+                    lambda: client.add_notification(
+                        title="You are watching",
+                        body="Only this session's owner drives it (they can let viewers drive).",
+                        color="yellow",
+                        auto_close_seconds=6.0,
+                    )
+                )
             return False
         try:
             with self._lock:

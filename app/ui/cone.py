@@ -73,8 +73,12 @@ class PointingCone:
 
     @staticmethod
     def key(snap: Snapshot) -> tuple:
-        return (pointing_task(snap), snap.root == "planar", snap.controls.get("target", False),
-                snap.controls.get("params", False))  # fmt: skip
+        return (
+            pointing_task(snap),
+            snap.root == "planar",
+            snap.controls.get("target", False),
+            snap.controls.get("params", False),
+        )
 
     def rebuild(self, snap: Snapshot) -> None:
         self.remove()
@@ -87,13 +91,34 @@ class PointingCone:
         self._turn_dragging, self._followed = False, None
         self.frame = scene.add_frame("/cone", show_axes=False, position=snap.ee_position)
         self.axis = scene.add_frame("/cone/axis", show_axes=False)
-        self.mesh = scene.add_mesh_simple("/cone/axis/mesh", self._verts, self._faces, color=COLOR, opacity=0.35,
-                                          side="double", cast_shadow=False, receive_shadow=False)  # fmt: skip
-        self.rim = ParamHandle(scene, "/cone/axis/rim", self.commands, f"{task}.half_angle_deg", rim_position,
-                               rim_half_angle, scale=0.08, movable=snap.controls.get("params", False))  # fmt: skip
-        self.turn = scene.add_transform_controls("/cone/turn", scale=TURN_SCALE, disable_axes=True,
-                                                 disable_sliders=True, visible=snap.controls.get("target", False),
-                                                 depth_test=False)  # fmt: skip
+        self.mesh = scene.add_mesh_simple(
+            "/cone/axis/mesh",
+            self._verts,
+            self._faces,
+            color=COLOR,
+            opacity=0.35,
+            side="double",
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self.rim = ParamHandle(
+            scene,
+            "/cone/axis/rim",
+            self.commands,
+            f"{task}.half_angle_deg",
+            rim_position,
+            rim_half_angle,
+            scale=0.08,
+            movable=snap.controls.get("params", False),
+        )
+        self.turn = scene.add_transform_controls(
+            "/cone/turn",
+            scale=TURN_SCALE,
+            disable_axes=True,
+            disable_sliders=True,
+            visible=snap.controls.get("target", False),
+            depth_test=False,
+        )
         self.turn.on_update(self._on_turn)
         self._parts = [self.frame, self.axis, self.mesh]
         self.update(snap)
@@ -104,8 +129,10 @@ class PointingCone:
         direction, half = snap.pointing_direction, snap.half_angle
         if direction is None or half is None:
             return
-        if not (self._turn_dragging or self.rim.dragging) and \
-                np.linalg.norm(np.asarray(self.frame.position) - snap.ee_position) > 1e-6:  # fmt: skip
+        if (
+            not (self._turn_dragging or self.rim.dragging)
+            and np.linalg.norm(np.asarray(self.frame.position) - snap.ee_position) > 1e-6
+        ):
             self.frame.position = snap.ee_position
         followed = (tuple(direction), half)
         if followed != self._followed:

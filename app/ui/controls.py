@@ -8,9 +8,9 @@ import viser
 
 from app.session import SessionError, Snapshot
 from app.ui.commands import SLOW_TIMEOUT, Commands
-from tb_core import scenarios
-from tb_core.scenarios import is_interactive
-from tb_core.trace import rows_to_csv
+from tb_core.scenario import files as scenarios
+from tb_core.scenario.files import is_interactive
+from tb_core.scenario.trace import rows_to_csv
 
 log = logging.getLogger(__name__)
 

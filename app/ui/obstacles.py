@@ -33,11 +33,13 @@ class ObstaclePanel:
         with self.folder:
             # two fields: the radius of an obstacle still to add is not the radius of the one selected
             self.select = gui.add_dropdown("Selected obstacle", (NONE,), hint="or click an obstacle in the view")
-            self.radius = gui.add_number("Selected obstacle radius (m)", initial_value=0.05, min=0.005, max=1.0,
-                                         step=0.005)  # fmt: skip
+            self.radius = gui.add_number(
+                "Selected obstacle radius (m)", initial_value=0.05, min=0.005, max=1.0, step=0.005
+            )
             remove = gui.add_button("Remove obstacle")
-            self.new_radius = gui.add_number("New obstacle radius (m)", initial_value=0.05, min=0.005, max=1.0,
-                                             step=0.005)  # fmt: skip
+            self.new_radius = gui.add_number(
+                "New obstacle radius (m)", initial_value=0.05, min=0.005, max=1.0, step=0.005
+            )
             add = gui.add_button("Add obstacle")
         add.on_click(self._add)
         remove.on_click(self._remove)
@@ -62,12 +64,18 @@ class ObstaclePanel:
             oid = str(obs.get("id"))
             radius = max(float(obs.get("radius", 0.0)), MIN_DRAWN_RADIUS)
             # the arrows are hidden by disabling them: a hidden gizmo would hide its sphere too
-            gizmo = self.scene.add_transform_controls(f"/obstacles/{oid}", scale=gizmo_scale(radius),
-                                                      disable_rotations=True, disable_sliders=True, disable_axes=True,
-                                                      position=np.asarray(obs["position"], dtype=float),
-                                                      fixed=not movable)  # fmt: skip
-            sphere = self.scene.add_icosphere(f"/obstacles/{oid}/sphere", radius=1.0, scale=radius, color=COLOR,
-                                              cast_shadow=False)  # fmt: skip
+            gizmo = self.scene.add_transform_controls(
+                f"/obstacles/{oid}",
+                scale=gizmo_scale(radius),
+                disable_rotations=True,
+                disable_sliders=True,
+                disable_axes=True,
+                position=np.asarray(obs["position"], dtype=float),
+                fixed=not movable,
+            )
+            sphere = self.scene.add_icosphere(
+                f"/obstacles/{oid}/sphere", radius=1.0, scale=radius, color=COLOR, cast_shadow=False
+            )
             if movable:
                 gizmo.on_update(lambda event, oid=oid: self._on_drag(event, oid))
                 sphere.on_click(lambda event, oid=oid: self._on_click(event, oid))

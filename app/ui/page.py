@@ -48,8 +48,13 @@ class UI:
     Without `client` the page is the server's, the same for every browser (a shared session); with one it is that
     browser's alone (a visitor's session, app/ui/visitor_pages.py), and `sharing` adds its share panel."""
 
-    def __init__(self, server: viser.ViserServer, session: Session, client: viser.ClientHandle | None = None,
-                 sharing: Sharing | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        session: Session,
+        client: viser.ClientHandle | None = None,
+        sharing: Sharing | None = None,
+    ) -> None:
         self.server = server
         self.view: viser.ViserServer | viser.ClientHandle = server if client is None else client
         self.session = session
@@ -67,9 +72,14 @@ class UI:
         may_drive = always if self.sharing is None else self.sharing.may_drive
         commands = Commands(self.session, self.viser_loop, may_drive)
         gui, scene = self.view.gui, self.view.scene
-        gui.configure_theme(show_share_button=False, control_width="large",
-                            titlebar_content={"buttons": ({"text": "API docs", "icon": "Description",
-                                                           "href": "/docs"},), "image": None})  # fmt: skip
+        gui.configure_theme(
+            show_share_button=False,
+            control_width="large",
+            titlebar_content={
+                "buttons": ({"text": "API docs", "icon": "Description", "href": "/docs"},),
+                "image": None,
+            },
+        )
         scene.set_up_direction("+z")
         self.grid = scene.add_grid("/grid", width=6.0, height=6.0, cell_size=0.25, section_size=1.0)
         # the panel, top to bottom
@@ -85,8 +95,14 @@ class UI:
         self.drawing = SceneDrawing(scene, commands, gui)
         self.cone = PointingCone(scene, commands)
         self.avoidance = AvoidanceDrawing(scene, commands)
-        self._rebuilt: tuple[_Rebuilt, ...] = (self.tasks, self.params, self.obstacles, self.plots, self.cone,
-                                               self.avoidance)  # fmt: skip
+        self._rebuilt: tuple[_Rebuilt, ...] = (
+            self.tasks,
+            self.params,
+            self.obstacles,
+            self.plots,
+            self.cone,
+            self.avoidance,
+        )
 
     @property
     def target(self) -> viser.TransformControlsHandle:

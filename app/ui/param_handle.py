@@ -21,18 +21,33 @@ class ParamHandle:
     """`position(value)` places the handle (in its parent's frame) for a value; `value(position)` reads the value
     a dragged position means, rounded to what the parameter's number field steps by."""
 
-    def __init__(self, scene: viser.SceneApi, name: str, commands: Commands, param: str,
-                 position: Callable[[float], np.ndarray], value: Callable[[np.ndarray], float], *,
-                 scale: float, movable: bool) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scene: viser.SceneApi,
+        name: str,
+        commands: Commands,
+        param: str,
+        position: Callable[[float], np.ndarray],
+        value: Callable[[np.ndarray], float],
+        *,
+        scale: float,
+        movable: bool,
+    ) -> None:
         self.commands = commands
         self.param = param
         self._position, self._value = position, value
         self._dragging = False
         self._rejected = False  # a command of this drag was rejected: the rest of the drag sends none
         self._followed: float | None = None  # the snapshot's value the handle last followed
-        self.handle = scene.add_transform_controls(name, scale=scale, active_axes=(True, False, False),
-                                                   disable_rotations=True, disable_sliders=True, visible=movable,
-                                                   depth_test=False)  # fmt: skip
+        self.handle = scene.add_transform_controls(
+            name,
+            scale=scale,
+            active_axes=(True, False, False),
+            disable_rotations=True,
+            disable_sliders=True,
+            visible=movable,
+            depth_test=False,
+        )
         self.handle.on_update(self._on_drag)
 
     @property

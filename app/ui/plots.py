@@ -79,27 +79,43 @@ def _published(snap: Snapshot, series: list[Series]) -> list[Series]:
 def plot_layout(snap: Snapshot) -> tuple[Plot, ...]:
     """The plots of this snapshot's scenario; the layout changes when its stack, thresholds or robot change."""
     plots = []
-    bounds = tuple(Series(f"bound {i + 1}", f"bound {i + 1}", _bound(i), reference=True)
-                   for i in range(len(snap.manipulability_bounds)))  # fmt: skip
+    bounds = tuple(
+        Series(f"bound {i + 1}", f"bound {i + 1}", _bound(i), reference=True)
+        for i in range(len(snap.manipulability_bounds))
+    )
     if math.isfinite(snap.manipulability) or bounds:
-        plots.append(Plot("manipulability", (Series("manipulability", "manipulability", lambda s: s.manipulability),
-                                             *bounds)))  # fmt: skip
+        plots.append(
+            Plot("manipulability", (Series("manipulability", "manipulability", lambda s: s.manipulability), *bounds))
+        )
     distances = [Series(k, k, _distance(k)) for k in DISTANCES] if snap.controls.get("obstacles") else []
     if distances:  # with the thresholds they are held above
         thresholds = _published(snap, [Series(k, k, _threshold(k), reference=True) for k in THRESHOLDS])
         plots.append(Plot("distances (m)", (*distances, *thresholds)))
     if snap.tasks:
         # by name, not in the stack's order: a reorder keeps the chart (and each task its colour)
-        plots.append(Plot("task errors", tuple(Series(f"error {name}", name, _task_error(name))
-                                               for name in sorted(t.name for t in snap.tasks))))  # fmt: skip
-    plots.append(Plot("joint velocities", tuple(Series(f"v{i + 1}", f"v{i + 1}", _joint_velocity(i))
-                                                for i in range(len(snap.qdot)))))  # fmt: skip
-    plots.append(Plot("mode timeline", (
-        Series("mode", "mode", lambda s: float(s.mode)),
-        Series("frozen tasks", "frozen tasks", lambda s: float(len(s.frozen))),
-        Series("fault", "fault", lambda s: 1.0 if s.fault is not None and s.fault.active else 0.0),
-        Series("active control point", "active control point", lambda s: float(s.active_cp)),
-    )))  # fmt: skip
+        plots.append(
+            Plot(
+                "task errors",
+                tuple(Series(f"error {name}", name, _task_error(name)) for name in sorted(t.name for t in snap.tasks)),
+            )
+        )
+    plots.append(
+        Plot(
+            "joint velocities",
+            tuple(Series(f"v{i + 1}", f"v{i + 1}", _joint_velocity(i)) for i in range(len(snap.qdot))),
+        )
+    )
+    plots.append(
+        Plot(
+            "mode timeline",
+            (
+                Series("mode", "mode", lambda s: float(s.mode)),
+                Series("frozen tasks", "frozen tasks", lambda s: float(len(s.frozen))),
+                Series("fault", "fault", lambda s: 1.0 if s.fault is not None and s.fault.active else 0.0),
+                Series("active control point", "active control point", lambda s: float(s.active_cp)),
+            ),
+        )
+    )
     return tuple(plots)
 
 
@@ -147,8 +163,13 @@ class LivePlots:
             if handle is None:
                 with self.folder:
                     self._handles[plot.title] = self.gui.add_uplot(
-                        _empty(plot), _uplot_series(plot), title=plot.title, aspect=2.0, order=float(order),
-                        scales={"x": viser.uplot.Scale(time=False)})  # fmt: skip
+                        _empty(plot),
+                        _uplot_series(plot),
+                        title=plot.title,
+                        aspect=2.0,
+                        order=float(order),
+                        scales={"x": viser.uplot.Scale(time=False)},
+                    )
                 continue
             if drawn.get(plot.title) != plot:
                 # data first, of the new width: the chart never holds more series than data columns
@@ -195,8 +216,14 @@ class LivePlots:
 def _uplot_series(plot: Plot) -> tuple[viser.uplot.Series, ...]:
     series = [viser.uplot.Series(label="t (s)")]
     for i, s in enumerate(plot.series):
-        series.append(viser.uplot.Series(label=s.label, stroke=COLORS[i % len(COLORS)], width=1.5,
-                                         **({"dash": (6.0, 4.0)} if s.reference else {})))  # fmt: skip
+        series.append(
+            viser.uplot.Series(
+                label=s.label,
+                stroke=COLORS[i % len(COLORS)],
+                width=1.5,
+                **({"dash": (6.0, 4.0)} if s.reference else {}),
+            )
+        )
     return tuple(series)
 
 

@@ -6,7 +6,7 @@ placed on the link frames of the controller's own reduced model (gripper joints 
 call that holds the GIL (about 1.4 s for the Panda), which would stall viser's loop even from a worker thread.
 Each visual is one trimesh with its materials' colours (one scene handle per URDF visual, decimated for the
 browser), and each frame pushes the link frames' placements to the handles. The collision view draws
-`tb_core.collision_model`'s shapes: the primitives and the convex hulls python-fcl computes distances to. The mesh
+`tb_core.collision.link_shapes`'s shapes: the primitives and the convex hulls python-fcl computes distances to. The mesh
 files load in a worker thread, off viser's loop (`MeshRobotDrawing`).
 """
 
@@ -27,9 +27,9 @@ import viser
 
 from app.session import Snapshot
 from app.ui.geometry import matrix_to_quat
-from tb_core.collision_model import LinkShape, collision_shapes
-from tb_core.robot import RobotModel
-from tb_core.urdf_robots import RobotSource, UrdfError, load_arm, resolve_mesh
+from tb_core.collision.link_shapes import LinkShape, collision_shapes
+from tb_core.robot.model import RobotModel
+from tb_core.robot.urdf import RobotSource, UrdfError, load_arm, resolve_mesh
 
 log = logging.getLogger(__name__)
 
@@ -191,12 +191,26 @@ class MeshRobotDrawing:
         self.handles: list[viser.MeshHandle] = []
         self._removed = False
         self.shapes = collision_shapes(source, self.robot)
-        self.collision = [scene.add_mesh_simple(f"/robot/collision/{i}", s.mesh.vertices, s.mesh.faces,
-                                                color=COLLISION_COLOR, opacity=COLLISION_OPACITY, visible=False,
-                                                cast_shadow=False, receive_shadow=False)
-                          for i, s in enumerate(self.shapes)]  # fmt: skip
-        self.toggle = None if gui is None else gui.add_checkbox("Collision shapes", initial_value=False,
-                                                                hint="the shapes the avoidance task measures")
+        self.collision = [
+            scene.add_mesh_simple(
+                f"/robot/collision/{i}",
+                s.mesh.vertices,
+                s.mesh.faces,
+                color=COLLISION_COLOR,
+                opacity=COLLISION_OPACITY,
+                visible=False,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            for i, s in enumerate(self.shapes)
+        ]
+        self.toggle = (
+            None
+            if gui is None
+            else gui.add_checkbox(
+                "Collision shapes", initial_value=False, hint="the shapes the avoidance task measures"
+            )
+        )
         if self.toggle is not None:
             toggle = self.toggle
 
@@ -218,11 +232,17 @@ class MeshRobotDrawing:
             log.error("%s: the visual meshes did not load", self.robot.name, exc_info=done.exception())
             return
         visual = done.result()
-        self.handles = [self.scene.add_mesh_trimesh(f"/robot/visual/{i}", mesh, position=p.translation,
-                                                    wxyz=matrix_to_quat(p.rotation), cast_shadow=False,
-                                                    receive_shadow=False)
-                        for i, (mesh, p) in enumerate(zip(visual.meshes, visual.placements(self.robot),
-                                                          strict=True))]  # fmt: skip
+        self.handles = [
+            self.scene.add_mesh_trimesh(
+                f"/robot/visual/{i}",
+                mesh,
+                position=p.translation,
+                wxyz=matrix_to_quat(p.rotation),
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            for i, (mesh, p) in enumerate(zip(visual.meshes, visual.placements(self.robot), strict=True))
+        ]
         self.visual = visual
         log.info("%s: %d visual meshes drawn", self.robot.name, len(self.handles))
 

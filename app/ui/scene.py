@@ -20,7 +20,7 @@ from app.session import Snapshot
 from app.ui.commands import Commands
 from app.ui.geometry import heading_to_quat, matrix_to_quat, polyline, quat_to_matrix
 from app.ui.robot_meshes import MeshRobotDrawing
-from tb_core.robot import RobotModel
+from tb_core.robot.model import RobotModel
 
 TRAIL_POINTS = 300
 ELLIPSOID_SCALE = 0.15  # m per unit singular value of the EE position Jacobian, for display only
@@ -62,8 +62,14 @@ class RobotDrawing:
             radius = float(getattr(obj.geometry, "radius", 0.03))
             length = 2.0 * float(getattr(obj.geometry, "halfLength", 0.0))
             rgb = tuple(round(255 * float(c)) for c in obj.meshColor[:3])
-            self.handles.append(scene.add_mesh_trimesh(f"/robot/g{i}", link_mesh(radius, length, rgb),  # type: ignore[arg-type]
-                                                       cast_shadow=False, receive_shadow=False))  # fmt: skip
+            self.handles.append(
+                scene.add_mesh_trimesh(
+                    f"/robot/g{i}",
+                    link_mesh(radius, length, rgb),  # type: ignore[arg-type]
+                    cast_shadow=False,
+                    receive_shadow=False,
+                )
+            )
         self.robot.update(snap.q_pin)
         pin.updateGeometryPlacements(model, self.robot.data, self.geom, self.geom_data)
         self.floor_z = _lowest_point(self.geom, self.geom_data)
@@ -132,10 +138,10 @@ class Trails:
     """The EE's trail and the target's path: the scenario's own path if it publishes one, else the target's trail."""
 
     def __init__(self, scene: viser.SceneApi) -> None:
-        self.ee = scene.add_line_segments("/ee_trail", polyline(np.zeros((2, 3))), colors=(40, 120, 220),
-                                          thickness=0.008)  # fmt: skip
-        self.path = scene.add_line_segments("/path", polyline(np.zeros((2, 3))), colors=(220, 40, 40),
-                                            thickness=0.006)  # fmt: skip
+        self.ee = scene.add_line_segments(
+            "/ee_trail", polyline(np.zeros((2, 3))), colors=(40, 120, 220), thickness=0.008
+        )
+        self.path = scene.add_line_segments("/path", polyline(np.zeros((2, 3))), colors=(220, 40, 40), thickness=0.006)
         self._ee_points: deque[np.ndarray] = deque(maxlen=TRAIL_POINTS)
         self._target_points: deque[np.ndarray] = deque(maxlen=TRAIL_POINTS)
         self._last_t: float | None = None
@@ -169,10 +175,18 @@ class ManipulabilityDrawing:
     """The EE velocity ellipse (planar robots) or ellipsoid (spatial ones), at the EE, scaled by ELLIPSOID_SCALE."""
 
     def __init__(self, scene: viser.SceneApi) -> None:
-        self.ellipse = scene.add_line_segments("/ellipse", polyline(np.zeros((2, 3))), colors=(60, 160, 60),
-                                               thickness=0.008, visible=False)  # fmt: skip
-        self.ellipsoid = scene.add_icosphere("/ellipsoid", radius=1.0, color=(60, 160, 60), opacity=0.35,
-                                             subdivisions=2, cast_shadow=False, visible=False)  # fmt: skip
+        self.ellipse = scene.add_line_segments(
+            "/ellipse", polyline(np.zeros((2, 3))), colors=(60, 160, 60), thickness=0.008, visible=False
+        )
+        self.ellipsoid = scene.add_icosphere(
+            "/ellipsoid",
+            radius=1.0,
+            color=(60, 160, 60),
+            opacity=0.35,
+            subdivisions=2,
+            cast_shadow=False,
+            visible=False,
+        )
 
     def update(self, snap: Snapshot, J: np.ndarray) -> None:
         """`J` is the 3 x nv linear Jacobian of the EE."""
@@ -223,10 +237,14 @@ class TargetGizmo:
         self.remove()
         self._followed = None
         self.handle = self.scene.add_transform_controls(
-            "/target", scale=0.5 if planar else 0.25, active_axes=(True, True, not planar),
-            disable_rotations=not planar, visible=movable, position=snap.target_position,
+            "/target",
+            scale=0.5 if planar else 0.25,
+            active_axes=(True, True, not planar),
+            disable_rotations=not planar,
+            visible=movable,
+            position=snap.target_position,
             wxyz=heading_to_quat(snap.target_heading) if snap.target_heading is not None else (1.0, 0.0, 0.0, 0.0),
-        )  # fmt: skip
+        )
         self.handle.on_update(self._on_drag)
 
     def update(self, snap: Snapshot) -> None:
@@ -251,8 +269,12 @@ class TargetGizmo:
         pos = np.asarray(self.handle.position, dtype=float)
         if self.commands.snapshot.root == "planar":
             R = quat_to_matrix(np.asarray(self.handle.wxyz))
-            self.commands.send(event.client, "set_target", position=[float(pos[0]), float(pos[1])],
-                               heading=float(math.atan2(R[1, 0], R[0, 0])))  # fmt: skip
+            self.commands.send(
+                event.client,
+                "set_target",
+                position=[float(pos[0]), float(pos[1])],
+                heading=float(math.atan2(R[1, 0], R[0, 0])),
+            )
         else:
             self.commands.send(event.client, "set_target", position=pos.tolist())
         if phase == "end":
@@ -306,8 +328,11 @@ class SceneDrawing:
         if self.robot is not None:
             self.robot.remove()
         # an arm from a URDF is drawn with its meshes (app/ui/robot_meshes.py), the papers' robots as capsules
-        self.robot = RobotDrawing(self.scene, snap) if snap.robot_source is None else \
-            MeshRobotDrawing(self.scene, self.gui, snap)  # fmt: skip
+        self.robot = (
+            RobotDrawing(self.scene, snap)
+            if snap.robot_source is None
+            else MeshRobotDrawing(self.scene, self.gui, snap)
+        )
         self.trails.clear()
         self.target.rebuild(snap)
         return self.robot

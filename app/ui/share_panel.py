@@ -27,12 +27,14 @@ class SharePanel:
 
     def __init__(self, gui: viser.GuiApi, sharing: Sharing) -> None:
         if sharing.viewer:
-            gui.add_markdown("**You are watching** someone's session: only its owner drives it, unless they let "
-                             "viewers drive.")  # fmt: skip
+            gui.add_markdown(
+                "**You are watching** someone's session: only its owner drives it, unless they let viewers drive."
+            )
             return
         with gui.add_folder("Share this session", expand_by_default=False):
-            gui.add_markdown(f"Others open this link to watch (it does not let them drive): [{sharing.link}]"
-                             f"({sharing.link})")  # fmt: skip
+            gui.add_markdown(
+                f"Others open this link to watch (it does not let them drive): [{sharing.link}]({sharing.link})"
+            )
             self.let_drive = gui.add_checkbox("Viewers may drive", initial_value=sharing.session.viewers_may_drive)
 
             @self.let_drive.on_update

@@ -21,8 +21,10 @@ def mode_text(snap: Snapshot) -> str:
         return f"mode {snap.mode}: every set-based task is inside its limits ({', '.join(set_based)}), none is held"
     held = " and ".join(f"**{n}**" for n in snap.frozen)
     limits = "its limit" if len(snap.frozen) == 1 else "their limits"
-    return (f"mode {snap.mode}: holding {held} at {limits} (kept there as an equality task); the other set-based "
-            "tasks are free inside their limits")  # fmt: skip
+    return (
+        f"mode {snap.mode}: holding {held} at {limits} (kept there as an equality task); the other set-based "
+        "tasks are free inside their limits"
+    )
 
 
 def fault_text(snap: Snapshot) -> str:
@@ -47,7 +49,7 @@ class StatusPanel:
             f"{lp.period_error_us_p99:.0f} µs of their time (99 %) · {lp.overruns} steps late  \n"
             f"**set-based** {mode_text(snap)}  \n"
             f"**fault** {fault_text(snap)}"
-        )  # fmt: skip
+        )
 
     def remove(self) -> None:
         self.markdown.remove()

@@ -25,10 +25,14 @@ def stack_table(snap: Snapshot) -> str:
     rows = ["| yours | solver | task | kind | role | active | error |", "|---|---|---|---|---|---|---|"]
     for i, t in enumerate(snap.tasks):
         enabled = "" if t.enabled else " (disabled)"
-        rows.append(f"| {i + 1} | {solved.get(t.name, '–')} | {t.name}{enabled} | {t.kind} | {t.role} | "
-                    f"{'yes' if t.active else 'no'} | {t.error:.4g} |")  # fmt: skip
-    rows.append(f"\nyour order: {' > '.join(t.name for t in snap.tasks) or 'nothing'}  \n"
-                f"solver's order now: {' > '.join(snap.order) or 'nothing'}")  # fmt: skip
+        rows.append(
+            f"| {i + 1} | {solved.get(t.name, '–')} | {t.name}{enabled} | {t.kind} | {t.role} | "
+            f"{'yes' if t.active else 'no'} | {t.error:.4g} |"
+        )
+    rows.append(
+        f"\nyour order: {' > '.join(t.name for t in snap.tasks) or 'nothing'}  \n"
+        f"solver's order now: {' > '.join(snap.order) or 'nothing'}"
+    )
     return "\n".join(rows)
 
 
@@ -67,8 +71,11 @@ class TaskPanel:
             moves = gui.add_button_group("Move", ("up", "down", "high", "low"))
             moves.on_click(lambda event: self._move(event, select.value, event.target.value))
             roles = gui.add_button_group("Role", ROLES)
-            roles.on_click(lambda event: self.commands.send(event.client, "set_task_role", name=select.value,
-                                                            role=event.target.value))  # fmt: skip
+            roles.on_click(
+                lambda event: self.commands.send(
+                    event.client, "set_task_role", name=select.value, role=event.target.value
+                )
+            )
             remove = gui.add_button("Remove task")
             remove.on_click(lambda event: self.commands.send(event.client, "remove_task", name=select.value))
             kind = gui.add_dropdown("New task", snap.task_kinds)

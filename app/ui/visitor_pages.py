@@ -85,8 +85,9 @@ class VisitorPages:
             self._pages[client.client_id] = (ui, session)
             session.page_opened()
         ui.start()
-        log.info("page %d opened on visitor session %s...%s", client.client_id, session.id[:6],
-                 " (viewer)" if viewer else "")  # fmt: skip
+        log.info(
+            "page %d opened on visitor session %s...%s", client.client_id, session.id[:6], " (viewer)" if viewer else ""
+        )
         # viser forgets a client before telling of its leaving: one that left while its page was built is gone
         # from its clients now, whether or not `_disconnect` ran before the page was registered
         if client.client_id not in self.server.get_clients():
@@ -115,6 +116,10 @@ class VisitorPages:
 
 def _ended(client: viser.ClientHandle) -> None:
     """Tell a page that its session is gone, and how to get another."""
-    client.add_notification(title="This session has ended", body="It was closed, or idle too long. Open the "
-                            "server's address again for a new one.", color="red", with_close_button=True,
-                            auto_close_seconds=None)  # fmt: skip
+    client.add_notification(
+        title="This session has ended",
+        body="It was closed, or idle too long. Open the server's address again for a new one.",
+        color="red",
+        with_close_button=True,
+        auto_close_seconds=None,
+    )

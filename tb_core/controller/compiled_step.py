@@ -1,15 +1,14 @@
 """A controller's step as one compiled call: every task evaluated, the references, the stack policy and the solve
 (with the set-based mode selection) in one numba kernel on pinocchio's live arrays.
 
-`CompiledStep(controller)` packs a controller's stack once per configuration into a plan, one row per entry
-(`plan_i`, `plan_f`; the set-based scalars in `sb_i`, `sb_f`), for every task kind of the configuration.
-`step` then makes three calls: pinocchio's kinematics, the distances when they need python-fcl
-(witness points; fixed control points are measured inside the kernel), and the kernel; the saturation stage, when
-configured, stays the controller's. The kernel calls the same compiled functions as the phase-by-phase path
-(`point_kinematics`, `pointing_kernel`, `manipulability_task_kernel`, `point_proximity`, `relaxed_rows`, the
-references, `algorithm1_kernel`, `solve_kernel`, `select_mode_kernel`), so the math has one source; the tasks'
-own phase-by-phase step in Python (`tests/phased_step.py`) is the reference `tests/test_compiled_stack.py` holds it
-to, step by step.
+`CompiledStep(setup)` packs a controller's stack once per configuration into a plan, one row per entry (`plan_i`,
+`plan_f`; the set-based scalars in `sb_i`, `sb_f`), for every task kind of the configuration. `step` then makes three
+calls: pinocchio's kinematics, the distances when they need python-fcl (witness points; fixed control points are
+measured inside the kernel), and the kernel; the controller saturates the command. The kernel calls the same compiled
+functions as the phase-by-phase path (`point_kinematics`, `pointing_kernel`, `manipulability_task_kernel`,
+`point_proximity`, `relaxed_rows`, the references, `algorithm1_kernel`, `solve_kernel`, `select_mode_kernel`), so the
+math has one source; the tasks' own phase-by-phase step in Python (`tests/support/phased_step.py`) is the reference
+`tests/core/test_compiled_stack.py` holds it to, step by step.
 
 What the step measured comes back in one array (`out`, laid out at planning) and one array of codes; the report's
 evaluations are views of `out`.
@@ -23,13 +22,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numba import njit
 
-from tb_core.controller.proximity import NO_OBSTACLE, PointProximity, Proximity, point_proximity
+from tb_core.collision.proximity import NO_OBSTACLE, PointProximity, Proximity, point_proximity
+from tb_core.collision.repulsion import magnitude_kernel
+from tb_core.controller.policy import AVOIDANCE_SLOT, CA_NONE, POSITION_SLOT, algorithm1_kernel, avoidance_placement
 from tb_core.controller.report import StepReport
 from tb_core.controller.stack_tasks import backward_jdot_v_kernel
-from tb_core.repulsion import magnitude_kernel
-from tb_core.robot import point_kinematics
+from tb_core.robot.model import point_kinematics
 from tb_core.solvers.set_based import SOLVER_CODES, select_mode_kernel, solve_kernel
-from tb_core.stack_policy import AVOIDANCE_SLOT, CA_NONE, POSITION_SLOT, algorithm1_kernel, avoidance_placement
 from tb_core.tasks import JointPositionTask, TaskEval
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
 from tb_core.tasks.collision import relaxed_rows, repulsion_direction
@@ -40,56 +39,139 @@ from tb_core.tasks.pointing import pointing_kernel
 from tb_core.validation import all_finite
 
 if TYPE_CHECKING:
-    from tb_core.controller.controller import Controller
+    from tb_core.controller.setup import StackSetup
     from tb_core.controller.stack_tasks import StackTask
     from tb_core.tasks import SetBasedTask
 
 # task kinds and roles, as the kernel numbers them
-(K_POSITION, K_PLANAR_POSE, K_ORIENTATION, K_POSE, K_POSTURE, K_POINTING, K_MANIPULABILITY, K_JOINT_LIMITS,
- K_AVOIDANCE) = range(9)
+(
+    K_POSITION,
+    K_PLANAR_POSE,
+    K_ORIENTATION,
+    K_POSE,
+    K_POSTURE,
+    K_POINTING,
+    K_MANIPULABILITY,
+    K_JOINT_LIMITS,
+    K_AVOIDANCE,
+) = range(9)
 R_EQUALITY, R_INEQUALITY, R_SET_BASED = range(3)
 # plan_i, a row per entry: what it is, where its frame and rows are, where its outputs go
-(I_KIND, I_ROLE, I_ENABLED, I_FRAME, I_ROWS, I_FRAME_ROWS, I_SHARES, I_SB0, I_N_SB, I_REACH, I_MEASURE,
- I_FIRST_JOINT, O_VALUE, O_ERROR, O_J, O_JDOT, N_PLAN_I) = range(12 + 4 + 1)  # fmt: skip
+(
+    I_KIND,
+    I_ROLE,
+    I_ENABLED,
+    I_FRAME,
+    I_ROWS,
+    I_FRAME_ROWS,
+    I_SHARES,
+    I_SB0,
+    I_N_SB,
+    I_REACH,
+    I_MEASURE,
+    I_FIRST_JOINT,
+    O_VALUE,
+    O_ERROR,
+    O_J,
+    O_JDOT,
+    N_PLAN_I,
+) = range(12 + 4 + 1)
 # plan_f, a row per entry: gains, reach, the pointing axis
 F_KP, F_KD, F_K, F_REACH, F_REACH_MIN, F_REACH_MAX, F_AXIS, N_PLAN_F = 0, 1, 2, 3, 6, 7, 8, 11
 # sb_i / sb_f, a row per set-based scalar: the joint of a joint limit; bounds, gain, bounds while frozen
 SB_Q, SB_V, N_SB_I = 0, 1, 2
 SB_LOWER, SB_UPPER, SB_GAIN, SB_HELD_LOWER, SB_HELD_UPPER, SB_HAS_HELD, N_SB_F = range(7)
 # ctrl_i / ctrl_f: the controller's settings
-(C_ACCELERATION, C_WITH_JDOT, C_BACKWARD, C_SOLVER, C_ALGORITHM1, C_POSITION, C_POINTING, C_AVOIDANCE, C_EE_TASK,
- C_FIXED_POINTS, C_AV_RELAXED, C_AV_MEAN, C_EE_REPULSION, C_MANIPULABILITY, C_MONITOR, C_MONITOR_SHARED,
- C_MONITOR_FRAME, C_MONITOR_MEASURE, C_MONITOR_FIRST, C_IN_RATE, C_IN_ACCELERATION, C_IN_DIRECTION, O_COMMAND,
- O_POINTS, O_NORMAL, O_N_EE, O_DIRECTION, O_SCALARS, N_CTRL_I) = range(22 + 6 + 1)  # fmt: skip
-(G_NULL_DAMPING, G_TPM_EPS, G_TPM_LAMBDA, G_SMOOTHING, G_EPS1, G_EPS2, G_EPS_EE, G_D_EE_ABSENT, G_BODY, G_EE,
- N_CTRL_F) = 0, 1, 2, 3, 4, 5, 6, 7, 8, 11, 14  # fmt: skip
+(
+    C_ACCELERATION,
+    C_WITH_JDOT,
+    C_BACKWARD,
+    C_SOLVER,
+    C_ALGORITHM1,
+    C_POSITION,
+    C_POINTING,
+    C_AVOIDANCE,
+    C_EE_TASK,
+    C_FIXED_POINTS,
+    C_AV_RELAXED,
+    C_AV_MEAN,
+    C_EE_REPULSION,
+    C_MANIPULABILITY,
+    C_MONITOR,
+    C_MONITOR_SHARED,
+    C_MONITOR_FRAME,
+    C_MONITOR_MEASURE,
+    C_MONITOR_FIRST,
+    C_IN_RATE,
+    C_IN_ACCELERATION,
+    C_IN_DIRECTION,
+    O_COMMAND,
+    O_POINTS,
+    O_NORMAL,
+    O_N_EE,
+    O_DIRECTION,
+    O_SCALARS,
+    N_CTRL_I,
+) = range(22 + 6 + 1)
+(
+    G_NULL_DAMPING,
+    G_TPM_EPS,
+    G_TPM_LAMBDA,
+    G_SMOOTHING,
+    G_EPS1,
+    G_EPS2,
+    G_EPS_EE,
+    G_D_EE_ABSENT,
+    G_BODY,
+    G_EE,
+    N_CTRL_F,
+) = 0, 1, 2, 3, 4, 5, 6, 7, 8, 11, 14
 # the scalars at out[O_SCALARS:]
 S_D_MINIMAL, S_D_MIN_EE, S_MAGNITUDE, S_MANIPULABILITY, N_SCALARS = range(5)
 # codes: what the step decided; the levels in order from K_LEVELS on, each as entry * LEVEL_BASE + scalar
-(K_N_LEVELS, K_MODE, K_PLACEMENT, K_CRITICAL, K_NEAREST, K_AV_EVALUATED, K_HAS_NORMAL, K_HAS_N_EE, K_BAD_REPULSION,
- K_LEVELS) = range(10)  # fmt: skip
+(
+    K_N_LEVELS,
+    K_MODE,
+    K_PLACEMENT,
+    K_CRITICAL,
+    K_NEAREST,
+    K_AV_EVALUATED,
+    K_HAS_NORMAL,
+    K_HAS_N_EE,
+    K_BAD_REPULSION,
+    K_LEVELS,
+) = range(10)
 LEVEL_BASE = 1024
 # the dynamic inputs of an entry, a row per entry: its desired value first (a pose's position and rotation are 12
 # numbers), then its rate, its acceleration and a direction, where ctrl_i's C_IN_* say
 IN_DESIRED = 0
-_KINDS = {"position": K_POSITION, "base_position": K_POSITION, "planar_pose": K_PLANAR_POSE,
-          "orientation": K_ORIENTATION, "pose": K_POSE, "posture": K_POSTURE, "pointing": K_POINTING,
-          "manipulability": K_MANIPULABILITY, "joint_limits": K_JOINT_LIMITS, "avoidance": K_AVOIDANCE}  # fmt: skip
+_KINDS = {
+    "position": K_POSITION,
+    "base_position": K_POSITION,
+    "planar_pose": K_PLANAR_POSE,
+    "orientation": K_ORIENTATION,
+    "pose": K_POSE,
+    "posture": K_POSTURE,
+    "pointing": K_POINTING,
+    "manipulability": K_MANIPULABILITY,
+    "joint_limits": K_JOINT_LIMITS,
+    "avoidance": K_AVOIDANCE,
+}
 _ROLES = {"equality": R_EQUALITY, "inequality": R_INEQUALITY, "set-based": R_SET_BASED}
 
 
 class CompiledStep:
     """A controller stepped in one compiled call (see the module)."""
 
-    def __init__(self, controller: Controller) -> None:
-        self.c = controller
+    def __init__(self, setup: StackSetup) -> None:
+        self.setup = setup
         self._plan_entries()
         self._plan_controller()
         self._plan_outputs()
 
     def _plan_entries(self) -> None:
         """A plan row per entry, a row of sb_i / sb_f per set-based scalar, and where each entry's outputs go."""
-        c, tasks, nv = self.c, self.c.tasks, self.c.robot.nv
+        c, tasks, nv = self.setup, self.setup.tasks, self.setup.robot.nv
         T = len(tasks)
         self.plan_i, self.plan_f = np.zeros((T, N_PLAN_I), dtype=np.int64), np.zeros((T, N_PLAN_F))
         scalars = [sb for t in tasks if t.role == "set-based" for sb in t.set_based_tasks()]
@@ -121,29 +203,35 @@ class CompiledStep:
         self._views = []
         for k, t in enumerate(tasks):
             row, n = self.plan_i[k].tolist(), self.rows[k]
-            at = {key: slice(row[key], row[key] + size) for key, size in
-                  ((O_VALUE, n), (O_ERROR, n), (O_J, n * nv), (O_JDOT, n))}  # fmt: skip
+            at = {
+                key: slice(row[key], row[key] + size)
+                for key, size in ((O_VALUE, n), (O_ERROR, n), (O_J, n * nv), (O_JDOT, n))
+            }
             shares = tasks[row[I_SHARES]].name if row[I_SHARES] >= 0 else ""
-            self._views.append((t.name, shares, t.kind == "avoidance", at[O_VALUE], at[O_ERROR], at[O_J], (n, nv),
-                                at[O_JDOT]))  # fmt: skip
+            self._views.append(
+                (t.name, shares, t.kind == "avoidance", at[O_VALUE], at[O_ERROR], at[O_J], (n, nv), at[O_JDOT])
+            )
         self.frozen_prev = np.zeros(len(scalars), dtype=np.int64)
 
     def _plan_controller(self) -> None:
         """ctrl_i / ctrl_f: the level, solver and policy, the avoidance's distances and repulsion, the monitor."""
-        controller, tasks = self.c, self.c.tasks
-        config = controller.config
+        setup, tasks = self.setup, self.setup.tasks
+        config = setup.config
         self.ctrl_i, self.ctrl_f = np.full(N_CTRL_I, -1, dtype=np.int64), np.zeros(N_CTRL_F)
         c, f = self.ctrl_i, self.ctrl_f
-        c[C_ACCELERATION], c[C_WITH_JDOT] = controller.acceleration, controller.with_jdot
-        c[C_BACKWARD] = controller.acceleration and config.jdot == "backward"
+        c[C_ACCELERATION], c[C_WITH_JDOT] = setup.acceleration, setup.with_jdot
+        c[C_BACKWARD] = setup.acceleration and config.jdot == "backward"
         c[C_SOLVER], c[C_ALGORITHM1] = SOLVER_CODES[config.solver], config.policy == "algorithm1"
         slot = {t.name: k for k, t in enumerate(tasks)}
-        c[C_POSITION] = slot.get(controller.position_name, -1)
-        c[C_POINTING] = slot.get(controller.pointing_name, -1)
-        f[G_NULL_DAMPING], f[G_TPM_EPS], f[G_TPM_LAMBDA] = config.null_space_damping, config.tpm.eps, \
-            config.tpm.lambda_max  # fmt: skip
+        c[C_POSITION] = slot.get(setup.position_name, -1)
+        c[C_POINTING] = slot.get(setup.pointing_name, -1)
+        f[G_NULL_DAMPING], f[G_TPM_EPS], f[G_TPM_LAMBDA] = (
+            config.null_space_damping,
+            config.tpm.eps,
+            config.tpm.lambda_max,
+        )
         f[G_SMOOTHING] = config.smoothing
-        avoidance = controller.avoidance
+        avoidance = setup.avoidance
         self.fixed_points: PointProximity | None = None
         if avoidance is not None:
             e = avoidance.entry
@@ -154,17 +242,17 @@ class CompiledStep:
             c[C_EE_REPULSION] = avoidance.ee_repulsion_params is not None
             if avoidance.ee_repulsion_params is not None:
                 f[G_EE : G_EE + 3] = avoidance.ee_repulsion_params
-            if isinstance(controller.distances, PointProximity):
-                self.fixed_points = controller.distances
+            if isinstance(setup.distances, PointProximity):
+                self.fixed_points = setup.distances
                 c[C_FIXED_POINTS] = 1
         self.cp_frames = np.zeros(0, dtype=np.int64) if self.fixed_points is None else self.fixed_points.frame_ids
         self.cp_offsets = np.zeros((0, 3)) if self.fixed_points is None else self.fixed_points.offsets
         # the manipulability reported: the monitor's (its own, or an entry's with the same measure), else the stack's
-        c[C_MANIPULABILITY] = slot.get(controller.manipulability_name, -1)
-        c[C_MONITOR] = controller.monitor is not None
+        c[C_MANIPULABILITY] = slot.get(setup.manipulability_name, -1)
+        c[C_MONITOR] = setup.monitor is not None
         self.monitor_rows = np.zeros(0, dtype=np.int64)
-        if controller.monitor is not None:
-            task, key = controller.monitor
+        if setup.monitor is not None:
+            task, key = setup.monitor
             c[C_MONITOR_SHARED] = next((k for k, t in enumerate(tasks) if t.key == key), -1)
             c[C_MONITOR_FRAME], c[C_MONITOR_MEASURE] = task.frame_id, MEASURES[task.measure]
             c[C_MONITOR_FIRST] = task.joints.start
@@ -172,10 +260,16 @@ class CompiledStep:
 
     def _plan_outputs(self) -> None:
         """Where the step's other outputs go in `out`, the inputs' layout, the state kept between steps."""
-        c, robot, T = self.ctrl_i, self.c.robot, len(self.c.tasks)
+        c, robot, T = self.ctrl_i, self.setup.robot, len(self.setup.tasks)
         nv = robot.nv
-        for key, n in ((O_COMMAND, nv), (O_POINTS, 3 * len(self.cp_frames)), (O_NORMAL, 3), (O_N_EE, 3),
-                       (O_DIRECTION, 3), (O_SCALARS, N_SCALARS)):  # fmt: skip
+        for key, n in (
+            (O_COMMAND, nv),
+            (O_POINTS, 3 * len(self.cp_frames)),
+            (O_NORMAL, 3),
+            (O_N_EE, 3),
+            (O_DIRECTION, 3),
+            (O_SCALARS, N_SCALARS),
+        ):
             c[key] = self.size
             self.size += n
         self.codes_size = K_LEVELS + max(1, sum(len(n) for n in self.level_names))
@@ -184,7 +278,7 @@ class CompiledStep:
         c[C_IN_RATE], c[C_IN_ACCELERATION], c[C_IN_DIRECTION] = desired, desired + most, desired + 2 * most
         self.inputs = np.zeros((T, desired + 2 * most + 3))
         at = (int(c[C_IN_RATE]), int(c[C_IN_ACCELERATION]), int(c[C_IN_DIRECTION]))
-        self._feeds = [feed for k, t in enumerate(self.c.tasks) if (feed := _feed(t, k, *at)) is not None]
+        self._feeds = [feed for k, t in enumerate(self.setup.tasks) if (feed := _feed(t, k, *at)) is not None]
         # for the backward differences: each entry's last Jacobian, the last step's kinematics
         self.prev_J = np.zeros((T, most, nv))
         self.prev_placements = np.zeros_like(robot.placements)
@@ -198,7 +292,7 @@ class CompiledStep:
 
     def _plan_globals(self) -> None:
         """Where the step's outputs other than the entries' are in `out`."""
-        nv, at = self.c.robot.nv, self._at
+        nv, at = self.setup.robot.nv, self._at
         self.at_command, self.at_normal, self.at_n_ee = at(O_COMMAND, nv), at(O_NORMAL, 3), at(O_N_EE, 3)
         self.at_direction, self.at_points = at(O_DIRECTION, 3), at(O_POINTS, 3 * len(self.cp_frames))
         self.at_scalars = at(O_SCALARS, N_SCALARS)
@@ -210,8 +304,11 @@ class CompiledStep:
             self.sb_i[i, SB_Q], self.sb_i[i, SB_V] = task.q_index, task.v_index
         self.sb_f[i, SB_LOWER], self.sb_f[i, SB_UPPER], self.sb_f[i, SB_GAIN] = s.lower, s.upper, s.gain
         if held is not None:
-            self.sb_f[i, SB_HELD_LOWER], self.sb_f[i, SB_HELD_UPPER], self.sb_f[i, SB_HAS_HELD] = held.lower, \
-                held.upper, 1.0  # fmt: skip
+            self.sb_f[i, SB_HELD_LOWER], self.sb_f[i, SB_HELD_UPPER], self.sb_f[i, SB_HAS_HELD] = (
+                held.lower,
+                held.upper,
+                1.0,
+            )
 
     def reset(self) -> None:
         """Forget the previous step (the backward differences start again from zero, nothing was frozen)."""
@@ -224,7 +321,7 @@ class CompiledStep:
 
     def sense(self, q: np.ndarray, v: np.ndarray) -> Proximity | None:
         """Pinocchio's kinematics, the entries' inputs, and the distances when python-fcl measures them."""
-        c, robot = self.c, self.c.robot
+        c, robot = self.setup, self.setup.robot
         robot.update(q, v, with_jdot=c.with_jdot)
         for feed in self._feeds:
             feed(self.inputs)
@@ -235,27 +332,57 @@ class CompiledStep:
 
     def solve(self, dt: float, proximity: Proximity | None) -> tuple[np.ndarray, list[int], Proximity | None]:
         """The kernel: every entry evaluated, the references, the policy and the solve, into (out, codes)."""
-        c, robot = self.c, self.c.robot
+        c, robot = self.setup, self.setup.robot
         prox_i, prox_f = (_NO_PROXIMITY_I, _NO_PROXIMITY_F) if proximity is None else _pack_proximity(proximity)
         out, codes = np.empty(self.size), np.zeros(self.codes_size, dtype=np.int64)
         Rb = robot.base_rotation() if robot.root != "fixed" else _IDENTITY
         obstacles = c.obstacles
-        stack_kernel(robot.placements, robot.joint_jacobians, robot.joint_jacobian_rates, robot._supports, robot.q,
-                     robot.v, dt, Rb, self.plan_i, self.plan_f, self.frame_rows, self.sb_i, self.sb_f, self.ctrl_i,
-                     self.ctrl_f, self.monitor_rows, self.inputs, self.cp_frames, self.cp_offsets, obstacles.centres,
-                     obstacles.radii, prox_i, prox_f, self.prev_J, self.prev_placements, self.prev_J_world,
-                     self.has_prev, self.frozen_prev, out, codes)  # fmt: skip
+        stack_kernel(
+            robot.placements,
+            robot.joint_jacobians,
+            robot.joint_jacobian_rates,
+            robot._supports,
+            robot.q,
+            robot.v,
+            dt,
+            Rb,
+            self.plan_i,
+            self.plan_f,
+            self.frame_rows,
+            self.sb_i,
+            self.sb_f,
+            self.ctrl_i,
+            self.ctrl_f,
+            self.monitor_rows,
+            self.inputs,
+            self.cp_frames,
+            self.cp_offsets,
+            obstacles.centres,
+            obstacles.radii,
+            prox_i,
+            prox_f,
+            self.prev_J,
+            self.prev_placements,
+            self.prev_J_world,
+            self.has_prev,
+            self.frozen_prev,
+            out,
+            codes,
+        )
         code = codes.tolist()
         if code[K_BAD_REPULSION]:
             magnitude = out[self.at_scalars][S_MAGNITUDE]
-            raise ValueError(f"{c.avoidance.name}: bad repulsion direction "  # type: ignore[union-attr]
-                             f"{out[self.at_normal].tolist()} or magnitude {magnitude}")  # fmt: skip
+            raise ValueError(
+                f"{c.avoidance.name}: bad repulsion direction "  # type: ignore[union-attr]
+                f"{out[self.at_normal].tolist()} or magnitude {magnitude}"
+            )
         return out, code, proximity
 
-    def report(self, out: np.ndarray, code: list[int], proximity: Proximity | None, q: np.ndarray, v: np.ndarray,
-               dt: float) -> StepReport:  # fmt: skip
+    def report(
+        self, out: np.ndarray, code: list[int], proximity: Proximity | None, q: np.ndarray, v: np.ndarray, dt: float
+    ) -> StepReport:
         """The saturated command and the step's record, as views of `out`."""
-        c = self.c
+        c = self.setup
         command = out[self.at_command]
         if not all_finite(command):
             raise FloatingPointError(f"{c.config.solver} returned a non-finite command {command.tolist()}")
@@ -276,13 +403,23 @@ class CompiledStep:
             avoid = c.avoidance
             placement = CA_NONE if avoid is None else avoidance_placement(order, avoid.name, c.position_name)
         manipulability = out[self.at_scalars][S_MANIPULABILITY]
-        return StepReport(c.saturate(command, q, v, dt), tuple(order), code[K_MODE], tuple(frozen), proximity,
-                          placement, float(manipulability), evaluations, c.tasks)  # fmt: skip
+        return StepReport(
+            command,
+            tuple(order),
+            code[K_MODE],
+            tuple(frozen),
+            proximity,
+            placement,
+            float(manipulability),
+            evaluations,
+            c.tasks,
+        )
 
-    def _evaluations(self, out: np.ndarray, code: list[int],
-                     proximity: Proximity | None) -> tuple[dict[str, TaskEval | None], Proximity | None]:  # fmt: skip
+    def _evaluations(
+        self, out: np.ndarray, code: list[int], proximity: Proximity | None
+    ) -> tuple[dict[str, TaskEval | None], Proximity | None]:
         """The step's evaluations, as views of `out`, and the proximity (measured in the kernel for fixed points)."""
-        acc = self.c.acceleration
+        acc = self.setup.acceleration
         evaluations: dict[str, TaskEval | None] = {}
         for name, shares, is_avoidance, value, error, J, shape, jdot in self._views:
             if shares:
@@ -291,7 +428,7 @@ class CompiledStep:
                 evaluations[name] = None
             else:
                 evaluations[name] = TaskEval(out[value], out[error], out[J].reshape(shape), out[jdot] if acc else None)
-        avoidance = self.c.avoidance
+        avoidance = self.setup.avoidance
         if avoidance is None:
             return evaluations, None
         if self.fixed_points is not None:
@@ -312,10 +449,18 @@ class CompiledStep:
         if critical < 0:
             return NO_OBSTACLE._replace(control_points=C)
         d_minimal, d_min_ee = out[self.at_scalars][:2].tolist()
-        return Proximity(critical, d_minimal, self.cp_frame_list[critical], self.cp_offsets[critical],
-                         out[self.at_normal] if code[K_HAS_NORMAL] else None, C[critical],
-                         self.c.obstacles.centres[code[K_NEAREST]], d_min_ee,
-                         out[self.at_n_ee] if code[K_HAS_N_EE] else None, C)  # fmt: skip
+        return Proximity(
+            critical,
+            d_minimal,
+            self.cp_frame_list[critical],
+            self.cp_offsets[critical],
+            out[self.at_normal] if code[K_HAS_NORMAL] else None,
+            C[critical],
+            self.setup.obstacles.centres[code[K_NEAREST]],
+            d_min_ee,
+            out[self.at_n_ee] if code[K_HAS_N_EE] else None,
+            C,
+        )
 
 
 _IDENTITY = np.eye(3)
@@ -411,18 +556,50 @@ def _pointing(row: np.ndarray, task: Any, direction: int) -> None:
 
 
 # how each kind's desired value is laid out in its row of the inputs
-_DESIRED = {"position": _vector, "base_position": _vector, "posture": _vector, "planar_pose": _planar_pose,
-            "orientation": _orientation, "pose": _pose, "pointing": _pointing}  # fmt: skip
+_DESIRED = {
+    "position": _vector,
+    "base_position": _vector,
+    "posture": _vector,
+    "planar_pose": _planar_pose,
+    "orientation": _orientation,
+    "pose": _pose,
+    "pointing": _pointing,
+}
 
 
 @njit(cache=True)
-def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarray, supports: np.ndarray,
-                 q: np.ndarray, v: np.ndarray, dt: float, Rb: np.ndarray, plan_i: np.ndarray, plan_f: np.ndarray,
-                 frame_rows: np.ndarray, sb_i: np.ndarray, sb_f: np.ndarray, ctrl_i: np.ndarray, ctrl_f: np.ndarray,
-                 monitor_rows: np.ndarray, inputs: np.ndarray, cp_frames: np.ndarray, cp_offsets: np.ndarray,
-                 O: np.ndarray, radii: np.ndarray, prox_i: np.ndarray, prox_f: np.ndarray, prev_J: np.ndarray,
-                 prev_placements: np.ndarray, prev_J_world: np.ndarray, has_prev: np.ndarray,
-                 frozen_prev: np.ndarray, out: np.ndarray, codes: np.ndarray) -> None:  # fmt: skip
+def stack_kernel(
+    placements: np.ndarray,
+    J_world: np.ndarray,
+    dJ_world: np.ndarray,
+    supports: np.ndarray,
+    q: np.ndarray,
+    v: np.ndarray,
+    dt: float,
+    Rb: np.ndarray,
+    plan_i: np.ndarray,
+    plan_f: np.ndarray,
+    frame_rows: np.ndarray,
+    sb_i: np.ndarray,
+    sb_f: np.ndarray,
+    ctrl_i: np.ndarray,
+    ctrl_f: np.ndarray,
+    monitor_rows: np.ndarray,
+    inputs: np.ndarray,
+    cp_frames: np.ndarray,
+    cp_offsets: np.ndarray,
+    O: np.ndarray,
+    radii: np.ndarray,
+    prox_i: np.ndarray,
+    prox_f: np.ndarray,
+    prev_J: np.ndarray,
+    prev_placements: np.ndarray,
+    prev_J_world: np.ndarray,
+    has_prev: np.ndarray,
+    frozen_prev: np.ndarray,
+    out: np.ndarray,
+    codes: np.ndarray,
+) -> None:
     """One control step (see the module): sense, references, policy and solve, into `out` and `codes`."""
     nv, T = v.shape[0], plan_i.shape[0]
     origin, empty = np.zeros(3), np.zeros(0)
@@ -436,8 +613,16 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
     offset, normal, n_ee = origin, empty, empty
     if av >= 0 and ctrl_i[C_FIXED_POINTS] == 1:
         points, crit, d_minimal, nearest, normal, d_min_ee, n_ee = point_proximity(
-            placements, cp_frames, cp_offsets, O, radii, eps2, eps_ee, plan_i[av, I_ROLE] == R_SET_BASED,
-            ctrl_i[C_AV_MEAN] == 1)  # fmt: skip
+            placements,
+            cp_frames,
+            cp_offsets,
+            O,
+            radii,
+            eps2,
+            eps_ee,
+            plan_i[av, I_ROLE] == R_SET_BASED,
+            ctrl_i[C_AV_MEAN] == 1,
+        )
         out[ctrl_i[O_POINTS] : ctrl_i[O_POINTS] + points.size] = points.ravel()
         codes[K_NEAREST] = nearest
         if crit >= 0:
@@ -464,8 +649,11 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
         share = plan_i[k, I_SHARES]
         if share >= 0:  # the same measure as an earlier entry's
             s0 = plan_i[share]
-            value[:], error[:], jdot[:] = out[s0[O_VALUE] : s0[O_VALUE] + n], out[s0[O_ERROR] : s0[O_ERROR] + n], \
-                out[s0[O_JDOT] : s0[O_JDOT] + n]  # fmt: skip
+            value[:], error[:], jdot[:] = (
+                out[s0[O_VALUE] : s0[O_VALUE] + n],
+                out[s0[O_ERROR] : s0[O_ERROR] + n],
+                out[s0[O_JDOT] : s0[O_JDOT] + n],
+            )
             J[:] = out[s0[O_J] : s0[O_J] + n * nv].reshape(n, nv)
             continue
         jdot[:] = 0.0
@@ -479,8 +667,13 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
                 value[i], J[i], jdot[i] = p[a], J_f[a], jdot_f[a]
             target = row_in[IN_DESIRED : IN_DESIRED + n].copy()
             if plan_i[k, I_REACH] == 1:
-                target = nearest_reachable(target, value.copy(), plan_f[k, F_REACH : F_REACH + 3].copy(),
-                                           plan_f[k, F_REACH_MIN], plan_f[k, F_REACH_MAX])  # fmt: skip
+                target = nearest_reachable(
+                    target,
+                    value.copy(),
+                    plan_f[k, F_REACH : F_REACH + 3].copy(),
+                    plan_f[k, F_REACH_MIN],
+                    plan_f[k, F_REACH_MAX],
+                )
             error[:] = target - value
         elif kind == K_PLANAR_POSE:
             # set-based paper, eqs. 18-20: (x, y) and the heading psi = atan2(R_10, R_00), its error wrapped
@@ -509,8 +702,15 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
                 J[i, v0 + i] = 1.0
         elif kind == K_POINTING:
             _, R, J_f, jdot_f = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
-            pv, pJ, pjdot = pointing_kernel(R, J_f, jdot_f, v, plan_f[k, F_AXIS : F_AXIS + 3].copy(),
-                                            row_in[in_direction : in_direction + 3].copy(), with_jdot)  # fmt: skip
+            pv, pJ, pjdot = pointing_kernel(
+                R,
+                J_f,
+                jdot_f,
+                v,
+                plan_f[k, F_AXIS : F_AXIS + 3].copy(),
+                row_in[in_direction : in_direction + 3].copy(),
+                with_jdot,
+            )
             value[0], J[0], jdot[0] = pv[0], pJ[0], pjdot[0]
             error[0] = row_in[IN_DESIRED] - pv[0]
         elif kind == K_MANIPULABILITY:
@@ -539,8 +739,9 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
                     out[ctrl_i[O_NORMAL] : ctrl_i[O_NORMAL] + 3] = math.nan
                 return
             av_evaluated = True
-            p_c, _, J_c, jdot_c = point_kinematics(placements[frame], J_world, dJ_world, v, supports[frame], offset,
-                                                   with_jdot)  # fmt: skip
+            p_c, _, J_c, jdot_c = point_kinematics(
+                placements[frame], J_world, dJ_world, v, supports[frame], offset, with_jdot
+            )
             point_J = np.ascontiguousarray(J_c[:3])
             if relaxed:
                 rv, rA, rjdot = relaxed_rows(direction, p_c, point_J, jdot_c[:3].copy())
@@ -560,8 +761,9 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
     elif ctrl_i[C_MONITOR] == 1:
         f = ctrl_i[C_MONITOR_FRAME]
         _, _, J_f, _ = point_kinematics(placements[f], J_world, dJ_world, v, supports[f], origin, with_jdot)
-        manipulability, _ = manipulability_task_kernel(J_f, ctrl_i[C_MONITOR_FIRST], Rb, monitor_rows,
-                                                       ctrl_i[C_MONITOR_MEASURE])  # fmt: skip
+        manipulability, _ = manipulability_task_kernel(
+            J_f, ctrl_i[C_MONITOR_FIRST], Rb, monitor_rows, ctrl_i[C_MONITOR_MEASURE]
+        )
     elif ctrl_i[C_MANIPULABILITY] >= 0:
         manipulability = out[plan_i[ctrl_i[C_MANIPULABILITY], O_VALUE]]
     out[scalars + S_MANIPULABILITY] = manipulability
@@ -577,8 +779,9 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
                 if has_prev[T] == 0:
                     out[d0 : d0 + n] = 0.0
                 else:
-                    _, _, J_prev, _ = point_kinematics(prev_placements[frame], prev_J_world, prev_J_world,
-                                                       np.zeros(nv), supports[frame], offset, False)  # fmt: skip
+                    _, _, J_prev, _ = point_kinematics(
+                        prev_placements[frame], prev_J_world, prev_J_world, np.zeros(nv), supports[frame], offset, False
+                    )
                     jd = backward_jdot_v_kernel(point_J, np.ascontiguousarray(J_prev[:3]), dt, v)
                     if relaxed:
                         out[d0] = direction @ jd
@@ -599,8 +802,11 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
     rates = np.zeros((T, prev_J.shape[1]))
     for k in range(T):
         role = plan_i[k, I_ROLE]
-        in_levels[k] = plan_i[k, I_ENABLED] == 1 and not (k == av and not av_evaluated) and \
-            (role != R_INEQUALITY or out[plan_i[k, O_ERROR]] > 0.0)  # fmt: skip
+        in_levels[k] = (
+            plan_i[k, I_ENABLED] == 1
+            and not (k == av and not av_evaluated)
+            and (role != R_INEQUALITY or out[plan_i[k, O_ERROR]] > 0.0)
+        )
         if not in_levels[k] or role == R_SET_BASED:
             continue
         n, row_in = plan_i[k, I_ROWS], inputs[k]
@@ -611,13 +817,28 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
             rates[k, :n] = push - jdot if acceleration else push
         elif acceleration:
             rates[k, :n] = acceleration_reference_kernel(
-                row_in[in_acceleration : in_acceleration + n].copy(), plan_f[k, F_KD],
-                row_in[in_rate : in_rate + n].copy(), J, v, plan_f[k, F_KP], error.copy(), jdot.copy())  # fmt: skip
+                row_in[in_acceleration : in_acceleration + n].copy(),
+                plan_f[k, F_KD],
+                row_in[in_rate : in_rate + n].copy(),
+                J,
+                v,
+                plan_f[k, F_KP],
+                error.copy(),
+                jdot.copy(),
+            )
         else:
             rates[k, :n] = row_in[in_rate : in_rate + n] + plan_f[k, F_K] * error
     ee = ctrl_i[C_EE_TASK]
-    if av >= 0 and plan_i[av, I_ENABLED] == 1 and ctrl_i[C_EE_REPULSION] == 1 and n_ee.shape[0] != 0 and ee >= 0 \
-            and in_levels[ee] and plan_i[ee, I_ROLE] != R_SET_BASED and plan_i[ee, I_ROWS] == 3:  # fmt: skip
+    if (
+        av >= 0
+        and plan_i[av, I_ENABLED] == 1
+        and ctrl_i[C_EE_REPULSION] == 1
+        and n_ee.shape[0] != 0
+        and ee >= 0
+        and in_levels[ee]
+        and plan_i[ee, I_ROLE] != R_SET_BASED
+        and plan_i[ee, I_ROWS] == 3
+    ):
         # TPM paper, eq. 30: the EE's repulsion on the EE task's reference
         g = ctrl_f[G_EE : G_EE + 3]
         rates[ee, :3] = rates[ee, :3] + magnitude_kernel(d_min_ee, g[0], g[1], g[2], eps_ee) * n_ee
@@ -627,8 +848,7 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
     pos, pt = ctrl_i[C_POSITION], ctrl_i[C_POINTING]
     if ctrl_i[C_ALGORITHM1] == 1 and av >= 0 and pos >= 0 and in_levels[pos]:
         d_ee = d_min_ee if n_ee.shape[0] != 0 else ctrl_f[G_D_EE_ABSENT]
-        slots, placement = algorithm1_kernel(in_levels[av], d_minimal, d_ee, pt >= 0 and in_levels[pt],
-                                             ctrl_f[G_EPS1])  # fmt: skip
+        slots, placement = algorithm1_kernel(in_levels[av], d_minimal, d_ee, pt >= 0 and in_levels[pt], ctrl_f[G_EPS1])
         for s in slots:
             order[n_order] = pos if s == POSITION_SLOT else (av if s == AVOIDANCE_SLOT else pt)
             n_order += 1
@@ -665,8 +885,13 @@ def stack_kernel(placements: np.ndarray, J_world: np.ndarray, dJ_world: np.ndarr
                 held = frozen_prev[i] == 1 and sb_f[i, SB_HAS_HELD] == 1.0
                 lower = sb_f[i, SB_HELD_LOWER] if held else sb_f[i, SB_LOWER]
                 upper = sb_f[i, SB_HELD_UPPER] if held else sb_f[i, SB_UPPER]
-                sb[lv, 0], sb[lv, 1], sb[lv, 2], sb[lv, 3], sb[lv, 4] = 1.0, out[plan_i[k, O_VALUE] + s], lower, \
-                    upper, sb_f[i, SB_GAIN]  # fmt: skip
+                sb[lv, 0], sb[lv, 1], sb[lv, 2], sb[lv, 3], sb[lv, 4] = (
+                    1.0,
+                    out[plan_i[k, O_VALUE] + s],
+                    lower,
+                    upper,
+                    sb_f[i, SB_GAIN],
+                )
                 A[r], b[r] = J[s], 0.0
                 r += 1
                 ends[lv], level_codes[lv], sb_ids[lv] = r, k * LEVEL_BASE + s, i

@@ -1,49 +1,48 @@
 """The controller: a robot, a stack of task entries, a solver, a level and a stack policy.
 
-`configure` builds the entries' live tasks and the step that runs them (`CompiledStep`: sense, references,
-policy and solve in one compiled call), then the saturation stage clips the command to the joints' limits (when
-configured). `step(q, v, dt)` returns a typed record of the step; integration and trace recording stay in the
-simulation. `tests/phased_step.py` runs the same step phase by phase in Python, the reference the compiled step is
-held to.
+`configure` builds the entries' live tasks, describes them to the stepper that runs them (a `StackSetup`; by default
+`CompiledStep`: sense, references, policy and solve in one compiled call), and `step` clips the stepper's command to
+the joints' limits (the saturation stage, when configured). `step(q, v, dt)` returns a typed record of the step;
+integration and trace recording stay in the simulation. `tests/support/phased_step.py` runs the same step phase by
+phase in Python, the reference the compiled step is held to.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Protocol
 
 import numpy as np
 
-from tb_core import config as cfg
+from tb_core.collision import make_proximity
+from tb_core.collision.obstacles import Obstacles
 from tb_core.controller.compiled_step import CompiledStep
-from tb_core.controller.proximity import make_proximity
 from tb_core.controller.report import StepReport
 from tb_core.controller.saturation import Saturation
+from tb_core.controller.setup import StackSetup, Stepper
 from tb_core.controller.stack_tasks import AvoidanceStackTask, StackTask, build, manipulability_key
-from tb_core.obstacles import Obstacles
-from tb_core.robot import RobotModel
+from tb_core.robot.model import RobotModel
+from tb_core.scenario import schema as cfg
 from tb_core.tasks import ManipulabilityTask, SetBasedTask
-
-
-class Stepper(Protocol):
-    """What runs a configured controller's step."""
-
-    def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport: ...
-
-    def reset(self) -> None: ...
 
 
 class Controller:
     """One controller configuration running on a robot among a scene's obstacles.
 
-    `stepper` makes the step's stepper from the configured controller (read at every `configure`): the compiled
-    step, or a test's reference.
+    `make_stepper` makes the step's stepper from each configuration's `StackSetup`: the compiled step, or a test's
+    reference.
     """
 
-    stepper: Callable[[Controller], Stepper] = CompiledStep
-
-    def __init__(self, robot: RobotModel, config: cfg.ControllerConfig, obstacles: Obstacles, *, ee_frame: str,
-                 manipulability: tuple[str, list[int], str] | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        robot: RobotModel,
+        config: cfg.ControllerConfig,
+        obstacles: Obstacles,
+        *,
+        ee_frame: str,
+        manipulability: tuple[str, list[int], str] | None = None,
+        make_stepper: Callable[[StackSetup], Stepper] = CompiledStep,
+    ) -> None:
+        self.make_stepper = make_stepper
         self.robot = robot
         self.obstacles = obstacles
         self.ee_frame = ee_frame
@@ -52,8 +51,10 @@ class Controller:
         self.monitor = None
         if manipulability is not None:
             frame, rows, measure = manipulability
-            self.monitor = (ManipulabilityTask("manipulability", robot, frame, rows=rows, measure=measure),  # type: ignore[arg-type]
-                            manipulability_key(frame, rows, measure))  # fmt: skip
+            self.monitor = (
+                ManipulabilityTask("manipulability", robot, frame, rows=rows, measure=measure),  # type: ignore[arg-type]
+                manipulability_key(frame, rows, measure),
+            )
         self.configure(config)
 
     # ------------------------------------------------------------------ configuration
@@ -74,17 +75,21 @@ class Controller:
         proximity = None
         if avoidance is not None:
             reuse = getattr(self, "avoidance", None)
-            same_points = reuse is not None and reuse.entry.control_points == avoidance.entry.control_points \
+            same_points = (
+                reuse is not None
+                and reuse.entry.control_points == avoidance.entry.control_points
                 and reuse.entry.direction_rule == avoidance.entry.direction_rule
-            proximity = self.distances if same_points else make_proximity(self.robot, avoidance.entry,
-                                                                           self.ee_frame_id)  # fmt: skip
+            )
+            proximity = self.distances if same_points else make_proximity(self.robot, avoidance.entry, self.ee_frame_id)
         self.config = config
         self.tasks: list[StackTask] = tasks
         self.by_name = {t.name: t for t in tasks}
         self.avoidance = avoidance
         # the tasks Algorithm 1, the EE repulsion and the reports single out, by name ("" when absent)
-        first = {kind: next((t.name for t in tasks if t.kind == kind), "") for kind in ("position", "pointing",
-                                                                                       "manipulability")}  # fmt: skip
+        first = {
+            kind: next((t.name for t in tasks if t.kind == kind), "")
+            for kind in ("position", "pointing", "manipulability")
+        }
         self.position_name = avoidance.entry.ee_task if avoidance is not None else first["position"]
         self.pointing_name, self.manipulability_name = first["pointing"], first["manipulability"]
         self.distances = proximity
@@ -92,16 +97,33 @@ class Controller:
         self.held = held_bounds(tasks)
         self.acceleration = config.level == "acceleration"
         self.with_jdot = self.acceleration and config.jdot == "analytic"
-        self.running = self.stepper(self)
+        self.setup = StackSetup(
+            self.robot,
+            config,
+            self.obstacles,
+            tasks,
+            avoidance,
+            proximity,
+            self.held,
+            self.monitor,
+            self.position_name,
+            self.pointing_name,
+            self.manipulability_name,
+            self.acceleration,
+            self.with_jdot,
+        )
+        self.stepper = self.make_stepper(self.setup)
         self.reset()
 
     def reset(self) -> None:
         """Forget the previous step (the backward differences start again from zero, nothing is frozen)."""
-        self.running.reset()
+        self.stepper.reset()
 
     # ------------------------------------------------------------------ one step
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
-        return self.running.step(q, v, dt)
+        report = self.stepper.step(q, v, dt)
+        report.command = self.saturate(report.command, q, v, dt)
+        return report
 
     def saturate(self, command: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
         """The command within the joints' limits (the saturation stage), or as it is without a stage."""

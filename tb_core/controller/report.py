@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tb_core.controller.proximity import Proximity
+from tb_core.collision.proximity import Proximity
 from tb_core.tasks import TaskEval
 
 if TYPE_CHECKING:
@@ -32,9 +32,18 @@ class TaskReport:
 class StepReport:
     """What one step did. `tasks` is summed up only when asked (a viewer does, at display rate; the trace does not)."""
 
-    def __init__(self, command: np.ndarray, order: tuple[str, ...], mode: int, frozen: tuple[str, ...],
-                 proximity: Proximity | None, placement: int, manipulability: float,
-                 evaluations: dict[str, TaskEval | None], stack: list[StackTask]) -> None:  # fmt: skip
+    def __init__(
+        self,
+        command: np.ndarray,
+        order: tuple[str, ...],
+        mode: int,
+        frozen: tuple[str, ...],
+        proximity: Proximity | None,
+        placement: int,
+        manipulability: float,
+        evaluations: dict[str, TaskEval | None],
+        stack: list[StackTask],
+    ) -> None:
         self.command = command  # qdot or qddot
         self.order = order  # the solved stack, top first
         self.mode = mode  # set-based mode m (set-based paper, section III-B), 0 without set-based tasks
@@ -51,15 +60,18 @@ class StepReport:
         return task_reports(self._stack, self.evaluations, self.order, self.frozen)
 
 
-def task_reports(stack: list[StackTask], evaluations: dict[str, TaskEval | None], order: tuple[str, ...] = (),
-                 frozen: tuple[str, ...] = ()) -> tuple[TaskReport, ...]:  # fmt: skip
+def task_reports(
+    stack: list[StackTask],
+    evaluations: dict[str, TaskEval | None],
+    order: tuple[str, ...] = (),
+    frozen: tuple[str, ...] = (),
+) -> tuple[TaskReport, ...]:
     """The entries' reports after a step (before the first step: nothing measured, nothing in the stack)."""
     in_stack = set(order)
     reports = []
     for t in stack:
         # joint limits freeze per joint: the entry is active when any of its joints is
-        active = t.name in in_stack or (t.kind == "joint_limits" and any(sb.name in in_stack
-                                                                        for sb in t.set_based))  # type: ignore[attr-defined]  # fmt: skip
+        active = t.name in in_stack or (t.kind == "joint_limits" and any(sb.name in in_stack for sb in t.set_based))  # type: ignore[attr-defined]
         value, error = t.summary(evaluations.get(t.name))
         reports.append(TaskReport(t.name, t.kind, t.role, t.entry.enabled, active, t.name in frozen, value, error))
     return tuple(reports)

@@ -2,7 +2,7 @@
 
 Per velocity coordinate i, with position limits [q_lo, q_hi] (the URDF's, shrunk by a margin), speed limit V and
 acceleration limit A, the command is clipped to the interval that keeps, after one step of the integrator
-(`tb_core.simulation.integrate_joints`):
+(`tb_core.scenario.simulation.integrate_joints`):
 - |qddot| <= A, |qdot| <= V;
 - qdot inside the braking curve |qdot| <= sqrt(2 A_b d) of the distance d left to a position limit, so that the joint
   can always stop before it. A_b = A / 2 leaves half the deceleration in hand for the discretisation (a joint on
@@ -16,8 +16,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from tb_core import config as cfg
-from tb_core.robot import RobotModel
+from tb_core.robot.model import RobotModel
+from tb_core.scenario import schema as cfg
 
 _NO_LIMIT = 1e10  # pinocchio's "unlimited" is +-max float
 
@@ -30,17 +30,21 @@ class Saturation:
         velocity = robot.model.velocityLimit if config.velocity is None else config.velocity
         self.velocity = np.array(velocity, dtype=float)
         if self.velocity.shape != (nv,) or not np.all((self.velocity > 0) & (self.velocity < _NO_LIMIT)):
-            raise ValueError(f"saturation.velocity: {nv} finite positive speeds needed (the URDF gives "
-                             f"{robot.model.velocityLimit.tolist()}), got {np.asarray(velocity).tolist()}")  # fmt: skip
+            raise ValueError(
+                f"saturation.velocity: {nv} finite positive speeds needed (the URDF gives "
+                f"{robot.model.velocityLimit.tolist()}), got {np.asarray(velocity).tolist()}"
+            )
         if len(config.acceleration) not in (1, nv):
             raise ValueError(f"saturation.acceleration: 1 or {nv} numbers, got {len(config.acceleration)}")
         self.acceleration = np.broadcast_to(np.array(config.acceleration, dtype=float), (nv,)).copy()
         # the joints with finite position limits: their q and v indices and their shrunk limits
         m = config.position_margin
-        rows = [(iq, iv, robot.model.lowerPositionLimit[iq] + m, robot.model.upperPositionLimit[iq] - m)
-                for iq, iv in robot.scalar_joints
-                if abs(robot.model.lowerPositionLimit[iq]) < _NO_LIMIT
-                and abs(robot.model.upperPositionLimit[iq]) < _NO_LIMIT]  # fmt: skip
+        rows = [
+            (iq, iv, robot.model.lowerPositionLimit[iq] + m, robot.model.upperPositionLimit[iq] - m)
+            for iq, iv in robot.scalar_joints
+            if abs(robot.model.lowerPositionLimit[iq]) < _NO_LIMIT
+            and abs(robot.model.upperPositionLimit[iq]) < _NO_LIMIT
+        ]
         if any(lo >= hi for _, _, lo, hi in rows):
             raise ValueError(f"saturation.position_margin {m} leaves a joint no range")
         self.q_index = np.array([r[0] for r in rows], dtype=np.int64)
@@ -54,8 +58,19 @@ class Saturation:
 
     def clip(self, command: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float, acceleration: bool) -> np.ndarray:
         """The command (qddot when `acceleration`, else qdot) clipped to the bounds at state (q, v)."""
-        return clip_kernel(np.asarray(command, dtype=float), q, v, dt, acceleration, self.velocity, self.acceleration,
-                           self.q_index, self.v_index, self.lower, self.upper)  # fmt: skip
+        return clip_kernel(
+            np.asarray(command, dtype=float),
+            q,
+            v,
+            dt,
+            acceleration,
+            self.velocity,
+            self.acceleration,
+            self.q_index,
+            self.v_index,
+            self.lower,
+            self.upper,
+        )
 
     def stop(self, q: np.ndarray, v: np.ndarray, dt: float, acceleration: bool) -> np.ndarray:
         """The command that brings the robot to rest as fast as its limits allow (the safe command after a fault)."""
@@ -63,9 +78,19 @@ class Saturation:
 
 
 @njit(cache=True)
-def clip_kernel(command: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float, acceleration: bool, V: np.ndarray,
-                A: np.ndarray, q_index: np.ndarray, v_index: np.ndarray, lower: np.ndarray,
-                upper: np.ndarray) -> np.ndarray:  # fmt: skip
+def clip_kernel(
+    command: np.ndarray,
+    q: np.ndarray,
+    v: np.ndarray,
+    dt: float,
+    acceleration: bool,
+    V: np.ndarray,
+    A: np.ndarray,
+    q_index: np.ndarray,
+    v_index: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+) -> np.ndarray:
     """`Saturation.clip` on arrays: the next velocity's interval (speed limit, then the braking curves of the
     limited joints), as an interval of the command, then the acceleration limit."""
     hi, lo = V.copy(), -V

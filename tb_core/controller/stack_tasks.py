@@ -3,7 +3,7 @@
 One class per role family, one builder per kind (`build`). An entry is rebuilt whenever its configuration changes,
 so the entry (`config.py`) is the only source of its parameters. The step itself is the controller's
 (`compiled_step`); how each family is measured and referenced is written out, one entry at a time, in the
-reference the step is tested against (`tests/phased_step.py`).
+reference the step is tested against (`tests/support/phased_step.py`).
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from tb_core import config as cfg
-from tb_core.repulsion import check_repulsion
-from tb_core.robot import RobotModel
+from tb_core.collision.repulsion import check_repulsion
+from tb_core.robot.model import RobotModel
+from tb_core.scenario import schema as cfg
 from tb_core.tasks import (
     AvoidanceTask3D,
     BasePositionTask,
@@ -134,8 +134,9 @@ def backward_jdot_v_kernel(J: np.ndarray, J_previous: np.ndarray, dt: float, v: 
 def _position(entry: cfg.PositionEntry, robot: RobotModel, ee_frame: str) -> StackTask:
     r = entry.reach
     reach = None if r is None else (r.center, r.r_min, r.r_max)
-    return StackTask(entry, FramePositionTask(entry.name, robot, entry.frame, entry.target, axes=entry.axes,
-                                              reach=reach))  # fmt: skip
+    return StackTask(
+        entry, FramePositionTask(entry.name, robot, entry.frame, entry.target, axes=entry.axes, reach=reach)
+    )
 
 
 def _planar_pose(entry: cfg.PlanarPoseEntry, robot: RobotModel, ee_frame: str) -> StackTask:
@@ -151,15 +152,15 @@ def _orientation(entry: cfg.OrientationEntry, robot: RobotModel, ee_frame: str) 
 
 
 def _pose(entry: cfg.PoseEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    return StackTask(entry, FramePoseTask(entry.name, robot, entry.frame, entry.position,
-                                          _rotation(entry.orientation)))  # fmt: skip
+    return StackTask(entry, FramePoseTask(entry.name, robot, entry.frame, entry.position, _rotation(entry.orientation)))
 
 
 def _posture(entry: cfg.PostureEntry, robot: RobotModel, ee_frame: str) -> StackTask:
     task = PostureTask(entry.name, robot, entry.target)
     if not task.one_dof:
-        raise ValueError(f"{entry.name}: a posture needs one-dof joints; {robot.name} has a continuous or "
-                         "spherical joint")  # fmt: skip
+        raise ValueError(
+            f"{entry.name}: a posture needs one-dof joints; {robot.name} has a continuous or spherical joint"
+        )
     return StackTask(entry, task)
 
 
@@ -170,8 +171,15 @@ def _rotation(wxyz: list[float]) -> np.ndarray:
 
 def _pointing(entry: cfg.PointingEntry, robot: RobotModel, ee_frame: str) -> StackTask:
     mode = "equality" if entry.role == "equality" else "inequality"
-    task = PointingTask(entry.name, robot, entry.frame, entry.direction, math.radians(entry.half_angle_deg),
-                        axis_local=entry.axis_local, mode=mode)  # fmt: skip
+    task = PointingTask(
+        entry.name,
+        robot,
+        entry.frame,
+        entry.direction,
+        math.radians(entry.half_angle_deg),
+        axis_local=entry.axis_local,
+        mode=mode,
+    )
     return PointingStackTask(entry, task)
 
 

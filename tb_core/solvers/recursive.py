@@ -33,8 +33,9 @@ def recursive_kernel(A: np.ndarray, ends: np.ndarray, b: np.ndarray, initial: np
     return x
 
 
-def recursive(jacobians: Sequence[np.ndarray], rates: Sequence[np.ndarray], *,
-              initial: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+def recursive(
+    jacobians: Sequence[np.ndarray], rates: Sequence[np.ndarray], *, initial: np.ndarray | None = None
+) -> np.ndarray:
     """The recursive solution; at the acceleration level (eq. 13) pass the rates pdd_i - Jdot_i qdot, and
     `initial` qdot_0 (zero by default)."""
     check_stack(jacobians, rates)

@@ -107,8 +107,15 @@ def frozen_rate(value: float, lower: float, upper: float, gain: float) -> float:
 
 
 @njit(cache=True)
-def solve_kernel(A: np.ndarray, ends: np.ndarray, b: np.ndarray, solver: int, eps: float, lambda_max: float,
-                 null_space_term: np.ndarray) -> np.ndarray:  # fmt: skip
+def solve_kernel(
+    A: np.ndarray,
+    ends: np.ndarray,
+    b: np.ndarray,
+    solver: int,
+    eps: float,
+    lambda_max: float,
+    null_space_term: np.ndarray,
+) -> np.ndarray:
     """The solver's answer for a packed stack of equality levels, with (I - J^+ J) z added when z is not empty
     (TPM paper, eq. 14; the TPM's own J^# for the TPM)."""
     if solver == 0:
@@ -121,8 +128,9 @@ def solve_kernel(A: np.ndarray, ends: np.ndarray, b: np.ndarray, solver: int, ep
 
 
 @njit(cache=True)
-def select_mode_kernel(A: np.ndarray, ends: np.ndarray, b: np.ndarray, sb: np.ndarray, solver: int, eps: float,
-                       lambda_max: float) -> tuple[np.ndarray, int, np.ndarray, int]:  # fmt: skip
+def select_mode_kernel(
+    A: np.ndarray, ends: np.ndarray, b: np.ndarray, sb: np.ndarray, solver: int, eps: float, lambda_max: float
+) -> tuple[np.ndarray, int, np.ndarray, int]:
     """(command, mode, frozen per level, modes tried): the first mode whose free set-based tasks stay in their
     tangent cones (set-based paper, eq. 8), else the last mode tried. `sb` holds per level (is set-based, value,
     lower, upper, gain)."""
@@ -181,8 +189,9 @@ def select_mode_kernel(A: np.ndarray, ends: np.ndarray, b: np.ndarray, sb: np.nd
     return best_x, best_mode, best_frozen, tried
 
 
-def select_mode(levels: Sequence[Level], solver: SolverName = "srmtp", *, eps: float = 0.1,
-                lambda_max: float = 0.05) -> ModeResult:  # fmt: skip
+def select_mode(
+    levels: Sequence[Level], solver: SolverName = "srmtp", *, eps: float = 0.1, lambda_max: float = 0.05
+) -> ModeResult:
     """Try the modes in order and return the first whose free set-based tasks stay in their tangent cones.
 
     `eps` and `lambda_max` are the TPM's damping (TPM paper, section II), used by solver "tpm" only.
@@ -197,9 +206,14 @@ def select_mode(levels: Sequence[Level], solver: SolverName = "srmtp", *, eps: f
     return ModeResult(x, int(mode), names, int(tried))
 
 
-def solve_equalities(levels: Sequence[EqualityLevel], solver: SolverName, null_space_term: np.ndarray, *,
-                     eps: float = 0.1, lambda_max: float = 0.05) -> np.ndarray:  # fmt: skip
+def solve_equalities(
+    levels: Sequence[EqualityLevel],
+    solver: SolverName,
+    null_space_term: np.ndarray,
+    *,
+    eps: float = 0.1,
+    lambda_max: float = 0.05,
+) -> np.ndarray:
     """The solver's answer for equality levels plus (I - J^+ J) null_space_term (TPM paper, eqs. 14-15)."""
     A, ends, b = pack([lv.jacobian for lv in levels], [lv.rate for lv in levels])
     return solve_kernel(A, ends, b, SOLVER_CODES[solver], eps, lambda_max, null_space_term)
-

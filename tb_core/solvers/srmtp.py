@@ -49,8 +49,9 @@ def _grow_basis(V: np.ndarray, J: np.ndarray, rtol: float) -> np.ndarray:
     return np.hstack((V, V_new))
 
 
-def srmtp(jacobians: Sequence[np.ndarray], rates: Sequence[np.ndarray], *, rtol: float = RTOL,
-          validate: bool = True) -> np.ndarray:  # fmt: skip
+def srmtp(
+    jacobians: Sequence[np.ndarray], rates: Sequence[np.ndarray], *, rtol: float = RTOL, validate: bool = True
+) -> np.ndarray:
     """Velocity (n,) from per-level Jacobians (m_i x n) and desired rates (m_i,) in priority order.
 
     `validate=False` skips the shape checks, for a caller that assembles its stack itself.

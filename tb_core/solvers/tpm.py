@@ -78,8 +78,9 @@ def qr_of_transpose(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @njit(cache=True)
-def tpm_factor_kernel(A: np.ndarray, ends: np.ndarray, eps: float,
-                      lambda_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+def tpm_factor_kernel(
+    A: np.ndarray, ends: np.ndarray, eps: float, lambda_max: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Q, R, F and R^-T of a packed stack (eqs. 8-10, steps 1-5)."""
     Q, R, R_inv_T = qr_of_transpose(A)
     B = R.copy()  # eq. 9
@@ -106,8 +107,9 @@ def _apply_pinv(Q: np.ndarray, R: np.ndarray, R_inv_T: np.ndarray, y: np.ndarray
 
 
 @njit(cache=True)
-def tpm_kernel(A: np.ndarray, ends: np.ndarray, b: np.ndarray, null_space_term: np.ndarray, eps: float,
-               lambda_max: float) -> np.ndarray:  # fmt: skip
+def tpm_kernel(
+    A: np.ndarray, ends: np.ndarray, b: np.ndarray, null_space_term: np.ndarray, eps: float, lambda_max: float
+) -> np.ndarray:
     """J^# F b + (I - J^# J) z for a packed stack; z = `null_space_term`, or no null-space term when it is empty."""
     Q, R, F, R_inv_T = tpm_factor_kernel(A, ends, eps, lambda_max)
     x = _apply_pinv(Q, R, R_inv_T, F @ b)

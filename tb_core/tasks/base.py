@@ -9,7 +9,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from tb_core.robot import RobotModel
+from tb_core.robot.model import RobotModel
 from tb_core.validation import finite_number, finite_vector
 
 
@@ -61,8 +61,9 @@ class Task(ABC):
     def acceleration_reference(self, ev: TaskEval, v: np.ndarray) -> np.ndarray:
         if ev.jdot_v is None:
             raise RuntimeError(f"task {self.name!r}: robot was updated without with_jdot=True")
-        return acceleration_reference_kernel(self.desired_acceleration, self.damping, self.desired_rate, ev.jacobian,
-                                             v, self.gain, ev.error, ev.jdot_v)  # fmt: skip
+        return acceleration_reference_kernel(
+            self.desired_acceleration, self.damping, self.desired_rate, ev.jacobian, v, self.gain, ev.error, ev.jdot_v
+        )
 
     def set_reference(
         self, rate: np.ndarray | float | None = None, acceleration: np.ndarray | float | None = None
@@ -75,9 +76,16 @@ class Task(ABC):
 
 
 @njit(cache=True)
-def acceleration_reference_kernel(desired_acceleration: np.ndarray, damping: float, desired_rate: np.ndarray,
-                                  J: np.ndarray, v: np.ndarray, gain: float, error: np.ndarray,
-                                  jdot_v: np.ndarray) -> np.ndarray:  # fmt: skip
+def acceleration_reference_kernel(
+    desired_acceleration: np.ndarray,
+    damping: float,
+    desired_rate: np.ndarray,
+    J: np.ndarray,
+    v: np.ndarray,
+    gain: float,
+    error: np.ndarray,
+    jdot_v: np.ndarray,
+) -> np.ndarray:
     """TPM paper, eq. 12: sigma_ddot_d + Kd (sigma_dot_d - J v) + Kp e - Jdot v, in one compiled call."""
     return desired_acceleration + damping * (desired_rate - J @ v) + gain * error - jdot_v
 

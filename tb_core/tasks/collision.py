@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 from numba import njit
 
-from tb_core.robot import RobotModel
+from tb_core.robot.model import RobotModel
 from tb_core.tasks.base import Task, TaskEval
 from tb_core.validation import finite_vector
 
@@ -74,8 +74,9 @@ class RelaxedAvoidanceTask(_ControlPointTask):
 
 
 @njit(cache=True)
-def relaxed_rows(n: np.ndarray, p: np.ndarray, J: np.ndarray,
-                 jdot_v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+def relaxed_rows(
+    n: np.ndarray, p: np.ndarray, J: np.ndarray, jdot_v: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """TPM paper, eq. 29: the value n . p, the row n^T J_c and n . Jdot_c v, in one compiled call."""
     return np.array([n @ p]), (n @ np.ascontiguousarray(J)).reshape(1, J.shape[1]), np.array([n @ jdot_v])
 

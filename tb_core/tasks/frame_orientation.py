@@ -7,7 +7,7 @@ import math
 import numpy as np
 from numba import njit
 
-from tb_core.robot import RobotModel
+from tb_core.robot.model import RobotModel
 from tb_core.tasks.base import Task, TaskEval
 
 
@@ -17,7 +17,13 @@ class FrameOrientationTask(Task):
     dim = 3
 
     def __init__(
-        self, name: str, robot: RobotModel, frame: str, desired: np.ndarray, *, gain: float = 1.0,
+        self,
+        name: str,
+        robot: RobotModel,
+        frame: str,
+        desired: np.ndarray,
+        *,
+        gain: float = 1.0,
         damping: float | None = None,
     ) -> None:
         super().__init__(name, gain=gain, damping=damping)

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from tb_core.robot import RobotModel
+from tb_core.robot.model import RobotModel
 from tb_core.tasks.base import Task, TaskEval
 from tb_core.tasks.frame_orientation import checked_rotation, orientation_kernel
 from tb_core.validation import finite_vector
@@ -19,9 +19,16 @@ class FramePoseTask(Task):
     dim = 6
 
     def __init__(
-        self, name: str, robot: RobotModel, frame: str, position: Sequence[float], rotation: np.ndarray, *,
-        gain: float = 1.0, damping: float | None = None,
-    ) -> None:  # fmt: skip
+        self,
+        name: str,
+        robot: RobotModel,
+        frame: str,
+        position: Sequence[float],
+        rotation: np.ndarray,
+        *,
+        gain: float = 1.0,
+        damping: float | None = None,
+    ) -> None:
         super().__init__(name, gain=gain, damping=damping)
         self.frame = frame
         self.frame_id = robot.frame_id(frame)

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import numpy as np
 from numba import njit
 
-from tb_core.robot import RobotModel
+from tb_core.robot.model import RobotModel
 from tb_core.tasks.base import Task, TaskEval
 from tb_core.validation import finite_vector
 
@@ -65,8 +65,9 @@ class FramePositionTask(Task):
 
 
 @njit(cache=True)
-def nearest_reachable(desired: np.ndarray, value: np.ndarray, center: np.ndarray, r_min: float,
-                      r_max: float) -> np.ndarray:  # fmt: skip
+def nearest_reachable(
+    desired: np.ndarray, value: np.ndarray, center: np.ndarray, r_min: float, r_max: float
+) -> np.ndarray:
     """The nearest point of the shell r_min <= |p - center| <= r_max to `desired`; `value` (the frame's position)
     gives the direction when `desired` sits at the centre."""
     d = desired - center

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tb_core.robot import RobotModel
+from tb_core.robot.model import RobotModel
 from tb_core.tasks.base import Task, TaskEval
 from tb_core.tasks.set_based import SetBasedTask
 

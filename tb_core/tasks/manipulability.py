@@ -14,7 +14,7 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
-from tb_core.robot import RobotModel, cross
+from tb_core.robot.model import RobotModel, cross
 from tb_core.tasks.base import Task, TaskEval
 
 Measure = Literal["w2", "w", "condition", "smin"]
@@ -54,8 +54,9 @@ class ManipulabilityTask(Task):
 
     def evaluate(self, robot: RobotModel) -> TaskEval:
         J = robot.frame(self.frame_id).jacobian
-        value, task_J = manipulability_task_kernel(J, self.joints.start, robot.base_rotation(), self.rows,
-                                                   MEASURES[self.measure])  # fmt: skip
+        value, task_J = manipulability_task_kernel(
+            J, self.joints.start, robot.base_rotation(), self.rows, MEASURES[self.measure]
+        )
         return TaskEval(np.array([value]), self.desired - value, task_J, None)
 
     def acceleration_reference(self, ev: TaskEval, v: np.ndarray) -> np.ndarray:
@@ -66,8 +67,9 @@ MEASURES: dict[str, int] = {"w2": 0, "w": 1, "condition": 2, "smin": 3}
 
 
 @njit(cache=True)
-def manipulability_task_kernel(J_frame: np.ndarray, first_joint: int, Rb: np.ndarray, rows: np.ndarray,
-                               measure: int) -> tuple[float, np.ndarray]:  # fmt: skip
+def manipulability_task_kernel(
+    J_frame: np.ndarray, first_joint: int, Rb: np.ndarray, rows: np.ndarray, measure: int
+) -> tuple[float, np.ndarray]:
     """The measure and its 1 x nv task Jacobian: the gradient on the actuated joints, zero on the base columns
     (eq. 9)."""
     value, gradient = manipulability_kernel(J_frame, first_joint, Rb, rows, measure)
@@ -77,8 +79,9 @@ def manipulability_task_kernel(J_frame: np.ndarray, first_joint: int, Rb: np.nda
 
 
 @njit(cache=True)
-def manipulability_kernel(J_frame: np.ndarray, first_joint: int, Rb: np.ndarray, rows: np.ndarray,
-                          measure: int) -> tuple[float, np.ndarray]:  # fmt: skip
+def manipulability_kernel(
+    J_frame: np.ndarray, first_joint: int, Rb: np.ndarray, rows: np.ndarray, measure: int
+) -> tuple[float, np.ndarray]:
     """The measure (`MEASURES` code) of J_M on `rows` and its gradient with respect to the actuated joints.
 
     J_M is the frame's Jacobian relative to the base, in base axes, joint columns only (from `first_joint` on).

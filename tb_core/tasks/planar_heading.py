@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from tb_core.robot import RobotModel
+from tb_core.robot.model import RobotModel
 from tb_core.tasks.base import Task, TaskEval, wrap_angle
 
 
@@ -16,7 +16,13 @@ class PlanarHeadingTask(Task):
     dim = 1
 
     def __init__(
-        self, name: str, robot: RobotModel, frame: str, desired: float, *, gain: float = 1.0,
+        self,
+        name: str,
+        robot: RobotModel,
+        frame: str,
+        desired: float,
+        *,
+        gain: float = 1.0,
         damping: float | None = None,
     ) -> None:
         super().__init__(name, gain=gain, damping=damping)

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from tb_core.robot import RobotModel
+from tb_core.robot.model import RobotModel
 from tb_core.tasks.base import Task, TaskEval
 from tb_core.tasks.frame_position import FramePositionTask
 from tb_core.tasks.planar_heading import PlanarHeadingTask
@@ -18,8 +18,15 @@ class PlanarPoseTask(Task):
     dim = 3
 
     def __init__(
-        self, name: str, robot: RobotModel, frame: str, desired: Sequence[float], *, gain: float = 1.0,
-        damping: float | None = None, velocity_gain: float | None = None,
+        self,
+        name: str,
+        robot: RobotModel,
+        frame: str,
+        desired: Sequence[float],
+        *,
+        gain: float = 1.0,
+        damping: float | None = None,
+        velocity_gain: float | None = None,
     ) -> None:
         super().__init__(name, gain=gain, damping=damping, velocity_gain=velocity_gain)
         self.frame = frame
@@ -39,5 +46,9 @@ class PlanarPoseTask(Task):
         pos, head = self.position.evaluate(robot), self.heading.evaluate(robot)
         jdot_v = None if pos.jdot_v is None else np.concatenate((pos.jdot_v, head.jdot_v))
         # (np.concatenate of the 2-D Jacobians: what np.vstack does, without its per-array checks)
-        return TaskEval(np.concatenate((pos.value, head.value)), np.concatenate((pos.error, head.error)),
-                        np.concatenate((pos.jacobian, head.jacobian)), jdot_v)  # fmt: skip
+        return TaskEval(
+            np.concatenate((pos.value, head.value)),
+            np.concatenate((pos.error, head.error)),
+            np.concatenate((pos.jacobian, head.jacobian)),
+            jdot_v,
+        )

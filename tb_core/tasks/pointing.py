@@ -8,7 +8,7 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
-from tb_core.robot import RobotModel, cross
+from tb_core.robot.model import RobotModel, cross
 from tb_core.tasks.base import Task, TaskEval
 from tb_core.validation import finite_vector
 
@@ -65,8 +65,15 @@ class PointingTask(Task):
     def evaluate(self, robot: RobotModel) -> TaskEval:
         fk = robot.frame(self.frame_id)
         with_jdot = fk.jdot_v is not None
-        value, J, jdot_v = pointing_kernel(fk.rotation, fk.jacobian, fk.jdot_v if with_jdot else _NO_JDOT, robot.v,
-                                           self.axis_local, self.direction, with_jdot)  # fmt: skip
+        value, J, jdot_v = pointing_kernel(
+            fk.rotation,
+            fk.jacobian,
+            fk.jdot_v if with_jdot else _NO_JDOT,
+            robot.v,
+            self.axis_local,
+            self.direction,
+            with_jdot,
+        )
         return TaskEval(value, self.desired - value, J, jdot_v if with_jdot else None)
 
     def is_active(self, ev: TaskEval) -> bool:
@@ -75,8 +82,15 @@ class PointingTask(Task):
 
 
 @njit(cache=True)
-def pointing_kernel(R: np.ndarray, J_frame: np.ndarray, frame_jdot_v: np.ndarray, v: np.ndarray, axis_local: np.ndarray,
-                    z_d: np.ndarray, with_jdot: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+def pointing_kernel(
+    R: np.ndarray,
+    J_frame: np.ndarray,
+    frame_jdot_v: np.ndarray,
+    v: np.ndarray,
+    axis_local: np.ndarray,
+    z_d: np.ndarray,
+    with_jdot: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """p_rp = z_d . z_e (eq. 16), its 1 x n Jacobian and its Jdot v (zeros unless `with_jdot`), z_e = R axis_local.
 
     TPM paper, eq. 19: J_rp = z_d^T S^T(z_e) J_O = (z_e x z_d)^T J_O. Jdot v is d/dt (z_d . (w x z_e)) at zero joint

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 import pinocchio as pin
 
-from tb_core.robot import RobotModel
+from tb_core.robot.model import RobotModel
 from tb_core.tasks.base import Task, TaskEval
 from tb_core.validation import finite_vector
 
@@ -20,7 +20,12 @@ class PostureTask(Task):
     """
 
     def __init__(
-        self, name: str, robot: RobotModel, desired: Sequence[float], *, gain: float = 1.0,
+        self,
+        name: str,
+        robot: RobotModel,
+        desired: Sequence[float],
+        *,
+        gain: float = 1.0,
         damping: float | None = None,
     ) -> None:
         self.dim = robot.nv - robot.n_base

@@ -17,7 +17,12 @@ class SetBasedTask:
     """
 
     def __init__(
-        self, task: Task | None, lower: float = -math.inf, upper: float = math.inf, *, name: str | None = None,
+        self,
+        task: Task | None,
+        lower: float = -math.inf,
+        upper: float = math.inf,
+        *,
+        name: str | None = None,
         gain: float | None = None,
     ) -> None:
         if task is not None and task.dim != 1:

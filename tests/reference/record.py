@@ -1,7 +1,7 @@
 """Record the reference traces of every scenario: `python -m tests.reference.record [NAME ...]`.
 
 A change that means to alter what the papers show re-records them and says so; any other change is held to them by
-`tests/test_reference_traces.py`. Continuous columns are kept every `STRIDE` rows (the file stays small), the
+`tests/core/test_reference_traces.py`. Continuous columns are kept every `STRIDE` rows (the file stays small), the
 discrete ones (flags, modes, the active control point, the stack placement) on every row.
 """
 
@@ -12,14 +12,22 @@ from pathlib import Path
 
 import numpy as np
 
-from tb_core import scenarios
+from tb_core.scenario import files as scenarios
 
 HERE = Path(__file__).resolve().parent
 STRIDE = 20
-DISCRETE = frozenset({
-    "point_active", "active_cp", "ca_priority", "ee_rep_active", "mode", "mode_switches", "sigma_a_frozen",
-    "sigma_b_frozen",
-})  # fmt: skip
+DISCRETE = frozenset(
+    {
+        "point_active",
+        "active_cp",
+        "ca_priority",
+        "ee_rep_active",
+        "mode",
+        "mode_switches",
+        "sigma_a_frozen",
+        "sigma_b_frozen",
+    }
+)
 
 
 def run_columns(name: str) -> dict[str, np.ndarray]:

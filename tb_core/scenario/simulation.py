@@ -1,0 +1,331 @@
+"""A scenario running: a robot, its controllers (one active), a schedule of targets, an integrator and a trace.
+
+Every scenario is a configuration (`tb_core.scenario.schema.ScenarioConfig`) of this one class; the control step
+itself is the controller's (`tb_core.controller`). It is single-threaded: the server calls every method from the one
+thread (by default, the one process) that runs its control loop, and publishes snapshots of `status()` from there.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from tb_core.collision.obstacles import Obstacles
+from tb_core.controller import Controller, StepReport
+from tb_core.controller.compiled_step import CompiledStep
+from tb_core.controller.report import TaskReport, task_reports
+from tb_core.controller.setup import StackSetup, Stepper
+from tb_core.robot.papers import load_robot, planar_to_pin
+from tb_core.scenario import schema as cfg
+from tb_core.scenario.live_edits import LiveEdits
+from tb_core.scenario.trace import Trace
+from tb_core.scenario.trace_layout import layout_for
+from tb_core.validation import all_finite
+
+
+@dataclass
+class Status:
+    """What a viewer shows of a simulation after a step. Every array is a copy; None where it does not apply."""
+
+    t: float
+    q: np.ndarray
+    qdot: np.ndarray
+    q_pin: np.ndarray  # pinocchio's configuration of q, for drawing the robot
+    ee_position: np.ndarray
+    ee_rotation: np.ndarray
+    target_position: np.ndarray
+    target_heading: float | None
+    manipulability: float
+    manipulability_bounds: tuple[float, ...]
+    mode: int
+    frozen: tuple[str, ...]
+    order: tuple[str, ...]  # the solver's current order, top first
+    tasks: list[TaskReport]
+    controller: str
+    d_minimal: float = math.nan
+    d_min_ee: float = math.nan
+    active_cp: int = -1  # 1-based index of the critical control point or link, -1 without one
+    pointing_direction: np.ndarray | None = None
+    half_angle: float | None = None  # rad
+    witness: np.ndarray | None = None  # the critical point ...
+    witness_obstacle: np.ndarray | None = None  # ... and the nearest obstacle point
+    repulsion: np.ndarray | None = None  # the repulsion vector at the critical point (TPM paper, eq. 27)
+    control_points: np.ndarray | None = None  # fixed control points (TPM paper), k x 3
+    path: np.ndarray | None = None  # one turn of a scheduled path, n x 3
+    base_home: np.ndarray | None = None
+
+
+@njit(cache=True)
+def integrate_joints(
+    q: np.ndarray, qdot: np.ndarray, command: np.ndarray, dt: float, acceleration: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, qdot, qddot) after one step of a joint command, compiled.
+
+    An acceleration command runs the double integrator q += qdot dt + qddot dt^2 / 2, qdot += qddot dt; a velocity
+    command is qdot itself (q += qdot dt) and its qddot is the change of qdot over the step.
+    """
+    if acceleration:
+        return q + qdot * dt + 0.5 * command * dt * dt, qdot + command * dt, command
+    return q + command * dt, command, (command - qdot) / dt
+
+
+@njit(cache=True)
+def integrate_planar(xi: np.ndarray, zeta: np.ndarray, dt: float) -> np.ndarray:
+    """Explicit Euler on xi = (x_b, y_b, psi_b, q) through J_xi (set-based paper, eq. 1), (u, v) in the base frame:
+    x_b += dt (cos psi u - sin psi v), y_b += dt (sin psi u + cos psi v), psi_b += dt r, q += dt qd; compiled."""
+    c, s = math.cos(xi[2]), math.sin(xi[2])
+    u, v = zeta[0], zeta[1]
+    out = xi + dt * zeta
+    out[0] = xi[0] + dt * (c * u - s * v)
+    out[1] = xi[1] + dt * (s * u + c * v)
+    return out
+
+
+class Simulation(LiveEdits):
+    """One scenario running."""
+
+    def __init__(
+        self, config: cfg.ScenarioConfig, make_stepper: Callable[[StackSetup], Stepper] = CompiledStep
+    ) -> None:
+        self.config = config
+        self.name, self.description = config.name, config.description
+        self.dt, self.duration = config.dt, config.duration
+        self.robot, self.ee_frame = load_robot(config.robot)
+        self.planar = self.robot.root == "planar"
+        n_state = self.robot.nv if self.planar else self.robot.nq
+        self.q0 = _vector(config.initial, n_state, "initial")
+        self.v0 = (
+            np.zeros(self.robot.nv)
+            if config.initial_velocity is None
+            else _vector(config.initial_velocity, self.robot.nv, "initial_velocity")
+        )
+        self.obstacles = Obstacles()
+        m = config.manipulability
+        monitor = None if m is None else (m.frame, m.rows, m.measure)
+        self.controllers = {
+            name: Controller(
+                self.robot, c, self.obstacles, ee_frame=self.ee_frame, manipulability=monitor, make_stepper=make_stepper
+            )
+            for name, c in config.controllers.items()
+        }
+        self._initial_configs = dict(config.controllers)
+        self.controller_name: str = config.controller  # type: ignore[assignment]
+        self.layout = layout_for(self)
+        self.k = 0
+        self.trace = Trace(self.layout.columns, capacity=self.n_steps)
+        sched = config.schedule
+        self._ellipse_axes = (
+            np.array([sched.center, sched.cos, sched.sin]) if isinstance(sched, cfg.EllipseSchedule) else None
+        )
+        self.path = self._path_points()
+        self.reset()
+
+    @property
+    def controller(self) -> Controller:
+        return self.controllers[self.controller_name]
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    @property
+    def n_steps(self) -> int:
+        """Rows t_k = k dt for every t_k <= duration (the end point included when it falls on a step)."""
+        return int(np.floor(self.duration / self.dt + 1e-9)) + 1
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return self.layout.columns
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to the initial state, targets, obstacles and stacks; the trace is cleared."""
+        self.k = 0
+        self.q, self.v = self.q0.copy(), self.v0.copy()
+        self.qddot = np.zeros(self.robot.nv)
+        self.obstacles.clear()
+        for ob in self.config.obstacles:
+            self.obstacles.add(ob.position, ob.radius)
+        for name, c in self._initial_configs.items():
+            self.controllers[name].configure(c)
+        self.controller_name = self.config.controller  # type: ignore[assignment]
+        self.mode_switches = 0
+        self._last_mode: int | None = None
+        self._next_setpoint = 0
+        self.last: StepReport | None = None
+        self.trace.clear()
+
+    def q_pin(self) -> np.ndarray:
+        return planar_to_pin(self.q) if self.planar else self.q
+
+    # ------------------------------------------------------------------ one step
+    def step(self) -> np.ndarray:
+        """Advance one control step; record and return the trace row of the state before it."""
+        self.apply_schedule()
+        return self.record_and_integrate(self.controllers[self.controller_name].step(self.q_pin(), self.v, self.dt))
+
+    def record_and_integrate(self, report: StepReport) -> np.ndarray:
+        """The trace row of the state before the step and its report, then the state after it."""
+        if self._last_mode is not None and report.mode != self._last_mode:
+            self.mode_switches += 1
+        self._last_mode = report.mode
+        self.last = report
+        row = self.trace.new_row()
+        self.layout.fill(row, self, report)
+        self._integrate(report.command)
+        return row
+
+    def _integrate(self, command: np.ndarray) -> None:
+        """The state after the command; a state that would overflow raises and stays as it was (a fault the next
+        finite step clears, instead of a NaN that every later step inherits)."""
+        if self.planar:
+            q, v, qddot = integrate_planar(self.q, command, self.dt), command, self.qddot
+        else:
+            q, v, qddot = integrate_joints(self.q, self.v, command, self.dt, self.controller.acceleration)
+        if not (all_finite(q) and all_finite(v)):
+            raise FloatingPointError(f"the state would leave the floats: q {q.tolist()}, qdot {v.tolist()}")
+        self.q, self.v, self.qddot = q, v, qddot
+        self.k += 1
+
+    def safe_command(self) -> None:
+        """Hold the robot after a fault for one step: stop within the limits of a saturation stage, or brake at the
+        acceleration level and stop at the velocity level; a state that cannot even brake finitely stops dead."""
+        try:
+            self._integrate(self.controller.safe_command(self.v, self.q_pin(), self.dt))
+        except FloatingPointError:
+            self.v, self.qddot = np.zeros(self.robot.nv), np.zeros(self.robot.nv)
+            self.k += 1
+
+    def run(self, n_steps: int | None = None, progress: Callable[[int], None] | None = None) -> Trace:
+        """Step n_steps times (the scenario's duration by default)."""
+        for _ in range(self.n_steps if n_steps is None else n_steps):
+            self.step()
+            if progress is not None:
+                progress(1)
+        return self.trace
+
+    # ------------------------------------------------------------------ schedule
+    def apply_schedule(self) -> None:
+        sched = self.config.schedule
+        if sched is None:
+            return
+        task = self.controller.by_name.get(sched.task)
+        if task is None:
+            return
+        if isinstance(sched, cfg.EllipseSchedule):
+            p, pd, pdd = ellipse_kernel(self._ellipse_axes, sched.omega, self.t)
+            # the task's own desired value, rate and acceleration: its reference follows (TPM paper, eq. 12)
+            task.task.desired, task.task.desired_rate, task.task.desired_acceleration = p, pd, pdd
+            return
+        # each setpoint applies from step round(t / dt)
+        while self._next_setpoint < len(sched.setpoints):
+            t_sp, *target = sched.setpoints[self._next_setpoint]
+            if self.k < round(t_sp / self.dt):
+                break
+            task.task.set_desired(target)  # type: ignore[attr-defined]
+            self._next_setpoint += 1
+
+    def _path_points(self) -> np.ndarray | None:
+        """One turn of a scheduled ellipse, for viewers."""
+        sched = self.config.schedule
+        if not isinstance(sched, cfg.EllipseSchedule):
+            return None
+        return np.array(
+            [
+                ellipse_kernel(self._ellipse_axes, sched.omega, t)[0]
+                for t in np.linspace(0, 2 * np.pi / sched.omega, 120)
+            ]
+        )
+
+    # ------------------------------------------------------------------ viewing
+    def status(self) -> Status:
+        robot = self.robot
+        robot.update(self.q_pin())
+        fk = robot.frame(self.controller.ee_frame_id)
+        c = self.controller
+        report = self.last
+        # the stack as it is now (an edit since the last step shows at once), with what the last step measured
+        tasks = list(
+            task_reports(c.tasks, {})
+            if report is None
+            else task_reports(c.tasks, report.evaluations, report.order, report.frozen)
+        )
+        target_position, target_heading = self._target()
+        pointing = c.by_name.get(c.pointing_name)
+        prox = None if report is None else report.proximity
+        avoid = c.avoidance
+        bounds = tuple(t.entry.lower for t in c.tasks if t.kind == "manipulability" and t.entry.enabled)
+        manipulability = report.manipulability if report is not None else math.nan
+        if report is None and c.monitor is not None:
+            manipulability = float(c.monitor[0].evaluate(robot).value[0])
+        status = Status(
+            t=self.t,
+            q=self.q.copy(),
+            qdot=self.v.copy(),
+            q_pin=np.array(robot.q, dtype=float),
+            ee_position=fk.position.copy(),
+            ee_rotation=fk.rotation.copy(),
+            target_position=target_position,
+            target_heading=target_heading,
+            manipulability=manipulability,
+            manipulability_bounds=bounds,
+            mode=0 if report is None else report.mode,
+            frozen=() if report is None else report.frozen,
+            order=() if report is None else report.order,
+            tasks=tasks,
+            controller=self.controller_name,
+            path=None if self.path is None else self.path.copy(),
+        )
+        if pointing is not None:
+            status.pointing_direction = pointing.task.direction.copy()  # type: ignore[attr-defined]
+            status.half_angle = pointing.task.half_angle  # type: ignore[attr-defined]
+        base = next((t for t in c.tasks if t.kind == "base_position"), None)
+        if base is not None:
+            status.base_home = base.task.desired.copy()
+        if prox is not None and avoid is not None:
+            has_critical = prox.critical >= 0 and prox.d_minimal < avoid.entry.eps2
+            status.d_minimal, status.d_min_ee = prox.d_minimal, prox.d_min_ee
+            status.active_cp = prox.critical + 1 if has_critical else -1
+            status.control_points = None if prox.control_points is None else prox.control_points.copy()
+            if prox.critical >= 0:
+                status.witness = prox.witness.copy()  # type: ignore[union-attr]
+                status.witness_obstacle = prox.witness_obstacle.copy()  # type: ignore[union-attr]
+                if report is not None and report.evaluations.get(avoid.name) is not None:
+                    status.repulsion = avoid.repulsion_vector()
+        return status
+
+    def _target(self) -> tuple[np.ndarray, float | None]:
+        """The target the viewer drags: the EE position task's, with the heading of a planar pose."""
+        task = self._target_task()
+        if task is None:
+            return self.robot.frame(self.controller.ee_frame_id).position.copy(), None
+        desired = np.asarray(task.task.desired, dtype=float)
+        if task.kind == "planar_pose":
+            return np.array([desired[0], desired[1], 0.0]), float(desired[2])
+        return desired.copy(), None
+
+    def _target_task(self) -> Any:
+        return next((t for t in self.controller.tasks if t.kind in ("position", "planar_pose")), None)
+
+
+@njit(cache=True)
+def ellipse_kernel(axes: np.ndarray, omega: float, t: float) -> np.ndarray:
+    """Rows p_d, pd_d, pdd_d of p_d(t) = center + cos(omega t) a + sin(omega t) b, axes = (center, a, b)."""
+    c, s = math.cos(omega * t), math.sin(omega * t)
+    center, a, b = axes[0], axes[1], axes[2]
+    out = np.empty((3, 3))
+    out[0] = center + a * c + b * s
+    out[1] = omega * (b * c - a * s)
+    out[2] = -omega * omega * (a * c + b * s)
+    return out
+
+
+def _vector(values: list[float], n: int, what: str) -> np.ndarray:
+    if len(values) != n:
+        raise ValueError(f"{what}: expected {n} numbers for this robot, got {len(values)}")
+    return np.array(values, dtype=float)

@@ -1,0 +1,116 @@
+"""The page in a real headless Chromium (tests/support/browser.py): it connects, its controls reach the server, the
+gizmo drags the target, and the live plots receive data.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+from support.browser import browser_context, drag_target_along_x, wait
+
+from app.server import App, free_port
+from tb_core.scenario import files as scenarios
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture(scope="module")
+def page_app() -> Iterator[tuple[App, Any]]:
+    """A server on usm-teleop and one Chromium page connected to it."""
+    app = App("127.0.0.1", free_port(), "usm-teleop")
+    app.start()
+    try:
+        with browser_context() as context:
+            page = context.new_page()
+            page.goto(app.url)
+            yield app, page
+    finally:
+        app.stop()
+
+
+def test_page_loads_and_connects(page_app: tuple[App, Any]) -> None:
+    """The page served on the API port opens viser's websocket: the server sees a client, /api/health counts it."""
+    app, page = page_app
+    wait(lambda: app.viser.get_clients(), what="a viser client")
+    page.get_by_role("button", name="Pause").wait_for(timeout=20_000)
+    import httpx
+
+    assert httpx.get(app.url + "api/health").json()["clients"] >= 1
+
+
+def test_pause_button_reaches_the_server(page_app: tuple[App, Any]) -> None:
+    """Clicking Pause pauses the session loop; Run resumes it."""
+    app, page = page_app
+    page.get_by_role("button", name="Pause").click()
+    wait(lambda: app.session.snapshot.paused, what="paused")
+    page.get_by_role("button", name="Run").click()
+    wait(lambda: not app.session.snapshot.paused, what="running")
+
+
+def test_dragging_the_target_gizmo_moves_the_server_target(page_app: tuple[App, Any]) -> None:
+    """A mouse drag along the gizmo's x arrow moves the session's target along that arrow."""
+    app, page = page_app
+    client = next(iter(app.viser.get_clients().values()))
+    moved = drag_target_along_x(page, client, app.ui.target, lambda: app.session.snapshot.target_position)
+    assert np.all(np.isfinite(moved))
+
+
+def test_plots_exist_and_receive_data(page_app: tuple[App, Any]) -> None:
+    """The uPlot charts are on the page and hold more than a few samples of live data."""
+    _, page = page_app
+
+    def points() -> list[int]:
+        return page.evaluate(
+            """() => {
+                const u = (window.__viserTestpoints || {}).uplots;
+                if (!u) return [];
+                const charts = u instanceof Map ? [...u.values()] : Object.values(u);
+                return charts.map(c => (c && c.chart && c.chart.data && c.chart.data[0]) ? c.chart.data[0].length : 0);
+            }"""
+        )
+
+    counts = wait(lambda: (lambda c: c if len(c) >= 3 and min(c) > 10 else None)(points()), what="plot data")
+    assert len(counts) >= 3
+
+
+def test_scenario_dropdown_switches_the_server(page_app: tuple[App, Any]) -> None:
+    """Choosing a scenario in the dropdown switches the session to it; the page shows the new robot."""
+    app, page = page_app
+    page.get_by_role("combobox", name="Scenario").click()
+    page.get_by_role("option", name="usm-case4").click()
+    wait(lambda: app.session.snapshot.scenario == "usm-case4", what="scenario usm-case4")
+    if "lwr-teleop" in scenarios.scenario_names():
+        page.get_by_role("combobox", name="Scenario").click()
+        page.get_by_role("option", name="lwr-teleop").click()
+        wait(lambda: app.session.snapshot.scenario == "lwr-teleop", what="scenario lwr-teleop")
+
+
+def _names(app: App) -> list[str]:
+    return [e["name"] for e in app.session.snapshot.stack]
+
+
+def _choose(page: Any, box: str, option: str) -> None:
+    page.get_by_role("combobox", name=box, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+@pytest.mark.parametrize(("scenario", "kind"), [("usm-teleop", "joint_limits"), ("lwr-teleop", "orientation")])
+def test_task_panel_adds_reorders_and_removes_a_task(page_app: tuple[App, Any], scenario: str, kind: str) -> None:
+    """In both live scenarios the task panel adds a task of a chosen kind at the bottom of the server's stack, moves
+    it up one place and removes it again."""
+    app, page = page_app
+    app.session.call("scenario", timeout=30.0, name=scenario)
+    wait(lambda: app.session.snapshot.scenario == scenario, what=scenario)
+    before = _names(app)
+    _choose(page, "New task", kind)
+    page.get_by_role("button", name="Add task", exact=True).click()
+    wait(lambda: _names(app) == [*before, kind], what=f"{kind} added")
+    _choose(page, "Selected task", kind)
+    page.get_by_role("button", name="up", exact=True).click()
+    wait(lambda: _names(app) == [*before[:-1], kind, before[-1]], what=f"{kind} moved up")
+    _choose(page, "Selected task", kind)
+    page.get_by_role("button", name="Remove task", exact=True).click()
+    wait(lambda: _names(app) == before, what=f"{kind} removed")

@@ -1,0 +1,1 @@
+"""Helpers the tests share: a headless browser, random robot states, the reference step and solvers."""

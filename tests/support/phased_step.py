@@ -1,0 +1,331 @@
+"""The controller's step phase by phase in Python: the reference the compiled step (`tb_core.controller.
+compiled_step`) is held to, one entry, one level and one solver call at a time, through the tasks' own `evaluate`
+and `levels`.
+
+    sense       robot kinematics once, the distances (critical point, EE), every entry evaluated
+    references  each task's desired rate or acceleration, the EE repulsion (TPM paper, eq. 30)
+    policy      which levels are in the stack and in what order (the user's, or the TPM paper's Algorithm 1)
+    solve       the hierarchical solver, with set-based mode selection at the velocity level
+    report      a typed record of the step
+
+A controller runs it when built with `make_stepper=PhasedStep` (a simulation: `scenarios.build(config, PhasedStep)`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from tb_core.collision.repulsion import magnitude_kernel
+from tb_core.controller import Proximity, StepReport
+from tb_core.controller.policy import CA_NONE, algorithm1_kernel, avoidance_placement
+from tb_core.controller.setup import StackSetup
+from tb_core.controller.stack_tasks import (
+    AvoidanceStackTask,
+    PointingStackTask,
+    SetBasedStackTask,
+    StackTask,
+    backward_jdot_v_kernel,
+)
+from tb_core.robot.model import RobotModel, point_kinematics
+from tb_core.solvers.set_based import EqualityLevel, Level, SetBasedLevel, select_mode, solve_equalities
+from tb_core.tasks import TaskEval
+from tb_core.validation import all_finite
+
+
+class Sensed(NamedTuple):
+    """What the sense phase measured: every entry's evaluation (None: not measurable now) and the distances."""
+
+    evaluations: dict[str, TaskEval | None]
+    proximity: Proximity | None
+    manipulability: float
+
+
+class Ordered(NamedTuple):
+    """What the policy phase decided: the levels top first and where the avoidance task went (Algorithm 1's code)."""
+
+    levels: list[Level]
+    placement: int | None  # None: read off the solved order
+
+
+class KinematicsSnapshot(NamedTuple):
+    """Placements and joint Jacobians of one update, kept past the next one (backward differences need them)."""
+
+    placements: np.ndarray
+    joint_jacobians: np.ndarray
+    supports: np.ndarray
+
+    def point_jacobian(self, frame_id: int, offset_local: np.ndarray) -> np.ndarray:
+        """The 3 x nv linear Jacobian, at that update, of a point fixed in a frame."""
+        J = self.joint_jacobians
+        _, _, jacobian, _ = point_kinematics(
+            self.placements[frame_id],
+            J,
+            J,
+            np.zeros(J.shape[1]),
+            self.supports[frame_id],
+            np.asarray(offset_local, dtype=float),
+            False,
+        )
+        return jacobian[:3]
+
+
+class PhasedStep:
+    """A controller's step, phase by phase."""
+
+    def __init__(self, setup: StackSetup) -> None:
+        self.c = setup
+        self.reset()
+
+    def reset(self) -> None:
+        self._point: tuple[int, np.ndarray] | None = None  # the avoidance's control point at its last evaluation
+        self._previous_jacobians: dict[str, np.ndarray] = {}
+        self._previous_kinematics: KinematicsSnapshot | None = None
+        self._frozen: tuple[str, ...] = ()  # last step's frozen set-based tasks, for the hysteresis
+
+    def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
+        sensed = self.sense(q, v, dt)
+        levels = self.references(sensed, v)
+        ordered = self.policy(sensed, levels)
+        command, mode, frozen = self.solve(ordered.levels, v)
+        return self.report(sensed, ordered, command, mode, frozen)
+
+    def sense(self, q: np.ndarray, v: np.ndarray, dt: float) -> Sensed:
+        robot, c = self.c.robot, self.c.config
+        robot.update(q, v, with_jdot=self.c.with_jdot)
+        proximity = None
+        if self.c.distances is not None:
+            e = self.c.avoidance.entry  # type: ignore[union-attr]
+            proximity = self.c.distances.measure(
+                robot, self.c.obstacles, e.eps2, e.eps_ee, always_normal=e.role == "set-based"
+            )
+        evaluations: dict[str, TaskEval | None] = {}
+        shared: dict[tuple, TaskEval] = {}
+        for task in self.c.tasks:
+            ev = shared.get(task.key) if task.key is not None else None
+            if ev is None:
+                ev = self._evaluate(task, robot, proximity)
+                if task.key is not None and ev is not None:
+                    shared[task.key] = ev
+            evaluations[task.name] = ev
+        if self.c.acceleration and c.jdot == "backward":
+            evaluations = self._backward_differences(evaluations, v, dt)
+        if self.c.monitor is not None:
+            monitor, key = self.c.monitor
+            ev = shared.get(key) or monitor.evaluate(robot)
+        else:  # the stack's own manipulability task, if any
+            ev = evaluations.get(self.c.manipulability_name)
+        manipulability = math.nan if ev is None else float(ev.value[0])
+        return Sensed(evaluations, proximity, manipulability)
+
+    def _backward_differences(
+        self, evaluations: dict[str, TaskEval | None], v: np.ndarray, dt: float
+    ) -> dict[str, TaskEval | None]:
+        """Jdot v as (J_k - J_k-1) / dt v, the discretisation of the TPM paper's authors' simulation; zero at the
+        first step. A task whose point moved (the critical point) takes its Jacobian on the previous frames.
+        The evaluations are updated in place."""
+        previous = self._previous_jacobians
+        for task in self.c.tasks:
+            ev = evaluations[task.name]
+            if ev is not None:
+                jdot_v = self._backward_jdot_v(task, ev, v, dt, previous.get(task.name))
+                evaluations[task.name] = TaskEval(ev.value, ev.error, ev.jacobian, jdot_v)
+                previous[task.name] = ev.jacobian
+        # the next step's critical point may sit on any frame: keep this step's kinematics whole
+        robot = self.c.robot
+        self._previous_kinematics = KinematicsSnapshot(
+            robot.placements.copy(), robot.joint_jacobians.copy(order="F"), robot._supports
+        )
+        return evaluations
+
+    def references(self, sensed: Sensed, v: np.ndarray) -> dict[str, list[Level]]:
+        """Each enabled task's levels this step: its reference at the controller's level, or its set-based form."""
+        levels: dict[str, list[Level]] = {}
+        for task in self.c.tasks:
+            ev = sensed.evaluations[task.name]
+            if task.entry.enabled and ev is not None and in_stack(task, ev):
+                levels[task.name] = task_levels(task, ev, self.c.acceleration, v)
+        avoidance = self.c.avoidance
+        if avoidance is not None and avoidance.entry.enabled and sensed.proximity is not None:
+            ee = levels.get(avoidance.entry.ee_task)
+            push = ee_repulsion(avoidance, sensed.proximity)
+            if ee is not None and push is not None and isinstance(ee[0], EqualityLevel) and len(ee[0].rate) == 3:
+                ee[0] = ee[0]._replace(rate=ee[0].rate + push)  # TPM paper, eq. 30
+        return levels
+
+    def policy(self, sensed: Sensed, levels: dict[str, list[Level]]) -> Ordered:
+        """The levels top first: Algorithm 1 (TPM paper) over position, avoidance and pointing, the other tasks
+        after them in the user's order; or the user's order."""
+        avoidance, position, pointing = self.c.avoidance, self.c.position_name, self.c.pointing_name
+        if self.c.config.policy == "algorithm1" and avoidance is not None and position in levels:
+            prox = sensed.proximity
+            assert prox is not None
+            d_ee = prox.d_min_ee if prox.n_ee is not None else avoidance.d_ee_absent
+            names, placement = algorithm1_order(
+                avoidance.name in levels,
+                prox.d_minimal,
+                d_ee,
+                pointing in levels,
+                avoidance.entry.eps1,
+                (position, avoidance.name, pointing),
+            )
+            names += [t.name for t in self.c.tasks if t.name in levels and t.name not in names]
+        else:
+            # the user's order: where avoidance sits is read off the solved stack (a set-based task is in it only
+            # while frozen)
+            names, placement = [t.name for t in self.c.tasks if t.name in levels], None
+        return Ordered([lv for name in names for lv in levels[name]], placement)
+
+    def solve(self, levels: list[Level], v: np.ndarray) -> tuple[np.ndarray, int, tuple[str, ...]]:
+        """The command (qdot or qddot), the set-based mode and the frozen tasks."""
+        c = self.c.config
+        if self.c.acceleration:
+            # TPM paper, eqs. 14-15: the null space of the stack damps the motion
+            null_term = -c.null_space_damping * v
+            if not levels:
+                return null_term, 0, ()
+            command = solve_equalities(
+                levels,
+                c.solver,
+                null_term,
+                eps=c.tpm.eps,  # type: ignore[arg-type]
+                lambda_max=c.tpm.lambda_max,
+            )
+            mode, frozen = 0, ()
+        elif not levels:
+            return np.zeros(self.c.robot.nv), 0, ()
+        else:
+            if self._frozen and self.c.held:
+                held = self.c.held
+                levels = [
+                    lv._replace(task=held[lv.name])
+                    if type(lv) is SetBasedLevel and lv.name in self._frozen and lv.name in held
+                    else lv
+                    for lv in levels
+                ]
+            result = select_mode(levels, c.solver, eps=c.tpm.eps, lambda_max=c.tpm.lambda_max)
+            command, mode, frozen = result.command, result.mode, result.frozen
+            self._frozen = frozen
+            if c.smoothing > 0:
+                # first-order filter against mode chattering (set-based paper, section V-B)
+                command = c.smoothing * v + (1.0 - c.smoothing) * command
+        if not all_finite(command):
+            raise FloatingPointError(f"{c.solver} returned a non-finite command {command.tolist()}")
+        return command, mode, frozen
+
+    def report(
+        self, sensed: Sensed, ordered: Ordered, command: np.ndarray, mode: int, frozen: tuple[str, ...]
+    ) -> StepReport:
+        order = tuple(lv.name for lv in ordered.levels if isinstance(lv, EqualityLevel) or lv.name in frozen)
+        placement = ordered.placement
+        if placement is None:
+            placement = (
+                CA_NONE
+                if self.c.avoidance is None
+                else avoidance_placement(order, self.c.avoidance.name, self.c.position_name)
+            )
+        return StepReport(
+            command,
+            order,
+            mode,
+            frozen,
+            sensed.proximity,
+            placement,
+            sensed.manipulability,
+            sensed.evaluations,
+            self.c.tasks,
+        )
+
+    def _evaluate(self, t: StackTask, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
+        """This step's value, error, Jacobian and Jdot v of an entry; None when it cannot be measured now."""
+        if isinstance(t, AvoidanceStackTask):
+            return self._evaluate_avoidance(t, robot, proximity)
+        if isinstance(t, SetBasedStackTask) and t.task is None:
+            # joint limits: every joint its own scalar task, stacked here in one evaluation
+            evs = [sb.task.evaluate(robot) for sb in t.set_based]  # type: ignore[union-attr]
+            return TaskEval(
+                np.concatenate([e.value for e in evs]), np.zeros(len(evs)), np.vstack([e.jacobian for e in evs]), None
+            )
+        return t.task.evaluate(robot)
+
+    def _evaluate_avoidance(
+        self, t: AvoidanceStackTask, robot: RobotModel, proximity: Proximity | None
+    ) -> TaskEval | None:
+        """The critical point's row (eq. 29) or rows (eq. 28) with the repulsion of eq. 23; as a set-based task, the
+        critical distance with the relaxed row as its gradient."""
+        e = t.entry
+        if proximity is None or proximity.critical < 0:
+            return None
+        if t.role == "equality" and not proximity.d_minimal < e.eps2:
+            return None
+        task = t.task
+        task.set_point(proximity.frame_id, proximity.offset_local)  # type: ignore[attr-defined]
+        magnitude = magnitude_kernel(proximity.d_minimal, *t.body_repulsion, e.eps2)  # TPM paper, eq. 23
+        task.set_repulsion(proximity.normal, magnitude)  # type: ignore[attr-defined]
+        self._point = (proximity.frame_id, proximity.offset_local)
+        ev = task.evaluate(robot)
+        if t.role == "set-based":
+            # d(distance)/dt = n . pdot of the critical point: the relaxed row n^T J_c is the distance's gradient
+            return ev._replace(value=np.array([proximity.d_minimal]))
+        return ev
+
+    def _backward_jdot_v(
+        self, t: StackTask, ev: TaskEval, v: np.ndarray, dt: float, previous: np.ndarray | None
+    ) -> np.ndarray:
+        """Jdot v as (J_k - J_k-1) / dt v from the Jacobian recorded at the previous step (zero at the first); the
+        avoidance takes the point critical now on this step's and on the previous step's frames (as the authors'
+        backward differences do: the critical point may have changed since)."""
+        if not isinstance(t, AvoidanceStackTask):
+            if previous is None:
+                return np.zeros(ev.jacobian.shape[0])
+            return backward_jdot_v_kernel(ev.jacobian, previous, dt, v)
+        assert self._point is not None
+        frame_id, offset = self._point
+        if self._previous_kinematics is None:
+            return np.zeros(ev.jacobian.shape[0])
+        J = t.task.point_jacobian  # type: ignore[attr-defined]  # this step's, from the evaluation
+        jdot_v = backward_jdot_v_kernel(J, self._previous_kinematics.point_jacobian(frame_id, offset), dt, v)
+        return np.array([t.task.direction @ jdot_v]) if t.entry.form == "relaxed" else jdot_v  # type: ignore[attr-defined]
+
+
+def in_stack(t: StackTask, ev: TaskEval) -> bool:
+    """Whether an evaluated entry enters the stack: an inequality pointing cone only while the axis is outside."""
+    if isinstance(t, PointingStackTask):
+        return t.role != "inequality" or t.task.is_active(ev)  # type: ignore[attr-defined]
+    return True
+
+
+def task_levels(t: StackTask, ev: TaskEval, acceleration: bool, v: np.ndarray) -> list[Level]:
+    """An entry's levels: its reference at the controller's level, or one set-based level per scalar task."""
+    if isinstance(t, SetBasedStackTask):
+        return [SetBasedLevel(sb, float(ev.value[i]), ev.jacobian[i : i + 1]) for i, sb in enumerate(t.set_based)]
+    if t.role == "set-based":
+        return [SetBasedLevel(t.set_based, float(ev.value[0]), ev.jacobian)]  # type: ignore[attr-defined]
+    task = t.task
+    rate = task.acceleration_reference(ev, v) if acceleration else task.velocity_reference(ev)
+    return [EqualityLevel(t.name, ev.jacobian, rate)]
+
+
+def ee_repulsion(t: AvoidanceStackTask, proximity: Proximity) -> np.ndarray | None:
+    """TPM paper, eq. 30: the EE's repulsion r(D_min_ee) n_ee, added to the EE position task's reference."""
+    if t.ee_repulsion_params is None or proximity.n_ee is None:
+        return None
+    return magnitude_kernel(proximity.d_min_ee, *t.ee_repulsion_params, t.entry.eps_ee) * proximity.n_ee
+
+
+def algorithm1_order(
+    has_critical: bool,
+    d_minimal: float,
+    d_min_ee: float,
+    pointing_active: bool,
+    eps1: float,
+    names: tuple[str, str, str] = ("position", "avoidance", "pointing"),
+) -> tuple[list[str], int]:
+    """Task names top first, and where the avoidance task went (CA_NONE / ABOVE / BELOW position / LAST).
+
+    `names` are those of the position, avoidance and pointing tasks in the stack, in the order of the slots.
+    """
+    slots, placement = algorithm1_kernel(has_critical, d_minimal, d_min_ee, pointing_active, eps1)
+    return [names[s] for s in slots.tolist()], int(placement)
