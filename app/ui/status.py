@@ -50,6 +50,8 @@ class StatusPanel:
             f"**set-based** {mode_text(snap)}  \n"
             f"**fault** {fault_text(snap)}"
         )
+        if snap.limits is not None:  # an obstacle faster than the arm can retreat: say so, do not cross eps1 silently
+            self.markdown.content += f"  \n**limits** {snap.limits}"
 
     def remove(self) -> None:
         self.markdown.remove()

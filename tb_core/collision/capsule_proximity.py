@@ -66,4 +66,5 @@ class WitnessProximity:
             d_min_ee,
             n_ee,
             None,
+            j,
         )

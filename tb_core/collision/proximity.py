@@ -35,6 +35,7 @@ class Proximity(NamedTuple):
     d_min_ee: float  # the EE point's distance (TPM paper, eq. 31)
     n_ee: np.ndarray | None  # its repulsion direction, only while d_min_ee < eps_ee
     control_points: np.ndarray | None  # every fixed control point (world), for viewers
+    obstacle: int = -1  # the critical pair's obstacle (its index in the scene's), -1 for a link pair or none
 
 
 NO_OBSTACLE = Proximity(-1, math.inf, -1, None, None, None, None, math.inf, None, None)
@@ -73,6 +74,7 @@ class PointProximity:
             d_min_ee,
             n_ee if n_ee.shape[0] else None,
             C,
+            int(nearest),
         )
 
 

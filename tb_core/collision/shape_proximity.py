@@ -122,7 +122,7 @@ class ShapeProximity:
                 sphere = self._sphere(j, O[j], float(R_o[j]))
                 d, p_body, p_sphere = self._distance(self.all_shapes[i].fcl_object, sphere)
                 if d < best:  # away from the obstacle's centre
-                    best, found = d, (k, p_body, p_sphere, _unit(p_body - O[j], centres[i] - O[j]), -1)
+                    best, found = d, (k, p_body, p_sphere, _unit(p_body - O[j], centres[i] - O[j]), -1, j)
         if has_pairs:
             assert pairs is not None
             a, b = pairs.a, pairs.b
@@ -152,15 +152,17 @@ class ShapeProximity:
                 self._known[m], self._slack[m] = d, 0.0
                 if d < best:  # from the other link's witness (its shape's centre once they overlap)
                     normal = (p_a - p_b) / d if d > 1e-9 else _unit(centres[ia] - centres[ib], _Z)
-                    best, found = d, (self._moving_index[ia], p_a, p_b, normal, pairs.frame_ids[m])
+                    best, found = d, (self._moving_index[ia], p_a, p_b, normal, pairs.frame_ids[m], -1)
                     self._last_pair = m
         ee_distance, n_ee = _ee_distance(robot.placements[self.ee_frame_id][9:12], O, R_o, eps_ee)
         assert found is not None  # the first pair visited has a finite bound
-        k, witness, witness_other, normal, frame_id = found
+        k, witness, witness_other, normal, frame_id, obstacle = found
         frame_id = self.shapes[k].frame_id if frame_id < 0 else frame_id
         row = robot.placements[frame_id]
         offset = row[:9].reshape(3, 3) @ (witness - row[9:12])  # R^T (w - t): the column-major rotation read by rows
-        return Proximity(k, float(best), frame_id, offset, normal, witness, witness_other, ee_distance, n_ee, None)
+        return Proximity(
+            k, float(best), frame_id, offset, normal, witness, witness_other, ee_distance, n_ee, None, obstacle
+        )
 
     def _motion(self, centres: np.ndarray) -> np.ndarray:
         """Per shape, a bound on how far any of its points moved since the last measure: |dc| + ||dR||_F r."""

@@ -28,10 +28,10 @@ from tb_core.controller.policy import AVOIDANCE_SLOT, CA_NONE, POSITION_SLOT, al
 from tb_core.controller.report import StepReport
 from tb_core.controller.stack_tasks import backward_jdot_v_kernel
 from tb_core.robot.model import point_kinematics
-from tb_core.solvers.set_based import SOLVER_CODES, select_mode_kernel, solve_kernel
+from tb_core.solvers.set_based import SB_COLUMNS, SOLVER_CODES, select_mode_kernel, solve_kernel
 from tb_core.tasks import JointPositionTask, TaskEval
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
-from tb_core.tasks.collision import relaxed_rows, repulsion_direction
+from tb_core.tasks.collision import avoidance_feedforward, relaxed_rows, repulsion_direction
 from tb_core.tasks.frame_orientation import orientation_kernel
 from tb_core.tasks.frame_position import nearest_reachable
 from tb_core.tasks.manipulability import MEASURES, manipulability_task_kernel
@@ -111,8 +111,9 @@ SB_LOWER, SB_UPPER, SB_GAIN, SB_HELD_LOWER, SB_HELD_UPPER, SB_HAS_HELD, N_SB_F =
     O_N_EE,
     O_DIRECTION,
     O_SCALARS,
+    O_TOP,
     N_CTRL_I,
-) = range(22 + 6 + 1)
+) = range(22 + 7 + 1)
 (
     G_NULL_DAMPING,
     G_TPM_EPS,
@@ -139,8 +140,9 @@ S_D_MINIMAL, S_D_MIN_EE, S_MAGNITUDE, S_MANIPULABILITY, N_SCALARS = range(5)
     K_HAS_NORMAL,
     K_HAS_N_EE,
     K_BAD_REPULSION,
+    K_HAS_TOP,
     K_LEVELS,
-) = range(10)
+) = range(11)
 LEVEL_BASE = 1024
 # the dynamic inputs of an entry, a row per entry: its desired value first (a pose's position and rotation are 12
 # numbers), then its rate, its acceleration and a direction, where ctrl_i's C_IN_* say
@@ -269,6 +271,7 @@ class CompiledStep:
             (O_N_EE, 3),
             (O_DIRECTION, 3),
             (O_SCALARS, N_SCALARS),
+            (O_TOP, nv),
         ):
             c[key] = self.size
             self.size += n
@@ -295,7 +298,7 @@ class CompiledStep:
         nv, at = self.setup.robot.nv, self._at
         self.at_command, self.at_normal, self.at_n_ee = at(O_COMMAND, nv), at(O_NORMAL, 3), at(O_N_EE, 3)
         self.at_direction, self.at_points = at(O_DIRECTION, 3), at(O_POINTS, 3 * len(self.cp_frames))
-        self.at_scalars = at(O_SCALARS, N_SCALARS)
+        self.at_scalars, self.at_top = at(O_SCALARS, N_SCALARS), at(O_TOP, nv)
         self.cp_frame_list = self.cp_frames.tolist()
 
     def _plan_set_based(self, i: int, s: SetBasedTask, held: SetBasedTask | None) -> None:
@@ -359,6 +362,7 @@ class CompiledStep:
             self.cp_offsets,
             obstacles.centres,
             obstacles.radii,
+            obstacles.velocities,
             prox_i,
             prox_f,
             self.prev_J,
@@ -405,6 +409,7 @@ class CompiledStep:
         manipulability = out[self.at_scalars][S_MANIPULABILITY]
         return StepReport(
             command,
+            out[self.at_top] if code[K_HAS_TOP] else None,
             tuple(order),
             code[K_MODE],
             tuple(frozen),
@@ -460,13 +465,14 @@ class CompiledStep:
             d_min_ee,
             out[self.at_n_ee] if code[K_HAS_N_EE] else None,
             C,
+            code[K_NEAREST],
         )
 
 
 _IDENTITY = np.eye(3)
-# a proximity packed for the kernel: (critical, frame id, has normal, has n_ee); (d_minimal, d_min_ee, offset,
+# a proximity packed for the kernel: (critical, frame id, has normal, has n_ee, obstacle); (d_minimal, d_min_ee, offset,
 # normal, n_ee)
-_NO_PROXIMITY_I = np.array([-1, 0, 0, 0], dtype=np.int64)
+_NO_PROXIMITY_I = np.array([-1, 0, 0, 0, -1], dtype=np.int64)
 _NO_PROXIMITY_F = np.array([math.inf, math.inf, *np.zeros(9)])  # (unread with fixed points)
 
 
@@ -479,7 +485,8 @@ def _pack_proximity(p: Proximity) -> tuple[np.ndarray, np.ndarray]:
         f[5:8] = p.normal
     if p.n_ee is not None:
         f[8:11] = p.n_ee
-    return np.array([p.critical, max(p.frame_id, 0), p.normal is not None, p.n_ee is not None], dtype=np.int64), f
+    flags = [p.critical, max(p.frame_id, 0), p.normal is not None, p.n_ee is not None, p.obstacle]
+    return np.array(flags, dtype=np.int64), f
 
 
 def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray, frame_rows: np.ndarray) -> int:
@@ -590,6 +597,7 @@ def stack_kernel(
     cp_offsets: np.ndarray,
     O: np.ndarray,
     radii: np.ndarray,
+    V_o: np.ndarray,
     prox_i: np.ndarray,
     prox_f: np.ndarray,
     prev_J: np.ndarray,
@@ -609,7 +617,7 @@ def stack_kernel(
     av = ctrl_i[C_AVOIDANCE]
     relaxed = ctrl_i[C_AV_RELAXED] == 1
     eps2, eps_ee = ctrl_f[G_EPS2], ctrl_f[G_EPS_EE]
-    crit, frame, d_minimal, d_min_ee = -1, 0, math.inf, math.inf
+    crit, frame, d_minimal, d_min_ee, obstacle = -1, 0, math.inf, math.inf, -1
     offset, normal, n_ee = origin, empty, empty
     if av >= 0 and ctrl_i[C_FIXED_POINTS] == 1:
         points, crit, d_minimal, nearest, normal, d_min_ee, n_ee = point_proximity(
@@ -626,9 +634,9 @@ def stack_kernel(
         out[ctrl_i[O_POINTS] : ctrl_i[O_POINTS] + points.size] = points.ravel()
         codes[K_NEAREST] = nearest
         if crit >= 0:
-            frame, offset = cp_frames[crit], cp_offsets[crit]
+            frame, offset, obstacle = cp_frames[crit], cp_offsets[crit], nearest
     elif av >= 0:
-        crit, frame, d_minimal, d_min_ee = prox_i[0], prox_i[1], prox_f[0], prox_f[1]
+        crit, frame, d_minimal, d_min_ee, obstacle = prox_i[0], prox_i[1], prox_f[0], prox_f[1], prox_i[4]
         offset = prox_f[2:5].copy()
         if prox_i[2] == 1:
             normal = prox_f[5:8].copy()
@@ -641,6 +649,7 @@ def stack_kernel(
         out[ctrl_i[O_N_EE] : ctrl_i[O_N_EE] + 3] = n_ee
     # ---- every entry evaluated: value, error, Jacobian and Jdot v, into its place in `out`
     av_evaluated, magnitude, direction, point_J = False, 0.0, np.zeros(3), np.zeros((3, nv))
+    closing = 0.0  # the obstacle's speed toward the critical point, n^T v_obstacle (zero for a link pair)
     for k in range(T):
         kind, n = plan_i[k, I_KIND], plan_i[k, I_ROWS]
         v0, e0, j0, d0 = plan_i[k, O_VALUE], plan_i[k, O_ERROR], plan_i[k, O_J], plan_i[k, O_JDOT]
@@ -739,6 +748,8 @@ def stack_kernel(
                     out[ctrl_i[O_NORMAL] : ctrl_i[O_NORMAL] + 3] = math.nan
                 return
             av_evaluated = True
+            if obstacle >= 0:
+                closing = direction @ V_o[obstacle]
             p_c, _, J_c, jdot_c = point_kinematics(
                 placements[frame], J_world, dJ_world, v, supports[frame], offset, with_jdot
             )
@@ -815,6 +826,8 @@ def stack_kernel(
         if k == av:
             push = np.array([magnitude]) if relaxed else magnitude * direction
             rates[k, :n] = push - jdot if acceleration else push
+            if closing > 0.0:
+                rates[k, :n] += avoidance_feedforward(closing, direction, J, v, relaxed, acceleration)
         elif acceleration:
             rates[k, :n] = acceleration_reference_kernel(
                 row_in[in_acceleration : in_acceleration + n].copy(),
@@ -871,7 +884,7 @@ def stack_kernel(
             n_levels += 1
             n_rows += plan_i[k, I_ROWS]
     A, b, ends = np.empty((n_rows, nv)), np.empty(n_rows), np.empty(n_levels, dtype=np.int64)
-    sb = np.zeros((n_levels, 5))  # per level (is set-based, value, lower, upper, gain)
+    sb = np.zeros((n_levels, SB_COLUMNS))  # per level, as PackedLevels has them
     level_codes = np.empty(n_levels, dtype=np.int64)
     sb_ids = np.full(n_levels, -1, dtype=np.int64)
     r, lv = 0, 0
@@ -892,6 +905,9 @@ def stack_kernel(
                     upper,
                     sb_f[i, SB_GAIN],
                 )
+                # the distance's rate at rest, -n^T v_obstacle; the set's own bounds; whether it has a hysteresis
+                sb[lv, 5] = -closing if k == av else 0.0
+                sb[lv, 6], sb[lv, 7], sb[lv, 8] = sb_f[i, SB_LOWER], sb_f[i, SB_UPPER], sb_f[i, SB_HAS_HELD]
                 A[r], b[r] = J[s], 0.0
                 r += 1
                 ends[lv], level_codes[lv], sb_ids[lv] = r, k * LEVEL_BASE + s, i
@@ -908,6 +924,11 @@ def stack_kernel(
         # TPM paper, eqs. 14-15: the null space of the stack damps the motion
         null_term = -ctrl_f[G_NULL_DAMPING] * v
         command = null_term if n_levels == 0 else solve_kernel(A, ends, b, solver, eps, lambda_max, null_term)
+        if n_levels > 1:
+            # the top level's own solution, which the saturation keeps whole while it scales the rest
+            top = solve_kernel(A[: ends[0]], ends[:1], b[: ends[0]], solver, eps, lambda_max, null_term)
+            out[ctrl_i[O_TOP] : ctrl_i[O_TOP] + nv] = top
+            codes[K_HAS_TOP] = 1
     elif n_levels == 0:
         command = np.zeros(nv)
     else:

@@ -122,12 +122,17 @@ class Controller:
     # ------------------------------------------------------------------ one step
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
         report = self.stepper.step(q, v, dt)
-        report.command = self.saturate(report.command, q, v, dt)
+        report.command = self.saturate(report.command, q, v, dt, report.top_command)
         return report
 
-    def saturate(self, command: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
-        """The command within the joints' limits (the saturation stage), or as it is without a stage."""
-        return command if self.saturation is None else self.saturation.clip(command, q, v, dt, self.acceleration)
+    def saturate(
+        self, command: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float, top: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The command within the joints' limits (the saturation stage), or as it is without a stage; with the top
+        level's own command, what does not fit is taken from the levels below it (see `Saturation.clip`)."""
+        if self.saturation is None:
+            return command
+        return self.saturation.clip(command, q, v, dt, self.acceleration, top)
 
     # ------------------------------------------------------------------ after a fault
     def safe_command(self, v: np.ndarray, q: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:

@@ -35,6 +35,7 @@ class StepReport:
     def __init__(
         self,
         command: np.ndarray,
+        top_command: np.ndarray | None,
         order: tuple[str, ...],
         mode: int,
         frozen: tuple[str, ...],
@@ -45,6 +46,7 @@ class StepReport:
         stack: list[StackTask],
     ) -> None:
         self.command = command  # qdot or qddot
+        self.top_command = top_command  # the top level's own command, when the saturation may scale below it
         self.order = order  # the solved stack, top first
         self.mode = mode  # set-based mode m (set-based paper, section III-B), 0 without set-based tasks
         self.frozen = frozen

@@ -20,6 +20,7 @@ from tb_core.robot.model import RobotModel
 from tb_core.scenario import schema as cfg
 
 _NO_LIMIT = 1e10  # pinocchio's "unlimited" is +-max float
+_NO_TOP = np.zeros(0)
 
 
 class Saturation:
@@ -56,10 +57,22 @@ class Saturation:
         """The limited joints' positions in a (pinocchio) configuration."""
         return q[self.q_index]
 
-    def clip(self, command: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float, acceleration: bool) -> np.ndarray:
-        """The command (qddot when `acceleration`, else qdot) clipped to the bounds at state (q, v)."""
+    def clip(
+        self,
+        command: np.ndarray,
+        q: np.ndarray,
+        v: np.ndarray,
+        dt: float,
+        acceleration: bool,
+        top: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The command (qddot when `acceleration`, else qdot) within the bounds at state (q, v): as it is when it
+        fits; else clipped joint by joint, or, given the top level's own command `top`, moved from the command
+        toward `top` just enough to fit (the top level kept whole, the levels below scaled: a task-scaling in the
+        spirit of Flacco, De Luca, Khatib's SNS, TRO 2015), then clipped where even `top` does not fit."""
         return clip_kernel(
             np.asarray(command, dtype=float),
+            _NO_TOP if top is None else top,
             q,
             v,
             dt,
@@ -78,8 +91,7 @@ class Saturation:
 
 
 @njit(cache=True)
-def clip_kernel(
-    command: np.ndarray,
+def command_bounds(
     q: np.ndarray,
     v: np.ndarray,
     dt: float,
@@ -90,9 +102,9 @@ def clip_kernel(
     v_index: np.ndarray,
     lower: np.ndarray,
     upper: np.ndarray,
-) -> np.ndarray:
-    """`Saturation.clip` on arrays: the next velocity's interval (speed limit, then the braking curves of the
-    limited joints), as an interval of the command, then the acceleration limit."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per joint, the interval of the command: the next velocity's (speed limit, then the braking curves of the
+    limited joints) as an interval of the command, then the acceleration limit, which wins where they conflict."""
     hi, lo = V.copy(), -V
     for k in range(v_index.shape[0]):
         i = v_index[k]
@@ -105,12 +117,53 @@ def clip_kernel(
             up, down = upper[k] - qj - V[i] * dt, qj - lower[k] - V[i] * dt
         hi[i] = min(hi[i], np.sqrt(2.0 * a_b * max(up, 0.0)))
         lo[i] = max(lo[i], -np.sqrt(2.0 * a_b * max(down, 0.0)))
-    out = np.empty_like(command)
-    for i in range(command.shape[0]):
+    low, high = np.empty_like(v), np.empty_like(v)
+    for i in range(v.shape[0]):
         if acceleration:  # as accelerations: qdot_next = v + qddot dt
-            c = min(max(command[i], (lo[i] - v[i]) / dt), (hi[i] - v[i]) / dt)
-            out[i] = min(max(c, -A[i]), A[i])
+            a, b, m, n = (lo[i] - v[i]) / dt, (hi[i] - v[i]) / dt, -A[i], A[i]
         else:
-            c = min(max(command[i], lo[i]), hi[i])
-            out[i] = min(max(c, v[i] - A[i] * dt), v[i] + A[i] * dt)
+            a, b, m, n = lo[i], hi[i], v[i] - A[i] * dt, v[i] + A[i] * dt
+        # clamping into [a, b] then into [m, n] is clamping into these
+        low[i], high[i] = min(max(a, m), n), min(max(b, m), n)
+    return low, high
+
+
+@njit(cache=True)
+def clip_kernel(
+    command: np.ndarray,
+    top: np.ndarray,
+    q: np.ndarray,
+    v: np.ndarray,
+    dt: float,
+    acceleration: bool,
+    V: np.ndarray,
+    A: np.ndarray,
+    q_index: np.ndarray,
+    v_index: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+) -> np.ndarray:
+    """`Saturation.clip` on arrays (`top` empty: none)."""
+    low, high = command_bounds(q, v, dt, acceleration, V, A, q_index, v_index, lower, upper)
+    n = command.shape[0]
+    inside = True
+    for i in range(n):
+        inside = inside and low[i] <= command[i] <= high[i]
+    if inside:
+        return command.copy()
+    scale = 0.0
+    if top.shape[0] == n:
+        # the largest s in [0, 1] with top + s (command - top) inside on every joint where top is inside
+        scale = 1.0
+        for i in range(n):
+            step = command[i] - top[i]
+            if low[i] <= top[i] <= high[i]:
+                if top[i] + step > high[i]:
+                    scale = min(scale, (high[i] - top[i]) / step)
+                elif top[i] + step < low[i]:
+                    scale = min(scale, (low[i] - top[i]) / step)
+    out = np.empty_like(command)
+    for i in range(n):
+        c = command[i] if top.shape[0] != n else top[i] + scale * (command[i] - top[i])
+        out[i] = min(max(c, low[i]), high[i])
     return out

@@ -195,7 +195,8 @@ def expand(spec: dict[str, Any]) -> dict[str, Any]:
             "saturation": SATURATION,
             "stack": [
                 joint_limits,
-                {**avoidance, "role": "set-based", "hysteresis": 0.01},
+                # a distance left below eps1 (a sphere dropped onto a link) is brought back in about 0.1 s
+                {**avoidance, "role": "set-based", "gains": {"k": 10.0}, "hysteresis": 0.01},
                 manipulability,
                 position,
                 {**pointing, "role": "set-based", "gains": {"kp": 5.0, "kd": 2.0, "k": 1.0}, "hysteresis": 0.005},

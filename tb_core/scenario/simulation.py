@@ -56,6 +56,9 @@ class Status:
     witness_obstacle: np.ndarray | None = None  # ... and the nearest obstacle point
     repulsion: np.ndarray | None = None  # the repulsion vector at the critical point (TPM paper, eq. 27)
     control_points: np.ndarray | None = None  # fixed control points (TPM paper), k x 3
+    approach_speed: float = math.nan  # the critical pair's obstacle's speed toward the robot (m/s), n^T v_obstacle
+    retreat_speed: float = math.nan  # the fastest the critical point can move away along n by eps1 (joint limits)
+    limits: str | None = None  # in words, when the obstacle approaches faster than the arm can retreat
     path: np.ndarray | None = None  # one turn of a scheduled path, n x 3
     base_home: np.ndarray | None = None
 
@@ -167,6 +170,7 @@ class Simulation(LiveEdits):
     def step(self) -> np.ndarray:
         """Advance one control step; record and return the trace row of the state before it."""
         self.apply_schedule()
+        self.obstacles.advance(self.t)
         return self.record_and_integrate(self.controllers[self.controller_name].step(self.q_pin(), self.v, self.dt))
 
     def record_and_integrate(self, report: StepReport) -> np.ndarray:
@@ -297,7 +301,30 @@ class Simulation(LiveEdits):
                 status.witness_obstacle = prox.witness_obstacle.copy()  # type: ignore[union-attr]
                 if report is not None and report.evaluations.get(avoid.name) is not None:
                     status.repulsion = avoid.repulsion_vector()
+                    self._retreat(status, prox.obstacle, report.evaluations[avoid.name].jacobian)  # type: ignore[union-attr]
         return status
+
+    def _retreat(self, status: Status, obstacle: int, jacobian: np.ndarray) -> None:
+        """The critical obstacle's approach against what the arm can do: the fastest the critical point can move
+        away along n by the time the distance is down to eps1, from its speed along n now, J_n qdot, accelerating
+        at most sum_i |J_n,i| qddot_max,i over the margin d - eps1, and at most sum_i |J_n,i| qdot_max,i (J_n = n^T
+        J_c, the relaxed row)."""
+        avoid, saturation = self.controller.avoidance, self.controller.saturation
+        assert avoid is not None
+        direction = avoid.task.direction  # type: ignore[attr-defined]
+        J_n = jacobian[0] if jacobian.shape[0] == 1 else direction @ jacobian
+        if obstacle >= 0:
+            status.approach_speed = float(direction @ self.obstacles.velocities[obstacle])
+        if saturation is None:
+            return
+        margin = max(status.d_minimal - avoid.entry.eps1, 0.0)
+        braking = float(J_n @ self.v) + math.sqrt(2.0 * float(np.abs(J_n) @ saturation.acceleration) * margin)
+        status.retreat_speed = min(float(np.abs(J_n) @ saturation.velocity), braking)
+        if status.approach_speed > status.retreat_speed:
+            status.limits = (
+                f"sphere approaching at {status.approach_speed:.2f} m/s; the arm can retreat at most "
+                f"{status.retreat_speed:.2f} m/s here"
+            )
 
     def _target(self) -> tuple[np.ndarray, float | None]:
         """The target the viewer drags: the EE position task's, with the heading of a planar pose."""

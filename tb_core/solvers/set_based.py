@@ -5,6 +5,15 @@ order) when bit (j - k) of m is set, so higher-priority tasks are the more signi
 the order is {}, {b}, {a}, {a, b}. A task may be frozen only at or beyond a bound; a frozen task enters the stack
 at its own priority as an equality task holding it at that bound. The first mode in which every set-based task
 that is not frozen has its rate in the tangent cone (eq. 8) wins; if none does, the last mode tried is used.
+
+Beyond the paper (whose sets are fixed in the robot's space), a task may drift: its value changes at `drift` with
+the robot at rest (a distance to a moving obstacle: -n^T v_obstacle). The tangent cone then tests the total rate
+J qdot + drift, and a frozen task's reference is met by J qdot = gain (bound - sigma) - drift. A task with a
+hysteresis band (`reference`: the set's own bounds, while `task` holds the band's) is held where it froze inside
+the band rather than pulled to the band's edge, and beyond its own bound it stays free only while it returns at
+least at the frozen rate (a task left below its bound at rest is brought back, not kept there by a zero rate).
+A drifting task meets its bound PREDICTION_HORIZON early (the bound it drifts toward moves in by the horizon times
+the drift), so that an obstacle moving in steps, as a drag moves it, does not cross eps1 before the task is frozen.
 """
 
 from __future__ import annotations
@@ -25,7 +34,10 @@ from tb_core.tasks.set_based import SetBasedTask
 SolverName = Literal["tpm", "srmtp", "recursive"]
 SOLVER_CODES: dict[str, int] = {"tpm": 0, "srmtp": 1, "recursive": 2}
 _ZERO_RATE = np.zeros(1)
-_EQUALITY = (0.0, 0.0, 0.0, 0.0, 0.0)
+SB_COLUMNS = 9
+# s: how far ahead a drifting task's bound is met: a page drag's period (30 Hz) and the velocity estimate's lag
+PREDICTION_HORIZON = 0.05
+_EQUALITY = (0.0,) * SB_COLUMNS
 
 
 class EqualityLevel(NamedTuple):
@@ -37,11 +49,14 @@ class EqualityLevel(NamedTuple):
 
 
 class SetBasedLevel(NamedTuple):
-    """A set-based task evaluated at this step: its value, 1 x n Jacobian and the task that knows its interval."""
+    """A set-based task evaluated at this step: its value, 1 x n Jacobian and the task that knows its interval;
+    its drift (rate at rest) and, for a task with a hysteresis, its set's own bounds (see the module)."""
 
     task: SetBasedTask
     value: float
     jacobian: np.ndarray
+    drift: float = 0.0
+    reference: tuple[float, float] | None = None
 
     @property
     def name(self) -> str:
@@ -62,7 +77,8 @@ class ModeResult(NamedTuple):
 
 class PackedLevels(NamedTuple):
     """Levels packed for the compiled solvers: the rows of every level top first (`ends` after each), the rates
-    of the equality levels, and per level (is set-based, value, lower, upper, gain)."""
+    of the equality levels, and per level (is set-based, value, lower, upper, gain, drift, the set's own lower and
+    upper bounds, has a hysteresis) (`SB_COLUMNS`)."""
 
     A: np.ndarray
     ends: np.ndarray
@@ -82,7 +98,8 @@ def pack_levels(levels: Sequence[Level]) -> PackedLevels:
         if type(lv) is SetBasedLevel:
             t = lv.task
             rates.append(_ZERO_RATE)
-            set_based.append((1.0, lv.value, t.lower, t.upper, t.gain))
+            own = (t.lower, t.upper) if lv.reference is None else lv.reference
+            set_based.append((1.0, lv.value, t.lower, t.upper, t.gain, lv.drift, *own, lv.reference is not None))
         else:
             rates.append(lv.rate)
             set_based.append(_EQUALITY)
@@ -101,9 +118,25 @@ def in_tangent_cone(value: float, rate: float, lower: float, upper: float) -> bo
 
 
 @njit(cache=True)
-def frozen_rate(value: float, lower: float, upper: float, gain: float) -> float:
-    """Velocity reference of a task frozen at the bound it reached: gain * (bound - sigma)."""
-    return gain * ((lower if value <= lower else upper) - value)
+def in_returning_cone(
+    value: float, rate: float, lower: float, upper: float, own_lower: float, own_upper: float, gain: float
+) -> bool:
+    """The tangent cone of a task with a hysteresis: beyond its set's own bound it must return at least at the
+    frozen rate; within them, eq. 8 on the bounds in use (the band's while it is held)."""
+    if value < own_lower:
+        return rate >= gain * (own_lower - value)
+    if value > own_upper:
+        return rate <= gain * (own_upper - value)
+    return in_tangent_cone(value, rate, lower, upper)
+
+
+@njit(cache=True)
+def frozen_rate(value: float, lower: float, upper: float, gain: float, own_lower: float, own_upper: float) -> float:
+    """Velocity reference of a task frozen at the bound it reached: gain * (bound - sigma) beyond the set's own
+    bounds (the bounds in use, without a hysteresis); zero between them and a band's bounds (held where it is)."""
+    if value <= lower:
+        return gain * max(own_lower - value, 0.0)
+    return gain * min(own_upper - value, 0.0)
 
 
 @njit(cache=True)
@@ -132,10 +165,14 @@ def select_mode_kernel(
     A: np.ndarray, ends: np.ndarray, b: np.ndarray, sb: np.ndarray, solver: int, eps: float, lambda_max: float
 ) -> tuple[np.ndarray, int, np.ndarray, int]:
     """(command, mode, frozen per level, modes tried): the first mode whose free set-based tasks stay in their
-    tangent cones (set-based paper, eq. 8), else the last mode tried. `sb` holds per level (is set-based, value,
-    lower, upper, gain)."""
+    tangent cones (set-based paper, eq. 8), else the last mode tried. `sb` holds per level the `SB_COLUMNS` of
+    `PackedLevels`."""
     set_based = sb[:, 0] != 0.0
     value, lower, upper, gain = sb[:, 1], sb[:, 2], sb[:, 3], sb[:, 4]
+    drift, own_lower, own_upper, returning = sb[:, 5], sb[:, 6], sb[:, 7], sb[:, 8] != 0.0
+    # a drifting task is met a horizon early: the bound it drifts toward moves in by PREDICTION_HORIZON |drift|
+    lower = lower - PREDICTION_HORIZON * np.minimum(drift, 0.0)
+    upper = upper - PREDICTION_HORIZON * np.maximum(drift, 0.0)
     n_levels, n = len(ends), A.shape[1]
     starts = np.zeros(n_levels, dtype=np.int64)
     starts[1:] = ends[:-1]
@@ -173,7 +210,7 @@ def select_mode_kernel(
                 b_m[r] = b[i]
                 r += 1
             if set_based[k]:
-                b_m[r - 1] = frozen_rate(value[k], lower[k], upper[k], gain[k])
+                b_m[r - 1] = frozen_rate(value[k], lower[k], upper[k], gain[k], own_lower[k], own_upper[k]) - drift[k]
             ends_m[n_m] = r
             n_m += 1
         x = solve_kernel(A_m, ends_m[:n_m], b_m, solver, eps, lambda_max, np.zeros(0)) if rows else np.zeros(n)
@@ -182,8 +219,12 @@ def select_mode_kernel(
         in_cones = True
         for k in range(n_levels):
             if set_based[k] and not frozen[k]:
-                rate = np.dot(A[starts[k]], x)
-                in_cones = in_cones and in_tangent_cone(value[k], rate, lower[k], upper[k])
+                rate = np.dot(A[starts[k]], x) + drift[k]
+                if returning[k]:
+                    inside = in_returning_cone(value[k], rate, lower[k], upper[k], own_lower[k], own_upper[k], gain[k])
+                else:
+                    inside = in_tangent_cone(value[k], rate, lower[k], upper[k])
+                in_cones = in_cones and inside
         if in_cones:
             break
     return best_x, best_mode, best_frozen, tried

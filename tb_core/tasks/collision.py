@@ -55,6 +55,28 @@ def repulsion_direction(n: np.ndarray) -> np.ndarray:
     return n.copy() if abs(norm - 1.0) <= 4e-16 else n / norm
 
 
+# 1/s: how fast the critical point's speed along n is brought to an approaching obstacle's at the acceleration level
+FEEDFORWARD_GAIN = 20.0
+
+
+@njit(cache=True)
+def avoidance_feedforward(
+    closing: float, direction: np.ndarray, J: np.ndarray, v: np.ndarray, relaxed: bool, acceleration: bool
+) -> np.ndarray:
+    """What an obstacle approaching at `closing` (n^T v_obstacle > 0) adds to the avoidance's reference, beyond the
+    TPM paper (whose obstacles are still): the distance's rate is n^T (J_c qdot - v_obstacle), so the point must
+    move along n at the obstacle's speed to keep its distance. At the velocity level that speed is the feed-forward;
+    at the acceleration level the point's speed along n is servoed up to it, FEEDFORWARD_GAIN (closing - n^T J_c
+    qdot) while it is slower (never braking a faster retreat). `J` is the task's Jacobian: the relaxed row n^T J_c
+    (eq. 29) or J_c (eq. 28)."""
+    if acceleration:
+        normal_speed = (J @ v)[0] if relaxed else direction @ (J @ v)
+        along = FEEDFORWARD_GAIN * max(closing - normal_speed, 0.0)
+    else:
+        along = closing
+    return np.array([along]) if relaxed else along * direction
+
+
 class RelaxedAvoidanceTask(_ControlPointTask):
     """1 row: A = n^T J_c, reference r (TPM paper, eq. 29); value = n . p_c."""
 

@@ -445,9 +445,11 @@ def _fold(name: str, controller: str, self_collision: bool) -> float:
     sim = arm_sim(name, controller)
     robot = sim.robot
     if not self_collision:
+        # the distances without the self pairs, kept by the controller when it configures its step again
         sim.controller.distances = ShapeProximity(
             collision_shapes(robot.source, robot), sim.controller.ee_frame_id, self_collision=False
         )
+        sim.controller.configure(sim.controller.config)
     reach = sim.controller.by_name["position"].entry.reach
     direction = np.asarray(FOLDING[name]) / np.linalg.norm(FOLDING[name])
     target = np.asarray(reach.center) + reach.r_min * direction

@@ -200,8 +200,9 @@ def test_a_control_point_on_an_obstacle_centre_is_a_value_error_on_both_paths() 
 
 
 def _drive_arm(controller: str) -> Callable[[Simulation, int], None]:
-    """A viewer's session on an arm: the controller chosen, a sphere brought to the middle of the arm in three
-    pushes, then a target at the edge of the reach, then back."""
+    """A viewer's session on an arm: the controller chosen, a sphere dragged (a move every 10 ms, 0.14 m/s, so that
+    its velocity acts) then pushed in jumps to the middle of the arm, then a target at the edge of the reach, then
+    back."""
     state: dict[str, Any] = {}
 
     def edit(sim: Simulation, k: int) -> None:
@@ -214,7 +215,9 @@ def _drive_arm(controller: str) -> Callable[[Simulation, int], None]:
             state["mid"], state["ee"] = 0.5 * (ee + base), ee
             state["far"] = ee / np.linalg.norm(ee) * 0.97 * sim.config.target_range
             state["id"] = sim.add_obstacle(state["mid"] + np.array([0.0, 0.0, 0.25]), 0.03)
-        for step, height in ((300, 0.16), (800, 0.13), (1300, 0.11)):
+        if 300 <= k < 800 and k % 10 == 0:
+            sim.move_obstacle(state["id"], state["mid"] + np.array([0.0, 0.0, 0.25 - 0.14e-3 * (k - 300)]), None)
+        for step, height in ((1000, 0.13), (1300, 0.11)):
             if k == step:
                 sim.move_obstacle(state["id"], state["mid"] + np.array([0.0, 0.0, height]), None)
         if k == 1800:

@@ -630,9 +630,18 @@ def test_tangent_cone_eq_8(lower, upper):
 
 def test_frozen_rate():
     """A frozen task's velocity reference is gain * (bound - sigma), at the bound it reached."""
-    assert frozen_rate(-1.2, -1.0, 1.0, 2.5) == pytest.approx(2.5 * 0.2)
-    assert frozen_rate(1.3, -1.0, 1.0, 2.5) == pytest.approx(2.5 * -0.3)
-    assert frozen_rate(1.0, -1.0, 1.0, 2.5) == 0.0
+    assert frozen_rate(-1.2, -1.0, 1.0, 2.5, -1.0, 1.0) == pytest.approx(2.5 * 0.2)
+    assert frozen_rate(1.3, -1.0, 1.0, 2.5, -1.0, 1.0) == pytest.approx(2.5 * -0.3)
+    assert frozen_rate(1.0, -1.0, 1.0, 2.5, -1.0, 1.0) == 0.0
+
+
+def test_frozen_rate_holds_inside_a_hysteresis_band():
+    """A task held by its hysteresis band (bounds in use -0.8, 0.8 inside its set's -1, 1) is held where it froze
+    between the two (rate zero: no pull out to the band's edge), and brought back to its own bound beyond it."""
+    assert frozen_rate(-0.9, -0.8, 0.8, 2.5, -1.0, 1.0) == 0.0
+    assert frozen_rate(0.85, -0.8, 0.8, 2.5, -1.0, 1.0) == 0.0
+    assert frozen_rate(-1.2, -0.8, 0.8, 2.5, -1.0, 1.0) == pytest.approx(2.5 * 0.2)
+    assert frozen_rate(1.3, -0.8, 0.8, 2.5, -1.0, 1.0) == pytest.approx(2.5 * -0.3)
 
 
 @pytest.mark.parametrize(

@@ -32,6 +32,7 @@ from tb_core.controller.stack_tasks import (
 from tb_core.robot.model import RobotModel, point_kinematics
 from tb_core.solvers.set_based import EqualityLevel, Level, SetBasedLevel, select_mode, solve_equalities
 from tb_core.tasks import TaskEval
+from tb_core.tasks.collision import avoidance_feedforward
 from tb_core.validation import all_finite
 
 
@@ -41,6 +42,7 @@ class Sensed(NamedTuple):
     evaluations: dict[str, TaskEval | None]
     proximity: Proximity | None
     manipulability: float
+    closing: float  # the critical pair's obstacle's speed toward the robot, n^T v_obstacle (0 for a link pair)
 
 
 class Ordered(NamedTuple):
@@ -89,8 +91,8 @@ class PhasedStep:
         sensed = self.sense(q, v, dt)
         levels = self.references(sensed, v)
         ordered = self.policy(sensed, levels)
-        command, mode, frozen = self.solve(ordered.levels, v)
-        return self.report(sensed, ordered, command, mode, frozen)
+        command, top, mode, frozen = self.solve(ordered.levels, v)
+        return self.report(sensed, ordered, command, top, mode, frozen)
 
     def sense(self, q: np.ndarray, v: np.ndarray, dt: float) -> Sensed:
         robot, c = self.c.robot, self.c.config
@@ -118,7 +120,11 @@ class PhasedStep:
         else:  # the stack's own manipulability task, if any
             ev = evaluations.get(self.c.manipulability_name)
         manipulability = math.nan if ev is None else float(ev.value[0])
-        return Sensed(evaluations, proximity, manipulability)
+        closing = 0.0
+        avoidance = self.c.avoidance
+        if avoidance is not None and evaluations[avoidance.name] is not None and proximity.obstacle >= 0:  # type: ignore[union-attr]
+            closing = avoidance.task.direction @ self.c.obstacles.velocities[proximity.obstacle]  # type: ignore[union-attr, attr-defined]
+        return Sensed(evaluations, proximity, manipulability, closing)
 
     def _backward_differences(
         self, evaluations: dict[str, TaskEval | None], v: np.ndarray, dt: float
@@ -148,6 +154,10 @@ class PhasedStep:
             if task.entry.enabled and ev is not None and in_stack(task, ev):
                 levels[task.name] = task_levels(task, ev, self.c.acceleration, v)
         avoidance = self.c.avoidance
+        if avoidance is not None and avoidance.name in levels:
+            levels[avoidance.name] = [
+                moving_obstacle(lv, avoidance, sensed.closing, v, self.c.acceleration) for lv in levels[avoidance.name]
+            ]
         if avoidance is not None and avoidance.entry.enabled and sensed.proximity is not None:
             ee = levels.get(avoidance.entry.ee_task)
             push = ee_repulsion(avoidance, sensed.proximity)
@@ -178,33 +188,26 @@ class PhasedStep:
             names, placement = [t.name for t in self.c.tasks if t.name in levels], None
         return Ordered([lv for name in names for lv in levels[name]], placement)
 
-    def solve(self, levels: list[Level], v: np.ndarray) -> tuple[np.ndarray, int, tuple[str, ...]]:
-        """The command (qdot or qddot), the set-based mode and the frozen tasks."""
+    def solve(self, levels: list[Level], v: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, int, tuple[str, ...]]:
+        """The command (qdot or qddot), the top level's own (at the acceleration level, below several levels), the
+        set-based mode and the frozen tasks."""
+        top = None
         c = self.c.config
         if self.c.acceleration:
             # TPM paper, eqs. 14-15: the null space of the stack damps the motion
             null_term = -c.null_space_damping * v
             if not levels:
-                return null_term, 0, ()
-            command = solve_equalities(
-                levels,
-                c.solver,
-                null_term,
-                eps=c.tpm.eps,  # type: ignore[arg-type]
-                lambda_max=c.tpm.lambda_max,
-            )
+                return null_term, None, 0, ()
+            damping = {"eps": c.tpm.eps, "lambda_max": c.tpm.lambda_max}
+            command = solve_equalities(levels, c.solver, null_term, **damping)  # type: ignore[arg-type]
+            if len(levels) > 1:
+                top = solve_equalities(levels[:1], c.solver, null_term, **damping)  # type: ignore[arg-type]
             mode, frozen = 0, ()
         elif not levels:
-            return np.zeros(self.c.robot.nv), 0, ()
+            return np.zeros(self.c.robot.nv), None, 0, ()
         else:
-            if self._frozen and self.c.held:
-                held = self.c.held
-                levels = [
-                    lv._replace(task=held[lv.name])
-                    if type(lv) is SetBasedLevel and lv.name in self._frozen and lv.name in held
-                    else lv
-                    for lv in levels
-                ]
+            if self.c.held:
+                levels = [self._with_hysteresis(lv) for lv in levels]
             result = select_mode(levels, c.solver, eps=c.tpm.eps, lambda_max=c.tpm.lambda_max)
             command, mode, frozen = result.command, result.mode, result.frozen
             self._frozen = frozen
@@ -213,10 +216,16 @@ class PhasedStep:
                 command = c.smoothing * v + (1.0 - c.smoothing) * command
         if not all_finite(command):
             raise FloatingPointError(f"{c.solver} returned a non-finite command {command.tolist()}")
-        return command, mode, frozen
+        return command, top, mode, frozen
 
     def report(
-        self, sensed: Sensed, ordered: Ordered, command: np.ndarray, mode: int, frozen: tuple[str, ...]
+        self,
+        sensed: Sensed,
+        ordered: Ordered,
+        command: np.ndarray,
+        top: np.ndarray | None,
+        mode: int,
+        frozen: tuple[str, ...],
     ) -> StepReport:
         order = tuple(lv.name for lv in ordered.levels if isinstance(lv, EqualityLevel) or lv.name in frozen)
         placement = ordered.placement
@@ -228,6 +237,7 @@ class PhasedStep:
             )
         return StepReport(
             command,
+            top,
             order,
             mode,
             frozen,
@@ -237,6 +247,15 @@ class PhasedStep:
             sensed.evaluations,
             self.c.tasks,
         )
+
+    def _with_hysteresis(self, lv: Level) -> Level:
+        """A set-based level whose task has a hysteresis: its set's own bounds as its reference, held by the band's
+        bounds while it was frozen at the last step."""
+        band = self.c.held.get(lv.name) if type(lv) is SetBasedLevel else None
+        if band is None:
+            return lv
+        lv = lv._replace(reference=(lv.task.lower, lv.task.upper))  # type: ignore[union-attr]
+        return lv._replace(task=band) if lv.name in self._frozen else lv
 
     def _evaluate(self, t: StackTask, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
         """This step's value, error, Jacobian and Jdot v of an entry; None when it cannot be measured now."""
@@ -306,6 +325,19 @@ def task_levels(t: StackTask, ev: TaskEval, acceleration: bool, v: np.ndarray) -
     task = t.task
     rate = task.acceleration_reference(ev, v) if acceleration else task.velocity_reference(ev)
     return [EqualityLevel(t.name, ev.jacobian, rate)]
+
+
+def moving_obstacle(lv: Level, t: AvoidanceStackTask, closing: float, v: np.ndarray, acceleration: bool) -> Level:
+    """The avoidance's level with the obstacle's motion: a set-based distance drifts at -closing; an equality's
+    reference gets the feed-forward of an approaching obstacle."""
+    if type(lv) is SetBasedLevel:
+        return lv._replace(drift=-closing)
+    if closing > 0.0:
+        direction = t.task.direction  # type: ignore[attr-defined]
+        relaxed = t.entry.form == "relaxed"
+        push = avoidance_feedforward(closing, direction, lv.jacobian, v, relaxed, acceleration)
+        return lv._replace(rate=lv.rate + push)  # type: ignore[union-attr]
+    return lv
 
 
 def ee_repulsion(t: AvoidanceStackTask, proximity: Proximity) -> np.ndarray | None:
