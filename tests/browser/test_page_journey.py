@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from support.browser import browser_context, project_to_page, wait
+from support.browser import browser_context, drag_target_along_x, project_to_page, wait
 
 from app.server import App, free_port
 from app.ui.geometry import quat_to_matrix
@@ -590,6 +590,68 @@ def test_status_says_what_the_mode_means(journey: Journey) -> None:
     )
     j.app.session.call("set_params", values={"controller": "tpm-paper"})
     wait(lambda: "no set-based tasks" in j.text(), what="the TPM's mode in words")
+
+
+# ---------------------------------------------------------------------- obstacles that move (issue 21)
+@pytest.mark.parametrize("controller", ["tpm-paper", "set-based"])
+def test_an_obstacle_dragged_onto_the_arm_at_rest_keeps_its_distance(journey: Journey, controller: str) -> None:
+    """In lwr-teleop with either controller, one sphere dragged with the mouse (its x arrow, about 0.1 m/s) from
+    0.3 m onto the elbow of the arm at rest: the state's critical distance stays at or above eps1 - 5 mm the whole
+    time, and the page draws the critical pair orange within eps2 and red within eps1, as the distance says."""
+    from app.ui.avoidance import ACTIVE, CLEAR, CLOSE
+    from tb_core.scenario import files as scenarios
+
+    j = journey
+    j.scenario("lwr-teleop")
+    j.app.session.call("set_params", values={"controller": controller})
+    for ob in j.snap.obstacles[1:]:
+        j.app.session.call("remove_obstacle", id=ob["id"])
+    oid = str(j.snap.obstacles[0]["id"])
+    j.app.session.call("move_obstacle", id=oid, position=[1.5, 1.5, 1.5])  # out of the way while the arm settles
+    time.sleep(3.0)
+    j.app.session.call("set_target", position=j.snap.ee_position.tolist())
+    time.sleep(1.0)
+    model = scenarios.build(scenarios.load_config("lwr-teleop")).robot
+    model.update(np.asarray(j.snap.q_pin, dtype=float))
+    elbow = model.placements[model.frame_id("dh3"), 9:12].copy()
+    j.app.session.call("move_obstacle", id=oid, position=(elbow - np.array([0.3, 0.0, 0.0])).tolist())
+    entry = next(e for e in j.snap.stack if e["kind"] == "avoidance")
+    eps1, eps2 = float(entry["eps1"]), float(entry["eps2"])
+    wait(lambda: j.snap.d_minimal > eps1, what="the sphere's start clear of the arm")
+    if not j.page.get_by_role("combobox", name="Selected obstacle", exact=True).is_visible():
+        j.open_folder("Obstacles")
+    j.choose("Selected obstacle", oid)
+    panel = j.app.ui.obstacles
+    wait(lambda: not panel._gizmos[oid].disable_axes, what="the sphere's arrows")
+
+    seen: list[tuple[float, Any]] = []
+    done = threading.Event()
+
+    def watch() -> None:
+        while not done.is_set():
+            seen.append((float(j.snap.d_minimal), j.app.ui.avoidance._color))
+            time.sleep(0.01)
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+
+    def position() -> np.ndarray:
+        return np.asarray(next(o for o in j.snap.obstacles if o["id"] == oid)["position"], dtype=float)
+
+    try:
+        moved = drag_target_along_x(j.page, _client(j), panel._gizmos[oid], position, length=0.3, steps=60)
+        time.sleep(1.0)
+    finally:
+        done.set()
+        watcher.join()
+    assert float(np.linalg.norm(moved - elbow)) < 0.15, f"the drag should bring the sphere onto the elbow: {moved}"
+    lowest = min(d for d, _ in seen)
+    assert lowest >= eps1 - 5e-3, f"{controller}: the critical distance went down to {lowest:.4f} m"
+    colours = {colour for _, colour in seen}
+    assert ACTIVE in colours or CLOSE in colours, f"the pair never turned orange or red: {colours}"
+    final = j.snap.d_minimal
+    expected = CLOSE if final < eps1 else ACTIVE if final < eps2 else CLEAR
+    wait(lambda: j.app.ui.avoidance._color == expected, what=f"the pair's colour for {final:.3f} m")
 
 
 # ---------------------------------------------------------------------- the console over a session

@@ -99,10 +99,16 @@ def project_to_page(page: Any, client: Any, point: np.ndarray) -> tuple[float, f
 
 
 def drag_target_along_x(
-    page: Any, client: Any, gizmo: Any, target: Callable[[], np.ndarray], length: float = 0.4
+    page: Any,
+    client: Any,
+    gizmo: Any,
+    target: Callable[[], np.ndarray],
+    length: float = 0.4,
+    steps: int = 10,
 ) -> np.ndarray:
-    """Drag the target gizmo `length` m along its x arrow with the mouse until `target()` (the session's target)
-    moves along it by more than 5 cm; that target, or the test fails."""
+    """Drag the target gizmo `length` m along its x arrow with the mouse, in `steps` moves 50 ms apart, until
+    `target()` (the session's target, or any gizmo's position) moves along it by more than 5 cm; that position, or
+    the test fails."""
     start = target().copy()
     # position first: the browser keeps its orbit offset when only the look-at point changes
     client.camera.position = start + np.array([0.0, -1.2, 2.2])
@@ -118,8 +124,8 @@ def drag_target_along_x(
         x1, y1 = project_to_page(page, client, start + (fraction * gizmo.scale + length) * axis)
         page.mouse.move(x0, y0)
         page.mouse.down()
-        for i in range(1, 11):
-            page.mouse.move(x0 + (x1 - x0) * i / 10, y0 + (y1 - y0) * i / 10)
+        for i in range(1, steps + 1):
+            page.mouse.move(x0 + (x1 - x0) * i / steps, y0 + (y1 - y0) * i / steps)
             time.sleep(0.05)
         page.mouse.up()
         time.sleep(0.5)
