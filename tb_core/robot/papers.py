@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
+from tb_core.resources import assets_dir
 from tb_core.robot.model import RobotModel
 from tb_core.scenario.schema import UrdfRobot
 
-ASSETS = Path(__file__).resolve().parents[2] / "assets"
-ROBOTS = ASSETS / "robots"
+ROBOTS = assets_dir() / "robots"
 
 # KUKA LWR IV, standard DH (TPM paper, section IV-A)
 LWR_D = (0.0, 0.0, 0.4, 0.0, 0.39, 0.0, 0.078)

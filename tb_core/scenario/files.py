@@ -10,7 +10,7 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from tb_core.robot.papers import ASSETS
+from tb_core.resources import asset_dirs, assets_dir
 from tb_core.scenario.keys import flat_keys, set_path
 from tb_core.scenario.schema import ScenarioConfig, parse
 
@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from tb_core.controller.setup import StackSetup, Stepper
     from tb_core.scenario.simulation import Simulation
 
-SCENARIOS = ASSETS / "scenarios"
+SCENARIOS = assets_dir() / "scenarios"
 # more folders of scenario files (os.pathsep-separated): `tb-demo serve --urdf` and `--scenario FILE` put theirs here,
 # where the loop's child process (spawned, with this environment) finds them too
 EXTRA_DIRS_ENV = "TB_DEMO_SCENARIO_DIRS"
@@ -32,6 +32,14 @@ def _folders() -> list[Path]:
 
 
 def _files() -> dict[str, Path]:
+    if not any(SCENARIOS.glob("*.json")):
+        # an install without its assets would list nothing (or only an added folder's files) and call every scenario
+        # unknown; `tb-demo run` and `tb-demo serve` report a LookupError as one line
+        tried = ", ".join(map(str, asset_dirs()))
+        raise LookupError(
+            f"no scenario files: {SCENARIOS} holds no *.json (tb-demo's assets are the first folder of {tried} that "
+            "exists: is assets/ installed?)"
+        )
     files: dict[str, Path] = {}
     for folder in reversed(_folders()):  # the project's own files win over a folder's of the same name
         files.update({p.stem: p for p in folder.glob("*.json")})
