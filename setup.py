@@ -1,7 +1,7 @@
 """The wheel's package layout; the metadata is in pyproject.toml.
 
 assets/ stays at the top of the repository and ships inside the wheel as `tb_core/assets`, where
-`tb_core.resources.assets_dir` finds it. pyproject.toml alone cannot say "every package found, plus this mapped
+`tb_core.scenario.assets.assets_dir` finds it. pyproject.toml alone cannot say "every package found, plus this mapped
 folder": setuptools' `packages` there is either a search or a list, never both; a search finds folders only where
 they lie (there is no `tb_core/assets` in the tree), and a list would have to be kept up by hand with each new package.
 """

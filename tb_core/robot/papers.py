@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tb_core.resources import assets_dir
 from tb_core.robot.model import RobotModel
+from tb_core.scenario.assets import assets_dir
 from tb_core.scenario.schema import UrdfRobot
 
 ROBOTS = assets_dir() / "robots"

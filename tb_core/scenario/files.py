@@ -10,7 +10,7 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from tb_core.resources import asset_dirs, assets_dir
+from tb_core.scenario.assets import asset_dirs, assets_dir
 from tb_core.scenario.keys import flat_keys, set_path
 from tb_core.scenario.schema import ScenarioConfig, parse
 

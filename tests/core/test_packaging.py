@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 import tb_core
-from tb_core import resources
+from tb_core.scenario import assets
 from tb_core.scenario import files as scenarios
 
 ROOT = Path(tb_core.__file__).resolve().parents[1]
@@ -21,7 +21,7 @@ def test_a_checkout_reads_the_assets_beside_its_sources(monkeypatch: pytest.Monk
     """In the repository (no `tb_core/assets` in it), the assets are the top-level assets/ and every scenario file in
     it is listed, under its file name."""
     monkeypatch.delenv(scenarios.EXTRA_DIRS_ENV, raising=False)
-    assert resources.assets_dir() == ROOT / "assets"
+    assert assets.assets_dir() == ROOT / "assets"
     assert scenarios.scenario_names() == sorted(p.stem for p in (ROOT / "assets" / "scenarios").glob("*.json"))
 
 
@@ -29,11 +29,11 @@ def test_an_installed_package_reads_its_own_copy(monkeypatch: pytest.MonkeyPatch
     """A package folder that carries `assets/` (as the wheel's `tb_core/` does) is read before the checkout's, and one
     that does not falls back to the checkout's."""
     package = tmp_path / "site-packages" / "tb_core"
-    monkeypatch.setattr(resources, "files", lambda _name: package)
-    assert resources.assets_dir() == ROOT / "assets"
+    monkeypatch.setattr(assets, "files", lambda _name: package)
+    assert assets.assets_dir() == ROOT / "assets"
     (package / "assets").mkdir(parents=True)
-    assert resources.assets_dir() == package / "assets"
-    assert resources.asset_dirs() == [package / "assets", ROOT / "assets"]
+    assert assets.assets_dir() == package / "assets"
+    assert assets.asset_dirs() == [package / "assets", ROOT / "assets"]
 
 
 def test_an_empty_catalogue_is_an_error_naming_where_it_looked(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
@@ -49,16 +49,16 @@ def test_an_empty_catalogue_is_an_error_naming_where_it_looked(monkeypatch: pyte
         scenarios.scenario_names()
     message = str(error.value)
     assert str(empty) in message
-    for place in resources.asset_dirs():
+    for place in assets.asset_dirs():
         assert str(place) in message
 
 
 def test_only_the_locator_names_the_assets_folder() -> None:
-    """No module of tb_core/ or app/ but `tb_core.resources` spells out the assets folder, so that a checkout and an
-    installed wheel read the same files."""
+    """No module of tb_core/ or app/ but `tb_core.scenario.assets` spells out the assets folder, so that a checkout
+    and an installed wheel read the same files."""
     spelled = []
     for path in sorted([*(ROOT / "tb_core").rglob("*.py"), *(ROOT / "app").rglob("*.py")]):
-        if path == ROOT / "tb_core" / "resources.py":
+        if path == ROOT / "tb_core" / "scenario" / "assets.py":
             continue
         strings = [
             n for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, ast.Constant) and isinstance(n.value, str)

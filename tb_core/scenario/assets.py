@@ -17,7 +17,7 @@ def asset_dirs() -> list[Path]:
     # pinocchio and glob open assets by path, so the package's copy counts only when the package is a folder on disk
     # (as pip installs it: wheels are unpacked); a zip member is not one
     shipped = [package / "assets"] if isinstance(package, Path) else []
-    return [*shipped, Path(__file__).resolve().parents[1] / "assets"]
+    return [*shipped, Path(__file__).resolve().parents[2] / "assets"]
 
 
 def assets_dir() -> Path:
