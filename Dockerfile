@@ -6,18 +6,20 @@ ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_
 # pinocchio's wheels link OpenMP's runtime, which slim images lack
 RUN apt-get update && apt-get install -y --no-install-recommends libgomp1 && rm -rf /var/lib/apt/lists/*
 
-# a non-root user owns nothing but its home; the source tree is read-only for it
+# a non-root user owns nothing but its home; the installed package is read-only for it
 RUN useradd --create-home --uid 10001 tb
-WORKDIR /opt/tb-demo
-COPY pyproject.toml README.md* ./
-COPY tb_core ./tb_core
-COPY app ./app
-COPY assets ./assets
-# editable install: tb_core finds assets/ next to itself in this tree; the robots extra for `--robot panda` etc.
-RUN python3 -m venv /opt/venv && /opt/venv/bin/pip install -e ".[robots]" && chmod -R a+rX /opt/tb-demo /opt/venv
+# the package installed as `pip install <repo>` installs it, from its wheel (assets/ inside, as tb_core/assets), so
+# the image runs what users run; the sources are dropped after. The robots extra for `--robot panda` etc.
+COPY pyproject.toml setup.py README.md /tmp/tb-demo/
+COPY tb_core /tmp/tb-demo/tb_core
+COPY app /tmp/tb-demo/app
+COPY assets /tmp/tb-demo/assets
+RUN python3 -m venv /opt/venv && /opt/venv/bin/pip install "/tmp/tb-demo[robots]" && rm -rf /tmp/tb-demo \
+  && chmod -R a+rX /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 
 USER tb
+WORKDIR /home/tb
 # numba's compile cache in the user's home, warmed at build time as that user: the server starts on compiled
 # kernels instead of compiling them (about a minute of CPU) on its first steps. numba uses a cache directory only
 # if it can write to it (it tries), so a cache warmed by root and read-only for this user would be ignored.
