@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from tb_core.scenario import files as scenarios
 from tb_core.scenario.simulation import Simulation
@@ -29,6 +30,7 @@ def drag_through_forearm(sim: Simulation, seconds: float, pass_seconds: float = 
     return float(d_min)
 
 
+@pytest.mark.slow
 def test_dragging_a_sphere_through_the_forearm_does_not_chatter() -> None:
     """lwr-teleop's set-based controller (avoidance at the top, hysteresis on every set-based task) while a sphere is
     dragged through the forearm for 20 s: fewer than 2 mode switches a second (the paper's rule, the same drag

@@ -79,6 +79,7 @@ def _entry(controller: dict[str, Any], name: str) -> dict[str, Any]:
     return next(e for e in controller["stack"] if e["name"] == name)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PAPER_SCENARIOS)
 def test_each_paper_scenario_runs_compiled_and_equals_its_phases_over_the_whole_run(name: str) -> None:
     """The papers' scenarios take the compiled step, and over the whole run its rows equal the phase-by-phase path's
@@ -141,6 +142,7 @@ def test_the_compiled_step_equals_the_phases_for_every_option_it_covers(variant:
     run_both(compiled, phased, 4000)
 
 
+@pytest.mark.slow
 def test_the_ee_repulsion_beside_an_entry_of_more_than_three_rows() -> None:
     """lwr-ellipse with a posture (7 rows) below its tasks, through the stretch where the EE repulsion (eq. 30)
     acts on the 3-row position task: the same rows on both paths."""
@@ -225,6 +227,7 @@ def _drive_arm(controller: str) -> Callable[[Simulation, int], None]:
     return edit
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", ["tpm-paper", "set-based"])
 @pytest.mark.parametrize("name", ["lwr-teleop", "panda-teleop", "ur5-teleop"])
 def test_teleoperated_arms_equal_their_phases_with_witness_points(name: str, controller: str) -> None:
@@ -251,6 +254,7 @@ def test_the_swimming_manipulator_teleoperated_equals_its_phases() -> None:
     assert compiled.mode_switches > 0, "the drive should switch set-based modes"
 
 
+@pytest.mark.slow
 def test_tasks_added_live_equal_their_phases() -> None:
     """lwr-teleop with the avoidance made the 3-D task, and tasks added by a viewer: an orientation and a posture to
     the TPM paper's controller, joint limits, a pose and a posture to the set-based one: the same rows and decisions

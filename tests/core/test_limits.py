@@ -53,6 +53,7 @@ def ee_position(sim: Simulation) -> np.ndarray:
     return sim.status().ee_position
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", LWR_CONTROLLERS)
 def test_unreachable_targets_in_every_direction(controller: str) -> None:
     """Targets 0.85 m out along every axis (beyond the 0.80 m reach) and at the shoulder, 4 s each: no limit
@@ -68,6 +69,7 @@ def test_unreachable_targets_in_every_direction(controller: str) -> None:
             np.testing.assert_allclose(ee_position(sim), [r_max, 0.0, 0.0], atol=5e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", LWR_CONTROLLERS)
 def test_target_jumping_one_metre_and_an_obstacle_dropped_on_the_ee(controller: str) -> None:
     """A target jumping 1 m back and forth (4 jumps, 3 s apart), then a sphere dropped onto the EE for 6 s: no limit
