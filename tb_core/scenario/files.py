@@ -37,8 +37,8 @@ def _files() -> dict[str, Path]:
         # unknown; `tb-demo run` and `tb-demo serve` report a LookupError as one line
         tried = ", ".join(map(str, asset_dirs()))
         raise LookupError(
-            f"no scenario files: {SCENARIOS} holds no *.json (tb-demo's assets are the first folder of {tried} that "
-            "exists: is assets/ installed?)"
+            f"no scenario files: {SCENARIOS} holds no *.json; tb-demo reads its assets from the first of these folders "
+            f"that exists: {tried} (is assets/ installed?)"
         )
     files: dict[str, Path] = {}
     for folder in reversed(_folders()):  # the project's own files win over a folder's of the same name
