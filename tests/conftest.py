@@ -30,7 +30,8 @@ def api(live_app: App) -> Iterator[httpx.Client]:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Mark by folder: tests/browser/ drives Chromium, tests/app/ starts servers (`-m "not browser and not server"`
-    is the library alone)."""
+    is the library alone). `slow` is a decorator on each long test instead: with it, `-m "not slow and not browser
+    and not server"` is the README's fast loop."""
     for item in items:
         parts = item.path.parts
         if "browser" in parts[-2:-1]:
