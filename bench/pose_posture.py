@@ -89,7 +89,7 @@ class CompiledPosePosture:
 
     def __init__(self, robot: RobotModel, rotation_d: np.ndarray) -> None:
         self.controller = pose_posture_controller(robot, rotation_d)
-        self.running = self.controller.running
+        self.stepper = self.controller.stepper
         self.pose = self.controller.by_name["pose"].task
         self.zero = np.zeros(robot.nv)  # the joint velocity, unread at the velocity level
         self.q = Q0.copy()
@@ -97,13 +97,13 @@ class CompiledPosePosture:
 
     def sense(self) -> None:
         self.pose.set_desired(ellipse(self.k * DT))
-        self.proximity = self.running.sense(self.q, self.zero)
+        self.proximity = self.stepper.sense(self.q, self.zero)
 
     def kernel(self) -> None:
-        self.solved = self.running.solve(DT, self.proximity)
+        self.solved = self.stepper.solve(DT, self.proximity)
 
     def report(self) -> None:
-        self._v = self.running.report(*self.solved, self.q, self.zero, DT).command
+        self._v = self.stepper.report(*self.solved, self.q, self.zero, DT).command
 
     def integrate(self) -> None:
         self.q = self.q + self._v * DT

@@ -38,7 +38,7 @@ class ControllerPhases:
     phases = ("schedule", "sense", "kernel", "report", "record")
 
     def __init__(self, sim: Simulation) -> None:
-        self.sim, self.step = sim, sim.controller.running
+        self.sim, self.step = sim, sim.controller.stepper
 
     def schedule(self) -> None:
         self.sim.apply_schedule()
@@ -52,7 +52,10 @@ class ControllerPhases:
 
     def report(self) -> None:
         """The saturation stage and the step's record."""
-        self.report_ = self.step.report(*self.solved, self.sim.q_pin(), self.sim.v, self.sim.dt)
+        q, v, dt = self.sim.q_pin(), self.sim.v, self.sim.dt
+        report = self.step.report(*self.solved, q, v, dt)
+        report.command = self.sim.controller.saturate(report.command, q, v, dt, report.top_command)
+        self.report_ = report
 
     def record(self) -> None:
         """The trace row and the integration."""
