@@ -173,7 +173,7 @@ class CompiledStep:
 
     def _plan_entries(self) -> None:
         """A plan row per entry, a row of sb_i / sb_f per set-based scalar, and where each entry's outputs go."""
-        c, tasks, nv = self.setup, self.setup.tasks, self.setup.robot.nv
+        setup, tasks, nv = self.setup, self.setup.tasks, self.setup.robot.nv
         T = len(tasks)
         self.plan_i, self.plan_f = np.zeros((T, N_PLAN_I), dtype=np.int64), np.zeros((T, N_PLAN_F))
         scalars = [sb for t in tasks if t.role == "set-based" for sb in t.set_based_tasks()]
@@ -184,19 +184,19 @@ class CompiledStep:
         self.level_names: list[list[str]] = []  # per entry, its levels' names (a joint limit's per joint)
         self.size, sb = 0, 0
         for k, t in enumerate(tasks):
-            row, frow = self.plan_i[k], self.plan_f[k]
-            row[I_KIND], row[I_ROLE], row[I_ENABLED] = _KINDS[t.kind], _ROLES[t.role], t.entry.enabled
-            row[I_SHARES] = next((j for j in range(k) if t.key is not None and tasks[j].key == t.key), -1)
-            rows = _plan_task(t, row, frow, self.frame_rows[k])
+            ints, floats = self.plan_i[k], self.plan_f[k]
+            ints[I_KIND], ints[I_ROLE], ints[I_ENABLED] = _KINDS[t.kind], _ROLES[t.role], t.entry.enabled
+            ints[I_SHARES] = next((j for j in range(k) if t.key is not None and tasks[j].key == t.key), -1)
+            rows = _plan_task(t, ints, floats, self.frame_rows[k])
             names = [s.name for s in t.set_based_tasks()] if t.role == "set-based" else [t.name]
             self.level_names.append(names)
             if t.role == "set-based":
-                row[I_SB0], row[I_N_SB] = sb, len(names)
+                ints[I_SB0], ints[I_N_SB] = sb, len(names)
                 for s in t.set_based_tasks():
-                    self._plan_set_based(sb, s, c.held.get(s.name))
+                    self._plan_set_based(sb, s, setup.held.get(s.name))
                     sb += 1
             for key, n in ((O_VALUE, rows), (O_ERROR, rows), (O_J, rows * nv), (O_JDOT, rows)):
-                row[key] = self.size
+                ints[key] = self.size
                 self.size += n
         self.rows = self.plan_i[:, I_ROWS].tolist()
         self.roles = self.plan_i[:, I_ROLE].tolist()
@@ -324,22 +324,22 @@ class CompiledStep:
 
     def sense(self, q: np.ndarray, v: np.ndarray) -> Proximity | None:
         """Pinocchio's kinematics, the entries' inputs, and the distances when python-fcl measures them."""
-        c, robot = self.setup, self.setup.robot
-        robot.update(q, v, with_jdot=c.with_jdot)
+        setup, robot = self.setup, self.setup.robot
+        robot.update(q, v, with_jdot=setup.with_jdot)
         for feed in self._feeds:
             feed(self.inputs)
-        if c.distances is None or self.fixed_points is not None:
+        if setup.distances is None or self.fixed_points is not None:
             return None
-        e = c.avoidance.entry  # type: ignore[union-attr]
-        return c.distances.measure(robot, c.obstacles, e.eps2, e.eps_ee, always_normal=e.role == "set-based")
+        e = setup.avoidance.entry  # type: ignore[union-attr]
+        return setup.distances.measure(robot, setup.obstacles, e.eps2, e.eps_ee, always_normal=e.role == "set-based")
 
     def solve(self, dt: float, proximity: Proximity | None) -> tuple[np.ndarray, list[int], Proximity | None]:
         """The kernel: every entry evaluated, the references, the policy and the solve, into (out, codes)."""
-        c, robot = self.setup, self.setup.robot
+        setup, robot = self.setup, self.setup.robot
         prox_i, prox_f = (_NO_PROXIMITY_I, _NO_PROXIMITY_F) if proximity is None else _pack_proximity(proximity)
         out, codes = np.empty(self.size), np.zeros(self.codes_size, dtype=np.int64)
         Rb = robot.base_rotation() if robot.root != "fixed" else _IDENTITY
-        obstacles = c.obstacles
+        obstacles = setup.obstacles
         stack_kernel(
             robot.placements,
             robot.joint_jacobians,
@@ -377,7 +377,7 @@ class CompiledStep:
         if code[K_BAD_REPULSION]:
             magnitude = out[self.at_scalars][S_MAGNITUDE]
             raise ValueError(
-                f"{c.avoidance.name}: bad repulsion direction "  # type: ignore[union-attr]
+                f"{setup.avoidance.name}: bad repulsion direction "  # type: ignore[union-attr]
                 f"{out[self.at_normal].tolist()} or magnitude {magnitude}"
             )
         return out, code, proximity
@@ -386,10 +386,10 @@ class CompiledStep:
         self, out: np.ndarray, code: list[int], proximity: Proximity | None, q: np.ndarray, v: np.ndarray, dt: float
     ) -> StepReport:
         """The saturated command and the step's record, as views of `out`."""
-        c = self.setup
+        setup = self.setup
         command = out[self.at_command]
         if not all_finite(command):
-            raise FloatingPointError(f"{c.config.solver} returned a non-finite command {command.tolist()}")
+            raise FloatingPointError(f"{setup.config.solver} returned a non-finite command {command.tolist()}")
         evaluations, proximity = self._evaluations(out, code, proximity)
         # the solved stack: every equality level and the frozen set-based ones, top first
         names, roles = self.level_names, self.roles
@@ -404,8 +404,8 @@ class CompiledStep:
                 frozen.append(name)
         placement = code[K_PLACEMENT]
         if placement < 0:
-            avoid = c.avoidance
-            placement = CA_NONE if avoid is None else avoidance_placement(order, avoid.name, c.position_name)
+            avoid = setup.avoidance
+            placement = CA_NONE if avoid is None else avoidance_placement(order, avoid.name, setup.position_name)
         manipulability = out[self.at_scalars][S_MANIPULABILITY]
         return StepReport(
             command,
@@ -417,7 +417,7 @@ class CompiledStep:
             placement,
             float(manipulability),
             evaluations,
-            c.tasks,
+            setup.tasks,
         )
 
     def _evaluations(
@@ -489,36 +489,36 @@ def _pack_proximity(p: Proximity) -> tuple[np.ndarray, np.ndarray]:
     return np.array(flags, dtype=np.int64), f
 
 
-def _plan_task(t: StackTask, row: np.ndarray, frow: np.ndarray, frame_rows: np.ndarray) -> int:
+def _plan_task(t: StackTask, ints: np.ndarray, floats: np.ndarray, frame_rows: np.ndarray) -> int:
     """Fill an entry's plan rows and the rows it takes of its frame's Jacobian; the number of rows of its
     evaluation."""
     task = t.task
     if task is not None:
-        frow[F_KP], frow[F_KD], frow[F_K] = task.gain, task.damping, task.velocity_gain
+        floats[F_KP], floats[F_KD], floats[F_K] = task.gain, task.damping, task.velocity_gain
     if t.kind in ("position", "base_position"):
-        row[I_FRAME], row[I_ROWS] = task.frame_id, len(task.axes)  # type: ignore[attr-defined]
-        row[I_FRAME_ROWS], frame_rows[: len(task.axes)] = len(task.axes), task.axes  # type: ignore[attr-defined]
+        ints[I_FRAME], ints[I_ROWS] = task.frame_id, len(task.axes)  # type: ignore[attr-defined]
+        ints[I_FRAME_ROWS], frame_rows[: len(task.axes)] = len(task.axes), task.axes  # type: ignore[attr-defined]
         if task.reach is not None:  # type: ignore[attr-defined]
-            row[I_REACH] = 1
-            frow[F_REACH : F_REACH + 3], frow[F_REACH_MIN], frow[F_REACH_MAX] = task.reach  # type: ignore[attr-defined]
+            ints[I_REACH] = 1
+            floats[F_REACH : F_REACH + 3], floats[F_REACH_MIN], floats[F_REACH_MAX] = task.reach  # type: ignore[attr-defined]
     elif t.kind in ("planar_pose", "orientation"):
-        row[I_FRAME], row[I_ROWS] = task.frame_id, 3  # type: ignore[attr-defined]
+        ints[I_FRAME], ints[I_ROWS] = task.frame_id, 3  # type: ignore[attr-defined]
     elif t.kind == "pose":
-        row[I_FRAME], row[I_ROWS] = task.frame_id, 6  # type: ignore[attr-defined]
+        ints[I_FRAME], ints[I_ROWS] = task.frame_id, 6  # type: ignore[attr-defined]
     elif t.kind == "posture":
-        row[I_FRAME], row[I_FIRST_JOINT], row[I_ROWS] = task.q_offset, task.n_base, task.dim  # type: ignore[attr-defined]
+        ints[I_FRAME], ints[I_FIRST_JOINT], ints[I_ROWS] = task.q_offset, task.n_base, task.dim  # type: ignore[attr-defined]
     elif t.kind == "pointing":
-        row[I_FRAME], row[I_ROWS] = task.frame_id, 1  # type: ignore[attr-defined]
-        frow[F_AXIS : F_AXIS + 3] = task.axis_local  # type: ignore[attr-defined]
+        ints[I_FRAME], ints[I_ROWS] = task.frame_id, 1  # type: ignore[attr-defined]
+        floats[F_AXIS : F_AXIS + 3] = task.axis_local  # type: ignore[attr-defined]
     elif t.kind == "manipulability":
-        row[I_FRAME], row[I_ROWS], row[I_MEASURE] = task.frame_id, 1, MEASURES[task.measure]  # type: ignore[attr-defined]
-        row[I_FIRST_JOINT] = task.joints.start  # type: ignore[attr-defined]
-        row[I_FRAME_ROWS], frame_rows[: len(task.rows)] = len(task.rows), task.rows  # type: ignore[attr-defined]
+        ints[I_FRAME], ints[I_ROWS], ints[I_MEASURE] = task.frame_id, 1, MEASURES[task.measure]  # type: ignore[attr-defined]
+        ints[I_FIRST_JOINT] = task.joints.start  # type: ignore[attr-defined]
+        ints[I_FRAME_ROWS], frame_rows[: len(task.rows)] = len(task.rows), task.rows  # type: ignore[attr-defined]
     elif t.kind == "joint_limits":
-        row[I_ROWS] = len(t.set_based_tasks())
+        ints[I_ROWS] = len(t.set_based_tasks())
     else:  # avoidance
-        row[I_ROWS] = 1 if t.entry.form == "relaxed" else 3
-    return int(row[I_ROWS])
+        ints[I_ROWS] = 1 if t.entry.form == "relaxed" else 3
+    return int(ints[I_ROWS])
 
 
 def _feed(t: StackTask, k: int, rate: int, acceleration: int, direction: int) -> Any:
@@ -595,9 +595,9 @@ def stack_kernel(
     inputs: np.ndarray,
     cp_frames: np.ndarray,
     cp_offsets: np.ndarray,
-    O: np.ndarray,
+    centres: np.ndarray,
     radii: np.ndarray,
-    V_o: np.ndarray,
+    velocities: np.ndarray,
     prox_i: np.ndarray,
     prox_f: np.ndarray,
     prev_J: np.ndarray,
@@ -624,7 +624,7 @@ def stack_kernel(
             placements,
             cp_frames,
             cp_offsets,
-            O,
+            centres,
             radii,
             eps2,
             eps_ee,
@@ -749,7 +749,7 @@ def stack_kernel(
                 return
             av_evaluated = True
             if obstacle >= 0:
-                closing = direction @ V_o[obstacle]
+                closing = direction @ velocities[obstacle]
             p_c, _, J_c, jdot_c = point_kinematics(
                 placements[frame], J_world, dJ_world, v, supports[frame], offset, with_jdot
             )
