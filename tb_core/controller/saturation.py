@@ -1,14 +1,16 @@
-"""The saturation stage: the solver's command clipped joint by joint to what the robot can do (issue 13).
+"""The saturation stage: the solver's command brought within what the robot can do.
 
 Per velocity coordinate i, with position limits [q_lo, q_hi] (the URDF's, shrunk by a margin), speed limit V and
-acceleration limit A, the command is clipped to the interval that keeps, after one step of the integrator
+acceleration limit A, the command must lie in the interval that keeps, after one step of the integrator
 (`tb_core.scenario.simulation.integrate_joints`):
 - |qddot| <= A, |qdot| <= V;
 - qdot inside the braking curve |qdot| <= sqrt(2 A_b d) of the distance d left to a position limit, so that the joint
   can always stop before it. A_b = A / 2 leaves half the deceleration in hand for the discretisation (a joint on
   the curve braking at A stays on it: the curve is viable).
-When the bounds conflict (a joint already past its curve), braking at A wins. The papers' scenarios run without
-this stage; it changes nothing while every bound is slack.
+When the bounds conflict (a joint already past its curve), braking at A wins. A command outside is clipped joint by
+joint, or, given the top level's own command, moved toward it just enough to fit, so that the top level of the
+stack is kept whole (see `Saturation.clip`). The papers' scenarios run without this stage; it changes nothing while
+every bound is slack.
 """
 
 from __future__ import annotations
