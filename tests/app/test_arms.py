@@ -439,9 +439,9 @@ def _local(robot: object, frame_id: int, point: np.ndarray) -> np.ndarray:
     return row[:9].reshape(3, 3) @ (point - row[9:12])
 
 
-def _fold(name: str, controller: str, self_collision: bool) -> float:
-    """No obstacles: the target dragged at 0.1 m/s from the EE to FOLDING[name] on the reach
-    shell's inner radius and held 1 s; the smallest measured-pair distance over the run (fcl, every pair)."""
+def _fold(name: str, controller: str, self_collision: bool, direction: np.ndarray | None = None) -> float:
+    """No obstacles: the target dragged at 0.1 m/s from the EE to `direction` (FOLDING[name] unless given) on the
+    reach shell's inner radius and held 1 s; the smallest measured-pair distance over the run (fcl, every pair)."""
     sim = arm_sim(name, controller)
     robot = sim.robot
     if not self_collision:
@@ -451,7 +451,8 @@ def _fold(name: str, controller: str, self_collision: bool) -> float:
         )
         sim.controller.configure(sim.controller.config)
     reach = sim.controller.by_name["position"].entry.reach
-    direction = np.asarray(FOLDING[name]) / np.linalg.norm(FOLDING[name])
+    direction = np.asarray(FOLDING[name] if direction is None else direction, dtype=float)
+    direction = direction / np.linalg.norm(direction)
     target = np.asarray(reach.center) + reach.r_min * direction
     ee = sim.status().ee_position
     seconds = float(np.linalg.norm(target - ee)) / 0.1
@@ -474,6 +475,22 @@ def test_set_based_self_collision_keeps_eps1_between_links(name: str) -> None:
     eps1 = scenarios.load_config(f"{name}-teleop")["controllers"]["set-based"]["stack"][1]["eps1"]
     assert _fold(name, "set-based", self_collision=True) >= eps1 - 5e-3
     assert _fold(name, "set-based", self_collision=False) < eps1 - 5e-3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ARMS)
+def test_set_based_self_collision_holds_in_eight_folding_directions(name: str) -> None:
+    """Set-based controller, the target dragged at 0.1 m/s to eight points of the reach shell's inner radius (the
+    folding direction turned about the vertical in steps of 45 degrees): every measured self pair stays at or above
+    eps1 - 5 mm in every run."""
+    eps1 = scenarios.load_config(f"{name}-teleop")["controllers"]["set-based"]["stack"][1]["eps1"]
+    fold = np.asarray(FOLDING[name], dtype=float)
+    lowest = {}
+    for k in range(8):
+        c, s = np.cos(k * np.pi / 4), np.sin(k * np.pi / 4)
+        direction = np.array([c * fold[0] - s * fold[1], s * fold[0] + c * fold[1], fold[2]])
+        lowest[45 * k] = _fold(name, "set-based", self_collision=True, direction=direction)
+    assert min(lowest.values()) >= eps1 - 5e-3, f"{name}: the smallest self distance per direction (deg): {lowest}"
 
 
 def test_tpm_self_collision_keeps_the_ur5_wrist_off_its_forearm() -> None:
