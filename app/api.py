@@ -26,11 +26,21 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.middleware.gzip import GZipMiddleware
 from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from fastapi.routing import APIRoute
-from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, TypeAdapter, ValidationError, create_model
+from pydantic import (
+    AllowInfNan,
+    BaseModel,
+    ConfigDict,
+    Field,
+    FiniteFloat,
+    TypeAdapter,
+    ValidationError,
+    create_model,
+)
+from pydantic import Strict as StrictType
 
 from app import viser_proxy, visitor_routes
 from app.access import MAX_BODY, AccessMiddleware, AccessPolicy
-from app.session import SPEED_RANGE, LoopHealth, Session, SessionError, Snapshot
+from app.session import MAX_TASKS, SPEED_RANGE, LoopHealth, Session, SessionError, Snapshot
 from app.viser_proxy import VISER_INDEX
 from app.visitors import SeatsTakenError, Visitors, visit_path, watch_path
 from tb_core.collision.obstacles import MAX_OBSTACLES, MAX_RADIUS
@@ -51,8 +61,19 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+# Bounds of what a request may ask of a loop (each refused with a 422 naming it): a coordinate is a JSON number
+# (not a numeric string) of at most MAX_COORDINATE metres, an obstacle lies within SCENE_SCALE times the scenario's
+# reach of the base frame's origin, a params body has at most MAX_PARAMS entries, a step command at most MAX_STEPS.
+MAX_COORDINATE = 1000.0
+SCENE_SCALE = 2.0
+MAX_PARAMS = 128
+MAX_STEPS = 1000  # a batch of steps holds the loop: 1000 take 0.1-0.3 s
+MAX_NAMED = 10  # unknown parameters named in one 422 (the rest are counted): its size does not grow with the body
+Coordinate = Annotated[float, StrictType(), AllowInfNan(False), Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
+
+
 class TargetIn(Strict):
-    position: list[FiniteFloat] = Field(
+    position: list[Coordinate] = Field(
         min_length=2,
         max_length=3,
         description=(
@@ -60,10 +81,10 @@ class TargetIn(Strict):
         ),
     )
     heading: FiniteFloat | None = Field(None, description="planar heading in radians (swimming manipulator)")
-    direction: list[FiniteFloat] | None = Field(
+    direction: list[Coordinate] | None = Field(
         None, min_length=3, max_length=3, description="pointing direction (LWR), need not be unit"
     )
-    orientation: list[FiniteFloat] | None = Field(
+    orientation: list[Coordinate] | None = Field(
         None, min_length=4, max_length=4, description="quaternion wxyz; its z axis is the pointing direction"
     )
 
@@ -72,16 +93,19 @@ class ObstacleIn(Strict):
     model_config = ConfigDict(
         extra="forbid",
         json_schema_extra={
-            "description": f"A new sphere obstacle; a scene holds at most {MAX_OBSTACLES} (422 beyond)."
+            "description": (
+                f"A new sphere obstacle; a scene holds at most {MAX_OBSTACLES}, each within {SCENE_SCALE:g} times "
+                "`target_range` of the base frame's origin (422 beyond)."
+            )
         },
     )
 
-    position: list[FiniteFloat] = Field(min_length=3, max_length=3)
+    position: list[Coordinate] = Field(min_length=3, max_length=3)
     radius: FiniteFloat = Field(0.05, ge=0.0, le=MAX_RADIUS)
 
 
 class ObstacleMove(Strict):
-    position: list[FiniteFloat] | None = Field(None, min_length=3, max_length=3)
+    position: list[Coordinate] | None = Field(None, min_length=3, max_length=3)
     radius: FiniteFloat | None = Field(None, ge=0.0, le=MAX_RADIUS)
 
 
@@ -149,7 +173,7 @@ class ScenarioIn(Strict):
 
 
 class StepIn(Strict):
-    n: int = Field(1, ge=1, le=10000)
+    n: int = Field(1, ge=1, le=MAX_STEPS)
 
 
 class SpeedIn(Strict):
@@ -248,6 +272,8 @@ LoopHealthOut = _model_of(LoopHealth)
 
 class VisitorLoopOut(BaseModel):
     scenario: str
+    alive: bool
+    reason: str | None = Field(description="why it is not alive")
     rate_hz: float
     step_us_median: float
     overruns: int
@@ -263,7 +289,9 @@ class VisitorsLoadOut(BaseModel):
 
 
 class HealthOut(BaseModel):
-    """`ok` (200) while a loop runs; `error` (503) with the reason while none does."""
+    """`ok` (200) while every loop it answers for published within `STALE_AFTER` (1 s; a paused loop publishes
+    every 0.25 s): the shared one and, per visitor, every seated session's; `error` (503) with the reason while one
+    is dead, being restarted, stopped or wedged."""
 
     status: Literal["ok", "error"]
     reason: str | None
@@ -325,11 +353,17 @@ _TASK_ENTRY: TypeAdapter[Any] = TypeAdapter(cfg.TaskEntry)
 def check_params(snap: Snapshot, values: dict[str, Any]) -> None:
     """Each new value against its field in the scenario schema (`tb_core.scenario.schema`, where the bounds are
     declared), so that a bad one is a 422 naming it before it reaches the loop."""
+    if len(values) > MAX_PARAMS:
+        raise HTTPException(422, f"body: at most {MAX_PARAMS} parameters at once, got {len(values)}")
     entries = {e["name"]: e for e in snap.stack}
     bad = []
+    unknown = [key for key in values if key not in snap.params]
+    if unknown:  # named once, the list of parameters once: the answer does not grow with the attack
+        more = f" and {len(unknown) - MAX_NAMED} more" if len(unknown) > MAX_NAMED else ""
+        named = ", ".join(repr(_short(k)) for k in unknown[:MAX_NAMED])
+        bad.append(f"unknown parameters {named}{more}; parameters are {sorted(snap.params)}")
     for key, value in values.items():
         if key not in snap.params:
-            bad.append(f"{key}: unknown parameter; parameters are {sorted(snap.params)}")
             continue
         name, _, path = key.partition(".")
         field = cfg.ControllerConfig.model_fields.get(key)
@@ -343,11 +377,16 @@ def check_params(snap: Snapshot, values: dict[str, Any]) -> None:
                 set_path(entry, path, value)
                 _TASK_ENTRY.validate_python(entry)
         except ValidationError as exc:
-            bad.append(f"{key}: {exc.errors()[0]['msg']}, got {value!r}")
+            bad.append(f"{key}: {exc.errors()[0]['msg']}, got {_short(value)!r}")
         except ValueError as exc:
-            bad.append(f"{key}: {exc}, got {value!r}")
+            bad.append(f"{key}: {exc}, got {_short(value)!r}")
     if bad:
         raise HTTPException(422, "; ".join(bad))
+
+
+def _short(value: Any, limit: int = 40) -> Any:
+    """A string as an error message quotes it: at most `limit` characters of it."""
+    return value[:limit] + "..." if isinstance(value, str) and len(value) > limit else value
 
 
 def placement_order(snap: Snapshot, placement: dict[str, str]) -> list[str]:
@@ -428,14 +467,29 @@ async def validation_error(_: Request, exc: RequestValidationError) -> JSONRespo
 
 
 @router.get("/api/health", response_model=HealthOut, responses={503: {"model": HealthOut}, **errors(400)})
-def health(request: Request, session: SessionDep) -> Any:
-    """200 while the loop runs; 503 while none does (being restarted, or given up after dying too often)."""
+async def health(request: Request, session: SessionDep) -> Any:
+    """200 while every loop it answers for is alive; 503 while one is dead, being restarted, given up after dying
+    too often, stopped or wedged. Async: it reads what the loops published and never waits for a worker thread
+    that a flood of commands may be holding."""
     snap, supervisor = session.snapshot, session.health
     fault = None if snap.fault is None else snap.fault.__dict__
+    reason = supervisor.reason
+    visitors: Visitors | None = request.app.state.visitors
+    load = None
+    if visitors is not None and "session_id" not in request.path_params:
+        load = visitors.load()
+        down = [
+            f"visitor session {i} of {load['sessions']} ({p['scenario']}): {p['reason']}"
+            for i, p in enumerate(load["per_session"], 1)
+            if not p["alive"]
+        ]
+        if down:
+            reason = "; ".join(([f"shared session: {reason}"] if reason else []) + down)
+    alive = reason is None
     body = json_safe(
         {
-            "status": "ok" if supervisor.running else "error",
-            "reason": supervisor.reason,
+            "status": "ok" if alive else "error",
+            "reason": reason,
             "clients": request.app.state.clients(),
             "scenario": snap.scenario,
             "paused": snap.paused,
@@ -444,10 +498,9 @@ def health(request: Request, session: SessionDep) -> Any:
             "supervisor": dataclasses.asdict(supervisor),
         }
     )
-    visitors: Visitors | None = request.app.state.visitors
-    if visitors is not None and "session_id" not in request.path_params:
-        body["visitors"] = json_safe(visitors.load())
-    return body if supervisor.running else JSONResponse(body, status_code=503)
+    if load is not None:
+        body["visitors"] = json_safe(load)
+    return body if alive else JSONResponse(body, status_code=503)
 
 
 @router.get("/api/state", response_model=StateOut, responses=READ)
@@ -502,8 +555,18 @@ def get_obstacles(session: SessionDep) -> list[dict[str, Any]]:
 def post_obstacle(body: ObstacleIn, session: SessionDep) -> dict[str, Any]:
     if len(session.snapshot.obstacles) >= MAX_OBSTACLES:
         raise HTTPException(422, f"obstacles: a scene holds at most {MAX_OBSTACLES}; remove one first")
+    in_scene(session.snapshot, body.position)
     obstacle_id = call(session, "add_obstacle", position=list(body.position), radius=body.radius)
     return {"id": obstacle_id, "obstacles": json_safe(list(session.snapshot.obstacles))}
+
+
+def in_scene(snap: Snapshot, position: list[float]) -> None:
+    """A 422 unless an obstacle at `position` lies in the scene: within SCENE_SCALE times the reach of the origin."""
+    bound = SCENE_SCALE * snap.target_range
+    if math.hypot(*position) > bound:
+        raise HTTPException(
+            422, f"position: {position} is outside the scene (> {bound:g} m from the base frame's origin)"
+        )
 
 
 def known_obstacle(session: Session, obstacle_id: str) -> None:
@@ -515,6 +578,8 @@ def known_obstacle(session: Session, obstacle_id: str) -> None:
 @router.put("/api/obstacles/{obstacle_id}", response_model=list[ObstacleOut], responses={**COMMAND, **errors(404)})
 def put_obstacle(obstacle_id: str, body: ObstacleMove, session: SessionDep) -> list[dict[str, Any]]:
     known_obstacle(session, obstacle_id)
+    if body.position is not None:
+        in_scene(session.snapshot, body.position)
     call(session, "move_obstacle", id=obstacle_id, position=body.position, radius=body.radius)
     return json_safe(list(session.snapshot.obstacles))
 
@@ -531,6 +596,8 @@ def put_tasks(body: list[dict[str, Any]] | TasksIn, session: SessionDep) -> Any:
     """A list makes the whole stack (top first, entries as `GET /api/tasks` gives them) and answers the new stack;
     an object reorders (`order`), enables (`enabled`) or moves set-based tasks (`placement`) and answers the state."""
     if isinstance(body, list):
+        if len(body) > MAX_TASKS:
+            raise HTTPException(422, f"stack: at most {MAX_TASKS} tasks, got {len(body)}")
         call(session, "set_tasks", stack=body)
         return list(session.snapshot.stack)
     order = body.order

@@ -84,6 +84,13 @@ def main(argv: list[str] | None = None) -> int:
         default=600.0,
         help="seconds before an idle visitor's session is closed (default 600)",
     )
+    serve.add_argument(
+        "--page-grace",
+        type=float,
+        default=60.0,
+        help="seconds a visitor's session keeps its seat once its pages have all closed, with no request or stream "
+        "(default 60)",
+    )
 
     args = parser.parse_args(argv)
     logging.basicConfig(
@@ -117,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         sessions=args.sessions,
         max_sessions=args.max_sessions,
         idle_timeout=args.idle_timeout,
+        page_grace=args.page_grace,
     )
     # the server and its loop processes are stopped; the interpreter's teardown (joining viser's callback threads,
     # one of which may wait on the loop) can take seconds that SIGTERM does not have

@@ -25,10 +25,11 @@ import viser
 from app import stream
 from app.access import WILDCARD_HOSTS, AccessPolicy, is_loopback
 from app.api import create_app
+from app.limits import MAX_FRAME
 from app.session import Mode, Session
 from app.ui import UI
 from app.ui.visitor_pages import VisitorPages
-from app.visitors import IDLE_TIMEOUT, Visitors
+from app.visitors import IDLE_TIMEOUT, PAGE_GRACE, Visitors
 from tb_core.scenario import files as scenarios
 
 SessionsMode = Literal["shared", "per-visitor"]
@@ -64,6 +65,7 @@ class App:
         sessions: SessionsMode = "shared",
         max_sessions: int | None = None,
         idle_timeout: float = IDLE_TIMEOUT,
+        page_grace: float = PAGE_GRACE,
     ) -> None:
         if sessions not in ("shared", "per-visitor"):
             raise ValueError(f"sessions must be 'shared' or 'per-visitor', got {sessions!r}")
@@ -79,7 +81,11 @@ class App:
         try:
             if sessions == "per-visitor":
                 self.visitors = Visitors(
-                    max_sessions=max_sessions, idle_timeout=idle_timeout, test_hooks=test_hooks, realtime=realtime
+                    max_sessions=max_sessions,
+                    idle_timeout=idle_timeout,
+                    page_grace=page_grace,
+                    test_hooks=test_hooks,
+                    realtime=realtime,
                 )
             # viser prints a banner with its internal port, which is not the one to open: keep it off the terminal
             with contextlib.redirect_stdout(io.StringIO()):
@@ -107,6 +113,7 @@ class App:
                 port=port,
                 log_level="warning",
                 ws_per_message_deflate=False,
+                ws_max_size=MAX_FRAME,  # refused from the frame's header, before its payload is read
                 lifespan="off",
                 timeout_graceful_shutdown=SHUTDOWN_GRACE,
             )
@@ -232,6 +239,7 @@ def serve(
     sessions: SessionsMode | None = None,
     max_sessions: int | None = None,
     idle_timeout: float = IDLE_TIMEOUT,
+    page_grace: float = PAGE_GRACE,
 ) -> int:
     """Run the live server; the exit code of `tb-demo serve`. Sessions are shared on loopback (one person drives,
     a room watches) and per visitor elsewhere, unless told."""
@@ -253,7 +261,14 @@ def serve(
     try:
         sessions = sessions or ("shared" if is_loopback(host) else "per-visitor")
         app = App(
-            host, port, scenario, policy=policy, sessions=sessions, max_sessions=max_sessions, idle_timeout=idle_timeout
+            host,
+            port,
+            scenario,
+            policy=policy,
+            sessions=sessions,
+            max_sessions=max_sessions,
+            idle_timeout=idle_timeout,
+            page_grace=page_grace,
         )
     except (ValueError, OSError) as exc:
         print(f"tb-demo serve: {exc}", file=sys.stderr)

@@ -18,7 +18,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field, replace
 from multiprocessing.connection import Connection
@@ -47,10 +47,24 @@ SNAPSHOT_PERIOD = 0.01  # s of simulated time between published snapshots while 
 TRACE_SECONDS = 60.0  # a live run keeps between half and all of this much trace (Trace.max_rows drops half)
 STATS_WINDOW = 2000  # steps in the rolling step-time and period statistics
 SPEED_RANGE = (0.05, 10.0)
+# A live loop's bounds, so that its step fits its period: at most MAX_STEP_RATE steps a second (the speed factor of a
+# 1 kHz scenario is at most 4), and a stack of at most MAX_TASKS tasks (the scenarios have 3 or 4; lwr-teleop with
+# 8 steps in 120-270 us median on the 2-core VM, with 16 in 30-80 ms)
+MAX_STEP_RATE = 4000.0
+MAX_TASKS = 8
 START_TIMEOUT = 60.0  # s for a new loop to publish its first snapshot
 MAX_DEATHS, DEATH_WINDOW = 5, 60.0  # a loop that dies this often within this many seconds is not restarted
 REFUSAL_GRACE = 0.5  # s a caller waits past its timeout for the loop's refusal of the late command
 STREAM_TARGET = "stream_target"  # the op of a streamed target (`Session.stream_target`)
+# Liveness. A running loop publishes every SNAPSHOT_PERIOD of simulated time (10 ms at speed 1, 200 ms at the lowest
+# speed), a paused one every HEARTBEAT: a loop whose latest snapshot is older than STALE_AFTER is not alive
+# (stopped, wedged in a step, or its host is), and one silent for STUCK_AFTER is killed and restarted like a dead
+# one. Commands that may hold the loop for long (those given a longer timeout: a scenario switch, many steps) are
+# waited for instead.
+HEARTBEAT = 0.25
+STALE_AFTER = 1.0
+STUCK_AFTER = 3.0
+SUPERVISE_PERIOD = 0.25  # s between two looks of a supervisor at its loops' liveness
 
 
 class RateLimitedLog:
@@ -269,15 +283,24 @@ class _Loop:
         self.sim.reset()
         self._reset_counters()
 
+    def _max_speed(self) -> float:
+        return min(SPEED_RANGE[1], MAX_STEP_RATE * self.sim.dt)
+
     def _cmd_speed(self, factor: float) -> None:
         factor = float(factor)
         if not SPEED_RANGE[0] <= factor <= SPEED_RANGE[1]:
             raise ValueError(f"speed must be in [{SPEED_RANGE[0]}, {SPEED_RANGE[1]}], got {factor}")
+        if factor > self._max_speed():
+            raise ValueError(
+                f"speed: at most {self._max_speed():g} for {self.sim.name} (at most {MAX_STEP_RATE:.0f} steps/s "
+                f"at dt {self.sim.dt:g} s), got {factor:g}"
+            )
         self.speed = factor
 
     def _cmd_scenario(self, name: str) -> None:
         self.sim = self._build(name)
         self._reset_counters()
+        self.speed = min(self.speed, self._max_speed())  # a faster scenario's speed may not fit this one's period
 
     def _cmd_set_target(
         self, position: Sequence[float], heading: float | None = None, direction: Sequence[float] | None = None
@@ -300,9 +323,13 @@ class _Loop:
         self.sim.configure_tasks(order, enabled)
 
     def _cmd_set_tasks(self, stack: list[dict[str, Any]]) -> None:
+        if len(stack) > MAX_TASKS:
+            raise ValueError(f"stack: at most {MAX_TASKS} tasks in a live session, got {len(stack)}")
         self.sim.set_tasks(stack)
 
     def _cmd_add_task(self, kind: str) -> str:
+        if len(self.sim.described()[1]) >= MAX_TASKS:
+            raise ValueError(f"stack: at most {MAX_TASKS} tasks in a live session; remove one first")
         return self.sim.add_task(kind)
 
     def _cmd_remove_task(self, name: str) -> None:
@@ -444,9 +471,11 @@ class _Loop:
         since_publish = 0.0
         while not self.stopping:
             if self.paused:
-                item = receive(None)
+                item = receive(HEARTBEAT)
                 if item is not None:
                     self._handle(item, reply)
+                else:  # a heartbeat: a paused loop is alive too, and health can tell it from a stopped one
+                    self._publish()
                 next_t = time.perf_counter()
                 last_start = None
                 continue
@@ -477,6 +506,39 @@ class _Loop:
 _COMMANDS: dict[str, Callable[..., Any]] = {
     name.removeprefix("_cmd_"): method for name, method in vars(_Loop).items() if name.startswith("_cmd_")
 }
+
+
+class LongCalls:
+    """The commands in flight that may hold their loop for long (a timeout longer than the default), counted across
+    the threads that send them: while one is, a silent loop is busy, not stuck."""
+
+    def __init__(self) -> None:
+        self._n = 0
+        self._lock = threading.Lock()
+
+    def __bool__(self) -> bool:
+        return self._n > 0
+
+    @contextlib.contextmanager
+    def during(self, long: bool) -> Iterator[None]:
+        if not long:
+            yield
+            return
+        with self._lock:
+            self._n += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._n -= 1
+
+
+def staleness(snap: Snapshot, busy: bool = False) -> str | None:
+    """Why a loop whose latest snapshot is `snap` is not alive (None: it is), unless it is `busy` in a long command."""
+    age = time.monotonic() - snap.wall
+    if busy or age <= STALE_AFTER:
+        return None
+    return f"the loop made no step for {age:.1f} s (stopped or wedged)"
 
 
 def raise_priority() -> str:
@@ -571,6 +633,8 @@ class Session:
         self._deaths: list[float] = []
         self._health = LoopHealth(running=True)
         self._spare: ProcessTransport | None = None
+        self._long_calls = LongCalls()
+        self._stuck: str | None = None  # why the supervisor killed the loop, if it did
         self._transport = self._launch(scenario)
         if not self._started(self._transport):
             cause = "" if self._transport.is_alive() else f" ({self._transport.exit_cause()})"
@@ -636,7 +700,9 @@ class Session:
         if self.mode == "process":
             self._spare = self._new_process(self.snapshot.scenario)
         while True:
-            self._exited.wait()
+            if not self._exited.wait(SUPERVISE_PERIOD):
+                self._kill_if_stuck()
+                continue
             self._exited.clear()
             with self._lock:
                 if self._closing:
@@ -647,9 +713,21 @@ class Session:
                 if not self._transport.is_alive() and not self._health.given_up:
                     self._restart()
 
+    def _kill_if_stuck(self) -> None:
+        """A loop process that published nothing for STUCK_AFTER seconds (stopped, wedged in a step) is killed; its
+        exit then restarts it as any death would. A thread cannot be killed: its health says it is stuck."""
+        transport = self._transport
+        if self._closing or not isinstance(transport, ProcessTransport) or not transport.is_alive() or self._long_calls:
+            return
+        silent = time.monotonic() - self.snapshot.wall
+        if silent > STUCK_AFTER:
+            self._stuck = f"the loop made no step for {silent:.1f} s (stopped or wedged) and was killed"
+            log.error("%s", self._stuck)
+            transport.kill()
+
     def _restart(self) -> None:
         """Replace the dead loop by a new one on its scenario, unless it died too often (then leave it dead)."""
-        cause = self._transport.exit_cause()
+        cause, self._stuck = self._stuck or self._transport.exit_cause(), None
         self._transport.close()
         now = time.time()
         self._deaths = [t for t in self._deaths if now - t < DEATH_WINDOW] + [now]
@@ -677,7 +755,8 @@ class Session:
             reason = f"{cause}; the new loop did not start: {self._failed or 'timed out'}"
             self._down(LoopHealth(False, restarts, cause, now, given_up=True, reason=reason))
             return
-        self._health = LoopHealth(True, restarts + 1, cause, now)
+        # the new loop starts from the scenario's initial state: say so, with what died
+        self._health = LoopHealth(True, restarts + 1, f"{cause}; the session was reset to its scenario", now)
         log.warning("loop restarted on %s", last.scenario)
         if self.mode == "process" and self._spare is None:
             self._spare = self._new_process(last.scenario)
@@ -695,6 +774,8 @@ class Session:
         standby = spare is not None and spare.warm.is_set() and spare.is_alive()
         if health.running and not self._transport.is_alive():
             return replace(health, running=False, reason="the loop is not running (being restarted)", standby=standby)
+        if health.running and (stale := staleness(self.snapshot, busy=bool(self._long_calls))) is not None:
+            return replace(health, running=False, reason=stale, standby=standby)
         return replace(health, standby=standby)
 
     @property
@@ -711,7 +792,7 @@ class Session:
     ) -> None:
         """Hand the loop a target without waiting: it steps towards the newest one it has (`seq` then shows in the
         snapshot's `teleop_seq`). SessionError if no loop runs."""
-        self._transport.post(
+        self._transport.post_latest(
             STREAM_TARGET, {"position": position, "heading": heading, "direction": direction, "seq": seq}
         )
 
@@ -721,12 +802,16 @@ class Session:
         Past `timeout` the loop refuses the command, so a SessionError here means it was not applied: the wait
         lasts a little longer than the timeout, for the refusal (or a reply that was on its way) to arrive."""
         timeout = self.timeout if timeout is None else timeout
-        fut = self._transport.send(op, kwargs, time.monotonic() + timeout)
-        try:
-            return fut.result(timeout=timeout + REFUSAL_GRACE)
-        except FutureTimeout:
-            fut.cancel()  # a late reply finds no one waiting
-            raise SessionError(f"the loop did not answer {op!r} within {timeout} s; it will not be applied") from None
+        # the loop may publish nothing while it works on a long command: not a sign it is stuck
+        with self._long_calls.during(timeout > self.timeout):
+            fut = self._transport.send(op, kwargs, time.monotonic() + timeout)
+            try:
+                return fut.result(timeout=timeout + REFUSAL_GRACE)
+            except FutureTimeout:
+                fut.cancel()  # a late reply finds no one waiting
+                raise SessionError(
+                    f"the loop did not answer {op!r} within {timeout} s; it will not be applied"
+                ) from None
 
     # ------------------------------------------------------------------ reading
     @property

@@ -8,12 +8,19 @@ Client to server, JSON text messages, each either or both of:
   messages echo once the loop steps towards that target;
 - `{"rate": hz}`: state messages per second, at most `MAX_RATE` (0, the default, sends none).
 
-Server to client: `{"type": "state", "t", "seq", "at", "target_position", "ee_position", "q", "qdot", "paused",
-"fault", "overruns", "steps"}` (`seq` of the target in use, `at` the loop's `time.monotonic()` of the snapshot), and
+Server to client: `{"type": "state", "dropped", "t", "seq", "at", "target_position", "ee_position", "q", "qdot",
+"paused", "fault", "overruns", "steps"}` (`seq` of the target in use, `at` the loop's `time.monotonic()` of the
+snapshot), and
 `{"type": "error", "detail": ...}` for a bad message, which changes nothing and leaves the socket open.
 
 The newest target wins: each goes to the loop at once without a reply, and the loop applies the newest it has
 before each step, so a fast device never builds a queue. The token and Origin checks are the access middleware's.
+
+Bounds (app/limits.py): a message over `STREAM_MAX_MESSAGE` bytes closes the socket with 1009 and a reason; past
+`STREAM_RATE` messages a second (a burst of `STREAM_BURST`) a message waits for its turn and a newer one replaces
+it, so a flood costs the server a read per message and the loop nothing; a state message the client is not reading
+fast enough is dropped, never queued (`dropped` in the next one counts them). A visitor's stream closes with
+`SESSION_ENDED` (4410) and the reason when its session ends.
 """
 
 from __future__ import annotations
@@ -22,12 +29,15 @@ import asyncio
 import contextlib
 import json
 import logging
+from collections.abc import Callable
 
 from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect
 from pydantic import Field, ValidationError
 
-from app.api import TargetIn, json_safe, target_command
+from app.api import Coordinate, TargetIn, json_safe, target_command
+from app.limits import SESSION_ENDED, STREAM_BURST, STREAM_MAX_MESSAGE, STREAM_RATE, TOO_BIG, TokenBucket
 from app.session import RateLimitedLog, Session, SessionError, Snapshot
+from app.visitors import VisitorSession
 
 log = logging.getLogger(__name__)
 
@@ -38,17 +48,18 @@ router = APIRouter()
 class StreamIn(TargetIn):
     """A stream message: a target (the fields of `TargetIn`), a rate, or both."""
 
-    position: list[float] | None = None  # type: ignore[assignment]  # checked as TargetIn's when present
+    position: list[Coordinate] | None = None  # type: ignore[assignment]  # checked as TargetIn's when present
     seq: int | None = Field(None, ge=0, description="echoed in the state messages once the loop uses this target")
     rate: float | None = Field(None, ge=0.0, le=MAX_RATE, description="state messages per second")
 
 
-def state_message(snap: Snapshot) -> str:
-    """The compact state a teleoperation client needs, as JSON."""
+def state_message(snap: Snapshot, dropped: int = 0) -> str:
+    """The compact state a teleoperation client needs, as JSON (`dropped`: states not sent to a slow reader)."""
     return json.dumps(
         json_safe(
             {
                 "type": "state",
+                "dropped": dropped,
                 "t": snap.t,
                 "seq": snap.teleop_seq,
                 "at": snap.wall,
@@ -99,51 +110,102 @@ async def visitor_stream(ws: WebSocket, session_id: str) -> None:
     await _serve(ws, session)
 
 
-async def _serve(ws: WebSocket, session: Session) -> None:
+async def _serve(ws: WebSocket, session: Session | VisitorSession) -> None:
     await ws.accept()
     rate = asyncio.Event()  # set when the client changes its rate
     period: list[float] = [0.0]  # seconds between state messages (0: none)
     garbage = RateLimitedLog(log, f"bad stream message from {ws.client.host if ws.client else '?'}")
     sender = asyncio.create_task(_send_states(ws, session, period, rate))
+    bucket = TokenBucket(STREAM_RATE, STREAM_BURST)
+    waiting: list[str] = []  # the newest message past the rate, at most one
+    turn: asyncio.Task[None] | None = None  # applies `waiting` once the bucket allows
+
+    async def handle(raw: str) -> None:
+        try:
+            new_rate = _apply(session, raw)
+        except ValueError as exc:
+            garbage.log(str(exc))
+            await ws.send_text(json.dumps({"type": "error", "detail": str(exc)}))
+            return
+        except SessionError as exc:
+            await ws.send_text(json.dumps({"type": "error", "detail": str(exc)}))
+            return
+        if new_rate is not None:
+            period[0] = 1.0 / new_rate if new_rate > 0 else 0.0
+            rate.set()
+
+    async def next_turn() -> None:
+        while waiting:
+            await asyncio.sleep(bucket.delay())
+            if bucket.take():
+                await handle(waiting.pop())
+
+    unregister = session.stream_opened(_closer(ws)) if isinstance(session, VisitorSession) else None
     try:
         while True:
             raw = await ws.receive_text()
-            try:
-                new_rate = _apply(session, raw)
-            except ValueError as exc:
-                garbage.log(str(exc))
-                await ws.send_text(json.dumps({"type": "error", "detail": str(exc)}))
-                continue
-            except SessionError as exc:
-                await ws.send_text(json.dumps({"type": "error", "detail": str(exc)}))
-                continue
-            if new_rate is not None:
-                period[0] = 1.0 / new_rate if new_rate > 0 else 0.0
-                rate.set()
+            if len(raw) > STREAM_MAX_MESSAGE:  # characters: at least as many bytes
+                await ws.close(TOO_BIG, f"a stream message is at most {STREAM_MAX_MESSAGE} bytes, got {len(raw)}")
+                return
+            if turn is None or turn.done():
+                if bucket.take():
+                    await handle(raw)
+                    continue
+                turn = asyncio.create_task(next_turn())
+            waiting[:] = [raw]  # a newer message replaces the one waiting: the loop would only use the newest
     except (WebSocketDisconnect, RuntimeError, KeyError):  # closed, or a binary frame (receive_text: KeyError)
         pass
     finally:
-        sender.cancel()
-        with contextlib.suppress(asyncio.CancelledError, Exception):
-            await sender
+        if unregister is not None:
+            unregister()
+        for task in (sender, turn):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
 
 
-async def _send_states(ws: WebSocket, session: Session, period: list[float], rate: asyncio.Event) -> None:
-    """State messages every period[0] seconds (none while it is 0), each from the latest snapshot."""
+def _closer(ws: WebSocket) -> Callable[[str], None]:
+    """What a visitor's session calls, from any thread, to close this stream with a reason when it ends."""
+    loop = asyncio.get_running_loop()
+
+    async def close(reason: str) -> None:
+        with contextlib.suppress(RuntimeError, WebSocketDisconnect):
+            await ws.close(SESSION_ENDED, reason[:120])  # a close frame's reason is at most 123 bytes
+
+    return lambda reason: loop.call_soon_threadsafe(lambda: loop.create_task(close(reason)))
+
+
+async def _send_states(
+    ws: WebSocket, session: Session | VisitorSession, period: list[float], rate: asyncio.Event
+) -> None:
+    """State messages every period[0] seconds (none while it is 0), each from the latest snapshot. A state due while
+    the previous one is still being written (a reader slower than the rate) is dropped, not queued."""
     last_seq = -1
+    dropped = 0
+    writing: asyncio.Task[None] | None = None
     loop = asyncio.get_running_loop()
     next_t = loop.time()
-    while True:
-        if period[0] <= 0:
-            await rate.wait()
+    try:
+        while True:
+            if period[0] <= 0:
+                await rate.wait()
+                rate.clear()
+                next_t = loop.time()
+                continue
+            snap = session.snapshot
+            if snap.seq != last_seq:
+                if writing is not None and not writing.done():
+                    dropped += 1
+                else:
+                    if writing is not None:
+                        writing.result()  # a failed write (the socket closed) ends the stream's sender
+                    last_seq = snap.seq
+                    writing = asyncio.create_task(ws.send_text(state_message(snap, dropped)))
+            next_t = max(next_t + period[0], loop.time())
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(rate.wait(), next_t - loop.time())  # a new rate applies at once
             rate.clear()
-            next_t = loop.time()
-            continue
-        snap = session.snapshot
-        if snap.seq != last_seq:
-            last_seq = snap.seq
-            await ws.send_text(state_message(snap))
-        next_t = max(next_t + period[0], loop.time())
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(rate.wait(), next_t - loop.time())  # a new rate applies at once
-        rate.clear()
+    finally:
+        if writing is not None:
+            writing.cancel()

@@ -8,6 +8,7 @@ which transport it runs behind. Only the pipe's message format needs both ends, 
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import functools
 import itertools
@@ -16,7 +17,7 @@ import queue
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from concurrent.futures import Future
 from multiprocessing.connection import Connection
 from typing import Any, Protocol
@@ -27,6 +28,9 @@ Command = tuple[str, dict[str, Any], Any, float | None]
 Receive = Callable[[float | None], Command | None]  # the next command within timeout (None: wait for one), or None
 Reply = Callable[[Any, Any, BaseException | None], None]  # token, result, error
 STOP: Command = ("stop", {}, None, None)  # what the child's loop receives once its parent is gone
+# commands waiting for the pipe: a loop that lets this many pile up is not reading (stopped, wedged), and a caller is
+# better told so at once than left waiting for a write that cannot finish
+MAX_PENDING = 256
 
 
 class SessionError(RuntimeError):
@@ -40,8 +44,9 @@ class Transport(Protocol):
         """Queue a command; the Future gets its result or its error. SessionError if the loop is not running."""
         ...
 
-    def post(self, op: str, kwargs: dict[str, Any]) -> None:
-        """Queue a command that gets no reply. SessionError if the loop is not running."""
+    def post_latest(self, op: str, kwargs: dict[str, Any]) -> None:
+        """Hand the loop a command that replaces one of the same op not yet delivered (newest wins, a slot, no
+        queue), without waiting. SessionError if the loop is not running."""
         ...
 
     def exit_cause(self) -> str:
@@ -69,7 +74,9 @@ class ThreadTransport:
     """The loop in a daemon thread of this process: commands through a queue, each reply straight into its Future."""
 
     def __init__(self, run: Callable[[Receive, Reply], None], on_exit: Callable[[], None] = lambda: None) -> None:
-        self._inbox: queue.SimpleQueue[Command] = queue.SimpleQueue()
+        self._inbox: queue.SimpleQueue[Command | None] = queue.SimpleQueue()  # None: look at the slot
+        self._latest: Command | None = None  # the newest-wins slot of `post_latest`
+        self._slot_lock = threading.Lock()
         self._run, self._on_exit = run, on_exit
         self._error: str | None = None
         self._thread = threading.Thread(target=self._main, name="tb-loop", daemon=True)
@@ -91,10 +98,14 @@ class ThreadTransport:
         self._inbox.put((op, kwargs, fut, deadline))  # the token is the Future itself
         return fut
 
-    def post(self, op: str, kwargs: dict[str, Any]) -> None:
+    def post_latest(self, op: str, kwargs: dict[str, Any]) -> None:
         if not self.is_alive():
             raise SessionError("the session loop is not running")
-        self._inbox.put((op, kwargs, None, None))
+        with self._slot_lock:
+            wake = self._latest is None  # one wake-up per filled slot: a flood adds nothing to the inbox
+            self._latest = (op, kwargs, None, None)
+        if wake:
+            self._inbox.put(None)
 
     def exit_cause(self) -> str:
         return f"the loop thread raised {self._error}" if self._error else "the loop thread ended"
@@ -107,9 +118,13 @@ class ThreadTransport:
 
     def _receive(self, timeout: float | None) -> Command | None:
         try:
-            return self._inbox.get(timeout=timeout)
+            item = self._inbox.get(timeout=timeout)
         except queue.Empty:
             return None
+        if item is None:
+            with self._slot_lock:
+                item, self._latest = self._latest, None
+        return item
 
     @staticmethod
     def _reply(token: Any, result: Any, error: BaseException | None) -> None:
@@ -123,6 +138,10 @@ class ProcessTransport:
     The child is spawned, not forked: this process already runs viser's and uvicorn's threads. A reader thread hands
     each snapshot to `on_snapshot` and each reply to the Future waiting for its token; `on_failed` gets the message
     of a loop that could not start. The child's end of the pipe is `ChildPipe`.
+
+    A writer thread does every write to the pipe, so that no caller ever waits for one: a write blocks while the
+    child does not read (stopped, wedged, busy in a long command) and the caller may be the server's event loop.
+    Commands queue (at most MAX_PENDING); `post_latest` fills a slot per key that a newer message replaces.
     """
 
     def __init__(
@@ -136,10 +155,14 @@ class ProcessTransport:
         self._on_snapshot = on_snapshot
         self._on_failed = on_failed
         self._on_exit = on_exit
-        self._lock = threading.Lock()  # sending, _futures and _reader_done
+        self._lock = threading.Lock()  # _futures and _reader_done
         self._futures: dict[int, Future[Any]] = {}
         self._tokens = itertools.count()
         self._reader_done = False
+        self._out = threading.Condition()  # _outbox, _latest and _writer_done
+        self._outbox: collections.deque[Command] = collections.deque()
+        self._latest: dict[Hashable, Command] = {}
+        self._writer_done = False
         self.warm = threading.Event()  # the child has built its scenario and waits for start
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe(duplex=True)
@@ -148,12 +171,13 @@ class ProcessTransport:
         child.close()
         self._reader = threading.Thread(target=self._read, name="tb-loop-reader", daemon=True)
         self._reader.start()
+        self._writer = threading.Thread(target=self._write, name="tb-loop-writer", daemon=True)
+        self._writer.start()
 
     def start(self, **kwargs: Any) -> None:
         """Let the child's loop run (`ChildPipe.wait_start` gets kwargs): a child can be started ahead, kept warm
         with its imports done and its scenario built, and put to work in milliseconds when a loop dies."""
-        with self._lock:
-            self._conn.send(("start", kwargs, None, None))
+        self._enqueue(("start", kwargs, None, None))
 
     def send(self, op: str, kwargs: dict[str, Any], deadline: float | None = None) -> Future[Any]:
         fut: Future[Any] = Future()
@@ -162,15 +186,52 @@ class ProcessTransport:
                 raise SessionError("the session loop process is not running")
             token = next(self._tokens)
             self._futures[token] = fut
-            self._conn.send((op, kwargs, token, deadline))
+        try:
+            self._enqueue((op, kwargs, token, deadline))
+        except SessionError:
+            with self._lock:
+                self._futures.pop(token, None)
+            raise
         fut.add_done_callback(functools.partial(self._forget, token))
         return fut
 
     def post(self, op: str, kwargs: dict[str, Any]) -> None:
-        with self._lock:
-            if not self.is_alive():
-                raise SessionError("the session loop process is not running")
-            self._conn.send((op, kwargs, None, None))
+        """Queue a command that gets no reply. SessionError if the loop is not running."""
+        if not self.is_alive():
+            raise SessionError("the session loop process is not running")
+        self._enqueue((op, kwargs, None, None))
+
+    def post_latest(self, op: str, kwargs: dict[str, Any], key: Hashable = None) -> None:
+        """As `Transport.post_latest`, one slot per `key` (default: the op), e.g. one per hosted session."""
+        if not self.is_alive():
+            raise SessionError("the session loop process is not running")
+        with self._out:
+            self._latest[op if key is None else key] = (op, kwargs, None, None)
+            self._out.notify()
+
+    def _enqueue(self, item: Command) -> None:
+        with self._out:
+            if len(self._outbox) >= MAX_PENDING:
+                raise SessionError(f"{MAX_PENDING} commands are waiting for the loop, which is not reading them")
+            self._outbox.append(item)
+            self._out.notify()
+
+    def _write(self) -> None:
+        """Send the queued commands in order, and the slots' messages between them, until closed or broken."""
+        while True:
+            with self._out:
+                while not (self._outbox or self._latest or self._writer_done):
+                    self._out.wait()
+                if self._outbox:
+                    item = self._outbox.popleft()
+                elif self._latest:
+                    item = self._latest.pop(next(iter(self._latest)))
+                else:
+                    return
+            try:
+                self._conn.send(item)
+            except (OSError, ValueError):  # the child is gone (or the pipe closed): the reader notices it too
+                return
 
     def is_alive(self) -> bool:
         return not self._reader_done and self._proc.is_alive()
@@ -195,8 +256,10 @@ class ProcessTransport:
 
     def close(self, timeout: float = 0.8) -> None:
         """Stop the child (a "stop" command, then SIGTERM, then SIGKILL) within about `timeout` + 0.5 s."""
-        with self._lock, contextlib.suppress(OSError):
-            self._conn.send(STOP)
+        with self._out:
+            self._outbox.append(STOP)  # past MAX_PENDING too: the stop must be the last thing the child reads
+            self._writer_done = True
+            self._out.notify()
         self._proc.join(timeout=timeout)
         if self._proc.is_alive():  # busy in a long command: it has nothing left to save
             self._proc.terminate()
@@ -205,6 +268,7 @@ class ProcessTransport:
             self._proc.kill()
             self._proc.join(timeout=0.2)
         self._reader.join(timeout=0.5)
+        self._writer.join(timeout=0.5)  # its write fails at once now that the child is gone
         self._conn.close()
 
     def _forget(self, token: int, fut: Future[Any]) -> None:

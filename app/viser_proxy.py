@@ -18,6 +18,7 @@ from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse
 from websockets.asyncio.client import ClientConnection
 
+from app.limits import PAGE_BURST, PAGE_RATE, POLICY, TokenBucket
 from app.session import RateLimitedLog
 
 log = logging.getLogger(__name__)
@@ -81,11 +82,18 @@ async def _to_browser(upstream: ClientConnection, ws: WebSocket) -> None:
 
 async def _to_viser(ws: WebSocket, upstream: ClientConnection) -> None:
     """Browser to viser, dropping what is not a MessagePack frame: viser would log a traceback for each and close
-    the page's connection; here each socket's garbage is logged at most every few seconds."""
+    the page's connection; here each socket's garbage is logged at most every few seconds. A page sending over
+    PAGE_RATE messages a second, sustained, is closed (frames over MAX_FRAME never get here: uvicorn closes them)."""
     garbage = RateLimitedLog(log, f"dropped a malformed viser message from {ws.client.host if ws.client else '?'}")
+    bucket = TokenBucket(PAGE_RATE, PAGE_BURST)
     while True:
         message = await ws.receive()
         if message["type"] == "websocket.disconnect":
+            return
+        if not bucket.take():
+            reason = f"over {PAGE_RATE:.0f} messages/s from this page"
+            log.warning("closed a page's websocket from %s: %s", ws.client.host if ws.client else "?", reason)
+            await ws.close(POLICY, reason)
             return
         data = message.get("bytes")
         if data is None:

@@ -9,6 +9,7 @@ session's supervisor restarts its loop.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import os
 import secrets
@@ -16,16 +17,31 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import TimeoutError as FutureTimeout
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from app.host import CLOSE, OPEN, SESSION, host_main
-from app.session import REFUSAL_GRACE, START_TIMEOUT, STREAM_TARGET, LoopHealth, SessionError, Snapshot
+from app.session import (
+    REFUSAL_GRACE,
+    START_TIMEOUT,
+    STREAM_TARGET,
+    STUCK_AFTER,
+    SUPERVISE_PERIOD,
+    Fault,
+    LongCalls,
+    LoopHealth,
+    SessionError,
+    Snapshot,
+    staleness,
+)
 from app.transport import ProcessTransport
 
 log = logging.getLogger(__name__)
 
-IDLE_TIMEOUT = 600.0  # s without a request or an open page before a visitor's session is closed
+IDLE_TIMEOUT = 600.0  # s without a request, an open page or an open stream before a visitor's session is closed
+# s a session whose pages have all closed, with no stream open and no request since, keeps its seat: a tab closed
+# (or a crawler that ran the page) must not hold one of the few seats for the whole idle timeout
+PAGE_GRACE = 60.0
 REAP_PERIOD = 5.0  # s between two looks for idle sessions
 # s a session seated for a page (`/`) waits for that page: a client that never opens it (a crawler, a script
 # fetching `/`) must not hold a seat for the whole idle timeout
@@ -79,7 +95,13 @@ class VisitorSession:
         self.viewers = 0  # pages open on it, its owner's included: a session with one is never idle
         self.viewers_may_drive = False
         self.claim_by: float | None = None  # seated for a page that has not opened yet: closed after this time
+        self.had_page = False  # a page opened on it once: once they have all closed, PAGE_GRACE applies
+        self.streams: dict[int, Callable[[str], None]] = {}  # open `/stream` sockets, each closed with a reason
+        self._stream_ids = itertools.count()
+        self.long_calls = LongCalls()
         self.restarts = 0
+        self.last_failure: str | None = None  # what its last restart was: what died, and that it was reset
+        self.last_failure_at: float | None = None  # unix time
         self.running = False  # its loop runs in its host (False while it is opened or reopened)
         self.closed = False
 
@@ -89,12 +111,15 @@ class VisitorSession:
         answer in time (the command is then refused by the loop, never applied late)."""
         self.touch()
         timeout = self.timeout if timeout is None else timeout
-        fut = self._host.send(self.id, op, kwargs, time.monotonic() + timeout)
-        try:
-            return fut.result(timeout=timeout + REFUSAL_GRACE)
-        except FutureTimeout:
-            fut.cancel()
-            raise SessionError(f"the loop did not answer {op!r} within {timeout} s; it will not be applied") from None
+        with self.long_calls.during(timeout > self.timeout):  # the loop may publish nothing meanwhile
+            fut = self._host.send(self.id, op, kwargs, time.monotonic() + timeout)
+            try:
+                return fut.result(timeout=timeout + REFUSAL_GRACE)
+            except FutureTimeout:
+                fut.cancel()
+                raise SessionError(
+                    f"the loop did not answer {op!r} within {timeout} s; it will not be applied"
+                ) from None
 
     def stream_target(
         self,
@@ -104,7 +129,7 @@ class VisitorSession:
         seq: int | None = None,
     ) -> None:
         self.touch()
-        self._host.post(
+        self._host.post_latest(
             self.id, STREAM_TARGET, {"position": position, "heading": heading, "direction": direction, "seq": seq}
         )
 
@@ -116,9 +141,20 @@ class VisitorSession:
 
     @property
     def health(self) -> LoopHealth:
-        running = self.running and self._host.alive() and not self.closed
-        reason = None if running else "this session's loop is not running (being reopened)"
-        return LoopHealth(running=running, restarts=self.restarts, reason=reason)
+        """Running only while its host lives and its loop published within STALE_AFTER (a stopped or wedged host
+        publishes nothing)."""
+        reason = None
+        if not (self.running and self._host.alive() and not self.closed):
+            reason = "this session's loop is not running (being reopened)"
+        elif self._snapshot is not None:
+            reason = staleness(self._snapshot, busy=bool(self.long_calls))
+        return LoopHealth(
+            running=reason is None,
+            restarts=self.restarts,
+            last_failure=self.last_failure,
+            last_failure_at=self.last_failure_at,
+            reason=reason,
+        )
 
     @property
     def loop_pid(self) -> int | None:
@@ -134,6 +170,20 @@ class VisitorSession:
     def page_opened(self) -> None:
         self.viewers += 1
         self.claim_by = None
+        self.had_page = True
+
+    def stream_opened(self, close: Callable[[str], None]) -> Callable[[], None]:
+        """A `/stream` socket opened on it (activity while open); `close(reason)` ends it if the session ends.
+        Returns what to call when the socket closes."""
+        key = next(self._stream_ids)
+        self.streams[key] = close
+        self.touch()
+
+        def closed() -> None:
+            self.streams.pop(key, None)
+            self.touch()
+
+        return closed
 
     def page_closed(self) -> None:
         """A page went away: the idle time counts from now."""
@@ -141,19 +191,26 @@ class VisitorSession:
         self.touch()
 
     def idle_s(self, now: float) -> float:
-        return 0.0 if self.viewers else now - self.last_seen
+        return 0.0 if self.viewers or self.streams else now - self.last_seen
 
     def unclaimed(self, now: float) -> bool:
         """Seated for a page that never opened in time."""
         return self.claim_by is not None and now > self.claim_by
 
-    def rehost(self, host: _Host) -> None:
-        """Its host died: the session goes on in `host` (which reopens its loop), one restart more."""
+    def rehost(self, host: _Host, cause: str) -> None:
+        """Its host died of `cause`: the session goes on in `host` (which reopens its loop on its scenario, from
+        the start), one restart more."""
         self._host = host
         self.restarts += 1
         self.running = False
+        self.last_failure = f"{cause}; the session was reopened on its scenario from the start"
+        self.last_failure_at = time.time()
 
     def store(self, snap: Snapshot) -> None:
+        if self.last_failure is not None and snap.fault is None:  # the page shows the last restart, as the shared
+            snap = replace(  # session's does
+                snap, fault=Fault(f"{self.last_failure} ({self.restarts} restarts)", snap.t, self.restarts, False)
+            )
         self._snapshot = snap
 
 
@@ -168,6 +225,7 @@ class _Host:
         realtime: bool,
     ) -> None:
         self.sessions: set[str] = set()
+        self.stuck: str | None = None  # why the supervisor killed it, if it did
         self.transport = ProcessTransport(host_main, (test_hooks, realtime), on_snapshot, self._failed, on_exit=on_exit)
         self.transport.start()
 
@@ -180,6 +238,10 @@ class _Host:
 
     def alive(self) -> bool:
         return self.transport.is_alive()
+
+    def kill(self) -> None:
+        """SIGKILL the host (stopped or wedged: it cannot be asked); its exit brings the supervisor."""
+        self.transport.kill()
 
     def open(self, session_id: str, scenario: str) -> None:
         """Start a session's loop on `scenario` and wait for it: ValueError for a bad scenario, SessionError if it
@@ -204,8 +266,10 @@ class _Host:
     def send(self, session_id: str, op: str, kwargs: dict[str, Any], deadline: float) -> Any:
         return self.transport.send(SESSION, {"session_id": session_id, "op": op, "kwargs": kwargs}, deadline)
 
-    def post(self, session_id: str, op: str, kwargs: dict[str, Any]) -> None:
-        self.transport.post(SESSION, {"session_id": session_id, "op": op, "kwargs": kwargs})
+    def post_latest(self, session_id: str, op: str, kwargs: dict[str, Any]) -> None:
+        """A newest-wins message to one session's loop (a slot per session: one visitor's flood replaces only its
+        own undelivered target)."""
+        self.transport.post_latest(SESSION, {"session_id": session_id, "op": op, "kwargs": kwargs}, key=session_id)
 
 
 class Visitors:
@@ -216,6 +280,7 @@ class Visitors:
         *,
         max_sessions: int | None = None,
         idle_timeout: float = IDLE_TIMEOUT,
+        page_grace: float = PAGE_GRACE,
         hosts: int | None = None,
         test_hooks: bool = False,
         realtime: bool = True,
@@ -226,6 +291,9 @@ class Visitors:
         if not idle_timeout > 0:
             raise ValueError(f"idle_timeout must be positive, got {idle_timeout}")
         self.idle_timeout = float(idle_timeout)
+        if not page_grace > 0:
+            raise ValueError(f"page_grace must be positive, got {page_grace}")
+        self.page_grace = float(page_grace)
         self._test_hooks, self._realtime = test_hooks, realtime
         # one host per core: a host's loops share its interpreter, so one host cannot use two cores (measured: two
         # driven sessions in one host overran 20 % of their steps, in two hosts 0.9 %)
@@ -308,20 +376,23 @@ class Visitors:
             VisitorInfo(s.snapshot.scenario, s.snapshot.t, s.viewers, round(s.idle_s(now), 1)) for s in self._open()
         ]
 
-    def close(self, session_id: str) -> bool:
-        """End a session and free its loop; False if there was none of that id."""
+    def close(self, session_id: str, reason: str = "closed by its owner") -> bool:
+        """End a session and free its loop, closing its streams with `reason`; False if there was none of that
+        id."""
         with self._lock:
             session = self._sessions.pop(session_id, None)
         if session is None:
             return False
         session.closed = True
+        for close_stream in list(session.streams.values()):
+            close_stream(f"the session ended: {reason}")
         host = next((h for h in self._hosts if session_id in h.sessions), None)
         if host is not None:
             try:
                 host.close_session(session_id)
             except (SessionError, FutureTimeout):
                 log.warning("visitor session %s...: its host did not confirm the close", session_id[:6])
-        log.info("visitor session %s... closed", session_id[:6])
+        log.info("visitor session %s... closed: %s", session_id[:6], reason)
         for listener in self._closed_listeners:
             try:
                 listener(session)
@@ -330,25 +401,39 @@ class Visitors:
         return True
 
     def reap(self) -> list[str]:
-        """Close the sessions idle for longer than idle_timeout, and those whose page never came; their ids."""
+        """Close the sessions idle for longer than idle_timeout, those whose pages all closed more than page_grace
+        ago, and those whose page never came; their ids."""
         now = time.monotonic()
-        idle = [s.id for s in self._open() if s.idle_s(now) > self.idle_timeout or s.unclaimed(now)]
-        for sid in idle:
-            self.close(sid)
-        return idle
+        reaped = []
+        for s in self._open():
+            idle = s.idle_s(now)
+            if idle > self.idle_timeout:
+                why = f"idle for {idle:.0f} s"
+            elif s.had_page and idle > self.page_grace:
+                why = f"its pages closed {idle:.0f} s ago"
+            elif s.unclaimed(now):
+                why = "its page never opened"
+            else:
+                continue
+            self.close(s.id, why)
+            reaped.append(s.id)
+        return reaped
 
     def load(self) -> dict[str, Any]:
         """Per-session and total loop load, for /api/health."""
         sessions = self._open()
+        healths = [s.health for s in sessions]
         per = [
             {
                 "scenario": s.snapshot.scenario,
+                "alive": h.running,
+                "reason": h.reason,
                 "rate_hz": s.snapshot.loop.rate_hz,
                 "step_us_median": s.snapshot.loop.step_us_median,
                 "overruns": s.snapshot.loop.overruns,
                 "steps": s.snapshot.loop.steps,
             }
-            for s in sessions
+            for s, h in zip(sessions, healths, strict=True)
         ]
         return {
             "sessions": len(sessions),
@@ -360,26 +445,44 @@ class Visitors:
 
     # ------------------------------------------------------------------ supervision
     def _supervise(self) -> None:
+        reaped_at = time.monotonic()
         while not self._closing.is_set():
-            if self._exited.wait(REAP_PERIOD):
+            if self._exited.wait(SUPERVISE_PERIOD):
                 self._exited.clear()
                 self._replace_dead_hosts()
-            self.reap()
+            self._kill_stuck_hosts()
+            if time.monotonic() - reaped_at >= REAP_PERIOD:
+                reaped_at = time.monotonic()
+                self.reap()
+
+    def _kill_stuck_hosts(self) -> None:
+        """A host none of whose sessions published for STUCK_AFTER seconds is stopped or wedged: kill it, to be
+        replaced like a dead one. (One wedged session among live ones is only reported: its thread cannot be
+        stopped, and killing the host would take its neighbours.)"""
+        now = time.monotonic()
+        for host in self._hosts:
+            hosted = [s for s in list(self._sessions.values()) if s.id in host.sessions and s.running and s.ready]
+            if not hosted or not host.alive() or any(s.long_calls for s in hosted):
+                continue
+            silent = min(now - s.snapshot.wall for s in hosted)
+            if silent > STUCK_AFTER:
+                host.stuck = f"the session host made no step for {silent:.1f} s (stopped or wedged) and was killed"
+                log.error("%s", host.stuck)
+                host.kill()
 
     def _replace_dead_hosts(self) -> None:
         for i, host in enumerate(self._hosts):
             if host.alive() or self._closing.is_set():
                 continue
-            log.error(
-                "a session host died (%s); reopening its %d sessions", host.transport.exit_cause(), len(host.sessions)
-            )
+            cause = host.stuck or host.transport.exit_cause()
+            log.error("a session host died (%s); reopening its %d sessions", cause, len(host.sessions))
             host.transport.close()
             new = self._hosts[i] = self._new_host()
             for sid in list(host.sessions):
                 session = self._sessions.get(sid)
                 if session is None:
                     continue
-                session.rehost(new)
+                session.rehost(new, cause)
                 try:
                     new.open(sid, session.snapshot.scenario)
                     session.running = True
