@@ -717,7 +717,9 @@ class Session:
         """A loop process that published nothing for STUCK_AFTER seconds (stopped, wedged in a step) is killed; its
         exit then restarts it as any death would. A thread cannot be killed: its health says it is stuck."""
         transport = self._transport
-        if self._closing or not isinstance(transport, ProcessTransport) or not transport.is_alive() or self._long_calls:
+        if self._closing or self._stuck is not None or not isinstance(transport, ProcessTransport):
+            return  # killed already (its exit is on its way), or not killable
+        if not transport.is_alive() or self._long_calls:
             return
         silent = time.monotonic() - self.snapshot.wall
         if silent > STUCK_AFTER:

@@ -462,7 +462,7 @@ class Visitors:
         now = time.monotonic()
         for host in self._hosts:
             hosted = [s for s in list(self._sessions.values()) if s.id in host.sessions and s.running and s.ready]
-            if not hosted or not host.alive() or any(s.long_calls for s in hosted):
+            if host.stuck or not hosted or not host.alive() or any(s.long_calls for s in hosted):
                 continue
             silent = min(now - s.snapshot.wall for s in hosted)
             if silent > STUCK_AFTER:
