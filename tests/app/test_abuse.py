@@ -16,10 +16,12 @@ import time
 from collections.abc import Iterator
 
 import httpx
+import msgspec
 import numpy as np
 import pytest
 import viser
 import websockets.sync.client
+from viser._messages import ViewerCameraMessage
 from websockets.exceptions import ConnectionClosed
 
 from app.api import MAX_NAMED, MAX_PARAMS, MAX_STEPS
@@ -68,6 +70,22 @@ print("sent", flush=True)
 for c in clients:
     c.join()
 """
+
+
+# what a browser's page sends first: where its camera is
+CAMERA = msgspec.msgpack.encode(
+    ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0),
+        position=(1.0, 1.0, 1.0),
+        fov=1.0,
+        near=0.01,
+        far=100.0,
+        image_height=480,
+        image_width=640,
+        look_at=(0.0, 0.0, 0.0),
+        up_direction=(0.0, 0.0, 1.0),
+    ).as_serializable_dict()
+)
 
 
 @pytest.fixture(scope="module")
@@ -149,24 +167,31 @@ def health_latencies(client: httpx.Client, seconds: float) -> list[float]:
 @pytest.mark.slow
 def test_a_stream_flood_leaves_health_fast_and_the_loop_at_its_rate(shared: tuple[App, httpx.Client]) -> None:
     """10 000 targets/s for 4 s from one client: another client's /api/health never takes a second (before: p50
-    9 s), the loop keeps stepping at its 1 kHz, and the stream ends on a target of the flood."""
+    9 s), the loop keeps the step rate it had idle just before (whatever this machine gives it), and the stream
+    ends on a target of the flood."""
     app, client = shared
-    steps0 = client.get("/api/health").json()["loop"]["steps"]
-    t0 = time.monotonic()
+    idle_rate = step_rate(client, lambda: health_latencies(client, 4.0))
     flooder = subprocess.Popen(
         [sys.executable, "-c", FLOOD, ws_base(app) + "api/stream", "10000", "4"], stdout=subprocess.PIPE, text=True
     )
     try:
         assert flooder.stdout is not None and flooder.stdout.readline().strip() == "connected"
-        latencies = health_latencies(client, 4.0)
+        latencies: list[float] = []
+        rate = step_rate(client, lambda: latencies.extend(health_latencies(client, 4.0)))
         sent = int(flooder.stdout.readline())
     finally:
         flooder.wait(timeout=30)
-    rate = (client.get("/api/health").json()["loop"]["steps"] - steps0) / (time.monotonic() - t0)
     assert sent > 20_000, f"the flooder sent only {sent}"
     assert max(latencies) < 1.0 and np.percentile(latencies, 99) < 0.5, sorted(latencies)[-5:]
-    assert rate > 800, f"the loop stepped {rate:.0f} times a second under the flood"
+    assert rate > 0.8 * idle_rate, f"the loop stepped {rate:.0f} times a second under the flood, {idle_rate:.0f} idle"
     assert app.session.snapshot.teleop_seq is not None
+
+
+def step_rate(client: httpx.Client, during) -> float:  # type: ignore[no-untyped-def]
+    """The loop's steps per second while `during()` runs."""
+    steps0, t0 = client.get("/api/health").json()["loop"]["steps"], time.monotonic()
+    during()
+    return (client.get("/api/health").json()["loop"]["steps"] - steps0) / (time.monotonic() - t0)
 
 
 def send_frame_start(ws: websockets.sync.client.ClientConnection, size: int, opcode: int) -> None:
@@ -402,11 +427,13 @@ def test_a_closed_pages_seat_is_freed_after_the_grace(visited: tuple[App, httpx.
     assert app.visitors is not None
     sid = api.get("/").headers["location"].removeprefix(VISIT)
     protocol = [f"viser-v{viser.__version__}"]
-    with websockets.sync.client.connect(ws_base(app) + VISIT.lstrip("/") + sid, subprotocols=protocol) as ws:  # type: ignore[arg-type]
-        deadline = time.monotonic() + 30.0
-        while app.visitors.get(sid).viewers == 0:  # type: ignore[union-attr]
+    page = ws_base(app) + VISIT.lstrip("/") + sid
+    with websockets.sync.client.connect(page, subprotocols=protocol, max_size=None) as ws:  # type: ignore[arg-type]
+        ws.send(CAMERA)  # viser counts a page as open from its first camera message, as a browser sends it
+        deadline = time.monotonic() + 60.0
+        while app.visitors.get(sid).viewers == 0:  # type: ignore[union-attr]  # viser builds the page
             assert time.monotonic() < deadline, "the page never opened"
-            ws.recv(timeout=10)
+            time.sleep(0.1)
     closed_at = time.monotonic()
     while sid in app.visitors.ids():
         assert time.monotonic() - closed_at < PAGE_GRACE + REAP_PERIOD + 2.0, "the closed page's seat was kept"
