@@ -58,11 +58,14 @@ spec:
             allowPrivilegeEscalation: false
             capabilities:
               add: ["SYS_NICE"]  # real-time priority for the 1 kHz loops
-          readinessProbe:  # /api/health answers without the token; 503 while no loop runs
+          # /api/health answers without the token: 503 while a loop it answers for (the shared one, every seated
+          # visitor's) is dead, being restarted, or has made no step for a second (stopped, wedged)
+          readinessProbe:
             httpGet:
               path: /api/health
               port: http
             periodSeconds: 5
+            timeoutSeconds: 3
             failureThreshold: 2
           livenessProbe:
             httpGet:
@@ -70,7 +73,10 @@ spec:
               port: http
             initialDelaySeconds: 30
             periodSeconds: 15
-            failureThreshold: 4  # the supervisor restarts a dead loop within a second; a minute down is a dead pod
+            timeoutSeconds: 3
+            # the supervisor restarts a dead loop within a second, a stopped or wedged one within about 4 s; a minute
+            # down is a dead pod
+            failureThreshold: 4
 ---
 apiVersion: v1
 kind: Service

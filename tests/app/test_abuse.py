@@ -310,7 +310,7 @@ def test_every_bound_is_a_4xx_naming_it(shared: tuple[App, httpx.Client]) -> Non
     for body in ({"position": ["0.3", 0.3, 0.4]}, {"position": [0.3, 0.3, 0.4], "direction": ["1", 0, 0]}):
         r = client.put("/api/target", json=body)
         assert r.status_code == 422 and "valid number" in r.json()["detail"], r.text
-    for position, named in (([1e308, 0, 0], "less than or equal to 1000"), ([0, 0, 5.0], "outside the scene")):
+    for position, named in (([1e308, 0, 0], "less than or equal to 1000"), ([0, 0, 9.0], "outside the scene")):
         r = client.post("/api/obstacles", json={"position": position, "radius": 0.05})
         assert r.status_code == 422 and named in r.json()["detail"], r.text
     after = client.get("/api/state").json()
