@@ -43,6 +43,7 @@ log = logging.getLogger(__name__)
 
 MAX_RATE = 1000.0  # state messages per second
 router = APIRouter()
+_closing: set[asyncio.Task[None]] = set()  # streams being closed because their session ended
 
 
 class StreamIn(TargetIn):
@@ -173,7 +174,16 @@ def _closer(ws: WebSocket) -> Callable[[str], None]:
         with contextlib.suppress(RuntimeError, WebSocketDisconnect):
             await ws.close(SESSION_ENDED, reason[:120])  # a close frame's reason is at most 123 bytes
 
-    return lambda reason: loop.call_soon_threadsafe(lambda: loop.create_task(close(reason)))
+    def start(reason: str) -> None:
+        task = loop.create_task(close(reason))
+        _closing.add(task)  # held until done: the event loop keeps only a weak reference to a task
+        task.add_done_callback(_closing.discard)
+
+    def close_soon(reason: str) -> None:
+        with contextlib.suppress(RuntimeError):  # the server's event loop has ended: so has the socket
+            loop.call_soon_threadsafe(start, reason)
+
+    return close_soon
 
 
 async def _send_states(

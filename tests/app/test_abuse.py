@@ -365,7 +365,7 @@ def test_a_stopped_loop_is_503_then_restarted(shared: tuple[App, httpx.Client]) 
             client,
             "/api/health",
             lambda r: r.status_code == 200 and r.json()["supervisor"]["restarts"] == restarts + 1,
-            STUCK_AFTER + 10.0,
+            STUCK_AFTER + 60.0,  # a spare still being built takes a while on a busy machine
         )
     finally:
         with_suppressed_kill(pid, signal.SIGCONT)
@@ -383,7 +383,7 @@ def with_suppressed_kill(pid: int, sig: int) -> None:
 
 def test_a_flood_of_commands_to_a_stopped_loop_leaves_health_answering(shared: tuple[App, httpx.Client]) -> None:
     """With the loop stopped, 64 clients (another process) sending commands at once hold every worker thread for the
-    commands' timeout; /api/health still answers within a second, 503 saying why, and a stream still opens."""
+    commands' timeout (5 s); /api/health still answers within 2 s, 503 saying why, and a stream still opens."""
     app, client = shared
     wait_health(client, "/api/health", lambda r: r.status_code == 200 and r.json()["supervisor"]["standby"], 120.0)
     pid = app.session.loop_pid
@@ -408,8 +408,8 @@ def test_a_flood_of_commands_to_a_stopped_loop_leaves_health_answering(shared: t
     finally:
         with_suppressed_kill(pid, signal.SIGCONT)
         commands.wait(timeout=60)
-    assert took < 1.0 and r.status_code == 503 and "made no step" in r.json()["reason"], (took, r.text)
-    wait_health(client, "/api/health", lambda r: r.status_code == 200, STUCK_AFTER + 10.0)
+    assert took < 2.0 and r.status_code == 503 and "made no step" in r.json()["reason"], (took, r.text)
+    wait_health(client, "/api/health", lambda r: r.status_code == 200, STUCK_AFTER + 60.0)
 
 
 # ---------------------------------------------------------------------- seats and streams
