@@ -10,8 +10,8 @@ Client to server, JSON text messages, each either or both of:
 
 Server to client: `{"type": "state", "dropped", "t", "seq", "at", "target_position", "ee_position", "q", "qdot",
 "paused", "fault", "overruns", "steps"}` (`seq` of the target in use, `at` the loop's `time.monotonic()` of the
-snapshot), and
-`{"type": "error", "detail": ...}` for a bad message, which changes nothing and leaves the socket open.
+snapshot), and `{"type": "error", "detail": ...}` for a bad message, which changes nothing and leaves the socket
+open.
 
 The newest target wins: each goes to the loop at once without a reply, and the loop applies the newest it has
 before each step, so a fast device never builds a queue. The token and Origin checks are the access middleware's.
@@ -145,8 +145,10 @@ async def _serve(ws: WebSocket, session: Session | VisitorSession) -> None:
     try:
         while True:
             raw = await ws.receive_text()
-            if len(raw) > STREAM_MAX_MESSAGE:  # characters: at least as many bytes
-                await ws.close(TOO_BIG, f"a stream message is at most {STREAM_MAX_MESSAGE} bytes, got {len(raw)}")
+            # a message has at least as many bytes as characters: encode only one that may fit
+            size = len(raw) if len(raw) > STREAM_MAX_MESSAGE else len(raw.encode())
+            if size > STREAM_MAX_MESSAGE:
+                await ws.close(TOO_BIG, f"a stream message is at most {STREAM_MAX_MESSAGE} bytes, got {size}")
                 return
             if turn is None or turn.done():
                 if bucket.take():
