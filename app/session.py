@@ -775,7 +775,9 @@ class Session:
         health, spare = self._health, self._spare
         standby = spare is not None and spare.warm.is_set() and spare.is_alive()
         if health.running and not self._transport.is_alive():
-            return replace(health, running=False, reason="the loop is not running (being restarted)", standby=standby)
+            stuck = self._stuck  # killed for making no step: say so rather than only that it is gone
+            reason = f"{stuck}; restarting" if stuck else "the loop is not running (being restarted)"
+            return replace(health, running=False, reason=reason, standby=standby)
         if health.running and (stale := staleness(self.snapshot, busy=bool(self._long_calls))) is not None:
             return replace(health, running=False, reason=stale, standby=standby)
         return replace(health, standby=standby)
