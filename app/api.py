@@ -40,7 +40,7 @@ from pydantic import Strict as StrictType
 
 from app import viser_proxy, visitor_routes
 from app.access import MAX_BODY, AccessMiddleware, AccessPolicy
-from app.session import MAX_TASKS, SPEED_RANGE, LoopHealth, Session, SessionError, Snapshot
+from app.session import MAX_STEP_RATE, MAX_TASKS, SPEED_RANGE, LoopHealth, Session, SessionError, Snapshot, max_speed
 from app.viser_proxy import VISER_INDEX
 from app.visitors import SeatsTakenError, Visitors, visit_path, watch_path
 from tb_core.collision.obstacles import MAX_OBSTACLES, MAX_RADIUS
@@ -664,6 +664,16 @@ def step(session: SessionDep, body: StepIn | None = None) -> Response:
 
 @router.put("/api/speed", response_model=StateOut, responses=COMMAND)
 def speed(body: SpeedIn, session: SessionDep) -> Response:
+    """Times real time; at most MAX_STEP_RATE steps a second (4 for a 1 kHz scenario): a faster loop could only
+    overrun every step and hold a core."""
+    snap = session.snapshot
+    top = max_speed(snap.dt)
+    if body.factor > top:
+        raise HTTPException(
+            422,
+            f"factor: at most {top:g} for {snap.scenario} (at most {MAX_STEP_RATE:.0f} steps/s at dt {snap.dt:g} s), "
+            f"got {body.factor:g}",
+        )
     call(session, "speed", factor=body.factor)
     return state(session)
 

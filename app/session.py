@@ -283,24 +283,16 @@ class _Loop:
         self.sim.reset()
         self._reset_counters()
 
-    def _max_speed(self) -> float:
-        return min(SPEED_RANGE[1], MAX_STEP_RATE * self.sim.dt)
-
     def _cmd_speed(self, factor: float) -> None:
         factor = float(factor)
         if not SPEED_RANGE[0] <= factor <= SPEED_RANGE[1]:
             raise ValueError(f"speed must be in [{SPEED_RANGE[0]}, {SPEED_RANGE[1]}], got {factor}")
-        if factor > self._max_speed():
-            raise ValueError(
-                f"speed: at most {self._max_speed():g} for {self.sim.name} (at most {MAX_STEP_RATE:.0f} steps/s "
-                f"at dt {self.sim.dt:g} s), got {factor:g}"
-            )
-        self.speed = factor
+        self.speed = factor  # the API refuses one past max_speed; in-process callers (tests, benches) may overrun
 
     def _cmd_scenario(self, name: str) -> None:
         self.sim = self._build(name)
         self._reset_counters()
-        self.speed = min(self.speed, self._max_speed())  # a faster scenario's speed may not fit this one's period
+        self.speed = min(self.speed, max_speed(self.sim.dt))  # a faster scenario's speed may not fit this period
 
     def _cmd_set_target(
         self, position: Sequence[float], heading: float | None = None, direction: Sequence[float] | None = None
@@ -531,6 +523,11 @@ class LongCalls:
         finally:
             with self._lock:
                 self._n -= 1
+
+
+def max_speed(dt: float) -> float:
+    """The highest speed factor a live loop of step `dt` is given: at most MAX_STEP_RATE steps a second."""
+    return min(SPEED_RANGE[1], MAX_STEP_RATE * dt)
 
 
 def staleness(snap: Snapshot, busy: bool = False) -> str | None:

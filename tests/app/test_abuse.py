@@ -307,7 +307,7 @@ def test_every_bound_is_a_4xx_naming_it(shared: tuple[App, httpx.Client]) -> Non
     r = client.post("/api/step", json={"n": MAX_STEPS + 1})
     assert r.status_code == 422 and str(MAX_STEPS) in r.json()["detail"], r.text
     r = client.put("/api/speed", json={"factor": 10.0})
-    assert r.status_code == 400 and "at most 4" in r.json()["detail"], r.text
+    assert r.status_code == 422 and "at most 4" in r.json()["detail"], r.text
     for body in ({"position": ["0.3", 0.3, 0.4]}, {"position": [0.3, 0.3, 0.4], "direction": ["1", 0, 0]}):
         r = client.put("/api/target", json=body)
         assert r.status_code == 422 and "valid number" in r.json()["detail"], r.text
