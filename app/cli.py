@@ -99,7 +99,12 @@ def main(argv: list[str] | None = None) -> int:
     # viser's websocket server logs its internal loopback port, which is not the one to open
     logging.getLogger("websockets").setLevel(logging.WARNING)
     if args.command == "list":
-        for name, description in scenarios.describe():
+        try:
+            described = scenarios.describe()
+        except LookupError as exc:  # a catalogue without its scenario files: say where it looked
+            print(f"tb-demo list: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+            return 2
+        for name, description in described:
             print(f"{name:26s} {description}")
         return 0
     if args.command == "robots":
