@@ -17,6 +17,12 @@ log = logging.getLogger(__name__)
 SPEED_MIN, SPEED_MAX = 0.1, 4.0  # the slider's range, inside the session's own limits
 
 
+def run_pause_enabled(snap: Snapshot) -> tuple[bool, bool]:
+    """Whether Run and Pause can change anything: Run a paused run, Pause a running one. A finished run is paused
+    and has nothing left to run (Reset starts it again)."""
+    return snap.paused and not snap.finished, not snap.paused
+
+
 class Controls:
     """Widgets that drive the session loop itself, whatever the scenario."""
 
@@ -33,7 +39,14 @@ class Controls:
             if event.client is not None and self.scenario.value != commands.snapshot.scenario:
                 commands.send(event.client, "scenario", name=self.scenario.value)
 
-        for label, op in (("Run", "resume"), ("Pause", "pause"), ("Step", "step"), ("Reset", "reset")):
+        # Run and Pause show the run state from the page alone: the one that would change nothing is disabled
+        # (greyed), the other keeps its colour
+        run, pause = run_pause_enabled(snap)
+        self.run = gui.add_button("Run", color="green", hint="run the control loop", disabled=not run)
+        self.pause = gui.add_button("Pause", color="orange", hint="pause the control loop", disabled=not pause)
+        for button, op in ((self.run, "resume"), (self.pause, "pause")):
+            button.on_click(lambda event, op=op: commands.send(event.client, op))
+        for label, op in (("Step", "step"), ("Reset", "reset")):
             gui.add_button(label).on_click(lambda event, op=op: commands.send(event.client, op))
         self.speed = gui.add_slider("Speed", min=SPEED_MIN, max=SPEED_MAX, step=0.1, initial_value=1.0)
 
@@ -66,6 +79,12 @@ class Controls:
             self.scenario.value = snap.scenario
 
     def update(self, snap: Snapshot) -> None:
-        """Show a speed set elsewhere (API, other browsers), when the slider can show it."""
+        """Show the run state on Run and Pause, and a speed set elsewhere (API, other browsers) when the slider can
+        show it."""
+        run, pause = run_pause_enabled(snap)
+        if self.run.disabled == run:
+            self.run.disabled = not run
+        if self.pause.disabled == pause:
+            self.pause.disabled = not pause
         if abs(self.speed.value - snap.speed) > 1e-9 and SPEED_MIN <= snap.speed <= SPEED_MAX:
             self.speed.value = snap.speed

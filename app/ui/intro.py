@@ -25,7 +25,12 @@ LEGEND = """| drawing | meaning |
 
 
 class Intro:
+    """The intro and the legend as two tabs: each tab shows its text whenever it is chosen. A collapsed folder, as
+    the legend was, shows as an empty bordered box until it is opened, and an open one pushes the controls down."""
+
     def __init__(self, gui: viser.GuiApi) -> None:
-        self.markdown = gui.add_markdown(INTRO)
-        with gui.add_folder("Legend", expand_by_default=False):
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("About", icon=viser.Icon.INFO_CIRCLE):
+            self.markdown = gui.add_markdown(INTRO)
+        with tabs.add_tab("Legend", icon=viser.Icon.LIST):
             self.legend = gui.add_markdown(LEGEND)

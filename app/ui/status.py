@@ -1,11 +1,58 @@
-"""The status lines, in words for someone who does not know the code: scenario, time and run state; how the control
-loop keeps time; what the set-based mode means now; and whether a fault holds the robot."""
+"""The status lines, in words for someone who does not know the code: scenario, time and run state; what the robot is
+doing; what the set-based mode means now; whether a fault holds the robot; and, last, how the control loop keeps
+time (figures for those who want them)."""
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import viser
 
 from app.session import Snapshot
+from app.ui.avoidance import avoidance_task
+
+AT_TARGET = 0.01  # m: closer than this the end effector counts as at the target
+
+
+def run_state(snap: Snapshot) -> str:
+    """One word for the loop: running, paused or finished (a finished run is paused too)."""
+    return "finished" if snap.finished else "paused" if snap.paused else "running"
+
+
+def target_text(snap: Snapshot) -> str:
+    """The end effector and the target, in words; a paused arm is not said to be moving."""
+    d = float(np.linalg.norm(np.asarray(snap.ee_position) - np.asarray(snap.target_position)))
+    if not math.isfinite(d):
+        return "no target"
+    if d < AT_TARGET:
+        return "at the target" if snap.paused else "holding the target"
+    if snap.paused:
+        return f"stopped {d:.2f} m from the target"
+    return f"moving to the target, {d:.2f} m to go"
+
+
+def obstacle_text(snap: Snapshot) -> str | None:
+    """The nearest obstacle and what the avoidance does about it (TPM paper, Algorithm 1); None without obstacles."""
+    d = float(snap.d_minimal)
+    if not snap.obstacles or not math.isfinite(d):
+        return None
+    task = avoidance_task(snap)
+    if task is None or not task.get("enabled", True):
+        return f"nearest obstacle {d:.3f} m away, not avoided (no avoidance task enabled)"
+    if d < float(task["eps1"]):
+        return f"pushing away from an obstacle {d:.3f} m away (closer than eps1: avoidance comes first)"
+    if d < float(task["eps2"]):
+        return f"keeping clear of an obstacle {d:.3f} m away (closer than eps2: avoidance in the stack)"
+    return f"clear of obstacles (nearest {d:.3f} m away)"
+
+
+def doing_text(snap: Snapshot) -> str:
+    """What the robot is doing now, in words: a fault first, then the target, then the obstacles."""
+    if snap.fault is not None and snap.fault.active:
+        return "holding a safe command: the controller failed (see fault)"
+    parts = [target_text(snap), obstacle_text(snap)]
+    return "; ".join(p for p in parts if p is not None)
 
 
 def mode_text(snap: Snapshot) -> str:
@@ -35,23 +82,37 @@ def fault_text(snap: Snapshot) -> str:
     return f"cleared by itself (last: {snap.fault.message})"
 
 
+def loop_text(snap: Snapshot) -> str:
+    lp = snap.loop
+    return (
+        f"{lp.rate_hz:.0f} steps/s (wants {lp.target_hz:.0f}) · a step computes in {lp.step_us_median:.0f} µs "
+        f"(99 % within {lp.step_us_p99:.0f} µs) · steps start within {lp.period_error_us_p99:.0f} µs of their time "
+        f"(99 %) · {lp.overruns} steps late"
+    )
+
+
+def status_text(snap: Snapshot) -> str:
+    """The status panel's markdown: what happens first, the loop's timing after it, limits (when any) last."""
+    text = (
+        f"**{snap.scenario}** · t = {snap.t:.2f} s · {run_state(snap)} · speed {snap.speed:g}×  \n"
+        f"**now** {doing_text(snap)}  \n"
+        f"**set-based** {mode_text(snap)}  \n"
+        f"**fault** {fault_text(snap)}  \n"
+        f"**control loop** {loop_text(snap)}"
+    )
+    if snap.limits is not None:  # an obstacle faster than the arm can retreat: say so, do not cross eps1 silently
+        text += f"  \n**limits** {snap.limits}"
+    return text
+
+
 class StatusPanel:
     def __init__(self, gui: viser.GuiApi) -> None:
         self.markdown = gui.add_markdown("")
 
     def update(self, snap: Snapshot) -> None:
-        lp = snap.loop
-        state = "finished" if snap.finished else "paused" if snap.paused else "running"
-        self.markdown.content = (
-            f"**{snap.scenario}** · t = {snap.t:.2f} s · {state} · speed {snap.speed:g}×  \n"
-            f"**control loop** {lp.rate_hz:.0f} steps/s (wants {lp.target_hz:.0f}) · a step computes in "
-            f"{lp.step_us_median:.0f} µs (99 % within {lp.step_us_p99:.0f} µs) · steps start within "
-            f"{lp.period_error_us_p99:.0f} µs of their time (99 %) · {lp.overruns} steps late  \n"
-            f"**set-based** {mode_text(snap)}  \n"
-            f"**fault** {fault_text(snap)}"
-        )
-        if snap.limits is not None:  # an obstacle faster than the arm can retreat: say so, do not cross eps1 silently
-            self.markdown.content += f"  \n**limits** {snap.limits}"
+        text = status_text(snap)
+        if self.markdown.content != text:  # a paused loop republishes the same lines: send nothing then
+            self.markdown.content = text
 
     def remove(self) -> None:
         self.markdown.remove()

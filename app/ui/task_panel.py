@@ -6,6 +6,7 @@ near a threshold, and a rebuilt widget loses its open dropdown, its selection an
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import viser
@@ -17,6 +18,17 @@ from app.ui.commands import Commands
 # the swimming manipulator's four cases of the set-based paper: (sigma_a enabled, sigma_b enabled)
 PAPER_CASES = {"case 1": (False, False), "case 2": (False, True), "case 3": (True, False), "case 4": (True, True)}
 ROLES = ("equality", "set-based", "inequality")
+UNMEASURED = "—"
+UNMEASURED_NOTE = (
+    f"{UNMEASURED} no error to show: the task was not evaluated in the last step, or it has no error of its own "
+    "(avoidance as an equality task is a push away from the obstacle, with no value to reach)"
+)
+
+
+def error_cell(error: float) -> str:
+    """A task's error as the table shows it. The controller reports NaN for a task it did not evaluate, and for the
+    avoidance as an equality task (a repulsion, with no error of its own): "nan" there reads as a fault."""
+    return f"{error:.4g}" if math.isfinite(error) else UNMEASURED
 
 
 def stack_table(snap: Snapshot) -> str:
@@ -27,8 +39,10 @@ def stack_table(snap: Snapshot) -> str:
         enabled = "" if t.enabled else " (disabled)"
         rows.append(
             f"| {i + 1} | {solved.get(t.name, '–')} | {t.name}{enabled} | {t.kind} | {t.role} | "
-            f"{'yes' if t.active else 'no'} | {t.error:.4g} |"
+            f"{'yes' if t.active else 'no'} | {error_cell(t.error)} |"
         )
+    if any(not math.isfinite(t.error) for t in snap.tasks):
+        rows.append(f"\n{UNMEASURED_NOTE}")
     rows.append(
         f"\nyour order: {' > '.join(t.name for t in snap.tasks) or 'nothing'}  \n"
         f"solver's order now: {' > '.join(snap.order) or 'nothing'}"
