@@ -88,7 +88,9 @@ class AvoidanceDrawing:
             head_length=0.03,
             visible=False,
         )
-        self.zone: viser.FrameHandle | None = None
+        # `/avoidance` lives as long as the page, hidden without a critical pair (see `PointingCone` for why a
+        # top-level node is not removed at a scenario switch); the rings and handles come and go with the task
+        self.zone = scene.add_frame("/avoidance", show_axes=False, visible=False)
         self.rings: dict[str, viser.LineSegmentsHandle] = {}
         self.labels: dict[str, viser.LabelHandle] = {}  # each ring's name, on the ring at 45 degrees (LABEL_AT)
         self.handles: dict[str, ParamHandle] = {}
@@ -103,12 +105,11 @@ class AvoidanceDrawing:
 
     def rebuild(self, snap: Snapshot) -> None:
         """The rings and their handles, for the stack's avoidance task."""
-        self._remove_zone()
+        self._clear_zone()
         task = avoidance_task(snap)
         if task is None:
             return
         scene = self.scene
-        self.zone = scene.add_frame("/avoidance", show_axes=False, visible=False)
         for eps in ("eps1", "eps2"):
             ring = scene.add_line_segments(
                 f"/avoidance/{eps}_ring", UNIT_CIRCLE, colors=RING_COLORS[eps], thickness=2.0, thickness_units="screen"
@@ -185,8 +186,6 @@ class AvoidanceDrawing:
     def _update_zone(self, snap: Snapshot, pair: tuple[np.ndarray, np.ndarray] | None, eps: dict[str, float]) -> None:
         """Rings at the critical point; they stay put while one of their handles is dragged."""
         zone = self.zone
-        if zone is None:
-            return
         if (pair is not None) != zone.visible:
             zone.visible = pair is not None
         if pair is None:
@@ -201,16 +200,15 @@ class AvoidanceDrawing:
                 self.labels[name].position = (LABEL_AT * value, LABEL_AT * value, 0.0)
             self.handles[name].update(value)
 
-    def _remove_zone(self) -> None:
+    def _clear_zone(self) -> None:
+        """Remove the rings and handles of the last build, keeping `/avoidance`."""
         for handle in self.handles.values():
             handle.remove()
         for part in (*self.labels.values(), *self.rings.values()):
             part.remove()
-        if self.zone is not None:
-            self.zone.remove()
-        self.zone, self.rings, self.labels, self.handles, self._eps_shown = None, {}, {}, {}, {}
+        self.rings, self.labels, self.handles, self._eps_shown = {}, {}, {}, {}
 
     def remove(self) -> None:
-        self._remove_zone()
-        for h in (self.points, self.pair, self.ends, self.distance, self.repulsion):
+        self._clear_zone()
+        for h in (self.zone, self.points, self.pair, self.ends, self.distance, self.repulsion):
             h.remove()

@@ -64,6 +64,10 @@ class PointingCone:
         mesh = trimesh.creation.cone(radius=1.0, height=1.0, sections=32)
         self._verts, self._faces = np.array(mesh.vertices), np.array(mesh.faces)
         self._verts[:, 2] = 1.0 - self._verts[:, 2]  # apex at the origin, opening along +z
+        # `/cone` lives as long as the page, hidden without a cone: a top-level node removed at a scenario switch
+        # makes viser's client log "(OK) Attempted to update attributes of non-existent node" (its scene tree
+        # table's row outlives the node); the parts below it come and go with the pointing task
+        self.frame = scene.add_frame("/cone", show_axes=False, visible=False)
         self._parts: list[viser.SceneNodeHandle] = []
         self.turn: viser.TransformControlsHandle | None = None
         self.rim: ParamHandle | None = None
@@ -81,15 +85,18 @@ class PointingCone:
         )
 
     def rebuild(self, snap: Snapshot) -> None:
-        self.remove()
+        self._clear()
         task = pointing_task(snap)
-        if task is None or snap.root == "planar":
+        shown = task is not None and snap.root != "planar"
+        if self.frame.visible != shown:
+            self.frame.visible = shown
+        if task is None or not shown:
             return
         scene = self.scene
         direction = snap.pointing_direction
         self._R = np.eye(3) if direction is None else rotation_from_z(direction)
         self._turn_dragging, self._followed = False, None
-        self.frame = scene.add_frame("/cone", show_axes=False, position=snap.ee_position)
+        self.frame.position = snap.ee_position
         self.axis = scene.add_frame("/cone/axis", show_axes=False)
         self.mesh = scene.add_mesh_simple(
             "/cone/axis/mesh",
@@ -120,7 +127,7 @@ class PointingCone:
             depth_test=False,
         )
         self.turn.on_update(self._on_turn)
-        self._parts = [self.frame, self.axis, self.mesh]
+        self._parts = [self.axis, self.mesh]
         self.update(snap)
 
     def update(self, snap: Snapshot) -> None:
@@ -161,6 +168,11 @@ class PointingCone:
             self._followed = None  # the next frame shows the direction that holds
 
     def remove(self) -> None:
+        self._clear()
+        self.frame.remove()
+
+    def _clear(self) -> None:
+        """Remove the parts of the last build, keeping `/cone`."""
         if self.turn is not None:
             self.turn.remove()
             self.turn = None

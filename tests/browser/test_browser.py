@@ -42,12 +42,15 @@ def test_page_loads_and_connects(page_app: tuple[App, Any]) -> None:
 
 
 def test_pause_button_reaches_the_server(page_app: tuple[App, Any]) -> None:
-    """Clicking Pause pauses the session loop; Run resumes it."""
+    """Clicking Pause pauses the session loop and leaves only Run to click; Run resumes it and leaves only Pause."""
     app, page = page_app
-    page.get_by_role("button", name="Pause").click()
+    run, pause = page.get_by_role("button", name="Run"), page.get_by_role("button", name="Pause")
+    pause.click()
     wait(lambda: app.session.snapshot.paused, what="paused")
-    page.get_by_role("button", name="Run").click()
+    wait(lambda: pause.is_disabled() and run.is_enabled(), what="Pause disabled, Run enabled")
+    run.click()
     wait(lambda: not app.session.snapshot.paused, what="running")
+    wait(lambda: run.is_disabled() and pause.is_enabled(), what="Run disabled, Pause enabled")
 
 
 def test_dragging_the_target_gizmo_moves_the_server_target(page_app: tuple[App, Any]) -> None:

@@ -27,6 +27,9 @@ pytestmark = pytest.mark.browser
 
 # what the page may log: SwiftShader's notices and the deprecation note of viser's bundled three.js
 ALLOWED_CONSOLE = re.compile(r"GL Driver Message|WebGL|SwiftShader|THREE\.Clock: This module has been deprecated")
+# viser's client logs (console.log, "(OK) ...") an update that reaches a removed scene node or component: a problem
+# of the page's own making, whatever the level it is logged at
+STALE_UPDATE = re.compile(r"non-existent")
 
 
 class Journey:
@@ -49,7 +52,7 @@ class Journey:
         else:
             self.app.session.call("scenario", timeout=30.0, name=name)
         wait(lambda: self.snap.scenario == name, what=name)
-        wait(lambda: self.page.get_by_text(f"{name} · t =").count() > 0, what=f"the page showing {name}")
+        self.shown(name)
 
     def choose(self, box: str, option: str) -> None:
         self.page.get_by_role("combobox", name=box, exact=True).click()
@@ -69,7 +72,16 @@ class Journey:
         return str(self.page.evaluate("() => document.body.innerText"))
 
     def problems(self, since: int = 0) -> list[tuple[str, str]]:
-        return [(k, t) for k, t in self.console[since:] if k in ("error", "warning") and not ALLOWED_CONSOLE.search(t)]
+        """The console's errors and warnings since index `since`, and its logs of updates to removed things."""
+        return [
+            (k, t)
+            for k, t in self.console[since:]
+            if (k in ("error", "warning") and not ALLOWED_CONSOLE.search(t)) or STALE_UPDATE.search(t)
+        ]
+
+    def shown(self, name: str) -> None:
+        """Wait until the page's status line shows scenario `name`."""
+        wait(lambda: self.page.get_by_text(f"{name} · t =").count() > 0, timeout=60.0, what=f"the page showing {name}")
 
 
 @pytest.fixture(scope="module")
@@ -248,17 +260,52 @@ def test_paper_case_buttons_set_the_checkboxes(journey: Journey) -> None:
 
 
 def test_status_follows_pause_and_run(journey: Journey) -> None:
-    """After each of four Pause clicks the status line says paused, after each Run it says running."""
+    """After each of four Pause clicks the status line says paused and only Run can be clicked, after each Run it
+    says running and only Pause can be clicked: the run state reads from the buttons alone."""
     j = journey
     status = re.compile(r"t = [0-9.]+ s · (\w+) ·")
+    buttons = {name: j.page.get_by_role("button", name=name, exact=True) for name in ("Run", "Pause")}
     for _ in range(4):
-        for button, state in (("Pause", "paused"), ("Run", "running")):
-            j.page.get_by_role("button", name=button, exact=True).click()
+        for button, state, other in (("Pause", "paused", "Run"), ("Run", "running", "Pause")):
+            buttons[button].click()
             wait(
                 lambda state=state: (m := status.search(j.text())) and m.group(1) == state,
                 timeout=3.0,
                 what=f"the status saying {state}",
             )
+            wait(
+                lambda button=button, other=other: buttons[button].is_disabled() and buttons[other].is_enabled(),
+                timeout=3.0,
+                what=f"{state}: {button} disabled, {other} enabled",
+            )
+
+
+def test_status_and_table_speak_in_words(journey: Journey) -> None:
+    """In lwr-teleop with the TPM controller (whose avoidance, an equality task, has no error of its own) the status
+    line says what the robot does ("now ...") before the control loop's figures, and the task table shows no "nan"
+    but a dash, explained under the table."""
+    j = journey
+    j.scenario("lwr-teleop")
+    j.app.session.call("set_params", values={"controller": "tpm-paper"})
+    wait(lambda: "no error to show" in j.text(), what="the table's note on the dash")
+    text = j.text()
+    assert not re.search(r"\bnan\b", text, re.IGNORECASE), "a nan on the page"
+    row = next(line for line in text.split("\n") if re.match(r"\s*\d+\s+\S+\s+avoidance", line))
+    assert "—" in row, row
+    now, loop = text.index("now "), text.index("control loop ")
+    state = re.search(r"t = [0-9.]+ s · \w+ ·", text)
+    assert state is not None and state.start() < now < loop, "the status's order: state, now, control loop"
+    assert "target" in text[now:loop]
+
+
+def test_legend_is_a_tab_with_its_table(journey: Journey) -> None:
+    """The legend is a tab beside the intro, not a collapsed folder: choosing it shows its table, choosing About
+    shows the intro again."""
+    j = journey
+    j.page.get_by_role("tab", name="Legend").click()
+    wait(lambda: j.page.get_by_text("critical pair: clear").is_visible(), what="the legend's table")
+    j.page.get_by_role("tab", name="About").click()
+    wait(lambda: j.page.get_by_text("Drag the arrows", exact=False).is_visible(), what="the intro again")
 
 
 def test_controller_switch_away_and_back_keeps_both_configurations(journey: Journey) -> None:
@@ -419,7 +466,7 @@ def _paused(j: Journey) -> None:
     j.scenario("lwr-teleop")
     j.app.session.call("set_params", values={"controller": "tpm-paper"})
     j.app.session.call("pause")
-    wait(lambda: j.app.ui.cone.rim is not None and j.app.ui.avoidance.zone is not None, what="the scene handles")
+    wait(lambda: j.app.ui.cone.rim is not None and j.app.ui.avoidance.handles, what="the scene handles")
     time.sleep(0.5)
 
 
@@ -655,12 +702,41 @@ def test_an_obstacle_dragged_onto_the_arm_at_rest_keeps_its_distance(journey: Jo
 
 
 # ---------------------------------------------------------------------- the console over a session
+def test_controller_and_scenario_switches_log_nothing(journey: Journey) -> None:
+    """Controller switches both ways in lwr-teleop's panel (twice, the second pair in quick succession) and scenario
+    switches both ways between lwr-teleop and usm-teleop in the Scenario dropdown: the page logs no error or warning
+    but SwiftShader's notices, and no update of a removed component or scene node ("non-existent")."""
+    j = journey
+    j.scenario("lwr-teleop")
+    j.app.session.call("set_params", values={"controller": "tpm-paper"})
+    time.sleep(2.0)
+    since = len(j.console)
+    j.open_folder("Parameters")
+    for name in ("set-based", "tpm-paper"):
+        j.choose("controller", name)
+        wait(lambda name=name: j.snap.params["controller"] == name, what=name)
+        time.sleep(2.0)  # the panel rebuilt and drawn before the next switch
+    j.choose("controller", "set-based")
+    j.choose("controller", "tpm-paper")
+    wait(lambda: j.snap.params["controller"] == "tpm-paper", what="tpm-paper again")
+    j.open_folder("Parameters")
+    for name in ("usm-teleop", "lwr-teleop"):
+        j.choose("Scenario", name)
+        wait(lambda name=name: j.snap.scenario == name, timeout=60.0, what=name)
+        j.shown(name)
+        time.sleep(2.0)
+    time.sleep(2.0)
+    problems = j.problems(since)
+    assert not problems, f"{len(problems)} console problems, first: {problems[:5]}"
+
+
 SESSION_SECONDS = 30.0  # at least one full round of every control, however long the round takes
 
 
 def test_a_session_using_every_control_logs_nothing(journey: Journey) -> None:
-    """At least SESSION_SECONDS (one round at least) using every control of both live scenarios: the page logs no
-    error or warning but SwiftShader's notices (and three.js's deprecation note)."""
+    """At least SESSION_SECONDS (one round at least) using every control of both live scenarios, controller and
+    scenario switches both ways among them: the page logs no error or warning but SwiftShader's notices (and
+    three.js's deprecation note), and no update of a removed component or scene node."""
     j = journey
     since = len(j.console)
     start = time.monotonic()
