@@ -1,5 +1,5 @@
-"""The page's words without a browser: the status lines, the task table and the Run/Pause state, from real snapshots
-of an lwr-teleop session changed one field at a time."""
+"""The page without a browser: the status lines, the task table and the Run/Pause state from real snapshots of an
+lwr-teleop session changed one field at a time, and the Parameters folder across a controller switch."""
 
 from __future__ import annotations
 
@@ -9,23 +9,34 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+import viser
 
+from app.server import free_port
 from app.session import Fault, Session, Snapshot
+from app.ui.commands import Commands
 from app.ui.controls import run_pause_enabled
+from app.ui.params_panel import ParamsPanel
 from app.ui.status import status_text
 from app.ui.task_panel import UNMEASURED, stack_table
+from app.ui.viser_loop import ViserLoop
 
 
 @pytest.fixture(scope="module")
-def snap() -> Iterator[Snapshot]:
-    """One snapshot of lwr-teleop after a few steps, paused (the loop in a thread of this process)."""
+def session() -> Iterator[Session]:
+    """lwr-teleop after a few steps, paused, with the TPM controller (the loop in a thread of this process)."""
     session = Session("lwr-teleop", mode="thread")
     try:
         session.call("pause")
+        session.call("set_params", values={"controller": "tpm-paper"})
         session.call("step", n=5)
-        yield session.snapshot
+        yield session
     finally:
         session.close()
+
+
+@pytest.fixture
+def snap(session: Session) -> Snapshot:
+    return session.snapshot
 
 
 def _with(snap: Snapshot, **status: object) -> Snapshot:
@@ -91,3 +102,29 @@ def test_run_and_pause_are_enabled_only_when_they_change_something(snap: Snapsho
     assert run_pause_enabled(dataclasses.replace(snap, paused=False, finished=False)) == (False, True)
     assert run_pause_enabled(dataclasses.replace(snap, paused=True, finished=False)) == (True, False)
     assert run_pause_enabled(dataclasses.replace(snap, paused=True, finished=True)) == (False, False)
+
+
+def test_controller_switch_keeps_the_shared_parameter_widgets(session: Session) -> None:
+    """Rebuilt for the other controller and back, the Parameters folder keeps the widget of every parameter both
+    controllers have (the controller dropdown too), showing the new value; only the set-based controller's own
+    parameters (manipulability's) are added and removed again."""
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        panel = ParamsPanel(server.gui, Commands(session, ViserLoop(server)))
+        tpm = session.snapshot
+        panel.rebuild(tpm)
+        before = dict(panel._widgets)
+        session.call("set_params", values={"controller": "set-based"})
+        set_based = session.snapshot
+        panel.rebuild(set_based)
+        shared = set(tpm.params) & set(set_based.params)
+        assert {n for n, h in panel._widgets.items() if h is before.get(n)} == shared
+        assert panel._widgets["controller"].value == "set-based"
+        assert set(panel._widgets) - shared == {n for n in set_based.params if n.startswith("manipulability.")}
+        session.call("set_params", values={"controller": "tpm-paper"})
+        panel.rebuild(session.snapshot)
+        assert set(panel._widgets) == set(tpm.params)
+        assert all(panel._widgets[n] is before[n] for n in shared)
+    finally:
+        session.call("set_params", values={"controller": "tpm-paper"})
+        server.stop()
