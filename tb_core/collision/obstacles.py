@@ -51,7 +51,12 @@ class Obstacles:
 
     def advance(self, t: float) -> None:
         """The simulation's clock is now `t`: moves from now on are stamped with it; a velocity not refreshed by a
-        move within STALE_AFTER is zero."""
+        move within STALE_AFTER is zero. A clock set back (a reset) starts every obstacle's motion afresh."""
+        if t < self.now:
+            self.velocities = np.zeros_like(self.velocities)
+            self._anchors = self.centres.copy()
+            self._moved_at = np.full(len(self._ids), -np.inf)
+            self._moving = False
         self.now = t
         if self._moving:
             stale = t - self._moved_at > STALE_AFTER

@@ -152,6 +152,7 @@ class Simulation(LiveEdits):
         self.q, self.v = self.q0.copy(), self.v0.copy()
         self.qddot = np.zeros(self.robot.nv)
         self.obstacles.clear()
+        self.obstacles.advance(self.t)  # back to the start: the moves to come are stamped from t = 0
         for ob in self.config.obstacles:
             self.obstacles.add(ob.position, ob.radius)
         for name, c in self._initial_configs.items():

@@ -40,6 +40,21 @@ def test_an_obstacle_velocity_is_its_moves_filtered_and_bounded() -> None:
     np.testing.assert_array_equal(obstacles.velocities, 0.0)
 
 
+def test_a_reset_simulation_tracks_a_drag_as_a_fresh_one_does() -> None:
+    """After a run and a reset (the clock back at 0), a sphere dragged at 0.1 m/s has its velocity estimated as in
+    a fresh simulation: the moves are stamped with the restarted clock, not the previous run's."""
+    sim = scenarios.build(scenarios.load_config("lwr-teleop"))
+    for _ in range(2000):
+        sim.step()
+    sim.reset()
+    oid = sim.add_obstacle([1.0, 1.0, 1.0], SPHERE)
+    for k in range(300):
+        if k % 10 == 0:
+            sim.move_obstacle(oid, [1.0 + 0.1 * k * sim.dt, 1.0, 1.0], None)
+        sim.step()
+    np.testing.assert_allclose(sim.obstacles.velocities[-1], [0.1, 0.0, 0.0], rtol=2e-2, atol=1e-9)
+
+
 def _at_rest(name: str, controller: str) -> Simulation:
     """The arm at rest: the scenario without its obstacles, the controller chosen, settled, its target where the EE
     is."""
