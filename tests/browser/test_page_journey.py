@@ -665,7 +665,8 @@ def test_an_obstacle_dragged_onto_the_arm_at_rest_keeps_its_distance(journey: Jo
     entry = next(e for e in j.snap.stack if e["kind"] == "avoidance")
     eps1, eps2 = float(entry["eps1"]), float(entry["eps2"])
     wait(lambda: j.snap.d_minimal > eps1, what="the sphere's start clear of the arm")
-    if not j.page.get_by_role("combobox", name="Selected obstacle", exact=True).is_visible():
+    opened = not j.page.get_by_role("combobox", name="Selected obstacle", exact=True).is_visible()
+    if opened:  # closed again at the end: the other tests open the folder themselves
         j.open_folder("Obstacles")
     j.choose("Selected obstacle", oid)
     panel = j.app.ui.obstacles
@@ -699,6 +700,8 @@ def test_an_obstacle_dragged_onto_the_arm_at_rest_keeps_its_distance(journey: Jo
     final = j.snap.d_minimal
     expected = CLOSE if final < eps1 else ACTIVE if final < eps2 else CLEAR
     wait(lambda: j.app.ui.avoidance._color == expected, what=f"the pair's colour for {final:.3f} m")
+    if opened:
+        j.open_folder("Obstacles")
 
 
 # ---------------------------------------------------------------------- the console over a session
