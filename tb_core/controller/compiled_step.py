@@ -385,7 +385,7 @@ class CompiledStep:
     def report(
         self, out: np.ndarray, code: list[int], proximity: Proximity | None, q: np.ndarray, v: np.ndarray, dt: float
     ) -> StepReport:
-        """The saturated command and the step's record, as views of `out`."""
+        """The command (the controller saturates it) and the step's record, as views of `out`."""
         setup = self.setup
         command = out[self.at_command]
         if not all_finite(command):
