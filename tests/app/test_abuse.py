@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 import viser
 import websockets.sync.client
+from support.servers import per_visitor_app
 from viser._messages import ViewerCameraMessage
 from websockets.exceptions import ConnectionClosed
 
@@ -104,28 +105,8 @@ def shared() -> Iterator[tuple[App, httpx.Client]]:
 @pytest.fixture(scope="module")
 def visited() -> Iterator[tuple[App, httpx.Client]]:
     """A per-visitor server with two seats, a short idle timeout and a short page grace."""
-    app = App(
-        "127.0.0.1",
-        free_port(),
-        "lwr-teleop",
-        mode="process",
-        realtime=False,
-        sessions="per-visitor",
-        max_sessions=2,
-        idle_timeout=IDLE,
-        page_grace=PAGE_GRACE,
-    )
-    app.start()
-    try:
-        with httpx.Client(base_url=app.base_url.rstrip("/"), timeout=90.0, follow_redirects=False) as client:
-            deadline = time.monotonic() + 180.0  # the host builds its kernels first
-            while (first := client.post("/api/sessions", json={"scenario": "lwr-teleop"})).status_code == 503:
-                assert time.monotonic() < deadline, first.text
-            assert first.status_code == 201, first.text
-            client.delete(f"/api/sessions/{first.json()['id']}")
-            yield app, client
-    finally:
-        app.stop()
+    with per_visitor_app(max_sessions=2, idle_timeout=IDLE, page_grace=PAGE_GRACE) as served_app:
+        yield served_app
 
 
 @pytest.fixture

@@ -13,9 +13,10 @@ import httpx
 import pytest
 import websockets.exceptions
 import websockets.sync.client
+from support.servers import per_visitor_app
 
 from app import visitors
-from app.server import App, free_port
+from app.server import App
 from app.visitors import VISIT, WATCH, watch_path
 
 SEATS = 3
@@ -24,28 +25,8 @@ SEATS = 3
 @pytest.fixture(scope="module")
 def served() -> Iterator[tuple[App, httpx.Client]]:
     """A per-visitor server with SEATS seats and a short idle timeout, its visitors' loops in one host per core."""
-    app = App(
-        "127.0.0.1",
-        free_port(),
-        "lwr-teleop",
-        mode="process",
-        realtime=False,
-        sessions="per-visitor",
-        max_sessions=SEATS,
-        idle_timeout=4.0,
-    )
-    app.start()
-    try:
-        with httpx.Client(base_url=app.base_url.rstrip("/"), timeout=90.0, follow_redirects=False) as client:
-            # the host process imports and loads its kernels first (seconds, more on a busy machine): wait for it
-            deadline = time.monotonic() + 180.0
-            while (first := client.post("/api/sessions", json={"scenario": "lwr-teleop"})).status_code == 503:
-                assert time.monotonic() < deadline, first.text
-            assert first.status_code == 201, first.text
-            client.delete(f"/api/sessions/{first.json()['id']}")
-            yield app, client
-    finally:
-        app.stop()
+    with per_visitor_app(max_sessions=SEATS, idle_timeout=4.0) as served_app:
+        yield served_app
 
 
 @pytest.fixture
