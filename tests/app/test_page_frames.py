@@ -35,6 +35,7 @@ class Wire:
 
     def __init__(self, port: int) -> None:
         self.messages: list[dict[str, Any]] = []
+        self._last_frame = time.monotonic()
         self._lock = threading.Lock()
         self._ws = websockets.sync.client.connect(
             f"ws://127.0.0.1:{port}/", subprotocols=[f"viser-v{viser.__version__}"], max_size=None
@@ -56,19 +57,19 @@ class Wire:
                     offset += length
                 with self._lock:
                     self.messages.extend(_with_arrays(m, buffers) for m in document["messages"])
+                    self._last_frame = time.monotonic()
         except websockets.ConnectionClosed:
             pass
 
     def take(self) -> list[dict[str, Any]]:
-        """The messages received once the server has been quiet for QUIET s, and forget them."""
-        seen = -1
+        """The messages received once the server has been quiet for QUIET s since this call, and forget them."""
+        called = time.monotonic()
         while True:
-            time.sleep(QUIET)
+            time.sleep(QUIET / 10)
             with self._lock:
-                if len(self.messages) == seen:
+                if time.monotonic() - max(called, self._last_frame) >= QUIET:
                     taken, self.messages = self.messages, []
                     return taken
-                seen = len(self.messages)
 
     def close(self) -> None:
         self._ws.close()
