@@ -158,21 +158,6 @@ class RobotModel:
         """Configuration after moving by the tangent vector v_dt (exact on the root joint's Lie group)."""
         return pin.integrate(self.model, q, v_dt)
 
-    def random_configuration(self, rng: np.random.Generator) -> np.ndarray:
-        """A configuration with joints uniform within their limits and a random root pose."""
-        lower = self.model.lowerPositionLimit.copy()
-        upper = self.model.upperPositionLimit.copy()
-        q = pin.neutral(self.model)
-        finite = (np.abs(lower) < 1e3) & (np.abs(upper) < 1e3)  # a floating root's limits are +-max float
-        q[finite] = rng.uniform(lower[finite], upper[finite])
-        if self.root == "planar":
-            psi = rng.uniform(-np.pi, np.pi)
-            q[:4] = (*rng.uniform(-1, 1, 2), np.cos(psi), np.sin(psi))
-        elif self.root == "freeflyer":
-            quat = rng.normal(size=4)
-            q[:7] = (*rng.uniform(-1, 1, 3), *(quat / np.linalg.norm(quat)))
-        return q
-
 
 def support_masks(model: pin.Model) -> np.ndarray:
     """(nframes, nv) booleans: column k of frame f's Jacobian is non-zero only where [f, k] is set."""

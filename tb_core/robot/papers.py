@@ -10,9 +10,6 @@ from tb_core.scenario.schema import UrdfRobot
 
 ROBOTS = assets_dir() / "robots"
 
-# KUKA LWR IV, standard DH (TPM paper, section IV-A)
-LWR_D = (0.0, 0.0, 0.4, 0.0, 0.39, 0.0, 0.078)
-LWR_ALPHA = (np.pi / 2, -np.pi / 2, -np.pi / 2, np.pi / 2, np.pi / 2, -np.pi / 2, 0.0)
 LWR_EE_FRAME = "dh7"
 
 # swimming manipulator link lengths l1..l5 (set-based paper, section V)
@@ -44,25 +41,7 @@ def load_robot(spec: str | UrdfRobot) -> tuple[RobotModel, str]:
     return arm.robot, arm.ee_frame
 
 
-def lwr_dh_transform(q: np.ndarray, upto: int = 7) -> np.ndarray:
-    """T_0,upto as the product of T_{i-1,i} = Rz(q_i) Tz(d_i) Rx(alpha_i) (a_i = 0)."""
-    T = np.eye(4)
-    for i in range(upto):
-        c, s = np.cos(q[i]), np.sin(q[i])
-        ca, sa = np.cos(LWR_ALPHA[i]), np.sin(LWR_ALPHA[i])
-        Ti = np.array(
-            [[c, -s * ca, s * sa, 0.0], [s, c * ca, -c * sa, 0.0], [0.0, sa, ca, LWR_D[i]], [0.0, 0.0, 0.0, 1.0]]
-        )
-        T = T @ Ti
-    return T
-
-
 def planar_to_pin(xi: np.ndarray) -> np.ndarray:
     """(x_b, y_b, psi_b, q...) -> pinocchio's planar configuration (x_b, y_b, cos psi_b, sin psi_b, q...)."""
     xi = np.asarray(xi, dtype=float)
     return np.concatenate(([xi[0], xi[1], np.cos(xi[2]), np.sin(xi[2])], xi[3:]))
-
-
-def pin_to_planar(q: np.ndarray) -> np.ndarray:
-    """Inverse of `planar_to_pin` (psi in (-pi, pi])."""
-    return np.concatenate(([q[0], q[1], np.arctan2(q[3], q[2])], q[4:]))

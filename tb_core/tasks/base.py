@@ -10,7 +10,7 @@ import numpy as np
 from numba import njit
 
 from tb_core.robot.model import RobotModel
-from tb_core.validation import finite_number, finite_vector
+from tb_core.validation import finite_number
 
 
 class TaskEval(NamedTuple):
@@ -64,15 +64,6 @@ class Task(ABC):
         return acceleration_reference_kernel(
             self.desired_acceleration, self.damping, self.desired_rate, ev.jacobian, v, self.gain, ev.error, ev.jdot_v
         )
-
-    def set_reference(
-        self, rate: np.ndarray | float | None = None, acceleration: np.ndarray | float | None = None
-    ) -> None:
-        """Feed-forward rate and acceleration of the desired value (zeros for a regulation task)."""
-        if rate is not None:
-            self.desired_rate = finite_vector(rate, self.dim, f"{self.name}.rate")
-        if acceleration is not None:
-            self.desired_acceleration = finite_vector(acceleration, self.dim, f"{self.name}.acceleration")
 
 
 @njit(cache=True)

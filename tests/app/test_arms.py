@@ -11,6 +11,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import trimesh
+from support.models import random_q
 
 from app import cli
 from app.ui.robot_meshes import FACES_PER_MESH, load_visuals, urdf_visuals, visual_mesh
@@ -156,7 +157,7 @@ def test_distance_bound_finds_the_nearest_pair(name: str) -> None:
     rng = np.random.default_rng(2)
     pairs = 0
     for _ in range(20):
-        robot.update(robot.random_configuration(rng))
+        robot.update(random_q(robot, rng))
         obstacles = Obstacles()
         for _ in range(3):
             obstacles.add(rng.uniform(-0.6, 0.6, 3) + np.array([0.0, 0.0, 0.4]), 0.03)
@@ -408,7 +409,7 @@ def test_self_distance_jacobian_matches_finite_differences(name: str) -> None:
     rng = np.random.default_rng(3)
     h, checked = 1e-6, 0
     for _ in range(25):
-        q = robot.random_configuration(rng)
+        q = random_q(robot, rng)
         robot.update(q)
         found = proximity.measure(robot, Obstacles(), 0.15, 0.1, True)
         if found.d_minimal < 0.005:  # in contact: the normal is the centres' direction, not the gradient
@@ -511,7 +512,7 @@ def test_page_visuals_sit_where_pinocchio_places_them(name: str) -> None:
     drawn = load_visuals(arm.source, robot)
     geom = geometry_model(arm.source, pin.GeometryType.VISUAL)
     geom_data = geom.createData()
-    robot.update(robot.random_configuration(np.random.default_rng(1)))
+    robot.update(random_q(robot, np.random.default_rng(1)))
     pin.updateGeometryPlacements(robot.model, robot.data, geom, geom_data)
     mine = drawn.placements(robot)
     assert len(mine) == geom.ngeoms == len(drawn.meshes)

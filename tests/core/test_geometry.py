@@ -10,6 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import trimesh
+from support.models import random_q
 
 from tb_core.collision.capsules import Capsule, ControlPoint, DistanceField, Obstacle, capsules_from_urdf
 from tb_core.collision.repulsion import mean_direction, nearest_direction, repulsion_magnitude, repulsion_vector
@@ -357,7 +358,7 @@ def test_lwr_upper_arm_spans_dh2_to_dh3():
     capsules = {c.name: c for c in capsules_from_urdf(robot)}
     upper_arm = capsules["link3_0"]
     field = DistanceField([upper_arm])
-    for q in (np.zeros(robot.nq), robot.random_configuration(np.random.default_rng(8))):
+    for q in (np.zeros(robot.nq), random_q(robot, np.random.default_rng(8))):
         robot.update(q)
         field.compute(robot)
         upper_arm.update(robot.data)

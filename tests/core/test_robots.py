@@ -12,18 +12,15 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from support.models import random_q, robot
+from support.paper_kinematics import LWR_ALPHA, LWR_D, lwr_dh_transform, pin_to_planar
 
 from tb_core.robot.model import RobotModel
 from tb_core.robot.papers import (
-    LWR_ALPHA,
-    LWR_D,
     ROBOTS,
     USM_BASE_FRAME,
     USM_EE_FRAME,
     USM_LINKS,
     load_robot,
-    lwr_dh_transform,
-    pin_to_planar,
     planar_to_pin,
 )
 from tb_core.robot.relative_frames import PREFIX as RELATIVE
@@ -210,8 +207,8 @@ def test_point_without_time_variation_has_no_jdot(name):
 
 
 @pytest.mark.parametrize("name", ROBOT_NAMES)
-def test_random_configuration_is_valid(name):
-    """random_configuration stays inside the joint limits and gives a unit complex number / quaternion for the root."""
+def test_random_q_is_valid(name):
+    """random_q stays inside the joint limits and gives a unit complex number / quaternion for the root."""
     rob = robot(name)
     rng = np.random.default_rng(5)
     n_joints = rob.nv - rob.n_base
@@ -279,7 +276,7 @@ def test_frame_kinematics_equal_pinocchios_frame_jacobians(name):
     lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
     frames = [f for f in range(robot.model.nframes) if not robot.model.frames[f].name.startswith(RELATIVE)]
     for _ in range(10):
-        q, v = robot.random_configuration(rng), rng.normal(size=robot.nv)
+        q, v = random_q(robot, rng), rng.normal(size=robot.nv)
         robot.update(q, v, with_jdot=True)
         for f in frames:
             fk = robot.frame(f)

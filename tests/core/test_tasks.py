@@ -559,14 +559,14 @@ REFERENCE_KINDS = ["position", "orientation", "pose", "heading", "posture", "poi
 @pytest.mark.parametrize(("name", "kind"), cases(REFERENCE_KINDS))
 def test_velocity_and_acceleration_references(name, kind):
     """velocity_reference = rate + K e (set-based paper, eq. 7) and acceleration_reference =
-    acc + Kd (rate - J v) + Kp e - Jdot v (TPM paper, eqs. 12 and 30), with the feed-forward set by set_reference
-    and K (velocity_gain) apart from Kp (gain)."""
+    acc + Kd (rate - J v) + Kp e - Jdot v (TPM paper, eqs. 12 and 30), with the feed-forward in desired_rate and
+    desired_acceleration and K (velocity_gain) apart from Kp (gain)."""
     rob = robot(name)
     rng = np.random.default_rng(50)
     task = make_task(name, kind)
     task.gain, task.damping, task.velocity_gain = 3.0, 1.7, 2.2
     rate, acc = rng.normal(size=task.dim), rng.normal(size=task.dim)
-    task.set_reference(rate, acc)
+    task.desired_rate, task.desired_acceleration = rate, acc
     v = rng.normal(size=rob.nv)
     rob.update(random_q(rob, rng), v, with_jdot=True)
     ev = task.evaluate(rob)
@@ -691,7 +691,7 @@ def test_joint_limit_tasks(name):
         expected = np.zeros((1, rob.nv))
         expected[0, rob.n_base + k] = 1.0
         np.testing.assert_array_equal(ev.jacobian, expected)
-        assert sb.lower < ev.value[0] < sb.upper  # random_configuration stays inside the limits
+        assert sb.lower < ev.value[0] < sb.upper  # random_q stays inside the limits
     shrunk = joint_limit_tasks(rob, margin=0.1, gain=4.0)
     for sb, (lo, hi) in zip(shrunk, limits, strict=True):
         assert (sb.lower, sb.upper) == pytest.approx((lo + 0.1, hi - 0.1), abs=1e-12)
@@ -743,11 +743,6 @@ def test_bad_inputs_raise_value_errors_naming_the_value():
         JointPositionTask("j", usm, 4)
     with pytest.raises(ValueError, match="fixed base"):
         BasePositionTask("b", lwr, [0, 0, 0])
-    task = FramePositionTask("ee", lwr, "dh7", [0, 0, 0])
-    with pytest.raises(ValueError, match=r"ee\.rate must have 3 elements"):
-        task.set_reference(rate=[1.0, 2.0])
-    with pytest.raises(ValueError, match=r"ee\.acceleration must be finite"):
-        task.set_reference(acceleration=[1.0, math.nan, 0.0])
     avoid = RelaxedAvoidanceTask("av", lwr, "dh5")
     with pytest.raises(ValueError, match="av"):
         avoid.set_repulsion(np.zeros(3), 1.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+import pinocchio as pin
 
 from tb_core.robot.catalog import ARMS
 from tb_core.robot.model import RobotModel
@@ -28,4 +29,16 @@ def robot(name: str) -> RobotModel:
 
 
 def random_q(rob: RobotModel, rng: np.random.Generator) -> np.ndarray:
-    return rob.random_configuration(rng)
+    """A configuration with joints uniform within their limits and a random root pose."""
+    lower = rob.model.lowerPositionLimit.copy()
+    upper = rob.model.upperPositionLimit.copy()
+    q = pin.neutral(rob.model)
+    finite = (np.abs(lower) < 1e3) & (np.abs(upper) < 1e3)  # a floating root's limits are +-max float
+    q[finite] = rng.uniform(lower[finite], upper[finite])
+    if rob.root == "planar":
+        psi = rng.uniform(-np.pi, np.pi)
+        q[:4] = (*rng.uniform(-1, 1, 2), np.cos(psi), np.sin(psi))
+    elif rob.root == "freeflyer":
+        quat = rng.normal(size=4)
+        q[:7] = (*rng.uniform(-1, 1, 3), *(quat / np.linalg.norm(quat)))
+    return q
