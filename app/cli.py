@@ -1,6 +1,7 @@
 """Command line: `tb-demo list`, `tb-demo robots`, `tb-demo run NAME ...` (headless, trace + figure), `tb-demo sweep
-SPEC ...` (a parameter study: many headless runs in parallel, a table and figures), `tb-demo serve ...` (a scenario,
-a catalogue arm with `--robot`, or any arm with `--urdf`)."""
+SPEC ...` (a parameter study: many headless runs in parallel, a table and figures), `tb-demo record NAME ...` (a replay
+that plays in a browser without a server), `tb-demo serve ...` (a scenario, a catalogue arm with `--robot`, or any
+arm with `--urdf`)."""
 
 from __future__ import annotations
 
@@ -55,6 +56,23 @@ def main(argv: list[str] | None = None) -> int:
     )
     sweep.add_argument("--keep-traces", action="store_true", help="keep every run's trace (DIR/traces/CASE_ID.csv)")
     sweep.add_argument("--plot", action="store_true", help="draw each figure of merit against the varied parameters")
+
+    record = sub.add_parser(
+        "record", help="run a scenario headless into a replay that plays in any browser (a folder, no server)"
+    )
+    record.add_argument("name", help="scenario name (see `tb-demo list`)")
+    record.add_argument("--out", type=Path, help="the replay's folder (default: out/replays/NAME)")
+    record.add_argument("--duration", type=float, help="seconds to simulate (default: the scenario's headless run)")
+    record.add_argument("--fps", type=int, default=30, help="frames per second of the replay (1..60, default 30)")
+    record.add_argument("--overwrite", action="store_true", help="replace the folder if it exists and is not empty")
+    record.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a number of the scenario file, as `run --set` (repeatable)",
+    )
 
     serve = sub.add_parser("serve", help="start the live teleoperation server (viser page + API)")
     serve.add_argument("--host", default="127.0.0.1", help="interface to bind (default: loopback only)")
@@ -131,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
         return _run(args)
     if args.command == "sweep":
         return _sweep(args)
+    if args.command == "record":
+        return _record(args)
     try:
         scenario = _served_scenario(args)
     except (KeyError, ValueError, LookupError) as exc:
@@ -247,6 +267,30 @@ def _run(args: argparse.Namespace) -> int:
         png.parent.mkdir(parents=True, exist_ok=True)
         plot_trace(sim, trace, png)
         log.info("figure %s", png)
+    return 0
+
+
+def _record(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from app.recording import record
+
+    folder = args.out or Path("out") / "replays" / args.name
+    try:
+        with tqdm(desc=args.name, unit="step", disable=None, file=sys.stderr) as bar:
+            made = record(
+                args.name,
+                folder,
+                duration=args.duration,
+                fps=args.fps,
+                overrides=args.overrides,
+                overwrite=args.overwrite,
+                progress=bar,
+            )
+    except (KeyError, ValueError, LookupError) as exc:
+        print(f"tb-demo record: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        return 2
+    log.info("open %s in a browser (or serve the folder from any web server)", made.folder / "index.html")
     return 0
 
 

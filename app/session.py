@@ -30,7 +30,17 @@ from typing import Any, Literal
 import numpy as np
 
 # SessionError is defined with the transports, which raise it; callers import it from here
-from app.state_block import Fault, LoopState, LoopStats, Snapshot, StateBlock, StateReader, StateWriter, check_fits
+from app.state_block import (
+    Fault,
+    LoopState,
+    LoopStats,
+    Snapshot,
+    StateBlock,
+    StateReader,
+    StateWriter,
+    check_fits,
+    document_of,
+)
 from app.transport import (
     Applied,
     ChildPipe,
@@ -355,24 +365,7 @@ class _Loop:
 
     def _document(self) -> dict[str, Any]:
         """The rare document: what changes only with the scenario or an edit of its stack or parameters."""
-        sim = self.sim
-        params, stack = sim.described()
-        return {
-            "scenario": sim.name,
-            "description": sim.description,
-            "dt": sim.dt,
-            "duration": sim.duration,
-            "urdf_path": str(sim.robot.urdf_path or ""),
-            "root": sim.robot.root,
-            "stack": tuple(stack),
-            "task_kinds": sim.task_kinds(),
-            "params": params,
-            "param_choices": sim.param_choices(),
-            "controls": sim.controls.model_dump(),
-            "target_range": sim.config.target_range,
-            "robot_source": sim.robot.source,
-            "path": sim.path,
-        }
+        return document_of(self.sim)
 
     def _acknowledge(self) -> None:
         """Answer the commands applied since the last step, now that the state block shows the step after them."""

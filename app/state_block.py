@@ -32,7 +32,7 @@ import numpy as np
 
 from tb_core.collision.obstacles import MAX_OBSTACLES
 from tb_core.controller.report import TaskReport
-from tb_core.scenario.simulation import Status
+from tb_core.scenario.simulation import Simulation, Status
 
 # Capacities of a block: every scenario fits (the largest robot has 9 joints; a live stack has at most 8 tasks, a
 # scenario file may hold more). A scenario over one is refused when its loop is built (`check_fits`).
@@ -192,6 +192,27 @@ DOC_KEYS = (
     "robot_source",
     "path",
 )
+
+
+def document_of(sim: Simulation) -> dict[str, Any]:
+    """The rare document of a simulation as it is now: the DOC_KEYS fields."""
+    params, stack = sim.described()
+    return {
+        "scenario": sim.name,
+        "description": sim.description,
+        "dt": sim.dt,
+        "duration": sim.duration,
+        "urdf_path": str(sim.robot.urdf_path or ""),
+        "root": sim.robot.root,
+        "stack": tuple(stack),
+        "task_kinds": sim.task_kinds(),
+        "params": params,
+        "param_choices": sim.param_choices(),
+        "controls": sim.controls.model_dump(),
+        "target_range": sim.config.target_range,
+        "robot_source": sim.robot.source,
+        "path": sim.path,
+    }
 
 
 @dataclass(frozen=True)
