@@ -1,7 +1,7 @@
 """Command line: `tb-demo list`, `tb-demo robots`, `tb-demo run NAME ...` (headless, trace + figure), `tb-demo sweep
-SPEC ...` (a parameter study: many headless runs in parallel, a table and figures), `tb-demo record NAME ...` (a replay
-that plays in a browser without a server), `tb-demo serve ...` (a scenario, a catalogue arm with `--robot`, or any
-arm with `--urdf`)."""
+SPEC ...` (a parameter study: many headless runs in parallel, a table and figures), `tb-demo compare NAME --b
+KEY=VALUE` (two configurations side by side), `tb-demo record NAME ...` (a replay that plays in a browser without a
+server), `tb-demo serve ...` (a scenario, a catalogue arm with `--robot`, or any arm with `--urdf`)."""
 
 from __future__ import annotations
 
@@ -56,6 +56,22 @@ def main(argv: list[str] | None = None) -> int:
     )
     sweep.add_argument("--keep-traces", action="store_true", help="keep every run's trace (DIR/traces/CASE_ID.csv)")
     sweep.add_argument("--plot", action="store_true", help="draw each figure of merit against the varied parameters")
+
+    compare = sub.add_parser(
+        "compare", help="run a scenario twice, as it is (or --a) and with --b, into both traces and one figure"
+    )
+    compare.add_argument("name", help="scenario name (see `tb-demo list`)")
+    for flag, which in (("--a", "the first run (default: the scenario as it is)"), ("--b", "the second run")):
+        compare.add_argument(
+            flag,
+            dest=flag[2:],
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help=f"an override of {which}, as `run --set` (repeatable)",
+        )
+    compare.add_argument("--duration", type=float, help="seconds to simulate (default: the scenario's headless run)")
+    compare.add_argument("--out", type=Path, help="folder of a.csv, b.csv and compare.png (default: out/compare/NAME)")
 
     record = sub.add_parser(
         "record", help="run a scenario headless into a replay that plays in any browser (a folder, no server)"
@@ -151,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         return _sweep(args)
     if args.command == "record":
         return _record(args)
+    if args.command == "compare":
+        return _compare(args)
     try:
         scenario = _served_scenario(args)
     except (KeyError, ValueError, LookupError) as exc:
@@ -267,6 +285,38 @@ def _run(args: argparse.Namespace) -> int:
         png.parent.mkdir(parents=True, exist_ok=True)
         plot_trace(sim, trace, png)
         log.info("figure %s", png)
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from tb_core.scenario.compare import compare, plot_comparison
+
+    if not args.b:
+        print("tb-demo compare: --b KEY=VALUE names what the second run changes", file=sys.stderr)
+        return 2
+    try:
+        with tqdm(desc=args.name, unit="step", disable=None, file=sys.stderr) as bar:
+            comparison = compare(args.name, args.b, args.a, duration=args.duration, progress=bar)
+    except (KeyError, ValueError, LookupError) as exc:
+        print(f"tb-demo compare: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        return 2
+    folder = args.out or Path("out") / "compare" / args.name
+    folder.mkdir(parents=True, exist_ok=True)
+    comparison.a.to_csv(folder / "a.csv")
+    comparison.b.to_csv(folder / "b.csv")
+    plot_comparison(comparison, folder / "compare.png")
+    ee, joints = comparison.ee_apart(), comparison.joints_apart()
+    log.info(
+        "%s: EE apart at most %.4f m (%.4f at the end), joints at most %.4f rad (%.4f); %s",
+        args.name,
+        ee.max(),
+        ee[-1],
+        joints.max(),
+        joints[-1],
+        folder,
+    )
     return 0
 
 

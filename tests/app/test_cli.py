@@ -183,3 +183,19 @@ def _healthy(client: Any) -> bool:
         return client.get("/api/health").status_code == 200
     except httpx.TransportError:
         return False
+
+
+def test_compare_writes_both_traces_and_a_figure_and_wants_a_b(tmp_path: Path) -> None:
+    """`tb-demo compare NAME --b KEY=VALUE` writes a.csv (the scenario's own run, to the bit), b.csv and
+    compare.png and says how far apart they ended; without --b it exits 2 saying what --b is for."""
+    gain = "controllers.set-based.stack.ee.gains.k=3.0"
+    out = _tb_demo("compare", "usm-case2", "--b", gain, "--duration", "0.3", "--out", "c", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "EE apart at most" in out.stderr
+    assert (tmp_path / "c" / "compare.png").read_bytes()[:4] == b"\x89PNG"
+    a, plain = read_csv(tmp_path / "c" / "a.csv"), scenarios.load("usm-case2", ["duration=0.3"]).run()
+    for name in plain.columns:
+        np.testing.assert_array_equal(a[name], plain.column(name))
+    assert read_csv(tmp_path / "c" / "b.csv")["q1"][-1] != a["q1"][-1]
+    missing = _tb_demo("compare", "usm-case2", cwd=tmp_path)
+    assert missing.returncode == 2 and "--b" in missing.stderr
