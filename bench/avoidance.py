@@ -77,14 +77,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import fcl
 import numpy as np
-import pinocchio as pin
 
 from bench import report
-from tb_core.collision.link_shapes import distance
-from tb_core.robot.model import placements_view
 from tb_core.scenario import files as scenarios
+from tb_core.scenario.ruler import SPHERE_RADIUS, Ruler, unit
 from tb_core.scenario.simulation import Simulation
 
 log = logging.getLogger("bench.avoidance")
@@ -99,7 +96,6 @@ ELBOW_WRIST = {
     "panda-teleop": ("panda_joint4", "panda_joint6"),
     "ur5-teleop": ("elbow_joint", "wrist_1_joint"),
 }
-SPHERE_RADIUS = 0.03  # m
 START_DISTANCE = 0.35  # m from the point
 MOVE_PERIOD = 0.01  # s of simulated time between two moves, as a page drag sends them
 HOLD = 1.0  # s at the end point
@@ -126,179 +122,6 @@ def cube_directions(families: Sequence[str] = tuple(FAMILIES)) -> list[np.ndarra
     return [v / np.linalg.norm(v) for v in steps]
 
 
-# ---------------------------------------------------------------------------------------------------------- ruler
-@dataclass
-class _Shape:
-    """A collision shape fixed in a frame, with its own fcl object and a bounding sphere (both in the frame)."""
-
-    name: str
-    joint_id: int
-    frame_id: int
-    rotation: np.ndarray
-    translation: np.ndarray
-    body: fcl.CollisionObject
-    centre: np.ndarray
-    radius: float
-    half_length: float = -1.0  # a capsule's (its axis the local z, radius `capsule_radius`); < 0: not a capsule
-    capsule_radius: float = 0.0
-
-
-class Ruler:
-    """Signed distances over every collision shape of an arm (base included), on a pinocchio data of its own."""
-
-    def __init__(self, sim: Simulation) -> None:
-        robot = sim.robot
-        self.model = robot.model
-        self.data = self.model.createData()
-        self.shapes = _shapes(sim)
-        self.centres_local = np.array([s.centre for s in self.shapes])
-        self.radii = np.array([s.radius for s in self.shapes])
-        self.sphere = fcl.CollisionObject(fcl.Sphere(SPHERE_RADIUS), fcl.Transform())
-        self.result = fcl.DistanceResult()
-        self.ee_frame_id = sim.controller.ee_frame_id
-        self.velocity_limit = np.array(self.model.velocityLimit, dtype=float)
-        # every frame's placement as rows (rotation column-major, then translation), a live view of the data
-        self.placements = placements_view(self.model, self.data)
-        self.frame_ids = np.array([s.frame_id for s in self.shapes], dtype=np.int64)
-        self.rotations = np.array([s.rotation for s in self.shapes]).reshape(-1, 3, 3)
-        self.translations = np.array([s.translation for s in self.shapes]).reshape(-1, 3)
-        self._placed: list[bool] = []
-        self.world_rotations = np.zeros((0, 3, 3))
-        self.world_translations = self.bounds_centres = np.zeros((0, 3))
-
-    def place(self, q: np.ndarray) -> None:
-        """The arm at q: every shape's world pose and bounding-sphere centre (fcl poses set on demand)."""
-        pin.framesForwardKinematics(self.model, self.data, q)
-        P = self.placements[self.frame_ids]
-        R_f = P[:, :9].reshape(-1, 3, 3).transpose(0, 2, 1)  # rows store rotations column-major
-        self.world_rotations = R_f @ self.rotations
-        self.world_translations = (R_f @ self.translations[:, :, None])[:, :, 0] + P[:, 9:12]
-        self.bounds_centres = (R_f @ self.centres_local[:, :, None])[:, :, 0] + P[:, 9:12]
-        self._placed = [False] * len(self.shapes)
-
-    def _body(self, i: int) -> fcl.CollisionObject:
-        if not self._placed[i]:
-            self.shapes[i].body.setTransform(fcl.Transform(self.world_rotations[i], self.world_translations[i]))
-            self._placed[i] = True
-        return self.shapes[i].body
-
-    def ee(self) -> np.ndarray:
-        return np.array(self.data.oMf[self.ee_frame_id].translation)
-
-    def to_sphere(
-        self, centre: np.ndarray, below: float = math.inf, only: Sequence[int] | None = None
-    ) -> tuple[float, int, np.ndarray, np.ndarray] | None:
-        """(d, shape, link point, sphere point) of the nearest shape to the sphere at `centre`, among the shapes
-        whose bounding-sphere bound is below `below` (None when none is): at the last `place`."""
-        index = range(len(self.shapes)) if only is None else only
-        self.sphere.setTranslation(centre)
-        all_bounds = np.linalg.norm(self.bounds_centres - centre, axis=1) - self.radii - SPHERE_RADIUS
-        bounds = {i: float(all_bounds[i]) for i in index}
-        best: tuple[float, int, np.ndarray, np.ndarray] | None = None
-        for i in sorted(bounds, key=bounds.__getitem__):
-            limit = below if best is None else min(below, best[0])
-            if bounds[i] >= limit:
-                break
-            d, p_link, p_sphere = self._to_sphere(i, centre)
-            if best is None or d < best[0]:
-                best = (d, i, p_link, p_sphere)
-        return best
-
-    def _segment(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        half = self.shapes[i].half_length * self.world_rotations[i][:, 2]
-        t = self.world_translations[i]
-        return t - half, t + half
-
-    def _to_sphere(self, i: int, centre: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        """Shape i against the sphere: (signed distance, link point, sphere point)."""
-        s = self.shapes[i]
-        if s.half_length < 0.0:
-            d = distance(self._body(i), self.sphere, self.result)
-            p_link, p_sphere = self.result.nearest_points
-            return d, np.array(p_link), np.array(p_sphere)
-        # a capsule in closed form: its axis's nearest point, then the radii along the axis-to-centre line (which
-        # keeps its direction inside the capsule too, where fcl's signed request would need EPA)
-        a, b = self._segment(i)
-        on_axis = a + _clamped(centre - a, b - a) * (b - a)
-        n = _unit(centre - on_axis)
-        gap = float(np.linalg.norm(centre - on_axis))
-        return gap - s.capsule_radius - SPHERE_RADIUS, on_axis + s.capsule_radius * n, centre - SPHERE_RADIUS * n
-
-    def pair(self, a: int, b: int) -> float:
-        """The signed distance of shapes a and b (capsules in closed form: fcl's signed capsule pair can hang)."""
-        sa, sb = self.shapes[a], self.shapes[b]
-        if sa.half_length < 0.0 or sb.half_length < 0.0:
-            return distance(self._body(a), self._body(b), self.result)
-        return _segment_gap(*self._segment(a), *self._segment(b)) - sa.capsule_radius - sb.capsule_radius
-
-    def between(self, pairs: Sequence[tuple[int, int]], below: float = math.inf) -> tuple[float, int] | None:
-        """(d, pair index) of the nearest of `pairs` (shape indices) whose bound is below `below`."""
-        c, r = self.bounds_centres, self.radii
-        a, b = np.array(pairs, dtype=np.int64).reshape(-1, 2).T
-        bounds = (np.linalg.norm(c[a] - c[b], axis=1) - r[a] - r[b]).tolist()
-        best: tuple[float, int] | None = None
-        for m in np.argsort(bounds).tolist():
-            limit = below if best is None else min(below, best[0])
-            if bounds[m] >= limit:
-                break
-            a, b = pairs[m]
-            d = self.pair(a, b)
-            if best is None or d < best[0]:
-                best = (d, m)
-        return best
-
-    def escape_speed(self, q: np.ndarray, shape: int, point: np.ndarray, normal: np.ndarray) -> float:
-        """v_esc = sum_i |J_n,i| qd_max,i of the link point `point` of `shape` along the unit `normal`."""
-        joint = self.shapes[shape].joint_id
-        if joint == 0:
-            return 0.0
-        pin.computeJointJacobians(self.model, self.data, q)
-        J = pin.getJointJacobian(self.model, self.data, joint, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-        lever = point - self.data.oMi[joint].translation
-        # a point's velocity is the joint origin's plus omega x lever: J_p = J_v - [lever]x J_w
-        J_p = J[:3] - pin.skew(lever) @ J[3:]
-        return float(np.abs(normal @ J_p) @ self.velocity_limit)
-
-
-def _shapes(sim: Simulation) -> list[_Shape]:
-    """The arm's collision shapes as the library loads them, each with an fcl object of the ruler's own."""
-    robot = sim.robot
-    frames = robot.model.frames
-    shapes = []
-    if robot.source is not None:  # a URDF arm: primitives and convex hulls
-        from tb_core.collision.link_shapes import collision_shapes
-
-        for s in collision_shapes(robot.source, robot):
-            shapes.append(
-                _Shape(
-                    s.name, s.joint_id, s.frame_id, s.rotation, s.translation, s.fcl_object, s.centre_local, s.radius
-                )
-            )
-        return shapes
-    from tb_core.collision.capsules import capsules_from_urdf  # the LWR: its collision cylinders as capsules
-
-    for c in capsules_from_urdf(robot):
-        body = fcl.CollisionObject(fcl.Capsule(c.radius, c.length), fcl.Transform())
-        joint = frames[c.frame_id].parentJoint
-        placement = c.placement
-        centre = placement.translation.copy()
-        shapes.append(
-            _Shape(
-                c.name,
-                joint,
-                c.frame_id,
-                placement.rotation.copy(),
-                centre,
-                body,
-                centre,
-                c.radius + 0.5 * c.length,
-                0.5 * c.length,
-                c.radius,
-            )
-        )
-    return shapes
-
-
 # ---------------------------------------------------------------------------------------------------------- arms
 @dataclass
 class ArmBench:
@@ -318,7 +141,7 @@ class ArmBench:
 def arm_bench(name: str) -> ArmBench:
     """The arm's scenario built as `tb-demo serve` builds it, its ruler and its points (cached per process)."""
     sim = scenarios.load(name)
-    ruler = Ruler(sim)
+    ruler = Ruler(sim.robot, sim.controller.ee_frame_id, SPHERE_RADIUS)
     q_rest = sim.q_pin().copy()
     ruler.place(q_rest)
     model, data = ruler.model, ruler.data
@@ -354,12 +177,7 @@ def _prepare(arm: ArmBench, controller: str) -> float:
     sim.set_params({"controller": controller})
     for ob in sim.obstacle_list():
         sim.remove_obstacle(ob["id"])
-    robot = sim.robot
-    robot.update(sim.q_pin())
-    ee = robot.frame(sim.controller.ee_frame_id).position.copy()
-    pointing = sim.controller.by_name.get("pointing")
-    axis = None if pointing is None else pointing.task.axis(robot)  # type: ignore[attr-defined]
-    sim.set_target(ee, direction=axis)
+    sim.target_to_ee()
     return _eps1(sim, controller)
 
 
@@ -439,7 +257,9 @@ def run_case(arm_name: str, controller: str, point: str, direction: Sequence[flo
     # at the closest approach outside the links: (t, link point, normal, shape, sphere velocity, q)
     closest: tuple[float, np.ndarray, np.ndarray, int, np.ndarray, np.ndarray] | None = None
     centre, velocity = start, np.zeros(3)
-    for k in range(n_steps):
+    # the ruler at the state each step starts from (the trace row's: t_k = k dt, the sphere's move at t_k made),
+    # t = 0 to the end of the hold, both included
+    for k in range(n_steps + 1):
         if k % per_move == 0 and k // per_move < moves:
             travelled = min(speed * (k // per_move + 1) * MOVE_PERIOD, START_DISTANCE)
             centre = start - travelled * u
@@ -448,18 +268,18 @@ def run_case(arm_name: str, controller: str, point: str, direction: Sequence[flo
             sim.move_obstacle(oid, centre)
         elif k // per_move >= moves:
             velocity = np.zeros(3)
-        figures.step()
         # only a step that can beat the smallest outside distance needs fcl (and every step inside a link)
         found = ruler.to_sphere(centre, below=outside_min)
-        if found is None:
-            continue
-        d, shape, p_link, p_sphere = found
-        d_min = min(d_min, d)
-        if d >= 0.0 and d < outside_min:
-            outside_min = d
-            gap = p_link - p_sphere
-            normal = gap / np.linalg.norm(gap) if np.linalg.norm(gap) > 1e-9 else _unit(p_link - centre)
-            closest = ((k + 1) * sim.dt, p_link, normal, shape, velocity.copy(), sim.q_pin().copy())
+        if found is not None:
+            d, shape, p_link, p_sphere = found
+            d_min = min(d_min, d)
+            if d >= 0.0 and d < outside_min:
+                outside_min = d
+                gap = p_link - p_sphere
+                normal = gap / np.linalg.norm(gap) if np.linalg.norm(gap) > 1e-9 else unit(p_link - centre)
+                closest = (k * sim.dt, p_link, normal, shape, velocity.copy(), sim.q_pin().copy())
+        if k < n_steps:
+            figures.step()  # (places the ruler at the state after the step)
     record |= figures.as_dict()
     record |= {"left_out": False, "min_distance": d_min, "fixed_end_distance": fixed_end_d}
     record["below_eps1_margin"] = d_min < eps1 - MARGIN
@@ -542,35 +362,6 @@ def run_fold(arm_name: str, controller: str, index: int) -> dict[str, Any]:
         "inside_link": d_min < 0.0,
     }
     return record
-
-
-def _clamped(v: np.ndarray, axis: np.ndarray) -> float:
-    """The parameter in [0, 1] of v's projection on a segment `axis` (0 for a degenerate one)."""
-    n2 = float(axis @ axis)
-    return 0.0 if n2 < 1e-18 else min(1.0, max(0.0, float(v @ axis) / n2))
-
-
-def _segment_gap(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
-    """The distance between segments p0p1 and q0q1: minimise |p(s) - q(t)| over the unit square, the interior
-    stationary point first, then each edge of the square (one parameter at 0 or 1, the other clamped)."""
-    u, v, w = p1 - p0, q1 - q0, p0 - q0
-    a, b, c, d, e = float(u @ u), float(u @ v), float(v @ v), float(u @ w), float(v @ w)
-    candidates = []
-    den = a * c - b * b
-    if den > 1e-12 * max(a * c, 1e-18):  # not parallel: the lines' nearest points, if both lie on the segments
-        s, t = (b * e - c * d) / den, (a * e - b * d) / den
-        if 0.0 <= s <= 1.0 and 0.0 <= t <= 1.0:
-            candidates.append((s, t))
-    for t in (0.0, 1.0):  # q at an end: p's nearest parameter to it
-        candidates.append((_clamped(q0 + t * v - p0, u), t))
-    for s in (0.0, 1.0):
-        candidates.append((s, _clamped(p0 + s * u - q0, v)))
-    return min(float(np.linalg.norm(p0 + s * u - q0 - t * v)) for s, t in candidates)
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    n = float(np.linalg.norm(v))
-    return v / n if n > 1e-12 else np.array([0.0, 0.0, 1.0])
 
 
 # ---------------------------------------------------------------------------------------------------------- driver

@@ -10,8 +10,10 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from pydantic import BaseModel
+
 from tb_core.scenario.assets import asset_dirs, assets_dir
-from tb_core.scenario.keys import flat_keys, set_path
+from tb_core.scenario.keys import flat_keys, node_at, set_path
 from tb_core.scenario.schema import ScenarioConfig, parse
 
 if TYPE_CHECKING:
@@ -121,21 +123,50 @@ def _description(config: dict[str, Any]) -> str:
 
 
 def apply_overrides(config: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """A copy of config with each 'key=value' applied; unknown keys and bad values raise ValueError naming them."""
+    """A copy of config with each 'key=value' applied in order; unknown keys and bad values raise ValueError naming
+    them. A key is a leaf (`controllers.tpm-paper.stack.avoidance.eps2`), a whole list or table, replaced by a JSON
+    value (`obstacles=[{"position": [0.4, 0, 0.5], "radius": 0.03}]`, `obstacles=[]`), or a top-level scenario key
+    the file leaves at its default (`ruler=true`). A value written `[...]` or `{...}` is JSON; the keys a
+    replacement brings are keys for the overrides after it (`obstacles.0.motion.speed`)."""
     config = copy.deepcopy(config)
-    leaves = flat_keys(config)
     for item in overrides:
         key, sep, text = item.partition("=")
-        key = key.strip()
+        key, text = key.strip(), text.strip()
         if not sep:
             raise ValueError(f"override {item!r} must be key=value")
         if key in ("name",):
             raise ValueError(f"override key {key!r} cannot be changed")
-        if key not in leaves:
+        head = key.split(".")[0]
+        if head not in config and head in _DEFAULTED:
+            config[head] = copy.deepcopy(_DEFAULTED[head])
+        leaves = flat_keys(config)
+        if text[:1] in ("[", "{") and (key in leaves or node_at(config, key) is not None):
+            set_path(config, key, _json(text, key))
+        elif key in leaves:
+            set_path(config, key, _parse_like(leaves[key], text, key))
+        else:
             close = difflib.get_close_matches(key, list(leaves), n=3)
             raise ValueError(f"unknown key {key!r}" + (f"; did you mean {', '.join(close)}?" if close else ""))
-        set_path(config, key, _parse_like(leaves[key], text.strip(), key))
     return config
+
+
+def _as_data(value: Any) -> Any:
+    return value.model_dump() if isinstance(value, BaseModel) else value
+
+
+# the top-level scenario keys a file may leave out, at their defaults (as JSON data: a key under one can be set)
+_DEFAULTED: dict[str, Any] = {
+    name: _as_data(field.get_default(call_default_factory=True))
+    for name, field in ScenarioConfig.model_fields.items()
+    if not field.is_required()
+}
+
+
+def _json(text: str, key: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{key}: not JSON: {exc.msg} at character {exc.pos} of {text!r}") from None
 
 
 def _parse_like(old: Any, text: str, key: str) -> Any:

@@ -26,6 +26,16 @@ def flat_keys(config: Any, prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def node_at(config: Any, path: str) -> Any:
+    """The list or table at a dotted path (as `flat_keys` spells its leaves), or None."""
+    node = config
+    for part in path.split("."):
+        node = dict(_children(node)).get(part)
+        if node is None:
+            return None
+    return node if isinstance(node, dict | list) else None
+
+
 def set_path(config: Any, path: str, value: Any) -> None:
     """Set the leaf at a dotted path (as `flat_keys` spells it) in place."""
     parts = path.split(".")

@@ -11,6 +11,7 @@ A load error names the JSON path and the bad value: `controllers.paper.stack.0.g
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping
 from typing import Annotated, Any, ClassVar, Literal
@@ -341,9 +342,60 @@ class SetpointSchedule(Strict):
     setpoints: list[Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)]] = Field(min_length=1)
 
 
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+
+
+class ApproachMotion(Strict):
+    """A sphere driven in a straight line onto a point of the robot, as a page drag drives it: it starts `distance`
+    from the point along `direction` (world frame, any length but 0), and every `move_period` (s of simulated time,
+    a whole number of steps) it is moved to where it is at the end of that period at `speed` (m/s), the first move
+    at t = 0; it ends on the point and is held there (no further move). The point is the mean of the `onto` points
+    (a frame's origin plus an offset in that frame) by forward kinematics at the initial posture."""
+
+    kind: Literal["approach"] = "approach"
+    onto: list[ControlPointConfig] = Field(min_length=1)
+    direction: Vector3
+    distance: Positive
+    speed: Positive
+    move_period: Positive = 0.01
+
+    @model_validator(mode="after")
+    def _direction(self) -> ApproachMotion:
+        if not any(self.direction):
+            raise ValueError(f"an approach direction must be a non-zero vector, got {self.direction}")
+        return self
+
+
+class WaypointsMotion(Strict):
+    """A sphere driven along a polyline, as a page drag drives it: waypoints (t, x, y, z) with t increasing, at the
+    first one's position until its t, linear in between; every `move_period` (from t = 0) it is moved to where the
+    polyline is at the end of that period; held at the last waypoint from then on."""
+
+    kind: Literal["waypoints"] = "waypoints"
+    waypoints: list[Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)]] = Field(min_length=1)
+    move_period: Positive = 0.01
+
+    @model_validator(mode="after")
+    def _increasing(self) -> WaypointsMotion:
+        times = [w[0] for w in self.waypoints]
+        if times[0] < 0.0 or any(b <= a for a, b in itertools.pairwise(times)):
+            raise ValueError(f"waypoint times must be increasing from 0 on, got {times}")
+        return self
+
+
 class ObstacleConfig(Strict):
-    position: Vector3
+    """A sphere (radius 0: the TPM paper's point obstacle), still at `position`, or moved by `motion` (which gives
+    its start: no position then)."""
+
+    position: Vector3 | None = None
     radius: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.0
+    motion: ApproachMotion | WaypointsMotion | None = Field(None, discriminator="kind")
+
+    @model_validator(mode="after")
+    def _placed(self) -> ObstacleConfig:
+        if (self.position is None) == (self.motion is None):
+            raise ValueError("an obstacle has a position or a motion (which gives its start), one of them")
+        return self
 
 
 class Controls(Strict):
@@ -408,6 +460,12 @@ class ScenarioConfig(Strict):
     manipulability: ManipulabilityMonitor | None = None
     # |target| beyond this (m, from the base frame's origin) is a typo rather than a destination
     target_range: Annotated[float, Field(gt=0.0)] = 1.5
+    # the run starts with the position target on the EE and the pointing direction along its axis (a viewer's
+    # target dropped onto the EE at the initial posture): the arm has nothing to do but what the obstacles make it
+    target_at_ee: bool = False
+    # the trace's `d_ruler` column: every obstacle's signed distance to every collision shape, the base's included
+    # (`tb_core.scenario.ruler`; arms only)
+    ruler: bool = False
 
     @model_validator(mode="after")
     def _controller_known(self) -> ScenarioConfig:

@@ -41,8 +41,10 @@ from tb_core.scenario.fused_step import (
     state_size,
 )
 from tb_core.scenario.live_edits import LiveEdits
+from tb_core.scenario.obstacle_motion import ObstacleMoves, moves_of
+from tb_core.scenario.ruler import Ruler
 from tb_core.scenario.trace import Trace
-from tb_core.scenario.trace_layout import RP_SCHEDULE, layout_for
+from tb_core.scenario.trace_layout import RP_SCHEDULE, RULER_COLUMN, layout_for
 from tb_core.validation import all_finite
 
 __all__ = ["Simulation", "Status", "ellipse_kernel", "integrate_joints", "integrate_planar"]
@@ -111,6 +113,12 @@ class Simulation(LiveEdits):
             else _vector(config.initial_velocity, self.robot.nv, "initial_velocity")
         )
         self.obstacles = Obstacles()
+        # each moving obstacle's moves (step, position), from the robot at its initial posture
+        self._motions: list[ObstacleMoves | None] = [
+            None if ob.motion is None else moves_of(ob.motion, self.robot, self.q0_pin(), self.dt)
+            for ob in config.obstacles
+        ]
+        self._motion_ids: list[str | None] = []
         m = config.manipulability
         monitor = None if m is None else (m.frame, m.rows, m.measure)
         self.controllers = {
@@ -121,7 +129,13 @@ class Simulation(LiveEdits):
         }
         self._initial_configs = dict(config.controllers)
         self.controller_name: str = config.controller  # type: ignore[assignment]
+        self.ruler: Ruler | None = None
+        if config.ruler:
+            if self.planar:
+                raise ValueError("ruler: the planar robot has no collision shapes to measure")
+            self.ruler = Ruler(self.robot, self.controller.ee_frame_id)
         self.layout = layout_for(self)
+        self._ruler_column = self.layout.columns.index(RULER_COLUMN) if self.ruler is not None else -1
         self.k = 0
         self.trace = Trace(self.layout.columns, capacity=self.n_steps)
         sched = config.schedule
@@ -215,11 +229,16 @@ class Simulation(LiveEdits):
         self.qddot = np.zeros(self.robot.nv)
         self.obstacles.clear()
         self.obstacles.advance(self.t)  # back to the start: the moves to come are stamped from t = 0
-        for ob in self.config.obstacles:
-            self.obstacles.add(ob.position, ob.radius)
+        self._motion_ids = [
+            self.obstacles.add(ob.position if motion is None else motion.start, ob.radius)
+            for ob, motion in zip(self.config.obstacles, self._motions, strict=True)
+        ]
+        self._next_move = [0] * len(self._motions)
         for name, c in self._initial_configs.items():
             self.controllers[name].configure(c)
         self.controller_name = self.config.controller  # type: ignore[assignment]
+        if self.config.target_at_ee:
+            self.target_to_ee()
         self.mode_switches = 0
         self._last_mode: int | None = None
         self._next_setpoint = 0
@@ -231,18 +250,57 @@ class Simulation(LiveEdits):
     def q_pin(self) -> np.ndarray:
         return planar_to_pin(self.q) if self.planar else self.q
 
+    def q0_pin(self) -> np.ndarray:
+        """Pinocchio's configuration of the initial state."""
+        return planar_to_pin(self.q0) if self.planar else self.q0.copy()
+
+    def target_to_ee(self) -> None:
+        """The EE target onto the EE and the pointing direction along its axis, where the robot is now (what a
+        viewer does by dropping the target onto the EE)."""
+        robot = self.robot
+        robot.update(self.q_pin())
+        ee = robot.frame(self.controller.ee_frame_id).position.copy()
+        pointing = self.controller.by_name.get(self.controller.pointing_name)
+        axis = None if pointing is None else pointing.task.axis(robot)  # type: ignore[attr-defined]
+        self.set_target(ee, direction=axis)
+
+    def _move_obstacles(self) -> None:
+        """The scenario's obstacle motions: each move due at this step, made as a page drag makes it
+        (`Obstacles.move`, which `move_obstacle` calls: the velocity the controllers use is estimated from these
+        moves as from a drag's), before the step's clock is set. An obstacle a viewer removed moves no more."""
+        for i, motion in enumerate(self._motions):
+            if motion is None:
+                continue
+            j = self._next_move[i]
+            if j < len(motion.steps) and motion.steps[j] == self.k:
+                self._next_move[i] = j + 1
+                try:
+                    self.obstacles.move(self._motion_ids[i], motion.positions[j])
+                except ValueError:  # removed by a viewer: unknown id
+                    continue
+
     # ------------------------------------------------------------------ one step
     def step(self) -> np.ndarray:
         """Advance one control step; record and return the trace row of the state before it."""
+        self._move_obstacles()
+        d_ruler = math.nan
+        if self.ruler is not None:  # at the state the row records, with the obstacles where this step sees them
+            self.ruler.place(self.q_pin())
+            d_ruler = self.ruler.nearest(self.obstacles.centres, self.obstacles.radii)
         controller = self.controllers[self.controller_name]
         stepper = controller.stepper
+        row = None
         if type(stepper) is CompiledStep:
             plan = self._plan_for(controller, stepper)
             if plan is not None:
-                return self._compiled_step(stepper, plan)
-        self.apply_schedule()
-        self.obstacles.advance(self.t)
-        return self.record_and_integrate(controller.step(self.q_pin(), self.v, self.dt))
+                row = self._compiled_step(stepper, plan)
+        if row is None:
+            self.apply_schedule()
+            self.obstacles.advance(self.t)
+            row = self.record_and_integrate(controller.step(self.q_pin(), self.v, self.dt))
+        if self.ruler is not None:
+            row[self._ruler_column] = d_ruler
+        return row
 
     def _plan_for(self, controller: Controller, stepper: CompiledStep) -> np.ndarray | None:
         """The trace layout's row plan for this stepper, made once per configuration, with the entry an ellipse

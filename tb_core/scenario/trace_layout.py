@@ -72,6 +72,9 @@ class Stepped(Protocol):
 
 TRACE_OBSTACLES = 8  # obstacle slots in the arm's trace (a live run may add more; those are not recorded)
 OBSTACLE_COLUMNS = tuple(f"obs{i}_{k}" for i in range(1, TRACE_OBSTACLES + 1) for k in ("x", "y", "z", "r"))
+# a scenario with `ruler` on: the arm's last column, every obstacle's signed distance to every collision shape (the
+# simulation fills it, `tb_core.scenario.ruler`)
+RULER_COLUMN = "d_ruler"
 # a row plan: which layout, the EE frame, the planar pose's entry, how many frozen flags, the entry an ellipse
 # schedule feeds inside the compiled step (-1: none; the simulation sets it), the scalars per entry, then per
 # (entry, scalar) the names (as bits of the watched names below) its level carries
@@ -129,6 +132,8 @@ class ArmLayout:
             *OBSTACLE_COLUMNS,
         )
         self._viewer = len(self.columns) - 7 - len(OBSTACLE_COLUMNS)  # where the viewer's columns start
+        if sim.config.ruler:
+            self.columns = (*self.columns, RULER_COLUMN)
         self._obstacles = _ObstacleCells()
 
     def fill(self, row: np.ndarray, sim: Stepped, report: StepReport) -> None:
@@ -178,7 +183,7 @@ class ArmLayout:
                 row[v + 1 + target.task.axes] = target.task.desired  # type: ignore[attr-defined]
         pointing_task = c.by_name.get(pointing)
         row[v + 4 : v + 7] = pointing_task.task.direction if pointing_task is not None else math.nan  # type: ignore[attr-defined]
-        row[v + 7 :] = self._obstacles.cells(sim)
+        row[v + 7 : v + 7 + len(OBSTACLE_COLUMNS)] = self._obstacles.cells(sim)
 
     def row_plan(self, c: Controller) -> np.ndarray:
         avoidance = c.avoidance.name if c.avoidance is not None else ""
