@@ -81,7 +81,7 @@ import numpy as np
 
 from bench import report
 from tb_core.scenario import files as scenarios
-from tb_core.scenario.ruler import SPHERE_RADIUS, Ruler, unit
+from tb_core.scenario.ruler import SPHERE_RADIUS, Ruler
 from tb_core.scenario.simulation import Simulation
 
 log = logging.getLogger("bench.avoidance")
@@ -159,7 +159,7 @@ def arm_bench(name: str) -> ArmBench:
             excluded.append((shapes[a].name, shapes[b].name, round(d, 4)))
         else:
             pairs.append((a, b))
-    immovable = [i for i, s in enumerate(shapes) if s.joint_id == 0 or model.parents[s.joint_id] == 0]
+    immovable = ruler.immovable()
     return ArmBench(name, sim, ruler, q_rest, points, pairs, excluded, immovable)
 
 
@@ -254,8 +254,8 @@ def run_case(arm_name: str, controller: str, point: str, direction: Sequence[flo
     moves = math.ceil(START_DISTANCE / (speed * MOVE_PERIOD) - 1e-9)
     n_steps = moves * per_move + round(HOLD / sim.dt)
     d_min, outside_min = math.inf, math.inf
-    # at the closest approach outside the links: (t, link point, normal, shape, sphere velocity, q)
-    closest: tuple[float, np.ndarray, np.ndarray, int, np.ndarray, np.ndarray] | None = None
+    # at the closest approach outside the links: (t, the ruler's result, sphere centre and velocity, q)
+    closest: tuple[float, Any, np.ndarray, np.ndarray, np.ndarray] | None = None
     centre, velocity = start, np.zeros(3)
     # the ruler at the state each step starts from (the trace row's: t_k = k dt, the sphere's move at t_k made),
     # t = 0 to the end of the hold, both included
@@ -271,13 +271,11 @@ def run_case(arm_name: str, controller: str, point: str, direction: Sequence[flo
         # only a step that can beat the smallest outside distance needs fcl (and every step inside a link)
         found = ruler.to_sphere(centre, below=outside_min)
         if found is not None:
-            d, shape, p_link, p_sphere = found
+            d = found[0]
             d_min = min(d_min, d)
             if d >= 0.0 and d < outside_min:
                 outside_min = d
-                gap = p_link - p_sphere
-                normal = gap / np.linalg.norm(gap) if np.linalg.norm(gap) > 1e-9 else unit(p_link - centre)
-                closest = (k * sim.dt, p_link, normal, shape, velocity.copy(), sim.q_pin().copy())
+                closest = (k * sim.dt, found, centre, velocity.copy(), sim.q_pin().copy())
         if k < n_steps:
             figures.step()  # (places the ruler at the state after the step)
     record |= figures.as_dict()
@@ -288,12 +286,11 @@ def run_case(arm_name: str, controller: str, point: str, direction: Sequence[flo
     if fixed_end_d < eps1:
         infeasible.append("fixed end")
     if closest is not None:
-        t, p_link, normal, shape, v_o, q_closest = closest
-        approach = float(normal @ v_o)
-        v_esc = ruler.escape_speed(q_closest, shape, p_link, normal)
+        t, found, centre, v_o, q_closest = closest
+        approach, v_esc = ruler.escape(q_closest, found, centre, v_o)
         record |= {
             "closest_t": t,
-            "closest_link": ruler.shapes[shape].name,
+            "closest_link": ruler.shapes[found[1]].name,
             "closest_approach_speed": approach,
             "v_esc": v_esc,
         }

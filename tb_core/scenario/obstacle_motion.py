@@ -19,6 +19,16 @@ class ObstacleMoves:
     start: np.ndarray  # where the sphere is at t = 0, before the first move
     steps: np.ndarray  # the step index of each move, increasing
     positions: np.ndarray  # moves x 3: where each move puts it
+    velocities: np.ndarray  # moves x 3: the motion's velocity over the period each move starts (0 once there)
+    per_move: int  # steps between two moves
+
+    def velocity(self, k: int) -> np.ndarray:
+        """The motion's velocity at step k (the drag's over the period under way; 0 before the first move and
+        once the last move's period is over)."""
+        j = int(np.searchsorted(self.steps, k, side="right")) - 1
+        if j < 0 or k >= self.steps[j] + self.per_move:
+            return np.zeros(3)
+        return self.velocities[j].copy()
 
 
 def moves_of(
@@ -56,7 +66,9 @@ def _approach(motion: cfg.ApproachMotion, robot: RobotModel, q0: np.ndarray, per
     # move j at t_j = j period, to where the sphere is at t_{j+1} (the last exactly `distance` along)
     travelled = [min(motion.speed * (j + 1) * period, motion.distance) for j in range(n)]
     positions = np.array([start - s * u for s in travelled]).reshape(-1, 3)
-    return ObstacleMoves(start, np.arange(n, dtype=np.int64) * per_move, positions)
+    # -speed u over a period that ends short of the point; 0 over the one that ends on it
+    velocities = np.array([-motion.speed * u if s < motion.distance else np.zeros(3) for s in travelled]).reshape(-1, 3)
+    return ObstacleMoves(start, np.arange(n, dtype=np.int64) * per_move, positions, velocities, per_move)
 
 
 def _waypoints(motion: cfg.WaypointsMotion, dt: float, per_move: int) -> ObstacleMoves:
@@ -66,4 +78,6 @@ def _waypoints(motion: cfg.WaypointsMotion, dt: float, per_move: int) -> Obstacl
     n = math.ceil(times[-1] / period - 1e-9)  # the moves up to the one that reaches the last waypoint
     ends = np.minimum((np.arange(n) + 1) * period, times[-1])
     positions = np.column_stack([np.interp(ends, times, path[:, i]) for i in range(3)]).reshape(-1, 3)
-    return ObstacleMoves(path[0].copy(), np.arange(n, dtype=np.int64) * per_move, positions)
+    before = np.vstack((path[:1], positions[:-1]))
+    velocities = (positions - before) / period  # the move's displacement over its period
+    return ObstacleMoves(path[0].copy(), np.arange(n, dtype=np.int64) * per_move, positions, velocities, per_move)

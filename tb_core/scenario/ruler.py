@@ -168,6 +168,22 @@ class Ruler:
                 best = (d, m)
         return best
 
+    def immovable(self) -> list[int]:
+        """The shapes that cannot move away from an obstacle: on the fixed base, or on the first joint's body (it
+        only turns about its own axis, which runs through it on these arms)."""
+        parents = self.model.parents
+        return [i for i, s in enumerate(self.shapes) if s.joint_id == 0 or parents[s.joint_id] == 0]
+
+    def escape(
+        self, q: np.ndarray, found: tuple[float, int, np.ndarray, np.ndarray], centre: np.ndarray, velocity: np.ndarray
+    ) -> tuple[float, float]:
+        """(n^T v_o, v_esc) of a `to_sphere` result `found` at q, for a sphere at `centre` moving at `velocity`: its
+        speed toward the link along the witness normal n, and the fastest the link point can move away along n."""
+        _, shape, p_link, p_sphere = found
+        gap = p_link - p_sphere
+        normal = gap / np.linalg.norm(gap) if np.linalg.norm(gap) > 1e-9 else unit(p_link - centre)
+        return float(normal @ velocity), self.escape_speed(q, shape, p_link, normal)
+
     def escape_speed(self, q: np.ndarray, shape: int, point: np.ndarray, normal: np.ndarray) -> float:
         """v_esc = sum_i |J_n,i| qd_max,i of the link point `point` of `shape` along the unit `normal`."""
         joint = self.shapes[shape].joint_id

@@ -114,7 +114,7 @@ class Simulation(LiveEdits):
         )
         self.obstacles = Obstacles()
         # each moving obstacle's moves (step, position), from the robot at its initial posture
-        self._motions: list[ObstacleMoves | None] = [
+        self.obstacle_motions: list[ObstacleMoves | None] = [
             None if ob.motion is None else moves_of(ob.motion, self.robot, self.q0_pin(), self.dt)
             for ob in config.obstacles
         ]
@@ -231,9 +231,9 @@ class Simulation(LiveEdits):
         self.obstacles.advance(self.t)  # back to the start: the moves to come are stamped from t = 0
         self._motion_ids = [
             self.obstacles.add(ob.position if motion is None else motion.start, ob.radius)
-            for ob, motion in zip(self.config.obstacles, self._motions, strict=True)
+            for ob, motion in zip(self.config.obstacles, self.obstacle_motions, strict=True)
         ]
-        self._next_move = [0] * len(self._motions)
+        self._next_move = [0] * len(self.obstacle_motions)
         for name, c in self._initial_configs.items():
             self.controllers[name].configure(c)
         self.controller_name = self.config.controller  # type: ignore[assignment]
@@ -268,7 +268,7 @@ class Simulation(LiveEdits):
         """The scenario's obstacle motions: each move due at this step, made as a page drag makes it
         (`Obstacles.move`, which `move_obstacle` calls: the velocity the controllers use is estimated from these
         moves as from a drag's), before the step's clock is set. An obstacle a viewer removed moves no more."""
-        for i, motion in enumerate(self._motions):
+        for i, motion in enumerate(self.obstacle_motions):
             if motion is None:
                 continue
             j = self._next_move[i]

@@ -15,7 +15,7 @@ from typing import Any
 from tb_core.scenario import files as scenarios
 from tb_core.scenario.trace import rows_to_csv
 from tb_core.sweep.expansion import Case
-from tb_core.sweep.merits import RunTrace, evaluate
+from tb_core.sweep.merits import RunTrace, Scene, evaluate
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +78,7 @@ def run_case(case: Case, measures: Measures) -> dict[str, Any]:
             faults=n_faults,
             settle_tolerance=measures.settle_tolerance,
             set_based=tuple(getattr(sim.layout, "set_based", ())),
+            scene=_scene(sim),
         )
         row |= evaluate(run, list(measures.merits), dict(measures.columns))
         row |= _thresholds(sim, run)
@@ -88,6 +89,14 @@ def run_case(case: Case, measures: Measures) -> dict[str, Any]:
         return row | {"wall_time": time.perf_counter() - t0, "status": ERROR, "error": f"{type(exc).__name__}: {exc}"}
     status = OK if n_faults == 0 else FAULTED
     return row | {"wall_time": time.perf_counter() - t0, "status": status, "error": first_fault}
+
+
+def _scene(sim: Any) -> Scene | None:
+    """The ruler's merits' scene of a run with the ruler on (`ruler=true`), else None."""
+    if sim.ruler is None:
+        return None
+    radii = tuple(ob.radius for ob in sim.config.obstacles)
+    return Scene(sim.ruler, sim.q0_pin(), tuple(sim.obstacle_motions), radii)
 
 
 def _thresholds(sim: Any, run: RunTrace) -> dict[str, float]:

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from tb_core.sweep.spec import SweepSpec, Vary
+from tb_core.sweep.spec import SCENARIO_KEY, TAG_PREFIX, SweepSpec, Vary
 
 
 @dataclass(frozen=True)
@@ -26,14 +26,17 @@ class Case:
 
     @property
     def case_id(self) -> str:
-        """What identifies the run whatever the spec's order: its scenario, overrides and duration (a resumed sweep
-        reuses a row only when all three match)."""
-        text = json.dumps([self.scenario, self.overrides(), self.duration], sort_keys=True)
+        """What identifies the run whatever the spec's order: its scenario, overrides and duration, and its tags if
+        it has any (a resumed sweep reuses a row only when all match)."""
+        tags = {k: v for k, v in self.values.items() if k.startswith(TAG_PREFIX)}
+        text = json.dumps([self.scenario, self.overrides(), self.duration, *([tags] if tags else [])], sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def overrides(self) -> list[str]:
-        """The `--set KEY=VALUE` texts of the case, fixed ones first; floats at repr precision (read back exactly)."""
-        return [f"{key}={override_text(value)}" for key, value in {**self.fixed, **self.values}.items()]
+        """The `--set KEY=VALUE` texts of the case, fixed ones first; floats at repr precision (read back exactly),
+        lists and tables as JSON; tags are not overrides."""
+        values = {**self.fixed, **self.values}
+        return [f"{key}={override_text(value)}" for key, value in values.items() if not key.startswith(TAG_PREFIX)]
 
 
 def override_text(value: Any) -> str:
@@ -41,6 +44,8 @@ def override_text(value: Any) -> str:
         return "true" if value else "false"
     if isinstance(value, float):
         return repr(value)
+    if isinstance(value, list | dict):
+        return json.dumps(value)
     return str(value)
 
 
@@ -53,6 +58,8 @@ def expand(spec: SweepSpec) -> list[Case]:
             values: dict[str, Any] = {}
             for part in parts:
                 values.update(part)
+            if values.pop(SCENARIO_KEY, scenario) != scenario:
+                continue  # a part meant for another scenario
             cases.append(Case(len(cases), scenario, values, dict(spec.set), spec.duration))
     return cases
 

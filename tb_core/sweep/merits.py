@@ -15,6 +15,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tb_core.scenario.obstacle_motion import ObstacleMoves
+from tb_core.scenario.ruler import Ruler
+from tb_core.scenario.trace_layout import RULER_COLUMN
+
+MARGIN = 0.005  # m: a run "below eps1 - 5 mm" (the avoidance issue's count) is below eps1 - MARGIN
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What the ruler's merits need besides the trace: the ruler (`tb_core.scenario.ruler`), the initial posture,
+    and per scenario obstacle its motion's moves (None: still) and radius."""
+
+    ruler: Ruler
+    q0: np.ndarray
+    motions: tuple[ObstacleMoves | None, ...]
+    radii: tuple[float, ...]
+
 
 @dataclass(frozen=True)
 class RunTrace:
@@ -27,6 +44,7 @@ class RunTrace:
     faults: int = 0  # steps that raised (each held by the safe command, as the live loop holds them)
     settle_tolerance: float = 0.01
     set_based: tuple[str, ...] = field(default_factory=tuple)  # the set-based tasks with a `<name>_frozen` column
+    scene: Scene | None = None  # the robot's ruler and the obstacles' motions (a scenario with `ruler` on)
 
     @property
     def duration(self) -> float:
@@ -72,8 +90,13 @@ def _finite_min(x: np.ndarray | None) -> float:
 
 
 def min_critical_distance(run: RunTrace) -> float:
-    """Smallest critical distance d_minimal (m) of the run; NaN when it never came below eps2."""
-    return _finite_min(run.columns.get("d_minimal"))
+    """Smallest critical distance d_minimal (m) of the run; +inf when it never came below eps2 (the trace records it
+    only below eps2), NaN without an avoidance task."""
+    d = run.columns.get("d_minimal")
+    if d is None or math.isnan(run.eps2):
+        return math.nan
+    found = _finite_min(d)
+    return math.inf if math.isnan(found) else found
 
 
 def time_below_eps1(run: RunTrace) -> float:
@@ -160,6 +183,81 @@ def min_manipulability(run: RunTrace) -> float:
     return _finite_min(run.columns.get("manipulability"))
 
 
+def min_ruler_distance(run: RunTrace) -> float:
+    """Smallest ruler distance `d_ruler` (m): any obstacle to any collision shape of the arm, the base's included
+    (`tb_core.scenario.ruler`), at every row; negative inside a link. NaN without the column (`ruler` off)."""
+    return _finite_min(run.columns.get(RULER_COLUMN))
+
+
+def time_below_eps1_margin(run: RunTrace) -> float:
+    """Seconds with the ruler distance below eps1 - 5 mm (`MARGIN`): the avoidance issue's count of a run that went
+    clearly under the TPM paper's eps1 (Algorithm 1), whatever the controller measured."""
+    d = run.columns.get(RULER_COLUMN)
+    if d is None or math.isnan(run.eps1):
+        return math.nan
+    return float(np.count_nonzero(d < run.eps1 - MARGIN)) * run.dt
+
+
+def starts_within_eps1(run: RunTrace) -> float:
+    """1 when a moving obstacle starts within eps1 of a collision shape at the initial posture (the run starts in
+    violation, whatever a controller does: the bench leaves it out), else 0; NaN without a scene or a motion."""
+    scene = run.scene
+    if scene is None or not any(m is not None for m in scene.motions) or math.isnan(run.eps1):
+        return math.nan
+    scene.ruler.place(scene.q0)
+    d = [
+        scene.ruler.to_sphere(m.start, radius=r)
+        for m, r in zip(scene.motions, scene.radii, strict=True)
+        if m is not None
+    ]
+    return float(min(found[0] for found in d if found is not None) < run.eps1)
+
+
+def fixed_end(run: RunTrace) -> float:
+    """1 when a moving obstacle's end point (where its motion holds it) lies within eps1 of a shape that cannot move
+    away from it: one on the fixed base or on the first joint's body (it only turns about its own axis), at the
+    initial posture; such a run is infeasible for any controller. Else 0; NaN without a scene or a motion."""
+    scene = run.scene
+    if scene is None or not any(m is not None for m in scene.motions) or math.isnan(run.eps1):
+        return math.nan
+    ruler = scene.ruler
+    ruler.place(scene.q0)
+    fixed = ruler.immovable()
+    for motion, radius in zip(scene.motions, scene.radii, strict=True):
+        if motion is not None and len(motion.positions):
+            found = ruler.to_sphere(motion.positions[-1], only=fixed, radius=radius)
+            if found is not None and found[0] < run.eps1:
+                return 1.0
+    return 0.0
+
+
+def escape_speed_exceeded(run: RunTrace) -> float:
+    """1 when, at the closest approach outside the links (the first row of the smallest non-negative `d_ruler`),
+    the nearest obstacle comes toward the link along the witness normal n faster than any joint velocity within
+    the limits can move the link away: n^T v_o > v_esc = sum_i |J_n,i| qd_max,i (`Ruler.escape`; v_o the motion's
+    velocity over the coming move period, 0 once held). Else 0; NaN without a scene or a row outside the links."""
+    scene, d = run.scene, run.columns.get(RULER_COLUMN)
+    if scene is None or d is None:
+        return math.nan
+    outside = np.flatnonzero(d >= 0.0)
+    if not len(outside):
+        return math.nan
+    k = int(outside[np.argmin(d[outside])])
+    q = _joints(run, "q")
+    assert q is not None
+    ruler = scene.ruler
+    ruler.place(q[k])
+    best: tuple[float, float, float] | None = None  # (d, approach speed, v_esc)
+    for i, (motion, radius) in enumerate(zip(scene.motions, scene.radii, strict=True)):
+        centre = np.array([run.columns[f"obs{i + 1}_{c}"][k] for c in "xyz"])
+        found = ruler.to_sphere(centre, radius=radius)
+        if found is None or (best is not None and found[0] >= best[0]):
+            continue
+        velocity = np.zeros(3) if motion is None else motion.velocity(k)
+        best = (found[0], *ruler.escape(q[k], found, centre, velocity))
+    return math.nan if best is None else float(best[1] > best[2])
+
+
 def faults(run: RunTrace) -> float:
     """Steps that raised (a state that would leave the floats, a solver's error), each held by the safe command."""
     return float(run.faults)
@@ -181,6 +279,11 @@ MERITS: dict[str, Merit] = {
         time_frozen,
         min_manipulability,
         faults,
+        min_ruler_distance,
+        time_below_eps1_margin,
+        starts_within_eps1,
+        fixed_end,
+        escape_speed_exceeded,
     )
 }
 STATISTICS: dict[str, Callable[[np.ndarray], float]] = {

@@ -86,7 +86,7 @@ def _array(pa: Any, values: list[Any]) -> Any:
         return pa.array(values, pa.int64())
     if all(isinstance(v, int | float) and not isinstance(v, bool) for v in present):
         return pa.array([math.nan if v is None else float(v) for v in values], pa.float64())
-    return pa.array([None if v is None else str(v) for v in values], pa.string())
+    return pa.array([None if v is None else _cell(v) for v in values], pa.string())
 
 
 def _cell(value: Any) -> str:
@@ -94,6 +94,8 @@ def _cell(value: Any) -> str:
         return ""
     if isinstance(value, float):
         return repr(value)  # reads back to the same double
+    if isinstance(value, list | dict):
+        return json.dumps(value)
     return str(value)
 
 

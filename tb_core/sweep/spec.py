@@ -19,8 +19,12 @@ from pydantic import Field, StrictBool, StrictFloat, StrictInt, StrictStr, model
 from tb_core.scenario.assets import assets_dir
 from tb_core.scenario.schema import Strict, parse
 
-# a --set value: JSON true/false, an integer, a float or a string (a controller's name)
-Value = StrictBool | StrictInt | StrictFloat | StrictStr
+# a --set value: JSON true/false, an integer, a float, a string (a controller's name), or a list or table that
+# replaces the scenario's whole (`obstacles`, a motion's `direction`)
+Value = StrictBool | StrictInt | StrictFloat | StrictStr | list[Any] | dict[str, Any]
+# a varied key that is no override: `scenario` restricts its case to that scenario (per-scenario values, such as the
+# frames of an arm's elbow); `tag.NAME` is a column of the table only (a readable name for a case's values)
+SCENARIO_KEY, TAG_PREFIX = "scenario", "tag."
 Key = Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")]
 Statistic = Literal["min", "max", "mean", "final"]
 SWEEPS = "sweeps"  # the folder of assets/ that holds the project's sweep specs
@@ -77,10 +81,16 @@ class Vary(Strict):
         return self
 
     def varied_keys(self) -> list[str]:
-        """Every varied key, in the order written (grid, zip, random, cases)."""
+        """Every varied key but `scenario`, in the order written (grid, zip, random, cases)."""
         keys = [*self.grid, *self.zip, *(self.random.keys if self.random else {})]
         keys += [k for case in self.cases for k in case if k not in keys]
-        return list(dict.fromkeys(keys))
+        return [k for k in dict.fromkeys(keys) if k != SCENARIO_KEY]
+
+    def scenarios_named(self) -> set[str]:
+        """The scenarios the `scenario` key's values name."""
+        values = [*self.grid.get(SCENARIO_KEY, []), *self.zip.get(SCENARIO_KEY, [])]
+        values += [case[SCENARIO_KEY] for case in self.cases if SCENARIO_KEY in case]
+        return {str(v) for v in values}
 
 
 class SweepSpec(Strict):
@@ -110,6 +120,11 @@ class SweepSpec(Strict):
             raise ValueError(f"key {twice[0]!r} is both set and varied")
         if self.duration is not None and ("duration" in self.set or "duration" in self.vary.varied_keys()):
             raise ValueError("duration is given twice: as the spec's duration and as an override")
+        stray = sorted(self.vary.scenarios_named() - set(self.scenarios))
+        if stray:
+            raise ValueError(f"vary names scenario {stray[0]!r}, which is not one of the spec's {self.scenarios}")
+        if SCENARIO_KEY in self.set or (self.vary.random and SCENARIO_KEY in self.vary.random.keys):
+            raise ValueError("scenario is varied by the spec's scenarios, or restricted in grid, zip or cases")
         return self
 
 
