@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -17,7 +19,7 @@ from typing import Any
 
 import tb_core
 from tb_core.scenario import files as scenarios
-from tb_core.sweep.case_run import MEASURES, Measures, run_case
+from tb_core.sweep.case_run import ERROR, MEASURES, Measures, run_case
 from tb_core.sweep.expansion import Case, expand
 from tb_core.sweep.results import Journal, ordered, write_table
 from tb_core.sweep.spec import SweepSpec
@@ -107,20 +109,56 @@ def run_sweep(
 
 def _local(todo: list[Case], measures: Measures, workers: int) -> Iterator[dict[str, Any]]:
     """Rows as the workers finish them. The workers are spawned (a fresh interpreter each, nothing of the parent's
-    state shared) and read the numba cache that `python -m tb_core.warmup` wrote: no worker compiles."""
-    if not todo:
-        return
-    with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn")) as pool:
-        pending = {pool.submit(run_case, case, measures) for case in todo}
+    state shared) and read the numba cache that `python -m tb_core.warmup` wrote: no worker compiles. A worker that
+    dies (killed by the OS) breaks its pool: the cases it may have been running are run again one by one, each in a
+    pool of its own, and one that kills its worker again is a row with the error; the others go on in a new pool."""
+    remaining = list(todo)
+    while remaining:
+        suspects, remaining = yield from _pool_round(remaining, measures, workers)
+        for case in suspects:
+            lost, _ = yield from _pool_round([case], measures, 1)
+            if lost:
+                yield _died(case, measures)
+
+
+def _pool_round(
+    cases: list[Case], measures: Measures, workers: int
+) -> Generator[dict[str, Any], None, tuple[list[Case], list[Case]]]:
+    """Rows of `cases` on one pool; returns, if a worker died, (the cases that had started, those that had not),
+    none of which has a row (every case, when no start was seen: each is then run alone)."""
+    if not cases:
+        return [], []
+    with ProcessPoolExecutor(min(workers, len(cases)), mp_context=get_context("spawn")) as pool:
+        futures = {pool.submit(run_case, case, measures): case for case in cases}
+        pending, started, broken = set(futures), set(), False
         try:
-            while pending:
+            while pending and not broken:
+                started |= {f for f in pending if f.running()}
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for future in done:
-                    yield future.result()
+                    if isinstance(future.exception(), BrokenProcessPool):
+                        broken = True
+                    else:
+                        yield future.result()
         except BaseException:  # interrupted (Ctrl-C): drop what has not started, the journal keeps what finished
             for future in pending:
                 future.cancel()
             raise
+    if not broken:
+        return [], []
+    lost = [f for f in futures if isinstance(f.exception(), BrokenProcessPool)]
+    for future in pending - set(lost):  # finished while the pool broke
+        yield future.result()
+    log.warning("a worker process died: %d cases to run again", len(lost))
+    suspects = [futures[f] for f in lost if f in started] or [futures[f] for f in lost]
+    return suspects, [futures[f] for f in lost if futures[f] not in suspects]
+
+
+def _died(case: Case, measures: Measures) -> dict[str, Any]:
+    """The row of a case whose worker process died under it twice (killed by the OS: out of memory, a signal)."""
+    row = {"case": case.index, "case_id": case.case_id, "scenario": case.scenario, **case.values}
+    error = "the worker process running it died, twice (killed by the OS: out of memory, a signal?)"
+    return row | {MEASURES: measures.measures_id, "wall_time": math.nan, "status": ERROR, "error": error}
 
 
 def _connect_ray(address: str) -> Any:

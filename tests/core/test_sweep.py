@@ -5,6 +5,11 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
+import os
+import signal
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -243,3 +248,26 @@ def test_local_workers_and_ray_give_the_same_table_to_the_bit(tmp_path: Path) ->
     assert [r["status"] for r in local.rows] == ["ok", "ok", "refused"] * 2
     assert _bits(read_table(tmp_path / "ray")) == _bits(read_table(tmp_path / "local"))
     assert _bits(on_ray.rows) == _bits(local.rows)
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_sweep_leaves_every_row_as_an_undisturbed_sweep(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A local worker killed by a signal (as the OS kills one out of memory) breaks its pool; the sweep goes on: it
+    ends normally, and every case has its row, the same to the bit as in a sweep run in this process."""
+    spec = _spec(duration=20.0, vary={"grid": {LOWER: [0.3, 0.4, 0.5, 0.6]}}, merits=["min_manipulability"])
+    alone = run_sweep(spec, tmp_path / "alone", workers=0, progress=False)
+    outcome: list[Any] = []
+    sweep = threading.Thread(target=lambda: outcome.append(run_sweep(spec, tmp_path / "killed", 2, progress=False)))
+    sweep.start()
+    deadline = time.monotonic() + 300.0
+    while not (tmp_path / "killed" / JOURNAL).exists() and time.monotonic() < deadline:
+        time.sleep(0.05)  # a first row: the workers are running cases
+    workers = multiprocessing.active_children()
+    assert workers, "no worker process to kill"
+    os.kill(workers[0].pid, signal.SIGKILL)  # type: ignore[arg-type]
+    sweep.join(600.0)
+    assert outcome, "the sweep did not end"
+    assert "a worker process died" in caplog.text
+    assert _bits(outcome[0].rows) == _bits(alone.rows)
