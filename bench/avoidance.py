@@ -27,15 +27,17 @@ first joint's origin, at azimuths 0, 45, ..., 315 degrees from the EE's (0: in f
 FOLD_HOLD (2 s): self pairs close in (the position task's reach shell may stop the target short; that is the
 product's behaviour and is measured as it is).
 
-The ruler. One distance for every run and both controllers, independent of the controller's proximity: python-fcl
-(`tb_core.collision.link_shapes.distance`, signed: a penetration is minus its depth) between the sphere and EVERY
-collision shape of the arm, the fixed base's included (the controllers measure only the moving links, and act on
-the one nearest pair), on a pinocchio data of its own, after every step. The shapes are the library's: the URDF's
-collision geometry as convex hulls and primitives (`collision_shapes`) for the URDF arms, the capsules of the
-LWR's collision cylinders (`capsules_from_urdf`) for the LWR. Self pairs: every pair of shapes on two bodies that
-are neither one body (fixed joints) nor parent and child, less the pairs closer than eps1 at the rest posture
-(they start below the threshold whatever a controller does; listed in the JSON per arm). The LWR's controllers
-measure no self pair at all; its fold runs show what that gives.
+The ruler (`tb_core.scenario.ruler`). One distance for every run and both controllers, independent of the
+controller's proximity: python-fcl (`tb_core.collision.link_shapes.distance`, signed: a penetration is minus its
+depth) between the sphere and EVERY collision shape of the arm, the fixed base's included (the controllers measure
+only the moving links, and act on the one nearest pair), on a pinocchio data of its own, at the state every step
+starts from (the sphere's move at that step made; a sphere run's last sample is the state after its last step,
+t = the end of the hold), as the trace column `d_ruler` of a scenario with `"ruler": true` records it. The shapes
+are the library's: the URDF's collision geometry as convex hulls and primitives (`collision_shapes`) for the URDF
+arms, the capsules of the LWR's collision cylinders (`capsules_from_urdf`) for the LWR. Self pairs: every pair of
+shapes on two bodies that are neither one body (fixed joints) nor parent and child, less the pairs closer than eps1
+at the rest posture (they start below the threshold whatever a controller does; listed in the JSON per arm). The
+LWR's controllers measure no self pair at all; its fold runs show what that gives.
 
 Per run: the minimum ruler distance against eps1 (the avoidance entry's, read from the scenario's controller),
 whether it is below eps1 - MARGIN (5 mm) and below 0 (inside a link); the peak joint speed |qd|_inf and
@@ -55,6 +57,10 @@ Infeasible (marked, kept in the JSON, left out of the "below eps1 - 5 mm" count)
   joint velocity within the limits moves the link away as fast as the sphere comes.
 The acceleration limits are not judged (an arm at rest needs time to reach v_esc); a run they forbid shows as a
 feasible run below eps1 - 5 mm.
+
+The sphere runs are also the sweep spec `assets/sweeps/moving-obstacles.json` (the sphere an `approach` motion of
+the scenario, the rules `tb_core.sweep.merits` functions); `tests/core/test_moving_obstacle_sweep.py` checks that a
+case of it gives this module's minimum distance to the bit.
 
 Output: every run (JSON) and markdown tables per arm x controller x speed and per arm x controller for the folds.
 `run_case` and `run_fold` are the per-run functions, for tests.
