@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from bench import avoidance
+from bench import avoidance, avoidance_sweep
 from tb_core.robot.papers import load_robot
 from tb_core.scenario import files as scenarios
 from tb_core.scenario import schema as cfg
@@ -167,3 +167,29 @@ def test_ruler_merits_of_a_hand_made_trace() -> None:
     assert math.isnan(min_ruler_distance(bare)) and math.isnan(time_below_eps1_margin(bare))
     assert min_critical_distance(bare) == math.inf
     assert math.isnan(min_critical_distance(RunTrace(columns=bare.columns, dt=0.01)))
+
+
+def test_a_sweep_row_reads_as_the_bench_record_of_the_run() -> None:
+    """bench/avoidance_sweep.py's record of a sweep row: a run starting within eps1 is left out, as the bench leaves
+    it; another has the ruler's minimum, its verdicts against eps1 - 5 mm and 0, and the rules flagged 1 as the
+    bench names them."""
+    row = {
+        "scenario": "ur5-teleop",
+        "controller": "tpm-paper",
+        "tag.point": "ee",
+        "obstacles.0.motion.direction": "[1, 1, 0]",
+        "obstacles.0.motion.speed": 0.3,
+        "threshold.eps1": 0.05,
+        "starts_within_eps1": 0.0,
+        "min_ruler_distance": -0.001,
+        "fixed_end": 1.0,
+        "escape_speed_exceeded": 0.0,
+        "peak_joint_speed": 1.5,
+        "peak_joint_acceleration": 10.0,
+        "peak_ee_error": 0.2,
+        "faults": 0.0,
+    }
+    got = avoidance_sweep.record(row)
+    assert got["direction"] == [1, 1, 0] and got["speed"] == 0.3 and not got["left_out"]
+    assert got["below_eps1_margin"] and got["inside_link"] and got["infeasible"] == ["fixed end"]
+    assert avoidance_sweep.record(row | {"starts_within_eps1": 1.0})["left_out"]
