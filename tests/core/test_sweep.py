@@ -99,7 +99,8 @@ def test_a_bad_spec_is_an_error_naming_the_bad_part(tmp_path: Path) -> None:
 
 
 def test_merits_of_a_hand_made_trace() -> None:
-    """Each figure of merit of a five-row trace (dt 0.1) equals its value worked out by hand."""
+    """Each figure of merit of a five-row trace (dt 0.1) equals its value worked out by hand; those that need the
+    robot and the obstacles' motions (a scene) are NaN without one."""
     nan = math.nan
     columns = {
         "t": np.array([0.0, 0.1, 0.2, 0.3, 0.4]),
@@ -114,6 +115,7 @@ def test_merits_of_a_hand_made_trace() -> None:
         "ca_priority": np.array([0.0, 1.0, 2.0, 2.0, 2.0]),
         "manipulability": np.array([0.9, 0.7, nan, 0.6, 0.8]),
         "sigma_frozen": np.array([0.0, 1.0, 1.0, 1.0, 0.0]),
+        "d_ruler": np.array([0.2, 0.1, 0.04, 0.046, 0.03]),
     }
     run = RunTrace(columns, dt=0.1, eps1=0.05, eps2=0.15, faults=2, settle_tolerance=0.01, set_based=("sigma",))
     got = merits.evaluate(run, list(merits.MERITS), {"e_norm": ["min", "max", "mean", "final"], "absent": ["max"]})
@@ -135,8 +137,12 @@ def test_merits_of_a_hand_made_trace() -> None:
         "e_norm.max": 0.3,
         "e_norm.mean": (0.3 + 0.1 + 0.02 + 0.005 + 0.004) / 5,
         "e_norm.final": 0.004,
+        "min_ruler_distance": 0.03,
+        "time_below_eps1_margin": 0.2,  # 0.04 and 0.03 below 0.045
     }
-    assert set(got) == {*expected, "absent.max"} and math.isnan(got["absent.max"])
+    scene_merits = {"starts_within_eps1", "fixed_end", "escape_speed_exceeded"}  # NaN: no scene
+    assert set(got) == {*expected, *scene_merits, "absent.max"} and math.isnan(got["absent.max"])
+    assert all(math.isnan(got[name]) for name in scene_merits)
     for name, value in expected.items():
         assert got[name] == pytest.approx(value, rel=1e-12, abs=1e-15), name
 
