@@ -7,6 +7,7 @@ crosses them."""
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from collections.abc import Sequence
@@ -41,7 +42,12 @@ def thresholds_of(merit: str, columns: Sequence[str]) -> list[str]:
 
 def plot_sweep(rows: list[dict[str, Any]], varied: Sequence[str], folder: Path, title: str) -> list[Path]:
     """The figures of a table into folder/figures; the paths written (none when nothing numeric varies)."""
-    rows = [r for r in rows if r.get("status") in ("ok", "faulted")]
+    # a list or table value (a motion's direction) as its JSON text, as the table holds it: a label
+    rows = [
+        {k: json.dumps(v) if isinstance(v, list | dict) else v for k, v in r.items()}
+        for r in rows
+        if r.get("status") in ("ok", "faulted")
+    ]
     if not rows:
         return []
     columns = list(dict.fromkeys(c for r in rows for c in r))
