@@ -89,6 +89,7 @@ from bench import report
 from tb_core.scenario import files as scenarios
 from tb_core.scenario.ruler import SPHERE_RADIUS, Ruler
 from tb_core.scenario.simulation import Simulation
+from tb_core.sweep.merits import MARGIN  # m: a run "below eps1 - 5 mm" is below eps1 - MARGIN
 
 log = logging.getLogger("bench.avoidance")
 
@@ -105,7 +106,6 @@ ELBOW_WRIST = {
 START_DISTANCE = 0.35  # m from the point
 MOVE_PERIOD = 0.01  # s of simulated time between two moves, as a page drag sends them
 HOLD = 1.0  # s at the end point
-MARGIN = 0.005  # m: a run "below eps1 - 5 mm" is below eps1 - MARGIN
 FOLD_DIRECTIONS = 8
 FOLD_SPEED = 0.1  # m/s of the dragged target
 FOLD_RADIUS = 0.25  # m from the first joint's axis

@@ -3,7 +3,9 @@
 A merit a trace cannot give (no avoidance task, no set-based task, no EE error column) is NaN, so one spec can sweep
 an arm and the planar manipulator alike. Distances are the controller's critical distance `d_minimal`, which the
 arm's trace records only while it is below eps2 (NaN rows otherwise, TPM paper, section III-B); the EE's own distance
-`d_ee` is on every row.
+`d_ee` is on every row; with the scenario's `ruler` on, `d_ruler` (every obstacle to every shape, the base's
+included) is too, and the avoidance bench's rules (a start within eps1, a fixed end, the escape speed) are merits
+over it and the obstacles' motions (`Scene`).
 """
 
 from __future__ import annotations
