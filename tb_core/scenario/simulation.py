@@ -118,7 +118,7 @@ class Simulation(LiveEdits):
             None if ob.motion is None else moves_of(ob.motion, self.robot, self.q0_pin(), self.dt)
             for ob in config.obstacles
         ]
-        self._motion_ids: list[str | None] = []
+        self._motion_ids: list[str] = []
         m = config.manipulability
         monitor = None if m is None else (m.frame, m.rows, m.measure)
         self.controllers = {
