@@ -5,6 +5,11 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
+import os
+import signal
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -94,7 +99,8 @@ def test_a_bad_spec_is_an_error_naming_the_bad_part(tmp_path: Path) -> None:
 
 
 def test_merits_of_a_hand_made_trace() -> None:
-    """Each figure of merit of a five-row trace (dt 0.1) equals its value worked out by hand."""
+    """Each figure of merit of a five-row trace (dt 0.1) equals its value worked out by hand; those that need the
+    robot and the obstacles' motions (a scene) are NaN without one."""
     nan = math.nan
     columns = {
         "t": np.array([0.0, 0.1, 0.2, 0.3, 0.4]),
@@ -109,6 +115,7 @@ def test_merits_of_a_hand_made_trace() -> None:
         "ca_priority": np.array([0.0, 1.0, 2.0, 2.0, 2.0]),
         "manipulability": np.array([0.9, 0.7, nan, 0.6, 0.8]),
         "sigma_frozen": np.array([0.0, 1.0, 1.0, 1.0, 0.0]),
+        "d_ruler": np.array([0.2, 0.1, 0.04, 0.046, 0.03]),
     }
     run = RunTrace(columns, dt=0.1, eps1=0.05, eps2=0.15, faults=2, settle_tolerance=0.01, set_based=("sigma",))
     got = merits.evaluate(run, list(merits.MERITS), {"e_norm": ["min", "max", "mean", "final"], "absent": ["max"]})
@@ -130,8 +137,12 @@ def test_merits_of_a_hand_made_trace() -> None:
         "e_norm.max": 0.3,
         "e_norm.mean": (0.3 + 0.1 + 0.02 + 0.005 + 0.004) / 5,
         "e_norm.final": 0.004,
+        "min_ruler_distance": 0.03,
+        "time_below_eps1_margin": 0.2,  # 0.04 and 0.03 below 0.045
     }
-    assert set(got) == {*expected, "absent.max"} and math.isnan(got["absent.max"])
+    scene_merits = {"starts_within_eps1", "fixed_end", "escape_speed_exceeded"}  # NaN: no scene
+    assert set(got) == {*expected, *scene_merits, "absent.max"} and math.isnan(got["absent.max"])
+    assert all(math.isnan(got[name]) for name in scene_merits)
     for name, value in expected.items():
         assert got[name] == pytest.approx(value, rel=1e-12, abs=1e-15), name
 
@@ -243,3 +254,26 @@ def test_local_workers_and_ray_give_the_same_table_to_the_bit(tmp_path: Path) ->
     assert [r["status"] for r in local.rows] == ["ok", "ok", "refused"] * 2
     assert _bits(read_table(tmp_path / "ray")) == _bits(read_table(tmp_path / "local"))
     assert _bits(on_ray.rows) == _bits(local.rows)
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_sweep_leaves_every_row_as_an_undisturbed_sweep(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A local worker killed by a signal (as the OS kills one out of memory) breaks its pool; the sweep goes on: it
+    ends normally, and every case has its row, the same to the bit as in a sweep run in this process."""
+    spec = _spec(duration=20.0, vary={"grid": {LOWER: [0.3, 0.4, 0.5, 0.6]}}, merits=["min_manipulability"])
+    alone = run_sweep(spec, tmp_path / "alone", workers=0, progress=False)
+    outcome: list[Any] = []
+    sweep = threading.Thread(target=lambda: outcome.append(run_sweep(spec, tmp_path / "killed", 2, progress=False)))
+    sweep.start()
+    deadline = time.monotonic() + 300.0
+    while not (tmp_path / "killed" / JOURNAL).exists() and time.monotonic() < deadline:
+        time.sleep(0.05)  # a first row: the workers are running cases
+    workers = multiprocessing.active_children()
+    assert workers, "no worker process to kill"
+    os.kill(workers[0].pid, signal.SIGKILL)  # type: ignore[arg-type]
+    sweep.join(600.0)
+    assert outcome, "the sweep did not end"
+    assert "a worker process died" in caplog.text
+    assert _bits(outcome[0].rows) == _bits(alone.rows)
