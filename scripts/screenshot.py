@@ -1,16 +1,22 @@
-"""The README's screenshot, taken the way a user sees the page: a real `tb-demo serve`, a real headless Chromium.
+"""The README's pictures, taken the way a user sees the page: a real `tb-demo serve`, a real headless Chromium.
 
 The scene is set through the API first: on an arm scenario the obstacle nearest to the arm is moved to sit between
 the avoidance task's two distances (eps1 < d < eps2) from the critical link (on a URDF arm whose own links are
 nearest to each other, nearer than they are), so that the picture shows the relaxed avoidance at work next to the
 pointing cone and the live plots; a URDF arm's picture waits for its visual meshes. The software-WebGL notice
 that headless Chromium raises is dismissed as a user would dismiss it, and the picture is taken only once the loop
-runs at its rate.
+runs at its rate. The scene is drawn at full size (viser's `fixedDpr=1`): viser would otherwise lower the render
+resolution of a software-rendered page. `--handles` ticks the page's "Drag handles" first.
+
+`--full-server` takes the page a visitor meets on a full per-visitor server instead: two seats, both taken through
+the API, one by a session whose owner lets visitors watch it.
 
     .venv/bin/python scripts/screenshot.py [--scenario lwr-teleop] [--out docs/screenshot.png]
     .venv/bin/python scripts/screenshot.py --scenario panda-teleop --out docs/panda.png
+    .venv/bin/python scripts/screenshot.py --full-server --out docs/full-server.png
 
-Needs the test extra (playwright) and Debian's chromium at /usr/bin/chromium (`scripts/bootstrap --test`).
+Run it from the checkout (the server runs as `python -m app.cli`, the checkout's code). Needs the test extra
+(playwright) and Debian's chromium at /usr/bin/chromium (`scripts/bootstrap --test`).
 """
 
 from __future__ import annotations
@@ -51,6 +57,8 @@ FLAGS = [
     "--disable-sync",
 ]
 RATE_SHARE = 0.95  # the loop must run at this share of its target rate when the picture is taken
+FULL_SIZE = 1  # the scene's render scale (viser's fixedDpr): one device pixel per CSS pixel, as a user sees it
+FULL_SEATS = 2  # the seats of the full server's picture (the default on two cores)
 
 
 def wait(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
@@ -63,10 +71,10 @@ def wait(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
 
 
 @contextlib.contextmanager
-def served(scenario: str) -> Iterator[httpx.Client]:
-    """`tb-demo serve` on a free loopback port, stopped on exit."""
+def served(scenario: str, *options: str) -> Iterator[httpx.Client]:
+    """`tb-demo serve` (the checkout's) on a free loopback port with `options`, stopped on exit."""
     port = free_port()
-    command = [str(Path(sys.executable).with_name("tb-demo")), "serve", "--port", str(port), "--scenario", scenario]
+    command = [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--scenario", scenario, *options]
     server = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=20.0) as api:
@@ -147,9 +155,9 @@ def meshes_drawn(page: Any) -> bool:
     return any(n.startswith("/robot/visual/") for n in nodes)
 
 
-def take(api: httpx.Client, out: Path, settle: float, width: int, height: int, meshes: bool) -> dict[str, Any]:
-    """Open the page, dismiss the software-WebGL notice, wait for the arm's meshes (`meshes`), let the plots fill,
-    and save the picture."""
+@contextlib.contextmanager
+def browser_page(width: int, height: int) -> Iterator[Any]:
+    """A page of a headless Chromium of its own fresh profile, closed and removed on exit."""
     from playwright.sync_api import sync_playwright
 
     profile = tempfile.mkdtemp(prefix="tb-screenshot-")
@@ -158,29 +166,58 @@ def take(api: httpx.Client, out: Path, settle: float, width: int, height: int, m
             context = pw.chromium.launch_persistent_context(
                 profile, executable_path=str(CHROMIUM), args=FLAGS, viewport={"width": width, "height": height}
             )
-            page = context.new_page()
-            page.goto(str(api.base_url))
-            page.get_by_role("button", name="Pause").wait_for(timeout=60_000)
-            notice = page.locator(".mantine-Notification-root", has_text="Software WebGL")
-            with contextlib.suppress(Exception):  # a machine with a GPU shows no notice
-                notice.wait_for(timeout=10_000)
-                notice.locator("button").click()
-                notice.wait_for(state="detached", timeout=10_000)
-            if meshes:
-                wait(lambda: meshes_drawn(page), 120.0, "the arm's visual meshes in the browser")
-            time.sleep(settle)
-
-            def at_rate() -> dict[str, Any] | None:
-                loop = api.get("/api/health").json()["loop"]
-                return loop if loop["rate_hz"] >= RATE_SHARE * loop["target_hz"] else None
-
-            loop = wait(at_rate, 60.0, f"the loop at {RATE_SHARE:.0%} of its rate")
-            out.parent.mkdir(parents=True, exist_ok=True)
-            page.screenshot(path=str(out))
-            context.close()
-            return loop
+            try:
+                yield context.new_page()
+            finally:
+                context.close()
     finally:
         shutil.rmtree(profile, ignore_errors=True)
+
+
+def take(
+    api: httpx.Client, out: Path, settle: float, size: tuple[int, int], meshes: bool, handles: bool
+) -> dict[str, Any]:
+    """Open the page at full render size, dismiss the software-WebGL notice, wait for the arm's meshes (`meshes`),
+    tick "Drag handles" (`handles`), let the plots fill, and save the picture."""
+    with browser_page(*size) as page:
+        page.goto(f"{api.base_url}?fixedDpr={FULL_SIZE}")
+        page.get_by_role("button", name="Pause").wait_for(timeout=120_000)
+        notice = page.locator(".mantine-Notification-root", has_text="Software WebGL")
+        with contextlib.suppress(Exception):  # a machine with a GPU shows no notice
+            notice.wait_for(timeout=10_000)
+            notice.locator("button").click()
+            notice.wait_for(state="detached", timeout=10_000)
+        if meshes:
+            wait(lambda: meshes_drawn(page), 180.0, "the arm's visual meshes in the browser")
+        if handles:
+            page.get_by_label("Drag handles", exact=True).check()
+        time.sleep(settle)
+
+        def at_rate() -> dict[str, Any] | None:
+            loop = api.get("/api/health").json()["loop"]
+            return loop if loop["rate_hz"] >= RATE_SHARE * loop["target_hz"] else None
+
+        loop = wait(at_rate, 60.0, f"the loop at {RATE_SHARE:.0%} of its rate")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(out))
+        return loop
+
+
+def take_full_server(out: Path, size: tuple[int, int]) -> None:
+    """A per-visitor server with FULL_SEATS seats, taken through the API (the first session lets visitors watch it),
+    and the page a further visitor gets."""
+    with served("lwr-teleop", "--sessions", "per-visitor", "--max-sessions", str(FULL_SEATS)) as api:
+        for i in range(FULL_SEATS):
+            body = {"scenario": "lwr-teleop", "watchable_when_full": i == 0}
+            wait(lambda body=body: api.post("/api/sessions", json=body).status_code == 201, 120.0, "a seat")
+        with browser_page(*size) as page:
+            answer = page.goto(str(api.base_url))
+            if answer is None or answer.status != 503:
+                raise RuntimeError(f"the server is not full: {None if answer is None else answer.status}")
+            page.locator("#watchable").wait_for(timeout=20_000)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(out))
+    log.info("%s written: the page of a server with its %d seats taken", out, FULL_SEATS)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -190,14 +227,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--settle", type=float, default=12.0, help="seconds for the arm and the plots to settle")
     parser.add_argument("--width", type=int, default=1400)
     parser.add_argument("--height", type=int, default=860)
+    parser.add_argument("--handles", action="store_true", help='tick "Drag handles" before the picture')
+    parser.add_argument("--full-server", action="store_true", help="the page of a full per-visitor server")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if not CHROMIUM.is_file():
         parser.error(f"{CHROMIUM} is missing: run scripts/bootstrap --test (it installs Debian's chromium)")
+    if args.full_server:
+        take_full_server(args.out, (args.width, args.height))
+        return 0
     with served(args.scenario) as api:
         stage_avoidance(api)
         meshes = scenarios.load_config(args.scenario).get("kind") == "arm-teleop"
-        loop = take(api, args.out, args.settle, args.width, args.height, meshes)
+        loop = take(api, args.out, args.settle, (args.width, args.height), meshes, args.handles)
     log.info(
         "%s written: loop %.0f Hz (target %.0f), step %.0f us median, %d overruns in %d steps",
         args.out,

@@ -11,8 +11,6 @@ proportional to the magnitude (eq. 23) and capped. The rings lie in the plane of
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import viser
 
@@ -29,7 +27,11 @@ EPS_STEP = 0.001  # m: the number field's step (app/ui/params_panel.py)
 CLEAR, ACTIVE, CLOSE = (130, 130, 130), (245, 140, 20), (220, 30, 30)  # beyond eps2, within eps2, within eps1
 RING_COLORS = {"eps1": CLOSE, "eps2": ACTIVE}
 UNIT_CIRCLE = polyline(np.column_stack((np.cos(s := np.linspace(0.0, 2 * np.pi, 65)), np.sin(s), np.zeros(65))))
-LABEL_AT = math.sqrt(0.5)  # x and y of the ring labels, in units of the ring's radius
+# where the text goes, so that none covers another or a handle: the distance beyond the obstacle, on the pair's line
+# (a leader line from the obstacle point), away from the robot and the target gizmo at its hand; each ring's name
+# at the ring's bottom (-x, the handles being at +x), eps1's inside its ring and eps2's outside, so the two never meet
+LABEL_GAP = 0.04  # m beyond the obstacle (a sphere's far side, else the obstacle point) to the distance
+RING_LABEL_ANCHORS = {"eps1": "bottom-center", "eps2": "top-center"}
 
 
 def avoidance_task(snap: Snapshot) -> dict | None:
@@ -61,6 +63,20 @@ def ring_frame(robot_point: np.ndarray, obstacle_point: np.ndarray) -> np.ndarra
     return np.column_stack((across, along, np.cross(across, along)))
 
 
+def distance_label_position(snap: Snapshot, robot_point: np.ndarray, obstacle_point: np.ndarray) -> np.ndarray:
+    """Where the pair's distance is written: LABEL_GAP beyond the obstacle on the line from the robot point through
+    the obstacle point (beyond the sphere whose surface the obstacle point is on, if it is on one)."""
+    along = obstacle_point - robot_point
+    along = along / (np.linalg.norm(along) or 1.0)
+    for obstacle in snap.obstacles:
+        centre, radius = np.asarray(obstacle["position"], dtype=float), float(obstacle.get("radius", 0.0))
+        if abs(float(np.linalg.norm(obstacle_point - centre)) - radius) < 1e-3:
+            # the sphere's far side along the pair's line: the line enters it at the obstacle point
+            through = 2.0 * max(float((centre - obstacle_point) @ along), 0.0)
+            return obstacle_point + (through + LABEL_GAP) * along
+    return obstacle_point + LABEL_GAP * along
+
+
 def eps_value(position: np.ndarray) -> float:
     """The distance (m, on the number field's steps) a radius handle dragged to `position` means."""
     return round(max(float(position[0]), 0.0) / EPS_STEP) * EPS_STEP
@@ -79,7 +95,10 @@ class AvoidanceDrawing:
         self.ends = scene.add_point_cloud(
             "/critical/ends", np.zeros((2, 3)), colors=CLEAR, point_size=0.03, point_shape="circle"
         )
-        self.distance = scene.add_label("/critical/distance", "", anchor="bottom-left")
+        self.leader = scene.add_line_segments(
+            "/critical/leader", polyline(np.zeros((2, 3))), colors=CLEAR, thickness=1.0, thickness_units="screen"
+        )
+        self.distance = scene.add_label("/critical/distance", "", anchor="center-center")
         self.repulsion = scene.add_arrows(
             "/repulsion",
             np.zeros((1, 2, 3)),
@@ -93,9 +112,12 @@ class AvoidanceDrawing:
         # top-level node is not removed at a scenario switch); the rings and handles come and go with the task
         self.zone = scene.add_frame("/avoidance", show_axes=False, visible=False)
         self.rings: dict[str, viser.LineSegmentsHandle] = {}
-        self.labels: dict[str, viser.LabelHandle] = {}  # each ring's name, on the ring at 45 degrees (LABEL_AT)
+        self.labels: dict[str, viser.LabelHandle] = {}  # each ring's name, at the ring's bottom
         self.handles: dict[str, ParamHandle] = {}
         self._eps_shown: dict[str, float] = {}  # the radius each ring shows
+        # the rings, their names and handles show only while the page's "Drag handles" switch is on
+        # (app/ui/handle_switch.py): around the critical point they cover the distance and the target gizmo
+        self._handles_shown = False
         self._color = CLEAR
         self._drawn: tuple | None = None  # the critical pair, repulsion and distances last drawn
 
@@ -112,11 +134,19 @@ class AvoidanceDrawing:
             return
         scene = self.scene
         for eps in ("eps1", "eps2"):
+            shown = self._handles_shown
             ring = scene.add_line_segments(
-                f"/avoidance/{eps}_ring", UNIT_CIRCLE, colors=RING_COLORS[eps], thickness=2.0, thickness_units="screen"
+                f"/avoidance/{eps}_ring",
+                UNIT_CIRCLE,
+                colors=RING_COLORS[eps],
+                thickness=2.0,
+                thickness_units="screen",
+                visible=shown,
             )
             # beside the ring, not under it: a ring's scale does not reach its children in viser
-            self.labels[eps] = scene.add_label(f"/avoidance/{eps}_label", eps, anchor="bottom-left")
+            self.labels[eps] = scene.add_label(
+                f"/avoidance/{eps}_label", eps, anchor=RING_LABEL_ANCHORS[eps], visible=shown
+            )
             self.rings[eps] = ring
             self.handles[eps] = ParamHandle(
                 scene,
@@ -127,7 +157,17 @@ class AvoidanceDrawing:
                 eps_value,
                 scale=0.06,
                 movable=snap.controls.get("params", False),
+                shown=self._handles_shown,
             )
+
+    def show_handles(self, shown: bool) -> None:
+        """Show or hide the eps rings, their names and their arrows."""
+        self._handles_shown = shown
+        for part in (*self.rings.values(), *self.labels.values()):
+            if part.visible != shown:
+                part.visible = shown
+        for handle in self.handles.values():
+            handle.show(shown)
 
     def update(self, snap: Snapshot) -> None:
         C = snap.control_points
@@ -159,10 +199,13 @@ class AvoidanceDrawing:
             self._color = color
             self.pair.colors = np.tile(np.array(color, dtype=np.uint8), (1, 2, 1))
             self.ends.colors = np.array(color, dtype=np.uint8)
+            self.leader.colors = self.pair.colors
         text = f"{d:.3f} m"
         if self.distance.text != text:
             self.distance.text = text
-        self.distance.position = 0.5 * (c + o)
+        at = distance_label_position(snap, c, o)
+        self.leader.points = polyline(np.array([o, at]))
+        self.distance.position = at
         self._update_repulsion(snap, c, o)
 
     def _update_repulsion(self, snap: Snapshot, c: np.ndarray, o: np.ndarray) -> None:
@@ -192,7 +235,7 @@ class AvoidanceDrawing:
             if self._eps_shown.get(name) != value:
                 self._eps_shown[name] = value
                 self.rings[name].scale = value
-                self.labels[name].position = (LABEL_AT * value, LABEL_AT * value, 0.0)
+                self.labels[name].position = (-value, 0.0, 0.0)
             self.handles[name].update(value)
 
     def _clear_zone(self) -> None:
@@ -205,7 +248,7 @@ class AvoidanceDrawing:
 
     def remove(self) -> None:
         self._clear_zone()
-        for h in (self.zone, self.points, self.pair, self.ends, self.distance, self.repulsion):
+        for h in (self.zone, self.points, self.pair, self.ends, self.leader, self.distance, self.repulsion):
             h.remove()
 
 

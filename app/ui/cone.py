@@ -57,7 +57,10 @@ def rim_half_angle(position: np.ndarray) -> float:
 class PointingCone:
     """`/cone` at the EE holds the turn gizmo and `/cone/axis` (the axis's rotation), which holds the cone mesh
     (a unit cone scaled to the half-angle) and the rim handle. While a handle is dragged the cone stays where the
-    drag started, so that the handle does not move under the pointer."""
+    drag started, so that the handle does not move under the pointer.
+
+    The two handles show only while the page's "Drag handles" switch is on (app/ui/handle_switch.py): at the EE
+    they would cover the target gizmo, which is always there."""
 
     def __init__(self, scene: viser.SceneApi, commands: Commands) -> None:
         self.scene = scene
@@ -75,6 +78,8 @@ class PointingCone:
         self._R = np.eye(3)  # the axis frame's rotation, z the pointing direction
         self._turn_dragging = False
         self._followed: tuple | None = None  # the (direction, half-angle) the drawing last followed
+        self._handles_shown = False
+        self._turn_movable = False
 
     @staticmethod
     def key(snap: Snapshot) -> tuple:
@@ -118,13 +123,15 @@ class PointingCone:
             rim_half_angle,
             scale=0.08,
             movable=snap.controls.get("params", False),
+            shown=self._handles_shown,
         )
+        self._turn_movable = snap.controls.get("target", False)
         self.turn = scene.add_transform_controls(
             "/cone/turn",
             scale=TURN_SCALE,
             disable_axes=True,
             disable_sliders=True,
-            visible=snap.controls.get("target", False),
+            visible=self._turn_movable and self._handles_shown,
             depth_test=False,
         )
         self.turn.on_update(self._on_turn)
@@ -152,6 +159,14 @@ class PointingCone:
         value = param_value(snap, self.rim.param)
         if value is not None:
             self.rim.update(value)
+
+    def show_handles(self, shown: bool) -> None:
+        """Show or hide the rings and the rim arrow (each only where what it sets is movable)."""
+        self._handles_shown = shown
+        if self.rim is not None:
+            self.rim.show(shown)
+        if self.turn is not None and self.turn.visible != (self._turn_movable and shown):
+            self.turn.visible = self._turn_movable and shown
 
     def _on_turn(self, event: viser.TransformControlsEvent) -> None:
         """A turn of the rings: the gizmo's z axis is the new pointing direction, the target keeps its position."""

@@ -7,20 +7,21 @@ import viser
 from app.ui.shortcuts import keys_help
 
 INTRO = """### tb-demo: task-priority control, live
-A controller moves the robot to the **target** while it keeps its other tasks (avoid obstacles, point, stay
-dexterous). **Drag the arrows** of the gizmo on the red ball to move the target; on the arm, the **rings** at the
-cone's apex turn the pointing direction and the arrow on its rim sets its half-angle. **Click** a blue sphere to
-select that obstacle, then drag its arrows.
+A controller moves the robot's hand to the **target** while it keeps its other tasks (avoid obstacles, point, stay
+dexterous). **The red ball with arrows is the target. Drag the arrows** to move it. **Click** a blue sphere (an
+obstacle) to select it and drag its arrows. The line to the nearest obstacle, with its distance, is the critical
+pair. **Drag handles** shows the handles at the hand: the rings and rim arrow of the yellow pointing cone (its
+direction and half-angle), the eps1 and eps2 rings with their arrows.
 """
 LEGEND = """| drawing | meaning |
 |---|---|
 | red ball, arrows | the target (arrows along the world axes) |
 | blue spheres | obstacles |
-| yellow cone, rings at its apex, arrow on its rim | the pointing cone: rings turn its axis, the arrow its angle |
+| yellow cone | the pointing cone; with Drag handles, rings at its apex turn its axis, an arrow on its rim its angle |
 | green ellipsoid | manipulability at the end effector |
 | blue line / red line | end-effector trail / target path |
 | grey / orange / red segment, distance | critical pair: clear / within eps2 (avoiding) / within eps1 |
-| orange / red ring with an arrow | eps2 / eps1 around the critical point; drag the arrow to change it |
+| orange / red ring, arrow (Drag handles) | eps2 / eps1 around the critical point; drag the arrow to change it |
 | magenta arrow | the repulsion pushing the critical point away |
 | black dots | control points |
 """

@@ -16,6 +16,7 @@ from app.ui.avoidance import AvoidanceDrawing
 from app.ui.commands import Commands, always
 from app.ui.cone import PointingCone
 from app.ui.controls import Controls
+from app.ui.handle_switch import HandleSwitch
 from app.ui.hierarchy_panel import HierarchyPanel
 from app.ui.intro import Intro
 from app.ui.obstacles import ObstaclePanel
@@ -90,6 +91,10 @@ class UI:
         self.share = None if self.sharing is None else SharePanel(gui, self.sharing)
         self.stale = StaleNotice(gui)
         self.controls = Controls(gui, commands)
+        # below the run controls; the drawings it shows are made further down
+        self.handles = HandleSwitch(
+            gui, lambda on: self.cone.show_handles(on), lambda on: self.avoidance.show_handles(on)
+        )
         self.status = StatusPanel(gui)
         self.tasks = TaskPanel(gui, commands)
         self.hierarchy = HierarchyPanel(gui, scene, self.session, self.viser_loop)
@@ -161,6 +166,8 @@ class UI:
             self._frame(snap)
         if beat:
             self.stale.beat()
+            if self.share is not None:
+                self.share.follow()
 
     # ------------------------------------------------------------------ one display frame
     def _frame(self, snap: Snapshot) -> None:

@@ -32,8 +32,10 @@ class ParamHandle:
         *,
         scale: float,
         movable: bool,
+        shown: bool = True,
     ) -> None:
         self.commands = commands
+        self.movable = movable
         self.param = param
         self._position, self._value = position, value
         self._dragging = False
@@ -45,7 +47,7 @@ class ParamHandle:
             active_axes=(True, False, False),
             disable_rotations=True,
             disable_sliders=True,
-            visible=movable,
+            visible=movable and shown,
             depth_test=False,
         )
         self.handle.on_update(self._on_drag)
@@ -53,6 +55,12 @@ class ParamHandle:
     @property
     def dragging(self) -> bool:
         return self._dragging
+
+    def show(self, shown: bool) -> None:
+        """Show the handle (where the parameter is movable) or hide it."""
+        visible = self.movable and shown
+        if self.handle.visible != visible:
+            self.handle.visible = visible
 
     def update(self, value: float) -> None:
         """Follow the parameter's value `value` (from a snapshot) unless it is being dragged."""

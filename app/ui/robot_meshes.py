@@ -40,6 +40,9 @@ DEFAULT_COLOR = (200, 200, 200, 255)
 # software-rendered browsers draw a full Panda (135k faces) at a few frames a second: meshes are decimated
 # (fast-simplification's quadric decimation, through trimesh) to about this many faces each
 FACES_PER_MESH = 1500
+# the page is white: a link lighter than this (relative luminance, 0-1) is drawn as dark as this instead, so that a
+# white arm (the Panda) stands out from it; darker colours are kept
+LIGHTEST = 0.62
 # one thread loads the meshes of every drawing, in the order asked (a quick switch back and forth queues two loads)
 _LOADER = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="tb-meshes")
 
@@ -146,7 +149,18 @@ def visual_mesh(visual: Visual) -> trimesh.Trimesh:
     if visual.rgba is not None or visual.kind != "mesh":
         rgba = np.asarray(visual.rgba) * 255 if visual.rgba is not None else DEFAULT_COLOR
         mesh.visual.face_colors = np.asarray(rgba).astype(np.uint8)
+    mesh.visual.face_colors = against_the_page(np.asarray(mesh.visual.face_colors))
     return mesh
+
+
+def against_the_page(rgba: np.ndarray) -> np.ndarray:
+    """Colours (n x 4, 0-255) with every one lighter than LIGHTEST scaled down to it (hue and alpha kept)."""
+    rgb = rgba[:, :3].astype(float) / 255.0
+    luminance = rgb @ np.array([0.2126, 0.7152, 0.0722])  # ITU-R BT.709 weights, on the colours as stored
+    factor = np.where(luminance > LIGHTEST, LIGHTEST / np.maximum(luminance, 1e-9), 1.0)
+    out = rgba.copy()
+    out[:, :3] = np.round(rgb * factor[:, None] * 255.0).astype(np.uint8)
+    return out
 
 
 @dataclass

@@ -28,6 +28,7 @@ class SharePanel:
     viewer's notice."""
 
     def __init__(self, gui: viser.GuiApi, sharing: Sharing) -> None:
+        self._owned: VisitorSession | None = None  # the session whose owner's switches these are
         if sharing.listed:
             gui.add_markdown(
                 "**You are watching** a visitor's session while every seat is taken: only its owner drives it. "
@@ -56,6 +57,21 @@ class SharePanel:
             def _(_: viser.GuiEvent) -> None:
                 sharing.session.viewers_may_drive = bool(self.let_drive.value)
 
+            self._owned = sharing.session
+            self._watch_followed = sharing.session.watchable_when_full  # the flag the checkbox last followed
+
             @self.let_watch.on_update
-            def _(_: viser.GuiEvent) -> None:
-                sharing.session.let_watch_when_full(bool(self.let_watch.value))
+            def _(event: viser.GuiEvent) -> None:
+                if event.client is not None:  # None: set from code to show the flag (`follow`)
+                    sharing.session.let_watch_when_full(bool(self.let_watch.value))
+
+    def follow(self) -> None:
+        """Show a "watch when full" flag set elsewhere (`PATCH /api/sessions/{id}`, the owner's other tab): a change
+        of the session's flag, never a difference from it, which a tick shows until its callback has set it."""
+        if self._owned is None:  # a viewer's notice: nothing to follow
+            return
+        flag = self._owned.watchable_when_full
+        if flag != self._watch_followed:
+            self._watch_followed = flag
+            if bool(self.let_watch.value) != flag:
+                self.let_watch.value = flag

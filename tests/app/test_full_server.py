@@ -12,13 +12,13 @@ from typing import Any
 import httpx
 import pytest
 from support.servers import per_visitor_app
-from support.viser_page import page_socket
+from support.viser_page import page_messages, page_socket
 
 from app.server import App
 from app.ui.page import UI
 from app.ui.visitor_pages import VisitorPages, connection_path
 from app.visitor_routes import RETRY_AFTER_S
-from app.visitors import REAP_PERIOD, WATCH
+from app.visitors import REAP_PERIOD, VISIT, WATCH
 
 pytestmark = pytest.mark.server
 
@@ -249,3 +249,38 @@ def test_a_watch_key_with_any_character_is_a_plain_404(anon: httpx.Client) -> No
     for key in ("%C3%A9t%C3%A9", "%E2%9C%93" * 8):
         r = anon.get(WATCH + key)
         assert r.status_code == 404 and "has ended" in r.text, (key, r.status_code)
+
+
+def test_the_owner_page_shows_the_flag_set_through_the_api(
+    served: tuple[App, httpx.Client], operator: httpx.Client
+) -> None:
+    """PATCH watchable_when_full on a session whose owner's page is open: the page's "Let visitors watch when the
+    server is full" checkbox takes the new value, and the page's websocket receives that value for it, both ways
+    (set, then cleared), each within 10 s."""
+    app, _ = served
+    a = operator.post("/api/sessions", json={"scenario": "lwr-teleop"}).json()
+    page = app.base_url.replace("http://", "ws://").rstrip("/") + VISIT + a["id"]
+    with page_socket(page) as ws:
+        ui = _page_on(app, VISIT + a["id"])
+        assert ui.share is not None
+        checkbox = ui.share.let_watch
+        assert checkbox.value is False
+        for flag in (True, False):
+            r = operator.patch(f"/api/sessions/{a['id']}", json={"watchable_when_full": flag})
+            assert r.status_code == 200 and r.json()["watchable_when_full"] is flag, r.text
+            deadline, sent = time.monotonic() + 10.0, False
+            while not sent:
+                remaining = deadline - time.monotonic()
+                assert remaining > 0, f"the page was not sent the checkbox at {flag}"
+                try:
+                    frame = ws.recv(timeout=remaining)
+                except TimeoutError:
+                    continue
+                sent = any(
+                    m.get("type") == "GuiUpdateMessage"
+                    and m.get("uuid") == checkbox._impl.uuid
+                    and m.get("updates", {}).get("value") is flag
+                    for m in page_messages(frame)  # type: ignore[arg-type]
+                )
+            assert checkbox.value is flag
+        assert app.visitors is not None and app.visitors.get(a["id"]).watchable_when_full is False  # type: ignore[union-attr]

@@ -406,7 +406,9 @@ def test_first_view_explains_and_shows_the_robot(journey: Journey) -> None:
     assert "tb-demo: task-priority control, live" in text and "Drag the arrows" in text and "Legend" in text
     gizmo = j.app.ui.target
     np.testing.assert_allclose(quat_to_matrix(np.asarray(gizmo.wxyz)), np.eye(3), atol=1e-9)
-    assert j.app.ui.cone.turn is not None and j.app.ui.cone.turn.visible  # the pointing direction's rings
+    # the pointing direction's rings exist, shown only with "Drag handles" (issue 23: they covered the target's)
+    assert j.app.ui.cone.turn is not None
+    assert j.app.ui.cone.turn.visible == j.app.ui.handles.checkbox.value
     client = next(iter(j.app.viser.get_clients().values()))
     wait(
         lambda: np.allclose(client.camera.look_at, j.app.viser.initial_camera.look_at, atol=1e-3),
@@ -493,6 +495,8 @@ def _paused(j: Journey) -> None:
     j.app.session.call("set_params", values={"controller": "tpm-paper"})
     j.app.session.call("pause")
     wait(lambda: j.app.ui.cone.rim is not None and j.app.ui.avoidance.handles, what="the scene handles")
+    j.page.get_by_label("Drag handles", exact=True).check()  # they show on demand (issue 23)
+    wait(lambda: j.app.ui.cone.turn is not None and j.app.ui.cone.turn.visible, what="the handles shown")
     time.sleep(0.5)
 
 

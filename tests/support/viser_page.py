@@ -1,4 +1,5 @@
-"""A page's websocket without a browser: viser's subprotocol and the first message a browser's page sends."""
+"""A page's websocket without a browser: viser's subprotocol, the first message a browser's page sends, and the
+messages the server sends it."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from contextlib import contextmanager
 import msgspec
 import viser
 import websockets.sync.client
+import zstandard
 from viser._messages import ViewerCameraMessage
 
 # what a browser's page sends first (its camera): viser counts a page as open from it
@@ -33,3 +35,11 @@ def page_socket(url: str) -> Iterator[websockets.sync.client.ClientConnection]:
     with websockets.sync.client.connect(url, subprotocols=protocol, max_size=None) as ws:  # type: ignore[arg-type]
         ws.send(CAMERA)
         yield ws
+
+
+def page_messages(frame: bytes) -> list[dict]:
+    """The messages of one frame the server sent a page: viser 1.1.1's wire format (infra/_infra.py), a 16-byte
+    header of two sizes, the zstd-compressed msgpack of the window, then the binary buffers (left out here)."""
+    size, compressed = int.from_bytes(frame[:8], "little"), int.from_bytes(frame[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + compressed], max_output_size=size)
+    return list(msgspec.msgpack.decode(inner)["messages"])
