@@ -30,9 +30,10 @@ def test_no_label_or_handle_overlaps_another_in_the_first_view(scenario: str) ->
     try:
         with browser_context() as context:
             page = context.new_page()
+            page.set_default_timeout(180_000)  # the Panda's page on loaded cores: minutes
             page.goto(app.url)
             client = wait(lambda: next(iter(app.viser.get_clients().values()), None), 120.0, "a viser client")
-            page.get_by_role("button", name="Pause").wait_for(timeout=180_000)  # the Panda loads for a while
+            page.get_by_role("button", name="Pause").wait_for()
             scene = app.viser.scene
             wait(lambda: "/critical/distance" in page.evaluate(SCENE_NODES), 60.0, "the distance label in the page")
             wait(lambda: scene._handle_from_node_name["/critical/distance"].text, 30.0, "a critical distance")
