@@ -5,15 +5,15 @@ the avoidance task's two distances (eps1 < d < eps2) from the critical link (on 
 nearest to each other, nearer than they are), so that the picture shows the relaxed avoidance at work next to the
 pointing cone and the live plots; a URDF arm's picture waits for its visual meshes. The software-WebGL notice
 that headless Chromium raises is dismissed as a user would dismiss it, and the picture is taken only once the loop
-runs at its rate. The scene is drawn at full size (viser's own device-pixel-ratio setting at 1.0), not at the lower
-resolution viser picks for a slow, software-rendered page. `--handles` ticks the page's "Drag handles" first.
+runs at its rate. The scene is drawn at full size (viser's `fixedDpr=1`), not at the lower resolution viser picks
+for a slow, software-rendered page. `--handles` ticks the page's "Drag handles" first.
 
 `--full-server` takes the page a visitor meets on a full per-visitor server instead: two seats, both taken through
 the API, one by a session whose owner lets visitors watch it.
 
     .venv/bin/python scripts/screenshot.py [--scenario lwr-teleop] [--out docs/screenshot.png]
     .venv/bin/python scripts/screenshot.py --scenario panda-teleop --out docs/panda.png
-    .venv/bin/python scripts/screenshot.py --full-server --out docs/full-server.png
+    .venv/bin/python scripts/screenshot.py --full-server --width 1000 --height 300 --out docs/full-server.png
 
 Run it from the checkout (the server runs as `python -m app.cli`, the checkout's code). Needs the test extra
 (playwright) and Debian's chromium at /usr/bin/chromium (`scripts/bootstrap --test`).
@@ -57,10 +57,7 @@ FLAGS = [
     "--disable-sync",
 ]
 RATE_SHARE = 0.95  # the loop must run at this share of its target rate when the picture is taken
-# the scene's render scale (viser's fixedDpr) while the page loads and settles: a software-rendered page at full size
-# draws a frame in seconds and answers late; the picture is then drawn at full size (`render_at_full_size`)
-SETUP_SIZE = 0.25
-FULL_SIZE_FRAMES_S = 15.0  # s for the software renderer to draw a few frames at full size
+FULL_SIZE = 1  # the scene's render scale (viser's fixedDpr): one device pixel per CSS pixel, as a user sees it
 FULL_SEATS = 2  # the seats of the full server's picture (the default on two cores)
 
 
@@ -187,7 +184,7 @@ def take(
     """Open the page at full render size, dismiss the software-WebGL notice, wait for the arm's meshes (`meshes`),
     tick "Drag handles" (`handles`), let the plots fill, and save the picture."""
     with browser_page(*size) as page:
-        page.goto(f"{api.base_url}?fixedDpr={SETUP_SIZE}")
+        page.goto(f"{api.base_url}?fixedDpr={FULL_SIZE}")
         page.get_by_role("button", name="Pause").wait_for()
         notice = page.locator(".mantine-Notification-root", has_text="Software WebGL")
         with contextlib.suppress(Exception):  # a machine with a GPU shows no notice
@@ -204,25 +201,10 @@ def take(
             loop = api.get("/api/health").json()["loop"]
             return loop if loop["rate_hz"] >= RATE_SHARE * loop["target_hz"] else None
 
-        render_at_full_size(page)
         loop = wait(at_rate, 60.0, f"the loop at {RATE_SHARE:.0%} of its rate")
         out.parent.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(out))
         return loop
-
-
-def render_at_full_size(page: Any) -> None:
-    """Draw the scene at one device pixel per CSS pixel from now on, as a user's page does, through viser's own
-    setting (Configuration & diagnostics, Dev Settings, Device Pixel Ratio 1.0); wait until the canvas has that
-    size and a few frames are drawn."""
-    page.locator(".mantine-ActionIcon-root:has(svg.tabler-icon-adjustments)").click()
-    page.get_by_label("Dev Settings", exact=True).check()
-    page.get_by_label("Device Pixel Ratio", exact=True).first.click()
-    page.get_by_role("option", name="1.0", exact=True).click()
-    page.locator(".mantine-ActionIcon-root:has(svg.tabler-icon-arrow-back)").click()
-    full = "() => { const c = document.querySelector('canvas'); return c.width >= c.clientWidth - 1; }"
-    wait(lambda: page.evaluate(full), 60.0, "the scene drawn at full size")
-    time.sleep(FULL_SIZE_FRAMES_S)
 
 
 def take_full_server(out: Path, size: tuple[int, int]) -> None:
