@@ -44,6 +44,7 @@ from pydantic import Strict as StrictType
 from app import viser_proxy, visitor_routes
 from app.access import MAX_BODY, AccessMiddleware, AccessPolicy
 from app.session import (
+    LONG_COMMAND_TIMEOUT,
     MAX_STEP_RATE,
     MAX_TASKS,
     SPEED_RANGE,
@@ -208,6 +209,7 @@ class LoopOut(BaseModel):
     period_error_us_p99: float
     overruns: int
     steps: int
+    over_period: str | None = Field(None, description="the step does not fit its period, in words (None: it fits)")
 
 
 class PoseOut(BaseModel):
@@ -298,6 +300,8 @@ class VisitorLoopOut(BaseModel):
     scenario: str
     alive: bool
     reason: str | None = Field(description="why it is not alive")
+    busy: str | None = Field(None, description="the long command that holds it (alive), and for how long")
+    over_period: str | None = Field(None, description="its step does not fit its period, in words")
     rate_hz: float
     step_us_median: float
     overruns: int
@@ -314,11 +318,13 @@ class VisitorsLoadOut(BaseModel):
 
 class HealthOut(BaseModel):
     """`ok` (200) while every loop it answers for published within `STALE_AFTER` (1 s; a paused loop publishes
-    every 0.25 s): the shared one and, per visitor, every seated session's; `error` (503) with the reason while one
-    is dead, being restarted, stopped or wedged."""
+    every 0.25 s): the shared one and, per visitor, every seated session's; `busy` (200) while one runs a long
+    command it announced (a scenario switch, a batch of steps) for less than `LONG_COMMAND_TIMEOUT` (30 s); `error`
+    (503) with the reason while one is dead, being restarted, stopped or wedged."""
 
-    status: Literal["ok", "error"]
+    status: Literal["ok", "busy", "error"]
     reason: str | None
+    busy: str | None = Field(None, description="which loops a long command holds, and for how long")
     clients: int
     scenario: str
     paused: bool
@@ -553,23 +559,28 @@ async def health(request: Request, session: SessionDep) -> Any:
     that a flood of commands may be holding."""
     snap, supervisor = session.snapshot, session.health
     fault = None if snap.fault is None else snap.fault.__dict__
-    reason = supervisor.reason
+    reason, busy = supervisor.reason, supervisor.busy
     visitors: Visitors | None = request.app.state.visitors
     load = None
     if visitors is not None and "session_id" not in request.path_params:
         load = visitors.load()
+        sessions = list(enumerate(load["per_session"], 1))
         down = [
             f"visitor session {i} of {load['sessions']} ({p['scenario']}): {p['reason']}"
-            for i, p in enumerate(load["per_session"], 1)
+            for i, p in sessions
             if not p["alive"]
         ]
         if down:
             reason = "; ".join(([f"shared session: {reason}"] if reason else []) + down)
+        held = [f"visitor session {i} of {load['sessions']}: {p['busy']}" for i, p in sessions if p["busy"]]
+        if held:
+            busy = "; ".join(([f"shared session: {busy}"] if busy else []) + held)
     alive = reason is None
     body = json_safe(
         {
-            "status": "ok" if alive else "error",
+            "status": "error" if not alive else "busy" if busy else "ok",
             "reason": reason,
+            "busy": busy,
             "clients": request.app.state.clients(),
             "scenario": snap.scenario,
             "paused": snap.paused,
@@ -595,7 +606,7 @@ def list_scenarios() -> list[dict[str, Any]]:
 
 @router.post("/api/scenario", response_model=StateOut, responses=COMMAND)
 def switch_scenario(body: ScenarioIn, session: SessionDep) -> Response:
-    return state(session, command(session, "scenario", timeout=30.0, name=body.name))
+    return state(session, command(session, "scenario", timeout=LONG_COMMAND_TIMEOUT, name=body.name))
 
 
 def target_command(body: TargetIn, snap: Snapshot) -> dict[str, Any]:
@@ -733,7 +744,7 @@ for _op, _doc in (
 
 @router.post("/api/step", response_model=StateOut, responses=COMMAND)
 def step(session: SessionDep, body: StepIn | None = None) -> Response:
-    return state(session, command(session, "step", timeout=30.0, n=1 if body is None else body.n))
+    return state(session, command(session, "step", timeout=LONG_COMMAND_TIMEOUT, n=1 if body is None else body.n))
 
 
 @router.put("/api/speed", response_model=StateOut, responses=COMMAND)

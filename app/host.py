@@ -32,7 +32,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from app.session import HEARTBEAT, _Loop, raise_priority
-from app.state_block import StateBlock
+from app.state_block import Busy, StateBlock
 from app.transport import ChildPipe, Command, SessionError
 
 log = logging.getLogger(__name__)
@@ -135,8 +135,17 @@ class _Schedule:
                 self.pipe.reply(token, None, loop)
                 continue
             loop.start(self.pipe.reply)  # the opener reads the session's first frame as soon as it is answered
+            loop.on_busy = lambda busy, sid=sid: self.hold_up(sid, busy)
             self.hosted[sid] = _Hosted(sid, loop, block)
             self.pipe.reply(token, None, None)
+
+    def hold_up(self, busy_id: str, busy: Busy | None) -> None:
+        """Session `busy_id`'s long command holds this schedule, so every other session waits for it: say so in their
+        frames (None: it ended), so that they read as busy, not stopped."""
+        held = None if busy is None else Busy(f"{busy.command} of another session in this host", busy.since)
+        for sid, hosted in self.hosted.items():
+            if sid != busy_id:
+                hosted.loop.mark_busy(held)
 
     def turn(self) -> float:
         """Every session's turn: when the next one is due (perf_counter)."""

@@ -21,7 +21,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection
@@ -30,7 +30,17 @@ from typing import Any, Literal
 import numpy as np
 
 # SessionError is defined with the transports, which raise it; callers import it from here
-from app.state_block import Fault, LoopState, LoopStats, Snapshot, StateBlock, StateReader, StateWriter, check_fits
+from app.state_block import (
+    Busy,
+    Fault,
+    LoopState,
+    LoopStats,
+    Snapshot,
+    StateBlock,
+    StateReader,
+    StateWriter,
+    check_fits,
+)
 from app.transport import (
     Applied,
     ChildPipe,
@@ -52,6 +62,11 @@ Mode = Literal["thread", "process"]
 SNAPSHOT_PERIOD = 0.01  # s of simulated time between published snapshots while running
 TRACE_SECONDS = 60.0  # a live run keeps between half and all of this much trace (Trace.max_rows drops half)
 STATS_WINDOW = 2000  # steps in the rolling step-time and period statistics
+# A step that does not fit its period is said so (`LoopStats.over_period`) once the median step of the window takes
+# longer than the period, and no more once it takes under OVER_PERIOD_CLEAR of it: a median near the period then
+# does not make the words come and go. Judged after OVER_PERIOD_MIN_STEPS steps of a window, not on its first ones.
+OVER_PERIOD_CLEAR = 0.9
+OVER_PERIOD_MIN_STEPS = 50
 SPEED_RANGE = (0.05, 10.0)
 # A live loop's bounds, so that its step fits its period: at most MAX_STEP_RATE steps a second (the speed factor of a
 # 1 kHz scenario is at most 4), and a stack of at most MAX_TASKS tasks (the scenarios have 3 or 4; lwr-teleop with
@@ -65,11 +80,13 @@ STREAM_TARGET = "stream_target"  # the op of a streamed target (`Session.stream_
 # Liveness. A running loop publishes every SNAPSHOT_PERIOD of simulated time (10 ms at speed 1, 200 ms at the lowest
 # speed), a paused one every HEARTBEAT: a loop whose latest snapshot is older than STALE_AFTER is not alive
 # (stopped, wedged in a step, or its host is), and one silent for STUCK_AFTER is killed and restarted like a dead
-# one. Commands that may hold the loop for long (those given a longer timeout: a scenario switch, many steps) are
-# waited for instead.
+# one. A command that may hold the loop for long (LONG_COMMANDS) is announced in a frame first (`Busy`): the loop
+# is then busy, not silent, for at most LONG_COMMAND_TIMEOUT (its callers' timeout), and stuck past it.
 HEARTBEAT = 0.25
 STALE_AFTER = 1.0
 STUCK_AFTER = 3.0
+LONG_COMMANDS = frozenset({"scenario", "step"})  # a scenario's build (files, models), a batch of steps
+LONG_COMMAND_TIMEOUT = 30.0
 SUPERVISE_PERIOD = 0.25  # s between two looks of a supervisor at its loops' liveness
 
 
@@ -92,7 +109,8 @@ class RateLimitedLog:
 
 
 class LoopTimer:
-    """Rolling step times and period errors over the last `STATS_WINDOW` steps, and the overrun count.
+    """Rolling step times and period errors over the last `STATS_WINDOW` steps, the overrun count, and whether the
+    step fits its period (hysteresis: `OVER_PERIOD_CLEAR`).
 
     The windows are ring buffers indexed by step number, so that recording a step costs a few stores; the percentiles
     are computed only when a snapshot asks for them, and at most ten times a second.
@@ -106,11 +124,15 @@ class LoopTimer:
         self.step_times = np.zeros(STATS_WINDOW)  # perf_counter of each step start, for the achieved rate
         self._stats = LoopStats()
         self._stats_at = 0.0
+        self.over_period = False
+        self.paced_from = 0  # the first step since the loop last resumed: the achieved rate counts from it
 
     def reset(self) -> None:
         """Empty windows and no overruns (a reset or a new scenario)."""
         self.steps = 0
         self.overruns = 0
+        self.over_period = False
+        self.paced_from = 0
         self.step_us[:] = 0.0
         self.period_err_us[:] = 0.0
         self.step_times[:] = 0.0
@@ -128,34 +150,57 @@ class LoopTimer:
     def record_overrun(self) -> None:
         self.overruns += 1
 
-    def stats(self, target_hz: float, paused: bool = False) -> LoopStats:
-        """The figures, recomputed at most ten times a second while stepping; paused, once for the steps made and
-        then kept, so that a paused loop's frames (its heartbeats) all show the same figures."""
+    def stats(self, speed: float, dt: float, paused: bool = False) -> LoopStats:
+        """The figures at `speed` for a step of `dt`, recomputed at most ten times a second while stepping; paused,
+        once for the steps made and then kept, so that a paused loop's frames (its heartbeats) all show the same
+        figures."""
         now = time.perf_counter()
+        target_hz = speed / dt
         if paused and self._stats.steps == self.steps and self._stats.target_hz == target_hz:
             return self._stats
         if not paused and now - self._stats_at < 0.1:  # percentiles ten times a second are plenty
             return replace(self._stats, overruns=self.overruns, steps=self.steps)
         n = min(self.steps, STATS_WINDOW)
         rate = 0.0
-        if n >= 2:
-            times = self.step_times[:n] if self.steps <= STATS_WINDOW else self.step_times
+        paced = min(self.steps - self.paced_from, n)  # a pause (or a batch of steps in one) is not in the rate
+        if paced >= 2:
+            times = self.step_times[np.arange(self.steps - paced, self.steps) % STATS_WINDOW]
             span = times.max() - times.min()
-            rate = (n - 1) / span if span > 0 else 0.0
+            rate = (paced - 1) / span if span > 0 else 0.0
         step_us = self.step_us[:n]
         err = self.period_err_us[: min(max(self.steps - 1, 0), STATS_WINDOW)]
+        median = float(np.median(step_us)) if n else 0.0
         self._stats = LoopStats(
             rate_hz=float(rate),
             target_hz=target_hz,
-            step_us_median=float(np.median(step_us)) if n else 0.0,
+            step_us_median=median,
             step_us_p99=float(np.percentile(step_us, 99)) if n else 0.0,
             period_error_us_median=float(np.median(err)) if len(err) else 0.0,
             period_error_us_p99=float(np.percentile(err, 99)) if len(err) else 0.0,
             overruns=self.overruns,
             steps=self.steps,
+            over_period=self._over_period(median * 1e-6, rate, speed, dt, n),
         )
         self._stats_at = now
         return self._stats
+
+    def _over_period(self, step: float, rate: float, speed: float, dt: float, n: int) -> str | None:
+        """The words for a median step of `step` seconds that does not fit the period dt / speed (None while it
+        fits): what it takes, the period, and the real-time factor the robot gets, dt times the achieved `rate`
+        (dt / step before a rate is known)."""
+        period = dt / speed
+        if n >= OVER_PERIOD_MIN_STEPS:
+            if step > period:
+                self.over_period = True
+            elif step < OVER_PERIOD_CLEAR * period:
+                self.over_period = False
+        if not self.over_period:
+            return None
+        factor = rate * dt if rate > 0 else min(speed, dt / step)
+        return (
+            f"the step takes {_ms(step)} ms, over the {_ms(period)} ms period: "
+            f"the robot runs at {factor:.2g}x real time"
+        )
 
     def timings(self) -> tuple[int, int, np.ndarray, np.ndarray]:
         """The raw windows: steps, overruns, period errors and step times (us), copied."""
@@ -185,6 +230,9 @@ class _Loop:
         self.pending_target: dict[str, Any] | None = None  # the newest streamed target, applied before the next step
         self.teleop_seq: int | None = None
         self.teleop_refused = RateLimitedLog(log, "streamed target refused")
+        self.busy: Busy | None = None  # the long command being run, published before it starts
+        # told the long command this loop starts (None once it ended): a host marks the loops it holds up as busy
+        self.on_busy: Callable[[Busy | None], None] | None = None
         self.sim = self._build(scenario)
 
     # ------------------------------------------------------------------ scenario
@@ -346,8 +394,9 @@ class _Loop:
                 finished=self.finished,
                 speed=self.speed,
                 fault=self.fault,
-                loop=self.timer.stats(self.speed / sim.dt, self.paused),
+                loop=self.timer.stats(self.speed, sim.dt, self.paused),
                 teleop_seq=self.teleop_seq,
+                busy=self.busy,
             )
             self.writer.write(sim.status(), state, sim.obstacle_list(), (sim, params, stack), self._document)
         except Exception:  # a viewer problem must not stop the control loop
@@ -404,7 +453,7 @@ class _Loop:
         try:
             if deadline is not None and time.monotonic() > deadline:  # its caller was told it failed: keep it so
                 raise SessionError(f"{op!r} was not applied: the loop reached it after its caller gave up")
-            result = self.apply(op, kwargs)
+            result = self._apply_long(op, kwargs) if op in LONG_COMMANDS else self.apply(op, kwargs)
         except Exception as exc:
             if not isinstance(exc, ValueError | KeyError | SessionError):
                 log.exception("command %s failed", op)
@@ -416,6 +465,24 @@ class _Loop:
         if self.paused or self.stopping:
             self._publish()
             self._acknowledge()
+
+    def _apply_long(self, op: str, kwargs: dict[str, Any]) -> Any:
+        """`apply`, announced: a frame saying the loop is busy with `op` is written before, one without after."""
+        busy = Busy(repr(op), time.monotonic())
+        self.mark_busy(busy)
+        if self.on_busy is not None:
+            self.on_busy(busy)
+        try:
+            return self.apply(op, kwargs)
+        finally:
+            self.mark_busy(None)
+            if self.on_busy is not None:
+                self.on_busy(None)
+
+    def mark_busy(self, busy: Busy | None) -> None:
+        """Say in a frame now that this loop is held by `busy` (None: no more)."""
+        self.busy = busy
+        self._publish()
 
     def _serve_until(self, deadline: float, receive: Receive, reply: Reply) -> None:
         """Apply commands as they come until the deadline, or until one pauses or stops the loop. Looks at least
@@ -430,9 +497,10 @@ class _Loop:
                 return
 
     def hold(self) -> None:
-        """Paused: the next paced step starts a period afresh (no period error across the pause)."""
+        """Paused: the next paced step starts a period afresh (no period error, and no rate, across the pause)."""
         self.next_t = time.perf_counter()
         self.last_start = None
+        self.timer.paced_from = self.timer.steps
 
     def paced_step(self) -> None:
         """The step due at `next_t` (its caller waited for it): timed against its period, then the state block
@@ -488,29 +556,9 @@ _COMMANDS: dict[str, Callable[..., Any]] = {
 }
 
 
-class LongCalls:
-    """The commands in flight that may hold their loop for long (a timeout longer than the default), counted across
-    the threads that send them: while one is, a silent loop is busy, not stuck."""
-
-    def __init__(self) -> None:
-        self._n = 0
-        self._lock = threading.Lock()
-
-    def __bool__(self) -> bool:
-        return self._n > 0
-
-    @contextlib.contextmanager
-    def during(self, long: bool) -> Iterator[None]:
-        if not long:
-            yield
-            return
-        with self._lock:
-            self._n += 1
-        try:
-            yield
-        finally:
-            with self._lock:
-                self._n -= 1
+def _ms(seconds: float) -> str:
+    """A duration in ms to three significant digits: 1.42, 0.25, 12.3."""
+    return f"{seconds * 1e3:.3g}"
 
 
 def max_speed(dt: float) -> float:
@@ -518,12 +566,31 @@ def max_speed(dt: float) -> float:
     return min(SPEED_RANGE[1], MAX_STEP_RATE * dt)
 
 
-def staleness(snap: Snapshot, busy: bool = False) -> str | None:
-    """Why a loop whose latest snapshot is `snap` is not alive (None: it is), unless it is `busy` in a long command."""
-    age = time.monotonic() - snap.wall
-    if busy or age <= STALE_AFTER:
+def staleness(snap: Snapshot) -> str | None:
+    """Why a loop whose latest snapshot is `snap` is not alive (None: it is): silent for over STALE_AFTER, or busy
+    with one command for over LONG_COMMAND_TIMEOUT."""
+    now = time.monotonic()
+    busy = snap.busy
+    if busy is not None:
+        held = now - busy.since
+        if held <= LONG_COMMAND_TIMEOUT:
+            return None
+        return (
+            f"the loop has run {busy.command} for {held:.1f} s, over the {LONG_COMMAND_TIMEOUT:.0f} s a command "
+            "may take (wedged)"
+        )
+    age = now - snap.wall
+    if age <= STALE_AFTER:
         return None
     return f"the loop made no step for {age:.1f} s (stopped or wedged)"
+
+
+def busy_text(snap: Snapshot) -> str | None:
+    """What holds a busy loop and for how long, in words (None: not busy)."""
+    busy = snap.busy
+    if busy is None:
+        return None
+    return f"running {busy.command} for {time.monotonic() - busy.since:.1f} s"
 
 
 def raise_priority() -> str:
@@ -587,6 +654,7 @@ class LoopHealth:
     given_up: bool = False  # it kept dying: no more restarts
     reason: str | None = None  # why no loop runs, while none does
     standby: bool = False  # a spare loop process is built and waiting to take over
+    busy: str | None = None  # a long command holds the loop (alive: it said so before it began), and since when
 
 
 class Session:
@@ -627,7 +695,6 @@ class Session:
         self._deaths: list[float] = []
         self._health = LoopHealth(running=True)
         self._spare: ProcessTransport | None = None
-        self._long_calls = LongCalls()
         self._stuck: str | None = None  # why the supervisor killed the loop, if it did
         try:
             self._transport = self._launch(scenario)
@@ -708,10 +775,11 @@ class Session:
         transport = self._transport
         if self._closing or self._stuck is not None or not isinstance(transport, ProcessTransport):
             return  # killed already (its exit is on its way), or not killable
-        if not transport.is_alive() or self._long_calls:
+        if not transport.is_alive():
             return
-        silent = time.monotonic() - self.snapshot.wall
-        if silent > STUCK_AFTER:
+        snap = self.snapshot
+        silent = time.monotonic() - snap.wall
+        if silent > STUCK_AFTER and staleness(snap) is not None:  # a busy loop is let be, within its bound
             self._stuck = f"the loop made no step for {silent:.1f} s (stopped or wedged) and was killed"
             log.error("%s", self._stuck)
             transport.kill()
@@ -769,9 +837,10 @@ class Session:
             stuck = self._stuck  # killed for making no step: say so rather than only that it is gone
             reason = f"{stuck}; restarting" if stuck else "the loop is not running (being restarted)"
             return replace(health, running=False, reason=reason, standby=standby)
-        if health.running and (stale := staleness(self.snapshot, busy=bool(self._long_calls))) is not None:
+        snap = self.snapshot
+        if health.running and (stale := staleness(snap)) is not None:
             return replace(health, running=False, reason=stale, standby=standby)
-        return replace(health, standby=standby)
+        return replace(health, standby=standby, busy=busy_text(snap) if health.running else None)
 
     @property
     def loop_pid(self) -> int | None:
@@ -803,16 +872,12 @@ class Session:
         Past `timeout` the loop refuses the command, so a SessionError here means it was not applied: the wait
         lasts a little longer than the timeout, for the refusal (or a reply that was on its way) to arrive."""
         timeout = self.timeout if timeout is None else timeout
-        # the loop may publish nothing while it works on a long command: not a sign it is stuck
-        with self._long_calls.during(timeout > self.timeout):
-            fut = self._transport.send(op, kwargs, time.monotonic() + timeout)
-            try:
-                return fut.result(timeout=timeout + REFUSAL_GRACE)  # type: ignore[no-any-return]
-            except FutureTimeout:
-                fut.cancel()  # a late reply finds no one waiting
-                raise SessionError(
-                    f"the loop did not answer {op!r} within {timeout} s; it will not be applied"
-                ) from None
+        fut = self._transport.send(op, kwargs, time.monotonic() + timeout)
+        try:
+            return fut.result(timeout=timeout + REFUSAL_GRACE)  # type: ignore[no-any-return]
+        except FutureTimeout:
+            fut.cancel()  # a late reply finds no one waiting
+            raise SessionError(f"the loop did not answer {op!r} within {timeout} s; it will not be applied") from None
 
     # ------------------------------------------------------------------ reading
     @property

@@ -70,10 +70,11 @@ _SCALARS = (
     "fault_t",
     "fault_count",
     "fault_active",
+    "busy_since",
     *(f"loop_{name}" for name in ("rate_hz", "target_hz", "step_us_median", "step_us_p99")),
     *(f"loop_{name}" for name in ("period_error_us_median", "period_error_us_p99", "overruns", "steps")),
 )
-_OPTIONAL_SCALARS = ("target_heading", "half_angle", "teleop_seq")  # NaN stands for None
+_OPTIONAL_SCALARS = ("target_heading", "half_angle", "teleop_seq", "busy_since")  # NaN stands for None
 # arrays: name -> (capacity, shape, -1 for the length that varies); each slot holds its size first (-1: None)
 _ARRAYS: dict[str, tuple[int, tuple[int, ...]]] = {
     "q": (MAX_DOF, (-1,)),
@@ -123,6 +124,8 @@ class LoopStats:
     period_error_us_p99: float = 0.0
     overruns: int = 0
     steps: int = 0
+    # the step does not fit its period, in words (with hysteresis: `LoopTimer`); None while it fits
+    over_period: str | None = None
 
 
 @dataclass(frozen=True)
@@ -133,6 +136,15 @@ class Fault:
     t: float
     count: int
     active: bool
+
+
+@dataclass(frozen=True)
+class Busy:
+    """A long command the loop is running (a scenario switch, a batch of steps): it publishes nothing until it ends,
+    and says so first, so that health can tell a busy loop from a stopped one."""
+
+    command: str  # its name, quoted ("'scenario'"), or what holds the host ("'step' of another session in this host")
+    since: float  # time.monotonic() when it began
 
 
 @dataclass(frozen=True)
@@ -168,6 +180,7 @@ class Snapshot:
     wall: float = 0.0  # time.monotonic() when the loop wrote this frame (one clock for every process here)
     robot_source: Any = None  # how the page rebuilds a URDF arm (tb_core.robot.urdf.RobotSource); None: LWR, USM
     step: int = 0  # the simulation's step number k when the frame was written (a command's ack names one)
+    busy: Busy | None = None  # a long command holds the loop (or its host) since this frame: not silent, busy
 
     def __getattr__(self, name: str) -> Any:
         if name == "status":  # not set yet (unpickling): no recursion
@@ -206,6 +219,7 @@ class LoopState:
     fault: Fault | None
     loop: LoopStats
     teleop_seq: int | None
+    busy: Busy | None = None
 
 
 def check_fits(status: Status, n_tasks: int) -> None:
@@ -315,6 +329,7 @@ class StateWriter:
         n[scalar["fault_t"]] = math.nan if fault is None else fault.t
         n[scalar["fault_count"]] = 0 if fault is None else fault.count
         n[scalar["fault_active"]] = fault is not None and fault.active
+        n[scalar["busy_since"]] = math.nan if loop.busy is None else loop.busy.since
         stats = loop.loop
         for name in ("rate_hz", "target_hz", "step_us_median", "step_us_p99"):
             n[scalar[f"loop_{name}"]] = getattr(stats, name)
@@ -337,6 +352,8 @@ class StateWriter:
             tuple((r.name, r.kind, r.role, r.enabled, r.active, r.frozen) for r in tasks),
             tuple(o["id"] for o in obstacles),
             None if fault is None else fault.message,
+            None if loop.busy is None else loop.busy.command,
+            stats.over_period,
         )
         if text_source != self._text_source:  # strings change with an edit or a mode switch, not every step
             text = json.dumps(text_source).encode()
@@ -471,7 +488,7 @@ def decode(frame: np.ndarray, doc: dict[str, Any]) -> Snapshot:
     header = frame[: 8 * _HEADER].view(np.int64)
     n = frame[8 * _HEADER : 8 * (_HEADER + _NUMBERS)].view(np.float64)
     text_at = 8 * (_HEADER + _NUMBERS)
-    frozen, order, controller, limits, bounds, task_text, obstacle_ids, fault_message = json.loads(
+    frozen, order, controller, limits, bounds, task_text, obstacle_ids, fault_message, busy, over_period = json.loads(
         frame[text_at : text_at + int(header[_TEXT_LEN])].tobytes()
     )
 
@@ -559,9 +576,11 @@ def decode(frame: np.ndarray, doc: dict[str, Any]) -> Snapshot:
             period_error_us_p99=scalar("loop_period_error_us_p99"),
             overruns=int(scalar("loop_overruns")),
             steps=int(scalar("loop_steps")),
+            over_period=over_period,
         ),
         teleop_seq=None if teleop_seq is None else int(teleop_seq),
         wall=scalar("wall"),
         robot_source=doc["robot_source"],
         step=int(scalar("k")),
+        busy=None if busy is None else Busy(busy, scalar("busy_since")),
     )

@@ -28,10 +28,10 @@ from app.session import (
     STUCK_AFTER,
     SUPERVISE_PERIOD,
     Fault,
-    LongCalls,
     LoopHealth,
     SessionError,
     Snapshot,
+    busy_text,
     staleness,
 )
 from app.state_block import StateBlock, StateReader
@@ -135,7 +135,6 @@ class VisitorSession:
         self.had_page = False  # a page opened on it once: once they have all closed, PAGE_GRACE applies
         self.streams: dict[int, Callable[[str], None]] = {}  # open `/stream` sockets, each closed with a reason
         self._stream_ids = itertools.count()
-        self.long_calls = LongCalls()
         self.restarts = 0
         self.last_failure: str | None = None  # what its last restart was: what died, and that it was reset
         self.last_failure_at: float | None = None  # unix time
@@ -157,15 +156,12 @@ class VisitorSession:
     def send_command(self, op: str, timeout: float | None, kwargs: dict[str, Any]) -> Applied:
         """As `command`, without counting as activity (a watcher's page: app/ui/visitor_pages.py)."""
         timeout = self.timeout if timeout is None else timeout
-        with self.long_calls.during(timeout > self.timeout):  # the loop may publish nothing meanwhile
-            fut = self._host.send(self.id, op, kwargs, time.monotonic() + timeout)
-            try:
-                return fut.result(timeout=timeout + REFUSAL_GRACE)  # type: ignore[no-any-return]
-            except FutureTimeout:
-                fut.cancel()
-                raise SessionError(
-                    f"the loop did not answer {op!r} within {timeout} s; it will not be applied"
-                ) from None
+        fut = self._host.send(self.id, op, kwargs, time.monotonic() + timeout)
+        try:
+            return fut.result(timeout=timeout + REFUSAL_GRACE)  # type: ignore[no-any-return]
+        except FutureTimeout:
+            fut.cancel()
+            raise SessionError(f"the loop did not answer {op!r} within {timeout} s; it will not be applied") from None
 
     def stream_target(
         self,
@@ -198,18 +194,21 @@ class VisitorSession:
     @property
     def health(self) -> LoopHealth:
         """Running only while its host lives and its loop published within STALE_AFTER (a stopped or wedged host
-        publishes nothing)."""
-        reason = None
+        publishes nothing), or said it is busy with a long command (its own or a neighbour's in its host) for less
+        than LONG_COMMAND_TIMEOUT."""
+        reason = busy = None
         if not (self.running and self._host.alive() and not self.closed):
             reason = "this session's loop is not running (being reopened)"
         elif self.ready:
-            reason = staleness(self.snapshot, busy=bool(self.long_calls))
+            reason = staleness(self.snapshot)
+            busy = None if reason else busy_text(self.snapshot)
         return LoopHealth(
             running=reason is None,
             restarts=self.restarts,
             last_failure=self.last_failure,
             last_failure_at=self.last_failure_at,
             reason=reason,
+            busy=busy,
         )
 
     @property
@@ -545,6 +544,8 @@ class Visitors:
                 "scenario": s.snapshot.scenario,
                 "alive": h.running,
                 "reason": h.reason,
+                "busy": h.busy,
+                "over_period": s.snapshot.loop.over_period,
                 "rate_hz": s.snapshot.loop.rate_hz,
                 "step_us_median": s.snapshot.loop.step_us_median,
                 "overruns": s.snapshot.loop.overruns,
@@ -579,10 +580,11 @@ class Visitors:
         now = time.monotonic()
         for host in self._hosts:
             hosted = [s for s in list(self._sessions.values()) if s.id in host.sessions and s.running and s.ready]
-            if host.stuck or not hosted or not host.alive() or any(s.long_calls for s in hosted):
+            if host.stuck or not hosted or not host.alive():
                 continue
             silent = min(now - s.snapshot.wall for s in hosted)
-            if silent > STUCK_AFTER:
+            # busy within its bound (a long command, every session of the host marked): let be
+            if silent > STUCK_AFTER and all(staleness(s.snapshot) is not None for s in hosted):
                 host.stuck = f"the session host made no step for {silent:.1f} s (stopped or wedged) and was killed"
                 log.error("%s", host.stuck)
                 host.kill()

@@ -83,8 +83,10 @@ def fault_text(snap: Snapshot) -> str:
 
 
 def loop_text(snap: Snapshot) -> str:
+    """The loop's timing; first, when the step does not fit its period, that it does not and what the robot gets."""
     lp = snap.loop
-    return (
+    late = f"**too slow**: {lp.over_period} · " if lp.over_period else ""
+    return late + (
         f"{lp.rate_hz:.0f} steps/s (wants {lp.target_hz:.0f}) · a step computes in {lp.step_us_median:.0f} µs "
         f"(99 % within {lp.step_us_p99:.0f} µs) · steps start within {lp.period_error_us_p99:.0f} µs of their time "
         f"(99 %) · {lp.overruns} steps late"
