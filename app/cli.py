@@ -109,6 +109,11 @@ def main(argv: list[str] | None = None) -> int:
         help="seconds a visitor's session keeps its seat once its pages have all closed, with no request or stream "
         "(default 60)",
     )
+    serve.add_argument(
+        "--join-key",
+        help="per visitor, the key of the join link (/join/KEY), kept across restarts: 16 to 128 of A-Z a-z 0-9 - _ "
+        "(default: $TB_DEMO_JOIN_KEY, else a new one at each start)",
+    )
 
     args = parser.parse_args(argv)
     logging.basicConfig(
@@ -137,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tb-demo serve: {exc.args[0] if exc.args else exc}", file=sys.stderr)
         return 2
     from app.server import serve as serve_main
+    from app.visitors import JOIN_KEY_ENV
 
     code = serve_main(
         host=args.host,
@@ -150,6 +156,7 @@ def main(argv: list[str] | None = None) -> int:
         max_sessions=args.max_sessions,
         idle_timeout=args.idle_timeout,
         page_grace=args.page_grace,
+        join_key=args.join_key if args.join_key is not None else os.environ.get(JOIN_KEY_ENV) or None,
     )
     # the server and its loop processes are stopped; the interpreter's teardown (joining viser's callback threads,
     # one of which may wait on the loop) can take seconds that SIGTERM does not have

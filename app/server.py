@@ -29,7 +29,7 @@ from app.limits import MAX_FRAME
 from app.session import Mode, Session
 from app.ui import UI
 from app.ui.visitor_pages import VisitorPages
-from app.visitors import IDLE_TIMEOUT, PAGE_GRACE, Visitors, join_path
+from app.visitors import IDLE_TIMEOUT, JOIN_KEY_ENV, PAGE_GRACE, Visitors, check_join_key, join_path
 from tb_core.scenario import files as scenarios
 
 SessionsMode = Literal["shared", "per-visitor"]
@@ -66,6 +66,7 @@ class App:
         max_sessions: int | None = None,
         idle_timeout: float = IDLE_TIMEOUT,
         page_grace: float = PAGE_GRACE,
+        join_key: str | None = None,
     ) -> None:
         if sessions not in ("shared", "per-visitor"):
             raise ValueError(f"sessions must be 'shared' or 'per-visitor', got {sessions!r}")
@@ -86,6 +87,7 @@ class App:
                     page_grace=page_grace,
                     test_hooks=test_hooks,
                     realtime=realtime,
+                    join_key=join_key,
                 )
             # viser prints a banner with its internal port, which is not the one to open: keep it off the terminal
             with contextlib.redirect_stdout(io.StringIO()):
@@ -243,6 +245,7 @@ def serve(
     max_sessions: int | None = None,
     idle_timeout: float = IDLE_TIMEOUT,
     page_grace: float = PAGE_GRACE,
+    join_key: str | None = None,
 ) -> int:
     """Run the live server; the exit code of `tb-demo serve`. Sessions are shared on loopback (one person drives,
     a room watches) and per visitor elsewhere, unless told."""
@@ -259,10 +262,18 @@ def serve(
     except ValueError as exc:
         print(f"tb-demo serve: {exc}", file=sys.stderr)
         return 2
+    sessions = sessions or ("shared" if is_loopback(host) else "per-visitor")
+    if join_key is not None:
+        try:
+            check_join_key(join_key, f"--join-key (or {JOIN_KEY_ENV})")
+        except ValueError as exc:
+            print(f"tb-demo serve: {exc}", file=sys.stderr)
+            return 2
+        if sessions != "per-visitor":
+            log.warning("a join key is given but sessions are shared: there is no join link to keep")
     if no_token and not is_loopback(host):
         log.warning("--no-token on %s: anyone who can reach port %d can drive the robot", host, port)
     try:
-        sessions = sessions or ("shared" if is_loopback(host) else "per-visitor")
         app = App(
             host,
             port,
@@ -272,6 +283,7 @@ def serve(
             max_sessions=max_sessions,
             idle_timeout=idle_timeout,
             page_grace=page_grace,
+            join_key=join_key,
         )
     except (ValueError, OSError) as exc:
         print(f"tb-demo serve: {exc}", file=sys.stderr)

@@ -133,6 +133,7 @@ class LoopTimer:
         self.overruns = 0
         self.over_period = False
         self.paced_from = 0
+        self._stats = LoopStats()  # the figures of the steps before are not this window's
         self.step_us[:] = 0.0
         self.period_err_us[:] = 0.0
         self.step_times[:] = 0.0

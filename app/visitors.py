@@ -13,6 +13,7 @@ import itertools
 import logging
 import os
 import secrets
+import string
 import threading
 import time
 from collections.abc import Callable
@@ -74,6 +75,29 @@ def listed_watch_path(session: VisitorSession) -> str | None:
 
 def join_path(visitors: Visitors) -> str:
     return JOIN + visitors.join_key
+
+
+JOIN_KEY_ENV = "TB_DEMO_JOIN_KEY"  # the environment's join key, for `tb-demo serve` without --join-key
+JOIN_KEY_MIN = 16  # characters: `secrets.token_urlsafe(16)` (the generated one) gives 22, about 128 bits
+JOIN_KEY_MAX = 128
+URL_SAFE = frozenset(string.ascii_letters + string.digits + "-_")
+
+
+def check_join_key(key: str, name: str = "join key") -> str:
+    """`key` if it can be a join link's key (a URL path segment, long enough not to be guessed); else a ValueError
+    that names `name` and what is wrong with the key without repeating it (it is a secret)."""
+    if not JOIN_KEY_MIN <= len(key) <= JOIN_KEY_MAX:
+        raise ValueError(
+            f"{name}: {len(key)} characters, it needs {JOIN_KEY_MIN} to {JOIN_KEY_MAX} "
+            "(one is made by: python -c 'import secrets; print(secrets.token_urlsafe(16))')"
+        )
+    bad = next((i for i, c in enumerate(key) if c not in URL_SAFE), None)
+    if bad is not None:
+        raise ValueError(
+            f"{name}: character {bad + 1} of {len(key)} ({key[bad]!r}) is not URL-safe; "
+            "use only A-Z, a-z, 0-9, '-' and '_'"
+        )
+    return key
 
 
 class SeatsTakenError(RuntimeError):
@@ -378,6 +402,7 @@ class Visitors:
         hosts: int | None = None,
         test_hooks: bool = False,
         realtime: bool = True,
+        join_key: str | None = None,
     ) -> None:
         self.max_sessions = default_max_sessions() if max_sessions is None else int(max_sessions)
         if self.max_sessions < 1:
@@ -390,8 +415,8 @@ class Visitors:
         self.page_grace = float(page_grace)
         self._test_hooks, self._realtime = test_hooks, realtime
         # what the join link (JOIN + key) carries: it only seats visitors, so it can be handed out where the
-        # operator's token may not be
-        self.join_key = secrets.token_urlsafe(16)
+        # operator's token may not be. A given one keeps the link across restarts; else a new one each start
+        self.join_key = secrets.token_urlsafe(16) if join_key is None else check_join_key(join_key)
         # one host per core: a host's loops share its interpreter, so one host cannot use two cores (measured: two
         # driven sessions in one host overran 20 % of their steps, in two hosts 0.9 %)
         n_hosts = max(1, min(self.max_sessions, hosts or os.cpu_count() or 1))
