@@ -6,9 +6,13 @@ and routes; a viewer key opens that session's watch page. A visitor is never sen
 from __future__ import annotations
 
 import json
+import os
 import secrets
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
 import pytest
@@ -17,16 +21,17 @@ import websockets.sync.client
 from support.servers import per_visitor_app
 
 from app.server import App
-from app.visitors import VISIT, WATCH
+from app.visitors import JOIN, JOIN_KEY_ENV, VISIT, WATCH, check_join_key
 
 pytestmark = pytest.mark.server
 
 TOKEN = "operator-s3cret-token"
+JOIN_KEY = "kept-across-restarts_0123"  # given, as --join-key gives it: the join link stays the same
 
 
 @pytest.fixture(scope="module")
 def served() -> Iterator[tuple[App, httpx.Client]]:
-    with per_visitor_app(token=TOKEN, max_sessions=3) as served:
+    with per_visitor_app(token=TOKEN, max_sessions=3, join_key=JOIN_KEY) as served:
         yield served
 
 
@@ -50,6 +55,7 @@ def test_the_join_link_seats_a_visitor_and_never_hands_out_the_token(
     stays 401."""
     app, operator = served
     assert app.join_url is not None and TOKEN not in app.join_url
+    assert app.join_url.endswith(JOIN + JOIN_KEY)  # the key it was given, not a new one
     join = app.join_url.removeprefix(app.base_url.rstrip("/"))
     before = _seated(operator)
     seat = anon.get(join)
@@ -118,3 +124,38 @@ def test_a_share_link_carries_only_its_viewer_key(served: tuple[App, httpx.Clien
     assert page.status_code == 200 and TOKEN not in page.text and "set-cookie" not in page.headers
     assert anon.get(f"/api/sessions/{session.viewer_key}/state").status_code == 404
     operator.delete(f"/api/sessions/{created['id']}")
+
+
+def test_a_join_key_too_short_or_not_url_safe_is_refused_without_repeating_it() -> None:
+    """`check_join_key` accepts 16 to 128 URL-safe characters; a shorter key, or one with a character outside
+    A-Z a-z 0-9 - _, is a ValueError naming the length or the character's position, never the whole key."""
+    assert check_join_key(JOIN_KEY) == JOIN_KEY
+    short = "s3cr3t-but-short"[:12]
+    with pytest.raises(ValueError, match="12 characters, it needs 16 to 128") as too_short:
+        check_join_key(short)
+    assert short not in str(too_short.value)
+    slashed = "abc/defghijklmnopqrst"
+    with pytest.raises(ValueError, match=r"character 4 of 21 \('/'\) is not URL-safe") as not_safe:
+        check_join_key(slashed)
+    assert slashed not in str(not_safe.value)
+    with pytest.raises(ValueError, match="200 characters"):
+        check_join_key("a" * 200)
+
+
+def test_serve_refuses_a_bad_join_key_from_the_flag_or_the_environment(tmp_path: Path) -> None:
+    """`tb-demo serve --join-key` and $TB_DEMO_JOIN_KEY: a bad key exits 2 before any loop starts, with a message
+    that names where it came from and what is wrong, and does not repeat the key."""
+    repo = Path(__file__).resolve().parents[2]
+    env = os.environ | {"PYTHONPATH": str(repo)}
+    base = [sys.executable, "-m", "app.cli", "serve", "--sessions", "per-visitor", "--port", "1"]
+    flag = subprocess.run(
+        [*base, "--join-key", "tooshortkey"], capture_output=True, text=True, timeout=120, env=env, cwd=tmp_path
+    )
+    assert flag.returncode == 2, flag.stderr
+    assert f"--join-key (or {JOIN_KEY_ENV}): 11 characters" in flag.stderr and "tooshortkey" not in flag.stderr
+    bad = "a-key-with spaces-in-it"
+    environ = subprocess.run(
+        base, capture_output=True, text=True, timeout=120, env=env | {JOIN_KEY_ENV: bad}, cwd=tmp_path
+    )
+    assert environ.returncode == 2, environ.stderr
+    assert "character 11 of 23 (' ') is not URL-safe" in environ.stderr and bad not in environ.stderr
