@@ -33,7 +33,7 @@ from typing import Any
 
 from app.session import HEARTBEAT, _Loop, raise_priority
 from app.state_block import Busy, StateBlock
-from app.transport import ChildPipe, Command, SessionError
+from app.transport import ChildPipe, Command, SessionError, return_big_blocks
 
 log = logging.getLogger(__name__)
 
@@ -188,6 +188,7 @@ def host_main(conn: Connection, test_hooks: bool, realtime: bool) -> None:
     until the server says stop or goes."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server stops its hosts with a "stop" command
+    return_big_blocks()
     pipe = ChildPipe(conn)
     if pipe.wait_start() is None:
         pipe.stopped()

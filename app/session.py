@@ -51,6 +51,7 @@ from app.transport import (
     SessionError,
     ThreadTransport,
     Transport,
+    return_big_blocks,
 )
 from tb_core.inspect.view import StackView, stack_view
 from tb_core.scenario import files as scenarios
@@ -619,6 +620,7 @@ def _child_main(
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     # Ctrl-C reaches the whole process group: the parent stops this loop with a "stop" command instead
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return_big_blocks()
     pipe = ChildPipe(conn)
     block = StateBlock(block_name)
     loop: _Loop | None = None

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import ctypes
+import ctypes.util
 import functools
 import itertools
 import multiprocessing as mp
@@ -34,6 +36,21 @@ STOP: Command = ("stop", {}, None, None)  # what the child's loop receives once 
 # commands waiting for the pipe: a loop that lets this many pile up is not reading (stopped, wedged), and a caller is
 # better told so at once than left waiting for a write that cannot finish
 MAX_PENDING = 256
+
+
+# glibc's mallopt: blocks of at least this many bytes are mapped on their own, and unmapped when freed
+M_MMAP_THRESHOLD, MMAP_THRESHOLD = -3, 1 << 20
+
+
+def return_big_blocks() -> None:
+    """Make this process give the memory of big blocks (a trace's copy, its CSV) back to the OS when they are freed.
+
+    glibc raises its mmap threshold to the size of each big block freed, up to 32 MiB, so that later big blocks come
+    from the heap and stay resident once freed: RSS grew with each trace download and stayed (bench/rss.py: +170 MB
+    for 8 downloads of a 20-s trace, +39 MB with the threshold fixed at 1 MiB). Nothing on other C libraries."""
+    name = ctypes.util.find_library("c")
+    with contextlib.suppress(OSError, AttributeError, TypeError):
+        ctypes.CDLL(name).mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)
 
 
 class SessionError(RuntimeError):
