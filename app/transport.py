@@ -38,19 +38,28 @@ STOP: Command = ("stop", {}, None, None)  # what the child's loop receives once 
 MAX_PENDING = 256
 
 
-# glibc's mallopt: blocks of at least this many bytes are mapped on their own, and unmapped when freed
-M_MMAP_THRESHOLD, MMAP_THRESHOLD = -3, 1 << 20
+# glibc's mallopt: blocks of at least this many bytes are mapped on their own, and unmapped when freed; the heap's
+# free top is given back past TRIM_THRESHOLD only (fixing the mmap threshold would leave glibc's 128 KiB, and a
+# trim and a regrowth of the heap for every burst of small blocks)
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+MMAP_THRESHOLD, TRIM_THRESHOLD = 1 << 20, 32 << 20
 
 
 def return_big_blocks() -> None:
-    """Make this process give the memory of big blocks (a trace's copy, its CSV) back to the OS when they are freed.
+    """Make this loop (or host) process give the memory of big blocks (a trace's copy for a download) back to the OS
+    when they are freed.
 
     glibc raises its mmap threshold to the size of each big block freed, up to 32 MiB, so that later big blocks come
-    from the heap and stay resident once freed: RSS grew with each trace download and stayed (bench/rss.py: +170 MB
-    for 8 downloads of a 20-s trace, +39 MB with the threshold fixed at 1 MiB). Nothing on other C libraries."""
+    from the heap and stay resident once freed. Measured (8 downloads of a 20-s trace, then 20 s idle): the loop
+    processes +40 MB without, +16 MB with; the server +170 MB without, +39 MB with the threshold fixed by
+    MALLOC_MMAP_THRESHOLD_=1048576. The server does not call this: under a stream flood on the loaded VM its health
+    stalled for 10-13 s with it (three runs) against 3 s without (one run), which could not be told apart from the
+    load in time. Nothing on other C libraries."""
     name = ctypes.util.find_library("c")
     with contextlib.suppress(OSError, AttributeError, TypeError):
-        ctypes.CDLL(name).mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)
+        libc = ctypes.CDLL(name)
+        libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)
+        libc.mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD)
 
 
 class SessionError(RuntimeError):
