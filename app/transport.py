@@ -51,7 +51,7 @@ def return_big_blocks() -> None:
 
     glibc raises its mmap threshold to the size of each big block freed, up to 32 MiB, so that later big blocks come
     from the heap and stay resident once freed. Measured (8 downloads of a 20-s trace, then 20 s idle): the loop
-    processes +40 MB without, +16 MB with; the server +170 MB without, +39 MB with the threshold fixed by
+    processes +28 MB without, +16 MB with; the server +170 MB without, +39 MB with the threshold fixed by
     MALLOC_MMAP_THRESHOLD_=1048576. The server does not call this: under a stream flood on the loaded VM its health
     stalled for 10-13 s with it (three runs) against 3 s without (one run), which could not be told apart from the
     load in time. Nothing on other C libraries."""
