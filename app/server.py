@@ -27,6 +27,7 @@ from app.access import WILDCARD_HOSTS, AccessPolicy, is_loopback
 from app.api import create_app
 from app.limits import MAX_FRAME
 from app.session import Mode, Session
+from app.transport import return_big_blocks
 from app.ui import UI
 from app.ui.visitor_pages import VisitorPages
 from app.visitors import IDLE_TIMEOUT, JOIN_KEY_ENV, PAGE_GRACE, Visitors, check_join_key, join_path
@@ -70,6 +71,7 @@ class App:
     ) -> None:
         if sessions not in ("shared", "per-visitor"):
             raise ValueError(f"sessions must be 'shared' or 'per-visitor', got {sessions!r}")
+        return_big_blocks()  # a trace download's memory goes back once it is sent
         self.host, self.port = host, port
         self.policy = policy or AccessPolicy.for_bind(host, port)
         mode = mode or os.environ.get("TB_LOOP_MODE", DEFAULT_MODE)  # type: ignore[assignment]

@@ -46,15 +46,13 @@ MMAP_THRESHOLD, TRIM_THRESHOLD = 1 << 20, 32 << 20
 
 
 def return_big_blocks() -> None:
-    """Make this loop (or host) process give the memory of big blocks (a trace's copy for a download) back to the OS
-    when they are freed.
+    """Make this process (the server, a loop, a host) give the memory of big blocks (a trace's copy, its CSV) back to
+    the OS when they are freed.
 
     glibc raises its mmap threshold to the size of each big block freed, up to 32 MiB, so that later big blocks come
     from the heap and stay resident once freed. Measured (8 downloads of a 20-s trace, then 20 s idle): the loop
-    processes +28 MB without, +16 MB with; the server +170 MB without, +39 MB with the threshold fixed by
-    MALLOC_MMAP_THRESHOLD_=1048576. The server does not call this: under a stream flood on the loaded VM its health
-    stalled for 10-13 s with it (three runs) against 3 s without (one run), which could not be told apart from the
-    load in time. Nothing on other C libraries."""
+    processes +28 MB without, +16 MB with; the server +170 MB without, +39 MB with the threshold fixed (as
+    MALLOC_MMAP_THRESHOLD_=1048576 fixes it). Nothing on other C libraries."""
     name = ctypes.util.find_library("c")
     with contextlib.suppress(OSError, AttributeError, TypeError):
         libc = ctypes.CDLL(name)
