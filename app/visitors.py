@@ -13,6 +13,7 @@ import itertools
 import logging
 import os
 import secrets
+import string
 import threading
 import time
 from collections.abc import Callable
@@ -28,10 +29,10 @@ from app.session import (
     STUCK_AFTER,
     SUPERVISE_PERIOD,
     Fault,
-    LongCalls,
     LoopHealth,
     SessionError,
     Snapshot,
+    busy_text,
     staleness,
 )
 from app.state_block import StateBlock, StateReader
@@ -74,6 +75,29 @@ def listed_watch_path(session: VisitorSession) -> str | None:
 
 def join_path(visitors: Visitors) -> str:
     return JOIN + visitors.join_key
+
+
+JOIN_KEY_ENV = "TB_DEMO_JOIN_KEY"  # the environment's join key, for `tb-demo serve` without --join-key
+JOIN_KEY_MIN = 16  # characters: `secrets.token_urlsafe(16)` (the generated one) gives 22, about 128 bits
+JOIN_KEY_MAX = 128
+URL_SAFE = frozenset(string.ascii_letters + string.digits + "-_")
+
+
+def check_join_key(key: str, name: str = "join key") -> str:
+    """`key` if it can be a join link's key (a URL path segment, long enough not to be guessed); else a ValueError
+    that names `name` and what is wrong with the key without repeating it (it is a secret)."""
+    if not JOIN_KEY_MIN <= len(key) <= JOIN_KEY_MAX:
+        raise ValueError(
+            f"{name}: {len(key)} characters, it needs {JOIN_KEY_MIN} to {JOIN_KEY_MAX} "
+            "(one is made by: python -c 'import secrets; print(secrets.token_urlsafe(16))')"
+        )
+    bad = next((i for i, c in enumerate(key) if c not in URL_SAFE), None)
+    if bad is not None:
+        raise ValueError(
+            f"{name}: character {bad + 1} of {len(key)} ({key[bad]!r}) is not URL-safe; "
+            "use only A-Z, a-z, 0-9, '-' and '_'"
+        )
+    return key
 
 
 class SeatsTakenError(RuntimeError):
@@ -135,7 +159,6 @@ class VisitorSession:
         self.had_page = False  # a page opened on it once: once they have all closed, PAGE_GRACE applies
         self.streams: dict[int, Callable[[str], None]] = {}  # open `/stream` sockets, each closed with a reason
         self._stream_ids = itertools.count()
-        self.long_calls = LongCalls()
         self.restarts = 0
         self.last_failure: str | None = None  # what its last restart was: what died, and that it was reset
         self.last_failure_at: float | None = None  # unix time
@@ -157,15 +180,12 @@ class VisitorSession:
     def send_command(self, op: str, timeout: float | None, kwargs: dict[str, Any]) -> Applied:
         """As `command`, without counting as activity (a watcher's page: app/ui/visitor_pages.py)."""
         timeout = self.timeout if timeout is None else timeout
-        with self.long_calls.during(timeout > self.timeout):  # the loop may publish nothing meanwhile
-            fut = self._host.send(self.id, op, kwargs, time.monotonic() + timeout)
-            try:
-                return fut.result(timeout=timeout + REFUSAL_GRACE)  # type: ignore[no-any-return]
-            except FutureTimeout:
-                fut.cancel()
-                raise SessionError(
-                    f"the loop did not answer {op!r} within {timeout} s; it will not be applied"
-                ) from None
+        fut = self._host.send(self.id, op, kwargs, time.monotonic() + timeout)
+        try:
+            return fut.result(timeout=timeout + REFUSAL_GRACE)  # type: ignore[no-any-return]
+        except FutureTimeout:
+            fut.cancel()
+            raise SessionError(f"the loop did not answer {op!r} within {timeout} s; it will not be applied") from None
 
     def stream_target(
         self,
@@ -198,18 +218,21 @@ class VisitorSession:
     @property
     def health(self) -> LoopHealth:
         """Running only while its host lives and its loop published within STALE_AFTER (a stopped or wedged host
-        publishes nothing)."""
-        reason = None
+        publishes nothing), or said it is busy with a long command (its own or a neighbour's in its host) for less
+        than LONG_COMMAND_TIMEOUT."""
+        reason = busy = None
         if not (self.running and self._host.alive() and not self.closed):
             reason = "this session's loop is not running (being reopened)"
         elif self.ready:
-            reason = staleness(self.snapshot, busy=bool(self.long_calls))
+            reason = staleness(self.snapshot)
+            busy = None if reason else busy_text(self.snapshot)
         return LoopHealth(
             running=reason is None,
             restarts=self.restarts,
             last_failure=self.last_failure,
             last_failure_at=self.last_failure_at,
             reason=reason,
+            busy=busy,
         )
 
     @property
@@ -379,6 +402,7 @@ class Visitors:
         hosts: int | None = None,
         test_hooks: bool = False,
         realtime: bool = True,
+        join_key: str | None = None,
     ) -> None:
         self.max_sessions = default_max_sessions() if max_sessions is None else int(max_sessions)
         if self.max_sessions < 1:
@@ -391,8 +415,8 @@ class Visitors:
         self.page_grace = float(page_grace)
         self._test_hooks, self._realtime = test_hooks, realtime
         # what the join link (JOIN + key) carries: it only seats visitors, so it can be handed out where the
-        # operator's token may not be
-        self.join_key = secrets.token_urlsafe(16)
+        # operator's token may not be. A given one keeps the link across restarts; else a new one each start
+        self.join_key = secrets.token_urlsafe(16) if join_key is None else check_join_key(join_key)
         # one host per core: a host's loops share its interpreter, so one host cannot use two cores (measured: two
         # driven sessions in one host overran 20 % of their steps, in two hosts 0.9 %)
         n_hosts = max(1, min(self.max_sessions, hosts or os.cpu_count() or 1))
@@ -545,6 +569,8 @@ class Visitors:
                 "scenario": s.snapshot.scenario,
                 "alive": h.running,
                 "reason": h.reason,
+                "busy": h.busy,
+                "over_period": s.snapshot.loop.over_period,
                 "rate_hz": s.snapshot.loop.rate_hz,
                 "step_us_median": s.snapshot.loop.step_us_median,
                 "overruns": s.snapshot.loop.overruns,
@@ -579,10 +605,11 @@ class Visitors:
         now = time.monotonic()
         for host in self._hosts:
             hosted = [s for s in list(self._sessions.values()) if s.id in host.sessions and s.running and s.ready]
-            if host.stuck or not hosted or not host.alive() or any(s.long_calls for s in hosted):
+            if host.stuck or not hosted or not host.alive():
                 continue
             silent = min(now - s.snapshot.wall for s in hosted)
-            if silent > STUCK_AFTER:
+            # busy within its bound (a long command, every session of the host marked): let be
+            if silent > STUCK_AFTER and all(staleness(s.snapshot) is not None for s in hosted):
                 host.stuck = f"the session host made no step for {silent:.1f} s (stopped or wedged) and was killed"
                 log.error("%s", host.stuck)
                 host.kill()
