@@ -1,5 +1,6 @@
 """Witness points: the moving links' collision capsules against the obstacles, by python-fcl or closed form; the
-point on the nearest link is the control point the relaxed avoidance task moves (TPM paper, eqs. 22, 29)."""
+point on the nearest link is the control point the relaxed avoidance task moves (TPM paper, eqs. 22, 29), and with
+`count` > 1 the next nearest (link, obstacle) pairs within eps2 are each a control point of their own."""
 
 from __future__ import annotations
 
@@ -7,9 +8,9 @@ import math
 
 import numpy as np
 
-from tb_core.collision.capsules import Capsule, ControlPoint, DistanceField, Obstacle, capsules_from_urdf
+from tb_core.collision.capsules import Capsule, ControlPoint, DistanceField, Distances, Obstacle, capsules_from_urdf
 from tb_core.collision.obstacles import Obstacles
-from tb_core.collision.proximity import NO_OBSTACLE, Proximity
+from tb_core.collision.proximity import NO_OBSTACLE, PAIR_KEY_BASE, Pair, Proximity
 from tb_core.robot.model import RobotModel
 
 
@@ -35,8 +36,17 @@ class WitnessProximity:
         self._synced = obstacles.version
 
     def measure(
-        self, robot: RobotModel, obstacles: Obstacles, eps2: float, eps_ee: float, always_normal: bool
+        self,
+        robot: RobotModel,
+        obstacles: Obstacles,
+        eps2: float,
+        eps_ee: float,
+        always_normal: bool,
+        count: int = 1,
+        scaled: bool = False,
     ) -> Proximity:
+        """The nearest pair, and up to `count` - 1 more pairs below eps2, nearest first (`scaled` has nothing to
+        scale here: the capsules have no self pairs)."""
         self._sync(obstacles)
         dist = self.field.compute(robot)
         D = dist.distance  # the links' rows, then the EE point's
@@ -50,11 +60,17 @@ class WitnessProximity:
         j_ee = int(np.argmin(D[-1]))
         d_min_ee = float(D[-1, j_ee])
         n_ee = dist.normal[-1, j_ee] if d_min_ee < eps_ee else None
-        witness = dist.body_point[crit, j]
-        frame_id = self.bodies[crit].frame_id
-        placement = robot.placements[frame_id]
-        # the witness in its link's frame: R^T (w - t), R^T being the placement's column-major rotation read by rows
-        offset = placement[:9].reshape(3, 3) @ (witness - placement[9:])
+        n_obstacles = D.shape[1]
+        chosen = [(crit, j)]
+        if count > 1:
+            flat = D[:-1].ravel()
+            for m in np.argsort(flat, kind="stable").tolist():
+                if len(chosen) == count or not flat[m] < eps2:
+                    break
+                if m != crit * n_obstacles + j:
+                    chosen.append(divmod(m, n_obstacles))
+        pairs = tuple(self._pair(robot, dist, b, o) for b, o in chosen)
+        witness, frame_id, offset = pairs[0].witness, pairs[0].frame_id, pairs[0].offset_local
         return Proximity(
             crit,
             d_minimal,
@@ -67,4 +83,23 @@ class WitnessProximity:
             n_ee,
             None,
             j,
+            pairs,
+        )
+
+    def _pair(self, robot: RobotModel, dist: Distances, body: int, obstacle: int) -> Pair:
+        witness = dist.body_point[body, obstacle]
+        frame_id = self.bodies[body].frame_id
+        placement = robot.placements[frame_id]
+        # the witness in its link's frame: R^T (w - t), R^T being the placement's column-major rotation read by rows
+        offset = placement[:9].reshape(3, 3) @ (witness - placement[9:])
+        return Pair(
+            float(dist.distance[body, obstacle]),
+            1.0,
+            frame_id,
+            offset,
+            dist.normal[body, obstacle],
+            witness,
+            dist.obstacle_point[body, obstacle],
+            obstacle,
+            body * PAIR_KEY_BASE + obstacle,
         )

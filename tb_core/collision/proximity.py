@@ -21,9 +21,29 @@ from tb_core.collision.repulsion import mean_direction
 from tb_core.robot.model import RobotModel
 from tb_core.scenario.schema import AvoidanceEntry
 
+PAIR_KEY_BASE = 1 << 16  # a (body, obstacle) pair's key: body * PAIR_KEY_BASE + obstacle; a self pair's -1 - index
+
+
+class Pair(NamedTuple):
+    """One measured pair (a link against an obstacle or another link) the avoidance may act on: its distance, the
+    factor its thresholds are read in (`scale`: the controller acts on scale * distance, see `shape_proximity`), its
+    control point (frame and offset), its repulsion direction, witness points, obstacle (-1 for a link pair) and a
+    key that names the pair from one step to the next (a set-based task's frozen state follows it)."""
+
+    distance: float
+    scale: float
+    frame_id: int
+    offset_local: np.ndarray
+    normal: np.ndarray
+    witness: np.ndarray
+    witness_other: np.ndarray
+    obstacle: int
+    key: int
+
 
 class Proximity(NamedTuple):
-    """Distances of one step. The critical point is that of the body nearest to any obstacle (TPM paper, eq. 22)."""
+    """Distances of one step. The critical point is that of the body nearest to any obstacle (TPM paper, eq. 22);
+    `pairs` are the pairs the avoidance acts on, the critical first (witness points; empty for fixed points)."""
 
     critical: int  # index of the critical body, -1 without obstacles
     d_minimal: float  # its distance (inf without obstacles)
@@ -36,6 +56,7 @@ class Proximity(NamedTuple):
     n_ee: np.ndarray | None  # its repulsion direction, only while d_min_ee < eps_ee
     control_points: np.ndarray | None  # every fixed control point (world), for viewers
     obstacle: int = -1  # the critical pair's obstacle (its index in the scene's), -1 for a link pair or none
+    pairs: tuple[Pair, ...] = ()
 
 
 NO_OBSTACLE = Proximity(-1, math.inf, -1, None, None, None, None, math.inf, None, None)
@@ -54,8 +75,16 @@ class PointProximity:
         self.mean_rule = entry.direction_rule == "mean"
 
     def measure(
-        self, robot: RobotModel, obstacles: Obstacles, eps2: float, eps_ee: float, always_normal: bool
+        self,
+        robot: RobotModel,
+        obstacles: Obstacles,
+        eps2: float,
+        eps_ee: float,
+        always_normal: bool,
+        count: int = 1,
+        scaled: bool = False,
     ) -> Proximity:
+        """The critical point (fixed points measure one: `count` and `scaled` are refused above 1 by the schema)."""
         O, radii = obstacles.centres, obstacles.radii
         points, crit, d_minimal, nearest, normal, d_min_ee, n_ee = point_proximity(
             robot.placements, self.frame_ids, self.offsets, O, radii, eps2, eps_ee, always_normal, self.mean_rule

@@ -10,7 +10,10 @@ A pair is left out, with its reason, when
   together there overlap as hulls, and a set-based distance task would start outside its set;
 - "branches": neither body is the other's ancestor (a tree, not an arm's chain): no relative frame moves them.
 Every other pair is measured each step (`tb_core.collision.shape_proximity`), the shape nearer the tool first: its
-witness point is the control point, on the frame relative to the other body (`tb_core.robot.relative_frames`).
+witness point is the control point, on the frame relative to the other body (`tb_core.robot.relative_frames`). A
+measured pair's distance at the reference posture is kept (`reference_distances`): a pair that sits inside the TPM's
+activation distance eps2 there (the Panda's hand and link5, 0.067 m apart) is given thresholds of its own rather than
+left out (`shape_proximity`).
 """
 
 from __future__ import annotations
@@ -32,10 +35,12 @@ CONTACT_DISTANCE = 0.05  # m: arm-teleop's eps1
 
 @dataclass(frozen=True)
 class SelfCollisionPairs:
-    """The pairs measured, (shape on the deeper body, shape on its ancestor), and those left out with a reason."""
+    """The pairs measured, (shape on the deeper body, shape on its ancestor), their distances at the reference
+    posture, and the pairs left out with a reason."""
 
     pairs: tuple[tuple[str, str], ...]
     excluded: tuple[tuple[str, str, str], ...]
+    reference_distances: tuple[float, ...]
 
 
 @lru_cache(maxsize=16)
@@ -47,7 +52,7 @@ def self_collision_pairs(source: RobotSource) -> SelfCollisionPairs:
     robot.update(arm.reference)
     for shape in shapes:
         shape.place(robot.placements[shape.frame_id])
-    pairs, excluded, result = [], [], fcl.DistanceResult()
+    pairs, excluded, at_rest, result = [], [], [], fcl.DistanceResult()
     for s, t in itertools.combinations(shapes, 2):
         deep, other = (s, t) if t.joint_id in model.supports[s.joint_id] else (t, s)
         ja, jb = deep.joint_id, other.joint_id
@@ -57,10 +62,11 @@ def self_collision_pairs(source: RobotSource) -> SelfCollisionPairs:
             reason = "branches"
         elif model.parents[ja] == jb:
             reason = "adjacent"
-        elif distance(deep.fcl_object, other.fcl_object, result) < CONTACT_DISTANCE:
+        elif (d := distance(deep.fcl_object, other.fcl_object, result)) < CONTACT_DISTANCE:
             reason = "default"
         else:
             pairs.append((deep.name, other.name))
+            at_rest.append(d)
             continue
         excluded.append((deep.name, other.name, reason))
     default = [(a, b) for a, b, reason in excluded if reason == "default"]
@@ -73,4 +79,4 @@ def self_collision_pairs(source: RobotSource) -> SelfCollisionPairs:
         CONTACT_DISTANCE,
         default,
     )
-    return SelfCollisionPairs(tuple(pairs), tuple(excluded))
+    return SelfCollisionPairs(tuple(pairs), tuple(excluded), tuple(at_rest))

@@ -13,6 +13,7 @@ distance. The EE point's distance (eq. 31) is closed form.
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import fcl
@@ -20,7 +21,7 @@ import numpy as np
 
 from tb_core.collision.link_shapes import LinkShape, distance
 from tb_core.collision.obstacles import Obstacles
-from tb_core.collision.proximity import NO_OBSTACLE, Proximity
+from tb_core.collision.proximity import NO_OBSTACLE, PAIR_KEY_BASE, Pair, Proximity
 from tb_core.collision.self_collision import self_collision_pairs
 from tb_core.robot.model import RobotModel
 
@@ -33,10 +34,12 @@ class _SelfPairs:
 
     def __init__(self, shapes: list[LinkShape], robot: RobotModel) -> None:
         index = {s.name: i for i, s in enumerate(shapes)}
-        pairs = self_collision_pairs(robot.source).pairs
+        chosen = self_collision_pairs(robot.source)
+        pairs = chosen.pairs
         self.a = np.array([index[a] for a, _ in pairs], dtype=np.int64)
         self.b = np.array([index[b] for _, b in pairs], dtype=np.int64)
         self.a_list, self.b_list = self.a.tolist(), self.b.tolist()
+        self.at_rest = np.array(chosen.reference_distances)  # each pair's distance at the reference posture
         # against the fixed base a link's own frame is relative to it; else the frame relative to the other body
         self.frame_ids = [
             shapes[a].frame_id
@@ -95,8 +98,21 @@ class ShapeProximity:
         return self._pairs
 
     def measure(
-        self, robot: RobotModel, obstacles: Obstacles, eps2: float, eps_ee: float, always_normal: bool
+        self,
+        robot: RobotModel,
+        obstacles: Obstacles,
+        eps2: float,
+        eps_ee: float,
+        always_normal: bool,
+        count: int = 1,
+        scaled: bool = False,
     ) -> Proximity:
+        """The nearest pair (TPM paper, eq. 22) and up to `count` - 1 more pairs below eps2, nearest first.
+
+        `scaled` (the TPM's relaxed avoidance): a self pair closer than eps2 at the reference posture is read in
+        units of that distance d_ref, its distance taken as d eps2 / d_ref (`Pair.scale`), so that it enters at
+        d_ref rather than at rest and Algorithm 1 puts it above the EE task at eps1 d_ref / eps2: its own thresholds.
+        Pairs are ranked by the distance the controller acts on, scale * d."""
         O, R_o = obstacles.centres, obstacles.radii
         pairs = self.pairs(robot)
         has_pairs = pairs is not None and len(pairs.a) > 0
@@ -108,21 +124,28 @@ class ShapeProximity:
         # every shape's world pose, handed to fcl only for the shapes a visited pair needs
         self._R = rot @ self.rotations
         self._t = (rot @ self.translations[:, :, None])[:, :, 0] + P[:, 9:12]
-        best, found, placed = math.inf, None, [False] * len(self.all_shapes)
+        best, placed = math.inf, [False] * len(self.all_shapes)
+        # every pair fcl measured: (scale * d, d, scale, shape k, witness, other witness, normal, frame, obstacle, key)
+        found: list[tuple] = []
+        # the `count` - 1 smallest scale * d below eps2 besides the nearest: pairs at or beyond the larger of the
+        # nearest and these cannot be chosen, so fcl measures only pairs whose bound is below it
+        extra = _Extra(count, eps2)
         if len(O):
             moving = self.moving
             bounds = np.linalg.norm(centres[moving, None, :] - O[None], axis=2) - self.radii[moving, None] - R_o[None]
             flat_bounds = bounds.ravel().tolist()  # python floats: the loop reads them one by one
             for flat in np.argsort(bounds, axis=None).tolist():
-                if flat_bounds[flat] >= best:
+                if flat_bounds[flat] >= max(best, extra.cap):
                     break
                 k, j = divmod(flat, len(O))
                 i = self._moving_list[k]
                 self._place(i, placed)
                 sphere = self._sphere(j, O[j], float(R_o[j]))
                 d, p_body, p_sphere = self._distance(self.all_shapes[i].fcl_object, sphere)
-                if d < best:  # away from the obstacle's centre
-                    best, found = d, (k, p_body, p_sphere, _unit(p_body - O[j], centres[i] - O[j]), -1, j)
+                normal = _unit(p_body - O[j], centres[i] - O[j])  # away from the obstacle's centre
+                found.append((d, d, 1.0, k, p_body, p_sphere, normal, -1, j, i * PAIR_KEY_BASE + j))
+                extra.add(d)
+                best = min(best, d)
         if has_pairs:
             assert pairs is not None
             a, b = pairs.a, pairs.b
@@ -131,17 +154,19 @@ class ShapeProximity:
             # millimetre of the distance, which leaves fcl the one or two pairs that can be nearest
             motion = self._motion(centres)
             self._slack += motion[a] + motion[b]
-            bounds = np.maximum(
+            scale = np.maximum(1.0, eps2 / pairs.at_rest) if scaled else np.ones(len(a))
+            bounds = scale * np.maximum(
                 np.linalg.norm(centres[a] - centres[b], axis=1) - self.radii[a] - self.radii[b],
                 self._known - self._slack,
             )
             # last step's nearest pair first: it is likely still the nearest, and its distance prunes the rest
             last, pair_bounds, order = self._last_pair, bounds.tolist(), np.argsort(bounds).tolist()
+            scales = scale.tolist()
             if last >= 0:
                 order.remove(last)
                 order.insert(0, last)
             for m in order:
-                if pair_bounds[m] >= best:
+                if pair_bounds[m] >= max(best, extra.cap):
                     if m == last:
                         continue
                     break
@@ -150,19 +175,42 @@ class ShapeProximity:
                 self._place(ib, placed)
                 d, p_a, p_b = self._distance(self.all_shapes[ia].fcl_object, self.all_shapes[ib].fcl_object)
                 self._known[m], self._slack[m] = d, 0.0
-                if d < best:  # from the other link's witness (its shape's centre once they overlap)
-                    normal = (p_a - p_b) / d if d > 1e-9 else _unit(centres[ia] - centres[ib], _Z)
-                    best, found = d, (self._moving_index[ia], p_a, p_b, normal, pairs.frame_ids[m], -1)
+                # from the other link's witness (its shape's centre once they overlap)
+                normal = (p_a - p_b) / d if d > 1e-9 else _unit(centres[ia] - centres[ib], _Z)
+                c = scales[m]
+                found.append((c * d, d, c, self._moving_index[ia], p_a, p_b, normal, pairs.frame_ids[m], -1, -1 - m))
+                extra.add(c * d)
+                if c * d < best:
+                    best = c * d
                     self._last_pair = m
         ee_distance, n_ee = _ee_distance(robot.placements[self.ee_frame_id][9:12], O, R_o, eps_ee)
-        assert found is not None  # the first pair visited has a finite bound
-        k, witness, witness_other, normal, frame_id, obstacle = found
+        assert found  # the first pair visited has a finite bound
+        # the nearest (the first measured on a tie), then the next nearest below eps2
+        found.sort(key=lambda f: f[0])
+        chosen = [found[0], *(f for f in found[1:] if f[0] < eps2)][:count]
+        measured = tuple(self._pair(robot, f) for f in chosen)
+        first, k = measured[0], chosen[0][3]
+        return Proximity(
+            k,
+            first.distance,
+            first.frame_id,
+            first.offset_local,
+            first.normal,
+            first.witness,
+            first.witness_other,
+            ee_distance,
+            n_ee,
+            None,
+            first.obstacle,
+            measured,
+        )
+
+    def _pair(self, robot: RobotModel, f: tuple) -> Pair:
+        _, d, scale, k, witness, witness_other, normal, frame_id, obstacle, key = f
         frame_id = self.shapes[k].frame_id if frame_id < 0 else frame_id
         row = robot.placements[frame_id]
         offset = row[:9].reshape(3, 3) @ (witness - row[9:12])  # R^T (w - t): the column-major rotation read by rows
-        return Proximity(
-            k, float(best), frame_id, offset, normal, witness, witness_other, ee_distance, n_ee, None, obstacle
-        )
+        return Pair(float(d), scale, frame_id, offset, normal, witness, witness_other, obstacle, key)
 
     def _motion(self, centres: np.ndarray) -> np.ndarray:
         """Per shape, a bound on how far any of its points moved since the last measure: |dc| + ||dR||_F r."""
@@ -178,6 +226,25 @@ class ShapeProximity:
         if not placed[i]:
             self.all_shapes[i].fcl_object.setTransform(fcl.Transform(self._R[i], self._t[i]))
             placed[i] = True
+
+
+class _Extra:
+    """The smallest `count` - 1 values below eps2 added so far, beside the nearest: `cap` is the bound a pair must be
+    under to be among them (-inf with `count` 1: no pair beyond the nearest is wanted)."""
+
+    def __init__(self, count: int, eps2: float) -> None:
+        self.wanted, self.eps2 = count, eps2
+        self.values: list[float] = []
+        self.cap = -math.inf if count == 1 else eps2
+
+    def add(self, value: float) -> None:
+        if self.wanted == 1 or not value < self.cap:
+            return
+        bisect.insort(self.values, value)
+        # the nearest and count - 1 more: the count-th smallest caps the rest
+        del self.values[self.wanted :]
+        if len(self.values) == self.wanted:
+            self.cap = self.values[-1]
 
 
 def _ee_distance(ee: np.ndarray, O: np.ndarray, R_o: np.ndarray, eps_ee: float) -> tuple[float, np.ndarray | None]:

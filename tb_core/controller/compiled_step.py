@@ -207,6 +207,10 @@ class CompiledStep:
 
     def __init__(self, setup: StackSetup) -> None:
         self.setup = setup
+        self.no_prox_i, self.no_prox_f = no_proximity(setup.config.distances)
+        # the pairs the set-based distance tasks held at the last step, by key, slot by slot (their frozen state
+        # follows the pair, not the slot: the slots are ordered nearest first)
+        self._pair_keys: list[int] = []
         self._plan_entries()
         self._plan_controller()
         self._plan_outputs()
@@ -348,7 +352,7 @@ class CompiledStep:
                 self.cp_frames,
                 self.has_prev,
                 self.frozen_prev,
-                _NO_PROXIMITY_I,
+                self.no_prox_i,
                 np.zeros((2, self.codes_size), dtype=np.int64),
                 no_int if sat is None else sat.q_index,
                 no_int if sat is None else sat.v_index,
@@ -363,7 +367,7 @@ class CompiledStep:
                 self.prev_placements,
                 self.prev_J_world,
                 np.zeros((2, self.size)),
-                _NO_PROXIMITY_F,
+                self.no_prox_f,
                 _IDENTITY,  # the base's rotation (a floating base's loaded every step)
                 no_float if sat is None else sat.velocity,
                 no_float if sat is None else sat.acceleration,
@@ -375,6 +379,11 @@ class CompiledStep:
         self.has_prev, self.frozen_prev, self.prox_i, self.code_banks = int_views[6:10]
         (self.plan_f, self.sb_f, self.ctrl_f, self.cp_offsets, self.inputs, self.prev_J) = float_views[:6]
         self.prev_placements, self.prev_J_world, self.out_banks, self.prox_f, self.base_rotation = float_views[6:11]
+
+    def _pack_proximity(self, p: Proximity) -> tuple[np.ndarray, np.ndarray]:
+        i, f = np.zeros_like(self.no_prox_i), np.zeros_like(self.no_prox_f)
+        _pack_proximity_into(p, i, f)
+        return i, f
 
     def load(self, proximity: Proximity | None) -> None:
         """What the packed call reads besides the plan: the distances python-fcl measured, the base's rotation."""
@@ -420,6 +429,7 @@ class CompiledStep:
         """Forget the previous step (the backward differences start again from zero, nothing was frozen)."""
         self.has_prev[:] = 0
         self.frozen_prev[:] = 0
+        self._pair_keys = []
 
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
         proximity = self.sense(q, v)
@@ -434,12 +444,29 @@ class CompiledStep:
         if setup.distances is None or self.fixed_points is not None:
             return None
         e = setup.avoidance.entry  # type: ignore[union-attr]
-        return setup.distances.measure(robot, setup.obstacles, e.eps2, e.eps_ee, always_normal=e.role == "set-based")
+        proximity = measure(setup, robot)
+        if e.role == "set-based" and setup.config.distances > 1:
+            self._follow_pairs(proximity)
+        return proximity
+
+    def _follow_pairs(self, proximity: Proximity) -> None:
+        """Each set-based distance task's frozen state moved to the slot its pair holds now (nearest first), a pair
+        new among them starting free."""
+        keys = [pair.key for pair in proximity.pairs]
+        if keys == self._pair_keys:
+            return
+        av = self.setup.tasks.index(self.setup.avoidance)  # type: ignore[arg-type]
+        sb0, count = int(self.plan_i[av, I_SB0]), int(self.plan_i[av, I_N_SB])
+        was = dict(zip(self._pair_keys, self.frozen_prev[sb0 : sb0 + count].tolist(), strict=False))
+        now = [was.get(key, 0) for key in keys[:count]]
+        self.frozen_prev[sb0 : sb0 + count] = 0
+        self.frozen_prev[sb0 : sb0 + len(now)] = now
+        self._pair_keys = keys[:count]
 
     def solve(self, dt: float, proximity: Proximity | None) -> tuple[np.ndarray, list[int], Proximity | None]:
         """The kernel: every entry evaluated, the references, the policy and the solve, into (out, codes)."""
         setup, robot = self.setup, self.setup.robot
-        prox_i, prox_f = (_NO_PROXIMITY_I, _NO_PROXIMITY_F) if proximity is None else _pack_proximity(proximity)
+        prox_i, prox_f = (self.no_prox_i, self.no_prox_f) if proximity is None else self._pack_proximity(proximity)
         out, codes = np.empty(self.size), np.zeros(self.codes_size, dtype=np.int64)
         Rb = robot.base_rotation() if robot.root != "fixed" else _IDENTITY
         obstacles = setup.obstacles
@@ -585,26 +612,57 @@ class CompiledStep:
 _IDENTITY = np.eye(3)
 # a proximity packed for the kernel: (critical, frame id, has normal, has n_ee, obstacle); (d_minimal, d_min_ee, offset,
 # normal, n_ee)
-_NO_PROXIMITY_I = np.array([-1, 0, 0, 0, -1], dtype=np.int64)
-_NO_PROXIMITY_F = np.array([math.inf, math.inf, *np.zeros(9)])  # (unread with fixed points)
+# a proximity packed for the kernel, ints: (critical, frame id, has normal, has n_ee, obstacle, pairs), then per pair
+# after the critical (frame id, obstacle); floats: (d_minimal, d_min_ee, offset, normal, n_ee, scale), then per pair
+# after the critical (distance, scale, offset, normal). The distances are those the controller acts on (scale * d).
+PX_I_PAIRS, PX_I_STRIDE, PX_F_SCALE, PX_F_PAIRS, PX_F_STRIDE = 6, 2, 11, 12, 8
 
 
-def _pack_proximity(p: Proximity) -> tuple[np.ndarray, np.ndarray]:
-    i, f = np.zeros(5, dtype=np.int64), np.zeros(11)
-    _pack_proximity_into(p, i, f)
+def no_proximity(count: int) -> tuple[np.ndarray, np.ndarray]:
+    """The packed proximity of `count` pairs with no pair (and what fixed points leave unread)."""
+    i = np.zeros(PX_I_PAIRS + PX_I_STRIDE * (count - 1), dtype=np.int64)
+    i[0], i[4] = -1, -1
+    f = np.zeros(PX_F_PAIRS + PX_F_STRIDE * (count - 1))
+    f[0], f[1], f[PX_F_SCALE] = math.inf, math.inf, 1.0
     return i, f
 
 
 def _pack_proximity_into(p: Proximity, i: np.ndarray, f: np.ndarray) -> None:
     f[:] = 0.0
-    f[0], f[1] = p.d_minimal, p.d_min_ee
+    i[:] = 0
+    scale = p.pairs[0].scale if p.pairs else 1.0
+    f[0], f[1], f[PX_F_SCALE] = scale * p.d_minimal, p.d_min_ee, scale
     if p.offset_local is not None:
         f[2:5] = p.offset_local
     if p.normal is not None:
         f[5:8] = p.normal
     if p.n_ee is not None:
         f[8:11] = p.n_ee
-    i[:] = (p.critical, max(p.frame_id, 0), p.normal is not None, p.n_ee is not None, p.obstacle)
+    # as many pairs as the layout holds (the proximity measures no more than the controller's `distances`)
+    count = min(max(len(p.pairs), 1), (len(i) - PX_I_PAIRS) // PX_I_STRIDE + 1)
+    i[:PX_I_PAIRS] = (p.critical, max(p.frame_id, 0), p.normal is not None, p.n_ee is not None, p.obstacle, count)
+    for s, pair in enumerate(p.pairs[1:count]):
+        i0, f0 = PX_I_PAIRS + PX_I_STRIDE * s, PX_F_PAIRS + PX_F_STRIDE * s
+        i[i0], i[i0 + 1] = pair.frame_id, pair.obstacle
+        f[f0], f[f0 + 1] = pair.scale * pair.distance, pair.scale
+        f[f0 + 2 : f0 + 5], f[f0 + 5 : f0 + 8] = pair.offset_local, pair.normal
+
+
+def measure(setup: StackSetup, robot: Any) -> Proximity:
+    """The avoidance's distances this step: the nearest pair and, with `distances` k > 1, up to k - 1 more below
+    eps2, the TPM's relaxed rows then reading a self pair in its own thresholds' units (`ShapeProximity.measure`;
+    k = 1 is the TPM paper's single critical distance, eq. 22, as it was)."""
+    e = setup.avoidance.entry  # type: ignore[union-attr]
+    k = setup.config.distances
+    return setup.distances.measure(
+        robot,
+        setup.obstacles,
+        e.eps2,
+        e.eps_ee,
+        always_normal=e.role == "set-based",
+        count=k,
+        scaled=k > 1 and e.role == "equality",
+    )
 
 
 def _plan_task(t: StackTask, ints: np.ndarray, floats: np.ndarray, frame_rows: np.ndarray) -> int:
@@ -635,7 +693,7 @@ def _plan_task(t: StackTask, ints: np.ndarray, floats: np.ndarray, frame_rows: n
     elif t.kind == "joint_limits":
         ints[I_ROWS] = len(t.set_based_tasks())
     else:  # avoidance
-        ints[I_ROWS] = 1 if t.entry.form == "relaxed" else 3
+        ints[I_ROWS] = t.count if t.entry.form == "relaxed" else 3  # type: ignore[attr-defined]
     return int(ints[I_ROWS])
 
 
@@ -756,6 +814,11 @@ def stack_kernel(
     eps2, eps_ee = ctrl_f[G_EPS2], ctrl_f[G_EPS_EE]
     crit, frame, d_minimal, d_min_ee, obstacle = -1, 0, math.inf, math.inf, -1
     offset, normal, n_ee = origin, empty, empty
+    # the pairs the avoidance acts on, the critical first (more than one with `distances` > 1, witness points only)
+    n_pairs, most_pairs = 0, max(1, (prox_i.shape[0] - PX_I_PAIRS) // PX_I_STRIDE + 1)
+    pair_frame, pair_obstacle = np.zeros(most_pairs, dtype=np.int64), np.full(most_pairs, -1, dtype=np.int64)
+    pair_d, pair_scale = np.full(most_pairs, math.inf), np.ones(most_pairs)
+    pair_offset, pair_normal = np.zeros((most_pairs, 3)), np.zeros((most_pairs, 3))
     if av >= 0 and ctrl_i[C_FIXED_POINTS] == 1:
         points, crit, d_minimal, nearest, normal, d_min_ee, n_ee = point_proximity(
             placements,
@@ -772,6 +835,7 @@ def stack_kernel(
         codes[K_NEAREST] = nearest
         if crit >= 0:
             frame, offset, obstacle = cp_frames[crit], cp_offsets[crit], nearest
+            n_pairs = 1
     elif av >= 0:
         crit, frame, d_minimal, d_min_ee, obstacle = prox_i[0], prox_i[1], prox_f[0], prox_f[1], prox_i[4]
         offset = prox_f[2:5].copy()
@@ -779,14 +843,28 @@ def stack_kernel(
             normal = prox_f[5:8].copy()
         if prox_i[3] == 1:
             n_ee = prox_f[8:11].copy()
+        n_pairs = prox_i[5] if crit >= 0 else 0
+        pair_scale[0] = prox_f[PX_F_SCALE]
+        for s in range(1, n_pairs):
+            i0, f0 = PX_I_PAIRS + PX_I_STRIDE * (s - 1), PX_F_PAIRS + PX_F_STRIDE * (s - 1)
+            pair_frame[s], pair_obstacle[s] = prox_i[i0], prox_i[i0 + 1]
+            pair_d[s], pair_scale[s] = prox_f[f0], prox_f[f0 + 1]
+            pair_offset[s], pair_normal[s] = prox_f[f0 + 2 : f0 + 5], prox_f[f0 + 5 : f0 + 8]
+    if n_pairs > 0:
+        pair_frame[0], pair_obstacle[0], pair_d[0], pair_offset[0] = frame, obstacle, d_minimal, offset
+        if normal.shape[0] == 3:
+            pair_normal[0] = normal
     codes[K_CRITICAL], codes[K_HAS_NORMAL], codes[K_HAS_N_EE] = crit, int(normal.shape[0] != 0), int(n_ee.shape[0] != 0)
     if normal.shape[0] != 0:
         out[ctrl_i[O_NORMAL] : ctrl_i[O_NORMAL] + 3] = normal
     if n_ee.shape[0] != 0:
         out[ctrl_i[O_N_EE] : ctrl_i[O_N_EE] + 3] = n_ee
     # ---- every entry evaluated: value, error, Jacobian and Jdot v, into its place in `out`
-    av_evaluated, magnitude, direction, point_J = False, 0.0, np.zeros(3), np.zeros((3, nv))
-    closing = 0.0  # the obstacle's speed toward the critical point, n^T v_obstacle (zero for a link pair)
+    av_evaluated, magnitude, direction = False, 0.0, np.zeros(3)
+    # per pair acted on: the repulsion (eq. 23) and its direction, the obstacle's speed toward the pair's point
+    # (n^T v_obstacle, zero for a link pair), its point's Jacobian; `n_active` of them are rows (or set-based tasks)
+    magnitudes, directions, closings = np.zeros(most_pairs), np.zeros((most_pairs, 3)), np.zeros(most_pairs)
+    point_Js, n_active = np.zeros((most_pairs, 3, nv)), 0
     for k in range(T):
         kind, n = plan_i[k, I_KIND], plan_i[k, I_ROWS]
         v0, e0, j0, d0 = plan_i[k, O_VALUE], plan_i[k, O_ERROR], plan_i[k, O_J], plan_i[k, O_JDOT]
@@ -876,28 +954,40 @@ def stack_kernel(
             if crit < 0 or (role == R_EQUALITY and not d_minimal < eps2):
                 continue
             g = ctrl_f[G_BODY : G_BODY + 3]
-            magnitude = magnitude_kernel(d_minimal, g[0], g[1], g[2], eps2)
-            direction = repulsion_direction(normal) if normal.shape[0] == 3 else empty
-            if direction.shape[0] == 0 or not math.isfinite(magnitude):
-                codes[K_BAD_REPULSION] = 1
-                out[ctrl_i[O_SCALARS] + S_MAGNITUDE] = magnitude
-                if normal.shape[0] != 3:
-                    out[ctrl_i[O_NORMAL] : ctrl_i[O_NORMAL] + 3] = math.nan
-                return
-            av_evaluated = True
-            if obstacle >= 0:
-                closing = direction @ velocities[obstacle]
-            p_c, _, J_c, jdot_c = point_kinematics(
-                placements[frame], J_world, dJ_world, v, supports[frame], offset, with_jdot
-            )
-            point_J = np.ascontiguousarray(J_c[:3])
-            if relaxed:
-                rv, rA, rjdot = relaxed_rows(direction, p_c, point_J, jdot_c[:3].copy())
-                value[0], J[0], jdot[0] = rv[0], rA[0], rjdot[0]
-            else:
-                value[:], J[:], jdot[:] = p_c, point_J, jdot_c[:3]
-            if role == R_SET_BASED:
-                value[0] = d_minimal  # the relaxed row n^T J_c is the distance's gradient
+            for s in range(n_pairs):
+                # the critical pair always (as today), the next ones while below eps2: each its own row (eq. 29)
+                # or set-based distance, each with its own repulsion (eq. 23) and obstacle feed-forward
+                if s > 0 and not pair_d[s] < eps2:
+                    break
+                magnitude_s = magnitude_kernel(pair_d[s], g[0], g[1], g[2], eps2)
+                direction_s = repulsion_direction(pair_normal[s]) if s > 0 or normal.shape[0] == 3 else empty
+                if direction_s.shape[0] == 0 or not math.isfinite(magnitude_s):
+                    codes[K_BAD_REPULSION] = 1
+                    out[ctrl_i[O_SCALARS] + S_MAGNITUDE] = magnitude_s
+                    if s > 0:  # the pair's direction is the one named
+                        out[ctrl_i[O_NORMAL] : ctrl_i[O_NORMAL] + 3] = pair_normal[s]
+                    elif normal.shape[0] != 3:
+                        out[ctrl_i[O_NORMAL] : ctrl_i[O_NORMAL] + 3] = math.nan
+                    return
+                av_evaluated = True
+                magnitudes[s], directions[s], n_active = magnitude_s, direction_s, s + 1
+                # a pair read in its own thresholds' units (`Pair.scale`) moves at scale times its distance's rate
+                c = pair_scale[s]
+                if pair_obstacle[s] >= 0:
+                    closings[s] = c * (direction_s @ velocities[pair_obstacle[s]])
+                f_s = pair_frame[s]
+                p_c, _, J_c, jdot_c = point_kinematics(
+                    placements[f_s], J_world, dJ_world, v, supports[f_s], pair_offset[s].copy(), with_jdot
+                )
+                point_Js[s] = J_c[:3]
+                if relaxed:
+                    rv, rA, rjdot = relaxed_rows(direction_s, p_c, np.ascontiguousarray(J_c[:3]), jdot_c[:3].copy())
+                    value[s], J[s], jdot[s] = rv[0], c * rA[0], c * rjdot[0]
+                else:
+                    value[:], J[:], jdot[:] = p_c, J_c[:3], jdot_c[:3]
+                if role == R_SET_BASED:
+                    value[s] = pair_d[s]  # the relaxed row n^T J_c is the distance's gradient
+            magnitude, direction, closing = magnitudes[0], directions[0], closings[0]
     out[ctrl_i[O_DIRECTION] : ctrl_i[O_DIRECTION] + 3] = direction if direction.shape[0] == 3 else origin
     codes[K_AV_EVALUATED] = int(av_evaluated)
     scalars = ctrl_i[O_SCALARS]
@@ -923,18 +1013,26 @@ def stack_kernel(
             n, d0 = plan_i[k, I_ROWS], plan_i[k, O_JDOT]
             J = out[plan_i[k, O_J] : plan_i[k, O_J] + n * nv].reshape(n, nv)
             if k == av:
-                # the point critical now, on the previous step's frames (it may have changed since)
+                # each pair's point now, on the previous step's frames (it may have changed since)
                 if has_prev[T] == 0:
                     out[d0 : d0 + n] = 0.0
                 else:
-                    _, _, J_prev, _ = point_kinematics(
-                        prev_placements[frame], prev_J_world, prev_J_world, np.zeros(nv), supports[frame], offset, False
-                    )
-                    jd = backward_jdot_v_kernel(point_J, np.ascontiguousarray(J_prev[:3]), dt, v)
-                    if relaxed:
-                        out[d0] = direction @ jd
-                    else:
-                        out[d0 : d0 + n] = jd
+                    for s in range(n_active):
+                        f_s = pair_frame[s]
+                        _, _, J_prev, _ = point_kinematics(
+                            prev_placements[f_s],
+                            prev_J_world,
+                            prev_J_world,
+                            np.zeros(nv),
+                            supports[f_s],
+                            pair_offset[s].copy(),
+                            False,
+                        )
+                        jd = backward_jdot_v_kernel(point_Js[s], np.ascontiguousarray(J_prev[:3]), dt, v)
+                        if relaxed:
+                            out[d0 + s] = pair_scale[s] * (directions[s] @ jd)
+                        else:
+                            out[d0 : d0 + n] = jd
                 continue
             if has_prev[k] == 0:
                 out[d0 : d0 + n] = 0.0
@@ -960,8 +1058,17 @@ def stack_kernel(
         n, row_in = plan_i[k, I_ROWS], inputs[k]
         error, jdot = out[plan_i[k, O_ERROR] : plan_i[k, O_ERROR] + n], out[plan_i[k, O_JDOT] : plan_i[k, O_JDOT] + n]
         J = out[plan_i[k, O_J] : plan_i[k, O_J] + n * nv].reshape(n, nv)
-        if k == av:
-            push = np.array([magnitude]) if relaxed else magnitude * direction
+        if k == av and relaxed:
+            # a row per pair (TPM paper, eq. 29): its repulsion, less n^T Jdot v at the acceleration level (eq. 12),
+            # and an approaching obstacle's feed-forward
+            for s in range(n_active):
+                rates[k, s] = magnitudes[s] - jdot[s] if acceleration else magnitudes[s]
+                if closings[s] > 0.0:
+                    rates[k, s] += avoidance_feedforward(
+                        closings[s], directions[s], J[s : s + 1], v, True, acceleration
+                    )[0]
+        elif k == av:
+            push = magnitude * direction  # eq. 28
             rates[k, :n] = push - jdot if acceleration else push
             if closing > 0.0:
                 rates[k, :n] += avoidance_feedforward(closing, direction, J, v, relaxed, acceleration)
@@ -1013,13 +1120,16 @@ def stack_kernel(
                 n_order += 1
     # ---- the levels packed top first: an equality entry is one level, a set-based entry one per scalar
     n_levels, n_rows = 0, 0
+    # the avoidance takes a row (or a set-based task) per pair acted on
+    av_rows = n_active if relaxed else 3
     for k in order[:n_order]:
         if plan_i[k, I_ROLE] == R_SET_BASED:
-            n_levels += plan_i[k, I_N_SB]
-            n_rows += plan_i[k, I_N_SB]
+            n_sb = av_rows if k == av else plan_i[k, I_N_SB]
+            n_levels += n_sb
+            n_rows += n_sb
         else:
             n_levels += 1
-            n_rows += plan_i[k, I_ROWS]
+            n_rows += av_rows if k == av else plan_i[k, I_ROWS]
     A, b, ends = np.empty((n_rows, nv)), np.empty(n_rows), np.empty(n_levels, dtype=np.int64)
     sb = np.zeros((n_levels, SB_COLUMNS))  # per level, as PackedLevels has them
     level_codes = np.empty(n_levels, dtype=np.int64)
@@ -1028,8 +1138,10 @@ def stack_kernel(
     for k in order[:n_order]:
         n = plan_i[k, I_ROWS]
         J = out[plan_i[k, O_J] : plan_i[k, O_J] + n * nv].reshape(n, nv)
+        if k == av:
+            n = av_rows
         if plan_i[k, I_ROLE] == R_SET_BASED:
-            for s in range(plan_i[k, I_N_SB]):
+            for s in range(av_rows if k == av else plan_i[k, I_N_SB]):
                 i = plan_i[k, I_SB0] + s
                 # while frozen, a task with a hysteresis is held by bounds moved inside its set
                 held = frozen_prev[i] == 1 and sb_f[i, SB_HAS_HELD] == 1.0
@@ -1043,14 +1155,14 @@ def stack_kernel(
                     sb_f[i, SB_GAIN],
                 )
                 # the distance's rate at rest, -n^T v_obstacle; the set's own bounds; whether it has a hysteresis
-                sb[lv, 5] = -closing if k == av else 0.0
+                sb[lv, 5] = -closings[s] if k == av else 0.0
                 sb[lv, 6], sb[lv, 7], sb[lv, 8] = sb_f[i, SB_LOWER], sb_f[i, SB_UPPER], sb_f[i, SB_HAS_HELD]
                 A[r], b[r] = J[s], 0.0
                 r += 1
                 ends[lv], level_codes[lv], sb_ids[lv] = r, k * LEVEL_BASE + s, i
                 lv += 1
         else:
-            A[r : r + n], b[r : r + n] = J, rates[k, :n]
+            A[r : r + n], b[r : r + n] = J[:n], rates[k, :n]
             r += n
             ends[lv], level_codes[lv] = r, k * LEVEL_BASE
             lv += 1

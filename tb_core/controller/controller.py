@@ -74,6 +74,7 @@ class Controller:
         avoidance = next((t for t in tasks if isinstance(t, AvoidanceStackTask)), None)
         proximity = None
         if avoidance is not None:
+            avoidance.set_count(config.distances)
             reuse = getattr(self, "avoidance", None)
             same_points = (
                 reuse is not None

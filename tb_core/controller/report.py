@@ -72,8 +72,11 @@ def task_reports(
     in_stack = set(order)
     reports = []
     for t in stack:
-        # joint limits freeze per joint: the entry is active when any of its joints is
-        active = t.name in in_stack or (t.kind == "joint_limits" and any(sb.name in in_stack for sb in t.set_based))  # type: ignore[attr-defined]
+        # joint limits freeze per joint (the entry is active when any of its joints is), the distances of
+        # `distances` > 1 per pair (the entry is active and frozen when any of its pairs is)
+        scalars = t.set_based_tasks() if t.kind in ("joint_limits", "avoidance") else []
+        active = t.name in in_stack or any(sb.name in in_stack for sb in scalars)
+        is_frozen = t.name in frozen or (t.kind == "avoidance" and any(sb.name in frozen for sb in scalars))
         value, error = t.summary(evaluations.get(t.name))
-        reports.append(TaskReport(t.name, t.kind, t.role, t.entry.enabled, active, t.name in frozen, value, error))
+        reports.append(TaskReport(t.name, t.kind, t.role, t.entry.enabled, active, is_frozen, value, error))
     return tuple(reports)

@@ -95,17 +95,32 @@ class SetBasedStackTask(StackTask):
 
 class AvoidanceStackTask(StackTask):
     """The critical point's avoidance: the relaxed (eq. 29) or full (eq. 28) repulsion as an equality while the
-    critical distance is below eps2, or the distance in [eps1, inf) as a set-based task."""
+    critical distance is below eps2, or the distance in [eps1, inf) as a set-based task.
+
+    With the controller's `distances` k > 1 (`set_count`), the k nearest pairs each act: k relaxed rows in one level,
+    each in it while its distance is below eps2 (the critical one as above), or k set-based distance tasks, named
+    `avoidance`, `avoidance#2`, ... nearest first."""
 
     def __init__(self, entry: cfg.AvoidanceEntry, robot: RobotModel, ee_frame: str) -> None:
         form = RelaxedAvoidanceTask if entry.form == "relaxed" else AvoidanceTask3D
         super().__init__(entry, form(entry.name, robot, ee_frame))
-        self.set_based = SetBasedTask(None, entry.eps1, math.inf, name=entry.name, gain=entry.gains.k)
+        self.set_based: SetBasedTask | list[SetBasedTask] = SetBasedTask(
+            None, entry.eps1, math.inf, name=entry.name, gain=entry.gains.k
+        )
+        self.count = 1
         self.d_ee_absent = entry.eps_ee + 0.01 if entry.d_ee_absent is None else entry.d_ee_absent
         # (r_max, rho, gamma) checked once here, read every step (a pydantic dump each step costs more than the
         # repulsion itself)
         self.body_repulsion = _repulsion_params(entry.body_repulsion)
         self.ee_repulsion_params = None if entry.ee_repulsion is None else _repulsion_params(entry.ee_repulsion)
+
+    def set_count(self, count: int) -> None:
+        """Act on the `count` nearest pairs: one relaxed row, or one set-based distance task, per pair."""
+        self.count = count
+        if count > 1:
+            e = self.entry
+            names = [e.name, *(f"{e.name}#{s}" for s in range(2, count + 1))]
+            self.set_based = [SetBasedTask(None, e.eps1, math.inf, name=n, gain=e.gains.k) for n in names]
 
     def summary(self, ev: TaskEval | None) -> tuple[float, float]:
         """The critical distance and how far it is below eps1 (as a set-based task; an equality has no error)."""

@@ -16,7 +16,7 @@ from tb_core.scenario import schema as cfg
 from tb_core.scenario.keys import flat_keys, set_path
 from tb_core.validation import finite_array, finite_number
 
-CONTROLLER_KEYS = ("solver", "level", "policy", "null_space_damping")
+CONTROLLER_KEYS = ("solver", "level", "policy", "null_space_damping", "distances")
 
 if TYPE_CHECKING:
     from tb_core.controller import Controller

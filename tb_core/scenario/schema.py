@@ -15,7 +15,16 @@ import math
 from collections.abc import Mapping
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, FiniteFloat, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    FiniteFloat,
+    StrictInt,
+    ValidationError,
+    model_validator,
+)
 
 Role = Literal["equality", "set-based", "inequality"]
 SolverName = Literal["tpm", "srmtp", "recursive"]
@@ -24,6 +33,7 @@ Policy = Literal["fixed", "algorithm1"]
 Vector3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 Gain = Annotated[float, Field(ge=0.0, le=1000.0, allow_inf_nan=False)]
+MAX_DISTANCES = 16  # the nearest pairs a controller's avoidance acts on at most (one row or set-based task each)
 
 
 class Strict(BaseModel):
@@ -294,12 +304,29 @@ class ControllerConfig(Strict):
     # first-order filter of the command against mode chattering (set-based paper, section V-B), 0 = off
     smoothing: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
     saturation: Saturation | None = None
+    # how many of the nearest pairs the avoidance acts on, each its own row (TPM) or set-based task; 1 is the TPM
+    # paper's single critical distance (eq. 22), the papers' scenarios' default
+    distances: Annotated[StrictInt, Field(ge=1, le=MAX_DISTANCES)] = 1
     stack: list[TaskEntry]
 
     @model_validator(mode="after")
     def _consistent(self) -> ControllerConfig:
         check_stack(self.stack, self.level)
+        check_distances(self.stack, self.distances)
         return self
+
+
+def check_distances(stack: list[Any], distances: int) -> None:
+    """More than one distance needs witness points (each pair its own point) and the relaxed form (one row each)."""
+    if distances == 1:
+        return
+    for e in stack:
+        if e.kind != "avoidance":
+            continue
+        if e.control_points != "witness":
+            raise ValueError(f"distances {distances} needs witness control points; {e.name!r} has fixed points")
+        if e.form != "relaxed":
+            raise ValueError(f"distances {distances} needs the relaxed avoidance (one row a pair); {e.name!r} is 3d")
 
 
 def check_stack(stack: list[Any], level: str) -> None:
