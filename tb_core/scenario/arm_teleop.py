@@ -10,7 +10,7 @@ instead of the derived one; `expand` writes the whole scenario from the model:
 - the TPM paper's controller (Algorithm 1, relaxed avoidance eq. 29 with the EE repulsion eq. 30, the relaxed
   pointing cone eq. 21, acceleration level) and the set-based one (srmtp; the URDF's joint limits, the avoidance
   distance, manipulability and the pointing cone as set-based tasks with tangent-cone mode selection), each behind
-  the saturation stage. Gains and repulsion shapes are lwr-teleop's.
+  the saturation stage, each acting on the DISTANCES nearest pairs. Gains and repulsion shapes are lwr-teleop's.
 """
 
 from __future__ import annotations
@@ -50,6 +50,9 @@ POSITION_GAINS = {"kp": 40.0, "kd": 20.0, "k": 5.0}
 BODY_REPULSION = {"r_max": 1.0, "rho": 0.1, "gamma": 2.0}
 EE_REPULSION = {"r_max": 5.0, "rho": 0.13333333333333333, "gamma": 10.0}
 SATURATION = {"acceleration": [10.0], "position_margin": 0.02}
+# the nearest pairs each controller acts on: a sphere and two links it sits between, or a link between a sphere and
+# another link (an arm folding onto a sphere), are three pairs; more rows cost a step more and seldom act at once
+DISTANCES = 3
 
 
 def _w(task: ManipulabilityTask, robot: RobotModel, q: np.ndarray) -> float:
@@ -181,6 +184,7 @@ def expand(spec: dict[str, Any]) -> dict[str, Any]:
             "policy": "algorithm1",
             "jdot": "analytic",
             "null_space_damping": 5.0,
+            "distances": DISTANCES,
             "saturation": SATURATION,
             "stack": [
                 position,
@@ -192,6 +196,7 @@ def expand(spec: dict[str, Any]) -> dict[str, Any]:
             "solver": "srmtp",
             "level": "velocity",
             "policy": "fixed",
+            "distances": DISTANCES,
             "saturation": SATURATION,
             "stack": [
                 joint_limits,

@@ -20,6 +20,7 @@ import numpy as np
 
 from tb_core.collision.repulsion import magnitude_kernel
 from tb_core.controller import Proximity, StepReport
+from tb_core.controller.compiled_step import measure
 from tb_core.controller.policy import CA_NONE, algorithm1_kernel, avoidance_placement
 from tb_core.controller.setup import StackSetup
 from tb_core.controller.stack_tasks import (
@@ -86,6 +87,10 @@ class PhasedStep:
         self._previous_jacobians: dict[str, np.ndarray] = {}
         self._previous_kinematics: KinematicsSnapshot | None = None
         self._frozen: tuple[str, ...] = ()  # last step's frozen set-based tasks, for the hysteresis
+        # with `distances` > 1: per pair acted on (pair, repulsion, direction, closing speed, point Jacobian), and the
+        # pairs' keys at the last step, slot by slot
+        self._pair_rows: list[tuple] = []
+        self._pair_keys: list[int] = []
 
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
         sensed = self.sense(q, v, dt)
@@ -99,10 +104,9 @@ class PhasedStep:
         robot.update(q, v, with_jdot=self.c.with_jdot)
         proximity = None
         if self.c.distances is not None:
-            e = self.c.avoidance.entry  # type: ignore[union-attr]
-            proximity = self.c.distances.measure(
-                robot, self.c.obstacles, e.eps2, e.eps_ee, always_normal=e.role == "set-based"
-            )
+            proximity = measure(self.c, robot)
+            if self.c.avoidance.role == "set-based" and self.c.avoidance.count > 1:  # type: ignore[union-attr]
+                self._follow_pairs(self.c.avoidance, proximity)  # type: ignore[arg-type]
         evaluations: dict[str, TaskEval | None] = {}
         shared: dict[tuple, TaskEval] = {}
         for task in self.c.tasks:
@@ -122,7 +126,9 @@ class PhasedStep:
         manipulability = math.nan if ev is None else float(ev.value[0])
         closing = 0.0
         avoidance = self.c.avoidance
-        if avoidance is not None and evaluations[avoidance.name] is not None and proximity.obstacle >= 0:  # type: ignore[union-attr]
+        if avoidance is not None and avoidance.count > 1:
+            pass  # each pair's own (`_pair_rows`)
+        elif avoidance is not None and evaluations[avoidance.name] is not None and proximity.obstacle >= 0:  # type: ignore[union-attr]
             closing = avoidance.task.direction @ self.c.obstacles.velocities[proximity.obstacle]  # type: ignore[union-attr, attr-defined]
         return Sensed(evaluations, proximity, manipulability, closing)
 
@@ -152,9 +158,12 @@ class PhasedStep:
         for task in self.c.tasks:
             ev = sensed.evaluations[task.name]
             if task.entry.enabled and ev is not None and in_stack(task, ev):
-                levels[task.name] = task_levels(task, ev, self.c.acceleration, v)
+                if isinstance(task, AvoidanceStackTask) and task.count > 1:
+                    levels[task.name] = self._pair_levels(task, ev, v)
+                else:
+                    levels[task.name] = task_levels(task, ev, self.c.acceleration, v)
         avoidance = self.c.avoidance
-        if avoidance is not None and avoidance.name in levels:
+        if avoidance is not None and avoidance.name in levels and avoidance.count == 1:
             levels[avoidance.name] = [
                 moving_obstacle(lv, avoidance, sensed.closing, v, self.c.acceleration) for lv in levels[avoidance.name]
             ]
@@ -175,7 +184,7 @@ class PhasedStep:
             d_ee = prox.d_min_ee if prox.n_ee is not None else avoidance.d_ee_absent
             names, placement = algorithm1_order(
                 avoidance.name in levels,
-                prox.d_minimal,
+                acting_distance(prox),
                 d_ee,
                 pointing in levels,
                 avoidance.entry.eps1,
@@ -259,6 +268,8 @@ class PhasedStep:
 
     def _evaluate(self, t: StackTask, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
         """This step's value, error, Jacobian and Jdot v of an entry; None when it cannot be measured now."""
+        if isinstance(t, AvoidanceStackTask) and t.count > 1:
+            return self._evaluate_pairs(t, robot, proximity)
         if isinstance(t, AvoidanceStackTask):
             return self._evaluate_avoidance(t, robot, proximity)
         if isinstance(t, SetBasedStackTask) and t.task is None:
@@ -290,6 +301,64 @@ class PhasedStep:
             return ev._replace(value=np.array([proximity.d_minimal]))
         return ev
 
+    def _follow_pairs(self, t: AvoidanceStackTask, proximity: Proximity) -> None:
+        """The frozen state of each set-based distance moved to the slot its pair holds now (nearest first)."""
+        names = [sb.name for sb in t.set_based_tasks()]
+        frozen_keys = {key for key, name in zip(self._pair_keys, names, strict=False) if name in self._frozen}
+        keys = [pair.key for pair in proximity.pairs][: len(names)]
+        others = tuple(name for name in self._frozen if name not in names)
+        self._frozen = others + tuple(name for name, key in zip(names, keys, strict=False) if key in frozen_keys)
+        self._pair_keys = keys
+
+    def _evaluate_pairs(self, t: AvoidanceStackTask, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
+        """`distances` > 1: a relaxed row (eq. 29) per pair acted on, the critical one while below eps2 (as
+        `_evaluate_avoidance`), the next ones while theirs are, each row for its pair's distance scale * d; as
+        set-based tasks, the pairs' distances with those rows as their gradients."""
+        e, task = t.entry, t.task
+        if proximity is None or proximity.critical < 0:
+            return None
+        if t.role == "equality" and not acting_distance(proximity) < e.eps2:
+            return None
+        rows, values, jacobians, jdots = [], [], [], []
+        for s, pair in enumerate(proximity.pairs):
+            d = pair.scale * pair.distance
+            if s > 0 and not d < e.eps2:
+                break
+            magnitude = magnitude_kernel(d, *t.body_repulsion, e.eps2)  # TPM paper, eq. 23
+            task.set_point(pair.frame_id, pair.offset_local)  # type: ignore[attr-defined]
+            task.set_repulsion(pair.normal, magnitude)  # type: ignore[attr-defined]
+            ev = task.evaluate(robot)
+            direction = task.direction.copy()  # type: ignore[attr-defined]
+            closing = 0.0
+            if pair.obstacle >= 0:
+                closing = pair.scale * (direction @ self.c.obstacles.velocities[pair.obstacle])
+            rows.append((pair, magnitude, direction, closing, task.point_jacobian))  # type: ignore[attr-defined]
+            values.append(d if t.role == "set-based" else ev.value[0])
+            jacobians.append(pair.scale * ev.jacobian)
+            jdots.append(None if ev.jdot_v is None else pair.scale * ev.jdot_v[0])
+        first = proximity.pairs[0]
+        task.set_point(first.frame_id, first.offset_local)  # type: ignore[attr-defined]
+        task.set_repulsion(rows[0][2], rows[0][1])  # type: ignore[attr-defined]
+        self._pair_rows = rows
+        jdot_v = None if jdots[0] is None else np.array(jdots)
+        return TaskEval(np.array(values), np.zeros(len(rows)), np.vstack(jacobians), jdot_v)
+
+    def _pair_levels(self, t: AvoidanceStackTask, ev: TaskEval, v: np.ndarray) -> list[Level]:
+        """The pairs' rows as one level, each its repulsion (less n^T Jdot v at the acceleration level) and its
+        obstacle's feed-forward; or one set-based distance task per pair, drifting at minus its closing speed."""
+        if t.role == "set-based":
+            return [
+                SetBasedLevel(sb, float(ev.value[s]), ev.jacobian[s : s + 1], drift=-row[3])
+                for s, (sb, row) in enumerate(zip(t.set_based_tasks(), self._pair_rows, strict=False))
+            ]
+        acceleration, rates = self.c.acceleration, []
+        for s, (_, magnitude, direction, closing, _) in enumerate(self._pair_rows):
+            rate = magnitude - ev.jdot_v[s] if acceleration else magnitude  # type: ignore[index]
+            if closing > 0.0:
+                rate += avoidance_feedforward(closing, direction, ev.jacobian[s : s + 1], v, True, acceleration)[0]
+            rates.append(rate)
+        return [EqualityLevel(t.name, ev.jacobian, np.array(rates))]
+
     def _backward_jdot_v(
         self, t: StackTask, ev: TaskEval, v: np.ndarray, dt: float, previous: np.ndarray | None
     ) -> np.ndarray:
@@ -300,6 +369,20 @@ class PhasedStep:
             if previous is None:
                 return np.zeros(ev.jacobian.shape[0])
             return backward_jdot_v_kernel(ev.jacobian, previous, dt, v)
+        if t.count > 1:
+            before = self._previous_kinematics
+            if before is None:
+                return np.zeros(ev.jacobian.shape[0])
+            return np.array(
+                [
+                    pair.scale
+                    * (
+                        direction
+                        @ backward_jdot_v_kernel(J, before.point_jacobian(pair.frame_id, pair.offset_local), dt, v)
+                    )
+                    for pair, _, direction, _, J in self._pair_rows
+                ]
+            )
         assert self._point is not None
         frame_id, offset = self._point
         if self._previous_kinematics is None:
@@ -307,6 +390,11 @@ class PhasedStep:
         J = t.task.point_jacobian  # type: ignore[attr-defined]  # this step's, from the evaluation
         jdot_v = backward_jdot_v_kernel(J, self._previous_kinematics.point_jacobian(frame_id, offset), dt, v)
         return np.array([t.task.direction @ jdot_v]) if t.entry.form == "relaxed" else jdot_v  # type: ignore[attr-defined]
+
+
+def acting_distance(proximity: Proximity) -> float:
+    """The critical distance the controller acts on: scale * d of its pair (`Pair.scale`; d without pairs)."""
+    return proximity.pairs[0].scale * proximity.d_minimal if proximity.pairs else proximity.d_minimal
 
 
 def in_stack(t: StackTask, ev: TaskEval) -> bool:
