@@ -26,6 +26,8 @@ from tb_core.collision.self_collision import self_collision_pairs
 from tb_core.robot.model import RobotModel
 
 _EPS = 1e-12
+# a self pair within eps2 at the reference posture enters the TPM's stack once this much closer than there
+REST_FRACTION = 0.9
 _Z = np.array([0.0, 0.0, 1.0])
 
 
@@ -109,10 +111,11 @@ class ShapeProximity:
     ) -> Proximity:
         """The nearest pair (TPM paper, eq. 22) and up to `count` - 1 more pairs below eps2, nearest first.
 
-        `scaled` (the TPM's relaxed avoidance): a self pair closer than eps2 at the reference posture is read in
-        units of that distance d_ref, its distance taken as d eps2 / d_ref (`Pair.scale`), so that it enters at
-        d_ref rather than at rest and Algorithm 1 puts it above the EE task at eps1 d_ref / eps2: its own thresholds.
-        Pairs are ranked by the distance the controller acts on, scale * d."""
+        `scaled` (the TPM's relaxed avoidance with more than one distance): a self pair that sits within eps2 /
+        REST_FRACTION at the reference posture (d_ref) has thresholds of its own: its distance is taken as d eps2 /
+        (REST_FRACTION d_ref) (`Pair.scale`, its row scaled alike), so that it enters the stack at REST_FRACTION
+        d_ref rather than at rest (where it would always be in), and Algorithm 1 puts it above the EE task at
+        REST_FRACTION d_ref eps1 / eps2. Pairs are ranked by the distance the controller acts on, scale * d."""
         O, R_o = obstacles.centres, obstacles.radii
         pairs = self.pairs(robot)
         has_pairs = pairs is not None and len(pairs.a) > 0
@@ -154,7 +157,7 @@ class ShapeProximity:
             # millimetre of the distance, which leaves fcl the one or two pairs that can be nearest
             motion = self._motion(centres)
             self._slack += motion[a] + motion[b]
-            scale = np.maximum(1.0, eps2 / pairs.at_rest) if scaled else np.ones(len(a))
+            scale = np.maximum(1.0, eps2 / (REST_FRACTION * pairs.at_rest)) if scaled else np.ones(len(a))
             bounds = scale * np.maximum(
                 np.linalg.norm(centres[a] - centres[b], axis=1) - self.radii[a] - self.radii[b],
                 self._known - self._slack,
