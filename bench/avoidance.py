@@ -1,7 +1,9 @@
 """A sphere driven onto an arm at rest, and the arm folded toward itself: how close each controller lets them come.
 
 `python -m bench.avoidance [--quick] [--json OUT] [--markdown OUT] [--speeds ...] [--arms ...] [--controllers ...]
-[--jobs N]` (issue 21, item 5): headless, the real controllers, no server.
+[--jobs N] [--distances K]` (issue 21, item 5): headless, the real controllers, no server. `--distances K` sets the
+controllers' `distances` (the nearest pairs they act on, issue 21 item 2) in every run; by default each scenario's
+own (1 for lwr-teleop, 3 for the arm-teleop arms).
 
 The scenarios are the ones `tb-demo serve` runs (`lwr-teleop`, and `panda-teleop` / `ur5-teleop`, which
 `tb-demo serve --robot panda` loads as `scenarios.load("panda-teleop")`: the `arm-teleop` expansion of its file).
@@ -104,6 +106,7 @@ START_DISTANCE = 0.35  # m from the point
 MOVE_PERIOD = 0.01  # s of simulated time between two moves, as a page drag sends them
 HOLD = 1.0  # s at the end point
 MARGIN = 0.005  # m: a run "below eps1 - 5 mm" is below eps1 - MARGIN
+DEFAULT_DISTANCES = "their scenarios' number of"  # the table's words when no --distances is given
 FOLD_DIRECTIONS = 8
 FOLD_SPEED = 0.1  # m/s of the dragged target
 FOLD_RADIUS = 0.25  # m from the first joint's axis
@@ -312,6 +315,7 @@ class ArmBench:
     self_pairs: list[tuple[int, int]]
     self_pairs_excluded: list[tuple[str, str, float]]  # below eps1 at rest: (shape, shape, distance)
     immovable: list[int]  # shapes on the base or the first joint's body
+    distances: dict[str, int]  # per controller, the pairs its scenario acts on
 
 
 @functools.lru_cache(maxsize=len(ARMS))
@@ -337,7 +341,8 @@ def arm_bench(name: str) -> ArmBench:
         else:
             pairs.append((a, b))
     immovable = [i for i, s in enumerate(shapes) if s.joint_id == 0 or model.parents[s.joint_id] == 0]
-    return ArmBench(name, sim, ruler, q_rest, points, pairs, excluded, immovable)
+    distances = {name: c.config.distances for name, c in sim.controllers.items()}
+    return ArmBench(name, sim, ruler, q_rest, points, pairs, excluded, immovable, distances)
 
 
 def _eps1(sim: Simulation, controller: str) -> float:
@@ -347,11 +352,14 @@ def _eps1(sim: Simulation, controller: str) -> float:
     return float(avoid.entry.eps1)
 
 
-def _prepare(arm: ArmBench, controller: str) -> float:
-    """The scenario reset, `controller` switched in, no obstacle, the target at the EE; its eps1."""
+def _prepare(arm: ArmBench, controller: str, distances: int | None = None) -> float:
+    """The scenario reset, `controller` switched in (acting on `distances` pairs, None: the scenario's number), no
+    obstacle, the target at the EE; its eps1."""
     sim = arm.sim
     sim.reset()
-    sim.set_params({"controller": controller})
+    # (the scenario's own number again when None: a cached arm keeps what an earlier run set)
+    k = arm.distances[controller] if distances is None else distances
+    sim.set_params({"controller": controller, "distances": k})
     for ob in sim.obstacle_list():
         sim.remove_obstacle(ob["id"])
     robot = sim.robot
@@ -401,9 +409,17 @@ class _Figures:
         }
 
 
-def run_case(arm_name: str, controller: str, point: str, direction: Sequence[float], speed: float) -> dict[str, Any]:
+def run_case(
+    arm_name: str,
+    controller: str,
+    point: str,
+    direction: Sequence[float],
+    speed: float,
+    distances: int | None = None,
+) -> dict[str, Any]:
     """One sphere run: the sphere driven from START_DISTANCE along `direction` (a unit vector, away from the
-    point) onto the arm's `point` at `speed` m/s, held HOLD; its figures (see the module's docstring)."""
+    point) onto the arm's `point` at `speed` m/s, held HOLD; its figures (see the module's docstring). The
+    controller acts on `distances` pairs (None: the scenario's number)."""
     arm = arm_bench(arm_name)
     sim, ruler = arm.sim, arm.ruler
     eps1 = _eps1(sim, controller)
@@ -418,6 +434,7 @@ def run_case(arm_name: str, controller: str, point: str, direction: Sequence[flo
         "direction": [round(float(x), 4) for x in u],
         "speed": speed,
         "eps1": eps1,
+        "distances": arm.distances[controller] if distances is None else distances,
     }
     ruler.place(arm.q_rest)
     at_start = ruler.to_sphere(start)
@@ -428,7 +445,7 @@ def run_case(arm_name: str, controller: str, point: str, direction: Sequence[flo
     fixed_end = ruler.to_sphere(end, only=arm.immovable)
     fixed_end_d = math.inf if fixed_end is None else fixed_end[0]
 
-    eps1 = _prepare(arm, controller)
+    eps1 = _prepare(arm, controller, distances)
     target = ruler.ee()
     oid = sim.add_obstacle(start, SPHERE_RADIUS)
     figures = _Figures(arm, target)
@@ -499,12 +516,13 @@ def fold_targets(arm_name: str) -> list[np.ndarray]:
     return out
 
 
-def run_fold(arm_name: str, controller: str, index: int) -> dict[str, Any]:
+def run_fold(arm_name: str, controller: str, index: int, distances: int | None = None) -> dict[str, Any]:
     """One fold run: the EE target dragged at FOLD_SPEED to fold target `index` (of `fold_targets`), held
-    FOLD_HOLD; the smallest self-pair distance over the arm's measured pairs, and the run's figures."""
+    FOLD_HOLD; the smallest self-pair distance over the arm's measured pairs, and the run's figures. The
+    controller acts on `distances` pairs (None: the scenario's number)."""
     arm = arm_bench(arm_name)
     sim, ruler = arm.sim, arm.ruler
-    eps1 = _prepare(arm, controller)
+    eps1 = _prepare(arm, controller, distances)
     goal = fold_targets(arm_name)[index]
     ruler.place(arm.q_rest)
     start = ruler.ee()
@@ -531,6 +549,7 @@ def run_fold(arm_name: str, controller: str, index: int) -> dict[str, Any]:
         "azimuth_deg": 360.0 * index / FOLD_DIRECTIONS,
         "target": [round(float(x), 4) for x in goal],
         "eps1": eps1,
+        "distances": arm.distances[controller] if distances is None else distances,
     }
     record |= figures.as_dict()
     a, b = arm.self_pairs[pair] if pair >= 0 else (-1, -1)
@@ -589,6 +608,7 @@ def jobs(
     folds: bool = True,
     families: Sequence[str] = tuple(FAMILIES),
     fast_families: Sequence[str] | None = None,
+    distances: int | None = None,
 ) -> list[tuple[str, tuple[Any, ...]]]:
     """Every run to make, longest first (the slowest speed, then the folds), for the workers to share evenly.
     `fast_families`: the direction families at the speeds above the slowest (default: `families`)."""
@@ -601,11 +621,14 @@ def jobs(
         for arm in arms:
             for controller in controllers:
                 for point in points:
-                    out.extend(("case", (arm, controller, point, tuple(map(float, u)), speed)) for u in directions)
+                    out.extend(
+                        ("case", (arm, controller, point, tuple(map(float, u)), speed, distances)) for u in directions
+                    )
         if speed == slowest and folds:
             for arm in arms:
                 for controller in controllers:
-                    out.extend(("fold", (arm, controller, i)) for i in range(QUICK_FOLDS if quick else FOLD_DIRECTIONS))
+                    n = QUICK_FOLDS if quick else FOLD_DIRECTIONS
+                    out.extend(("fold", (arm, controller, i, distances)) for i in range(n))
     return out
 
 
@@ -674,8 +697,9 @@ def markdown(results: dict[str, Any]) -> str:
         f"{'+'.join(results['fast_direction_families'])} above it, held {HOLD:g} s; distances in m by one ruler over "
         f"every link, the base's included; commit {results['commit']}{', quick' if results['quick'] else ''}; "
         f"eps1 - 5 mm = "
-        f"{results['eps1'] - MARGIN:.3f} m). `below` counts feasible runs only; `still`: runs whose peak joint "
-        "speed stayed below 0.05 rad/s.",
+        f"{results['eps1'] - MARGIN:.3f} m; the controllers act on "
+        f"{results['distances'] or DEFAULT_DISTANCES} nearest pairs). `below` counts feasible runs "
+        "only; `still`: runs whose peak joint speed stayed below 0.05 rad/s.",
         "",
         "| arm | controller | m/s | runs | left out | infeasible | inside a link | below eps1 - 5 mm | worst min d "
         "| median min d | peak qd rad/s | peak qdd rad/s^2 | max EE error m | still |",
@@ -731,11 +755,21 @@ def run(
     workers: int = 1,
     families: Sequence[str] = tuple(FAMILIES),
     fast_families: Sequence[str] | None = None,
+    distances: int | None = None,
 ) -> dict[str, Any]:
     """Every run, with a progress bar; the results (runs, folds, summaries, arms' pairs, wall time)."""
     from tqdm import tqdm
 
-    todo = jobs(arms, controllers, speeds, quick=quick, folds=folds, families=families, fast_families=fast_families)
+    todo = jobs(
+        arms,
+        controllers,
+        speeds,
+        quick=quick,
+        folds=folds,
+        families=families,
+        fast_families=fast_families,
+        distances=distances,
+    )
     t0 = time.perf_counter()
     done: list[dict[str, Any]] = []
     with tqdm(total=len(todo), desc="avoidance", unit="run", disable=None, file=sys.stderr) as bar:
@@ -774,6 +808,7 @@ def run(
         "workers": workers,
         "wall_s": wall,
         "eps1": eps1,
+        "distances": distances,
         "arms": arms_info,
         "summary": summarise(cases),
         "fold_summary": summarise_folds(fold_runs),
@@ -793,6 +828,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-folds", action="store_true", help="leave out the fold runs")
     parser.add_argument("--jobs", type=int, default=1, help="worker processes")
     parser.add_argument(
+        "--distances", type=int, metavar="K", help="the nearest pairs each controller acts on (default: the scenario's)"
+    )
+    parser.add_argument(
         "--directions", nargs="+", choices=FAMILIES, default=list(FAMILIES), help="cube direction families"
     )
     parser.add_argument(
@@ -809,6 +847,7 @@ def main(argv: list[str] | None = None) -> int:
         workers=max(1, args.jobs),
         families=args.directions,
         fast_families=args.fast_directions,
+        distances=args.distances,
     )
     table = markdown(results)
     print(table)
