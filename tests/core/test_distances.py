@@ -1,0 +1,129 @@
+"""More than one distance (issue 21, item 2): the controllers' `distances` k, the nearest pairs each acting as its own
+relaxed row (TPM paper, eq. 29) or set-based distance task (set-based paper, section III).
+
+k = 1 is the TPM paper's single critical distance (eq. 22): the papers' scenarios and lwr-teleop keep their recorded
+traces (tests/core/test_reference_traces.py), and the compiled step equals the phase-by-phase reference with k = 3
+(tests/core/test_compiled_stack.py).
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tb_core.collision.repulsion import magnitude_kernel
+from tb_core.scenario import files as scenarios
+from tb_core.scenario import schema as cfg
+from tb_core.scenario.simulation import Simulation
+from tb_core.solvers.tpm import tpm
+
+
+def _tpm_over_a_posture(k: int) -> Simulation:
+    """lwr-teleop's TPM controller reduced to [avoidance, posture] in that order, no saturation, acting on k pairs."""
+    config = scenarios.load_config("lwr-teleop")
+    controller = config["controllers"]["tpm-paper"]
+    avoidance = next(e for e in controller["stack"] if e["kind"] == "avoidance")
+    posture = {"name": "posture", "kind": "posture", "target": config["initial"], "gains": {"kp": 5.0, "kd": 4.0}}
+    controller |= {"policy": "fixed", "saturation": None, "distances": k, "stack": [avoidance, posture]}
+    config["controllers"] = {"tpm-paper": controller}
+    config["controller"] = "tpm-paper"
+    return scenarios.build(config)
+
+
+def test_the_k_rows_equal_a_hand_assembled_relaxed_task() -> None:
+    """Two computations equal, on one state of lwr-teleop (its spheres 5 and 9 cm from the arm, moving joints):
+    the compiled step's avoidance level is one row n_i^T J_i per pair below eps2 (J_i the linear Jacobian of the
+    pair's witness point by pinocchio, n_i its normal), each with its own reference r(d_i) - n_i^T Jdot_i v (eqs. 23,
+    29, 12), and its command is the TPM of [those rows; the posture] (eqs. 7-15) with the null-space damping."""
+    sim = _tpm_over_a_posture(3)
+    controller, robot = sim.controller, sim.robot
+    q = sim.q_pin() + np.array([0.02, -0.03, 0.01, 0.04, -0.02, 0.03, 0.01])
+    v = np.array([0.1, -0.2, 0.15, 0.05, -0.1, 0.2, 0.3])
+    report = controller.step(q, v, sim.dt)
+    entry = controller.avoidance.entry  # type: ignore[union-attr]
+    active = [p for p in report.proximity.pairs if p.distance < entry.eps2]  # type: ignore[union-attr]
+    assert len(active) >= 2, f"the state should hold two pairs below eps2, got {report.proximity.pairs}"
+    rows, rates = [], []
+    for pair in active:
+        _, J_point, jdot_v = robot.point(pair.frame_id, pair.offset_local)
+        n = pair.normal
+        rows.append(n @ J_point)
+        rep = entry.body_repulsion
+        rates.append(magnitude_kernel(pair.distance, rep.r_max, rep.rho, rep.gamma, entry.eps2) - n @ jdot_v)
+    ev = report.evaluations["avoidance"]
+    assert ev is not None
+    np.testing.assert_allclose(ev.jacobian[: len(active)], np.array(rows), rtol=0, atol=1e-12)
+    posture = controller.by_name["posture"].task
+    posture_ev = posture.evaluate(robot)
+    expected = tpm(
+        [np.array(rows), posture_ev.jacobian],
+        [np.array(rates), posture.acceleration_reference(posture_ev, v)],
+        null_space_term=-controller.config.null_space_damping * v,
+        eps=controller.config.tpm.eps,
+        lambda_max=controller.config.tpm.lambda_max,
+    )
+    np.testing.assert_allclose(report.command, expected, rtol=0, atol=1e-9)
+    # the same state with the paper's single distance: one row, another command
+    single = _tpm_over_a_posture(1).controller.step(q, v, sim.dt)
+    assert np.abs(single.command - report.command).max() > 1e-3
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.5, "x", 10**9, True, None, "3"])
+def test_bad_distances_are_refused_naming_the_value_and_change_nothing(bad: Any) -> None:
+    """A live edit of `distances` to anything but an integer in [1, 16] is a ValueError naming the key and the value;
+    the controller is the one it was (its parameter, its stack's rows) and the loop steps on."""
+    sim = scenarios.load("lwr-teleop")
+    sim.step()
+    before = sim.params()
+    stepper = sim.controller.stepper
+    with pytest.raises(ValueError, match=rf"distances: .*got {bad!r}" if bad is not None else "distances"):
+        sim.set_params({"distances": bad})
+    assert sim.params() == before
+    assert sim.controller.stepper is stepper
+    assert sim.controller.config.distances == 1
+    sim.step()
+    assert sim.last is not None and sim.last.proximity is not None and len(sim.last.proximity.pairs) == 1
+
+
+def test_a_live_edit_of_distances_acts_on_the_next_step() -> None:
+    """`set_params({"distances": 3})` (the path `PUT /api/params` takes) on lwr-teleop: the next step's set-based
+    controller holds one distance task per pair (its two pairs below eps2 at rest), the state's parameters say 3."""
+    sim = scenarios.load("lwr-teleop")
+    sim.set_params({"controller": "set-based", "distances": 3})
+    assert sim.params()["distances"] == 3
+    sim.step()
+    pairs = sim.last.proximity.pairs  # type: ignore[union-attr]
+    assert len(pairs) >= 2 and len({p.key for p in pairs}) == len(pairs)
+    assert [p.distance for p in pairs] == sorted(p.distance for p in pairs)
+    names = [sb.name for sb in sim.controller.avoidance.set_based_tasks()]  # type: ignore[union-attr]
+    assert names == ["avoidance", "avoidance#2", "avoidance#3"]
+
+
+def test_more_than_one_distance_needs_witness_points_and_the_relaxed_row() -> None:
+    """`distances` > 1 with fixed control points (the TPM paper's eight) or the 3-D avoidance (eq. 28) is refused at
+    load, naming the value and the entry."""
+    ellipse = scenarios.load_config("lwr-ellipse")["controllers"]["tpm-paper"]
+    with pytest.raises(ValueError, match="distances 3 needs witness control points; 'avoidance'"):
+        cfg.parse(cfg.ControllerConfig, ellipse | {"distances": 3})
+    teleop = copy.deepcopy(scenarios.load_config("lwr-teleop")["controllers"]["tpm-paper"])
+    next(e for e in teleop["stack"] if e["kind"] == "avoidance")["form"] = "3d"
+    with pytest.raises(ValueError, match="distances 2 needs the relaxed avoidance"):
+        cfg.parse(cfg.ControllerConfig, teleop | {"distances": 2})
+
+
+def test_a_self_pair_inside_eps2_at_rest_leaves_the_tpm_stack_free_with_its_own_thresholds() -> None:
+    """The Panda at rest (hand and link5 0.067 m apart, inside eps2 = 0.15): with k = 1 (the paper's rule) the relaxed
+    avoidance is in the TPM's stack at rest; with k = 3 each self pair within eps2 at rest is read in units of its rest
+    distance (enters at 0.9 of it), so the stack at rest is the EE's task alone."""
+    orders = {}
+    for k in (1, 3):
+        sim = scenarios.load("panda-teleop")
+        sim.set_params({"controller": "tpm-paper", "distances": k})
+        for _ in range(50):
+            sim.step()
+        orders[k] = sim.last.order  # type: ignore[union-attr]
+    assert "avoidance" in orders[1]
+    assert "avoidance" not in orders[3]
