@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tb_core.collision.capsule_proximity import WitnessProximity
 from tb_core.collision.repulsion import magnitude_kernel
 from tb_core.scenario import files as scenarios
 from tb_core.scenario import schema as cfg
@@ -127,3 +128,48 @@ def test_a_self_pair_inside_eps2_at_rest_leaves_the_tpm_stack_free_with_its_own_
         orders[k] = sim.last.order  # type: ignore[union-attr]
     assert "avoidance" in orders[1]
     assert "avoidance" not in orders[3]
+
+
+def _two_spheres(k: int) -> tuple[float, float]:
+    """lwr-teleop's TPM controller on k pairs, its own spheres kept, the target and the pointing axis where the EE's
+    are: settled 1.5 s (sphere 0, 2 cm from link5 at reset, is then the nearest, at about eps1); a 3 cm sphere then
+    driven at 0.1 m/s, a move every 10 ms as a drag sends them, from 0.35 m along -x onto the elbow (joint4's origin
+    at rest) and held 1 s. The smallest distance of sphere 0 and of the driven sphere to the moving links' capsules
+    over the drive, by a measure of its own (every capsule against every sphere, not the controller's choice)."""
+    sim = scenarios.load("lwr-teleop")
+    sim.set_params({"controller": "tpm-paper", "distances": k})
+    robot = sim.robot
+    robot.update(sim.q_pin())
+    elbow = robot.data.oMi[robot.model.getJointId("joint4")].translation.copy()
+    pointing = sim.controller.by_name["pointing"].task
+    sim.set_target(robot.frame(sim.controller.ee_frame_id).position, direction=pointing.axis(robot))  # type: ignore[attr-defined]
+    for _ in range(1500):
+        sim.step()
+    ruler = WitnessProximity(robot, sim.controller.ee_frame_id)
+    direction, start, speed, every = np.array([-1.0, 0.0, 0.0]), 0.35, 0.1, round(0.01 / sim.dt)
+    oid = sim.add_obstacle(elbow + start * direction, 0.03)
+    column = [ob["id"] for ob in sim.obstacle_list()].index(oid)
+    duration = start / speed
+    held = driven = np.inf
+    for step in range(round((duration + 1.0) / sim.dt)):
+        if step % every == 0:
+            s = min((step // every + 1) * 0.01 / duration, 1.0)
+            sim.move_obstacle(oid, elbow + (1.0 - s) * start * direction, None)
+        sim.step()
+        ruler._sync(sim.obstacles)
+        D = ruler.field.compute(robot).distance[:-1]  # the links' rows (the EE point's is last)
+        held, driven = min(held, float(D[:, 0].min())), min(driven, float(D[:, column].min()))
+    return held, driven
+
+
+@pytest.mark.slow
+def test_a_second_pair_closing_in_is_seen_before_it_is_the_nearest() -> None:
+    """A bound kept where the single distance does not: while sphere 0 stays the nearest (at about eps1 from link5),
+    a second sphere driven onto the elbow (`_two_spheres`) is invisible to the TPM paper's single critical distance
+    until it is the nearest, and the arm, pushed off one sphere at a time, lets both come below eps1 - 5 mm; with
+    k = 3 each is its own relaxed row and both stay at or above eps1 - 5 mm (measured: k = 1 0.027 m and 0.027 m,
+    k = 3 0.049 m and 0.076 m)."""
+    bound = 0.05 - 0.005
+    single, rows = _two_spheres(1), _two_spheres(3)
+    assert min(rows) >= bound, f"k = 3: sphere 0 at {rows[0]:.4f} m, the driven one at {rows[1]:.4f} m"
+    assert max(single) < bound, f"k = 1: sphere 0 at {single[0]:.4f} m, the driven one at {single[1]:.4f} m"
