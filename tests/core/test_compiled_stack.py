@@ -243,6 +243,19 @@ def test_teleoperated_arms_equal_their_phases_with_witness_points(name: str, con
         assert compiled.mode_switches > 0, "the drive should switch set-based modes"
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["tpm-paper", "set-based"])
+def test_three_distances_equal_their_phases(controller: str) -> None:
+    """lwr-teleop acting on its 3 nearest pairs (its spheres start within eps2 of two links): each pair's relaxed
+    row or set-based distance task, its feed-forward and the frozen states following the pairs give the same rows
+    and decisions on both paths while an obstacle closes in and the target moves."""
+    config = scenarios.load_config("lwr-teleop")
+    for c in config["controllers"].values():
+        c["distances"] = 3
+    compiled, phased = twins(config)
+    run_both(compiled, phased, 4000, _drive_arm(controller))
+
+
 def test_the_swimming_manipulator_teleoperated_equals_its_phases() -> None:
     """usm-teleop (saturation, hysteresis) driven to a far target: the same rows and modes on both paths."""
     compiled, phased = twins(scenarios.load_config("usm-teleop"))
