@@ -10,6 +10,9 @@ functions as the phase-by-phase path (`point_kinematics`, `pointing_kernel`, `ma
 math has one source; the tasks' own phase-by-phase step in Python (`tests/support/phased_step.py`) is the reference
 `tests/core/test_compiled_stack.py` holds it to, step by step.
 
+The avoidance acts on the controller's `distances` nearest pairs (the critical one, TPM paper eq. 22, and with k > 1
+the next ones below eps2): one relaxed row each in its level (eq. 29), or one set-based distance task each.
+
 What the step measured comes back in one array (`out`, laid out at planning) and one array of codes; the report's
 evaluations are views of `out`. The plan and the step's state are also packed into two buffers (`ints`, `floats`;
 the attributes are views of them), on which a simulation runs the kernel inside one larger compiled call with the
@@ -610,8 +613,6 @@ class CompiledStep:
 
 
 _IDENTITY = np.eye(3)
-# a proximity packed for the kernel: (critical, frame id, has normal, has n_ee, obstacle); (d_minimal, d_min_ee, offset,
-# normal, n_ee)
 # a proximity packed for the kernel, ints: (critical, frame id, has normal, has n_ee, obstacle, pairs), then per pair
 # after the critical (frame id, obstacle); floats: (d_minimal, d_min_ee, offset, normal, n_ee, scale), then per pair
 # after the critical (distance, scale, offset, normal). The distances are those the controller acts on (scale * d).
