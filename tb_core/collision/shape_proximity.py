@@ -130,8 +130,8 @@ class ShapeProximity:
         best, placed = math.inf, [False] * len(self.all_shapes)
         # every pair fcl measured: (scale * d, d, scale, shape k, witness, other witness, normal, frame, obstacle, key)
         found: list[tuple] = []
-        # the `count` - 1 smallest scale * d below eps2 besides the nearest: pairs at or beyond the larger of the
-        # nearest and these cannot be chosen, so fcl measures only pairs whose bound is below it
+        # the `count` smallest scale * d below eps2 so far: a pair whose bound is at or beyond both the nearest and
+        # the count-th of them cannot be chosen, so fcl measures only pairs whose bound is below one of them
         extra = _Extra(count, eps2)
         if len(O):
             moving = self.moving
@@ -232,8 +232,8 @@ class ShapeProximity:
 
 
 class _Extra:
-    """The smallest `count` - 1 values below eps2 added so far, beside the nearest: `cap` is the bound a pair must be
-    under to be among them (-inf with `count` 1: no pair beyond the nearest is wanted)."""
+    """The `count` smallest values below eps2 added so far: `cap` is the bound a pair must be under to be among them
+    (eps2 until there are `count`; -inf with `count` 1: no pair beyond the nearest is wanted)."""
 
     def __init__(self, count: int, eps2: float) -> None:
         self.wanted, self.eps2 = count, eps2
@@ -244,7 +244,6 @@ class _Extra:
         if self.wanted == 1 or not value < self.cap:
             return
         bisect.insort(self.values, value)
-        # the nearest and count - 1 more: the count-th smallest caps the rest
         del self.values[self.wanted :]
         if len(self.values) == self.wanted:
             self.cap = self.values[-1]
