@@ -188,9 +188,12 @@ class ShapeProximity:
                     self._last_pair = m
         ee_distance, n_ee = _ee_distance(robot.placements[self.ee_frame_id][9:12], O, R_o, eps_ee)
         assert found  # the first pair visited has a finite bound
-        # the nearest (the first measured on a tie), then the next nearest below eps2
-        found.sort(key=lambda f: f[0])
-        chosen = [found[0], *(f for f in found[1:] if f[0] < eps2)][:count]
+        # the nearest (the first measured on a tie), then the next nearest below eps2; these ranked to the nanometre,
+        # then by key, so that twin pairs (the Panda's two fingers against link5) come in one order whatever the
+        # last bits of their distances
+        nearest = min(found, key=lambda f: f[0])
+        others = sorted((f for f in found if f is not nearest and f[0] < eps2), key=lambda f: (round(f[0], 9), f[9]))
+        chosen = [nearest, *others][:count]
         measured = tuple(self._pair(robot, f) for f in chosen)
         first, k = measured[0], chosen[0][3]
         return Proximity(
