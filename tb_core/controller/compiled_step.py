@@ -992,7 +992,9 @@ def stack_kernel(
     out[ctrl_i[O_DIRECTION] : ctrl_i[O_DIRECTION] + 3] = direction if direction.shape[0] == 3 else origin
     codes[K_AV_EVALUATED] = int(av_evaluated)
     scalars = ctrl_i[O_SCALARS]
-    out[scalars + S_D_MINIMAL], out[scalars + S_D_MIN_EE], out[scalars + S_MAGNITUDE] = d_minimal, d_min_ee, magnitude
+    # the critical pair's own distance, as the proximity reports it (the controller acted on scale * d)
+    d_reported = d_minimal / pair_scale[0]
+    out[scalars + S_D_MINIMAL], out[scalars + S_D_MIN_EE], out[scalars + S_MAGNITUDE] = d_reported, d_min_ee, magnitude
     # ---- the manipulability reported
     manipulability = math.nan
     if ctrl_i[C_MONITOR] == 1 and ctrl_i[C_MONITOR_SHARED] >= 0:
