@@ -50,9 +50,11 @@ POSITION_GAINS = {"kp": 40.0, "kd": 20.0, "k": 5.0}
 BODY_REPULSION = {"r_max": 1.0, "rho": 0.1, "gamma": 2.0}
 EE_REPULSION = {"r_max": 5.0, "rho": 0.13333333333333333, "gamma": 10.0}
 SATURATION = {"acceleration": [10.0], "position_margin": 0.02}
-# the nearest pairs each controller acts on: a sphere and two links it sits between, or a link between a sphere and
-# another link (an arm folding onto a sphere), are three pairs; more rows cost a step more and seldom act at once
-DISTANCES = 3
+# the nearest pairs each controller acts on (`--set controllers.NAME.distances=3` for more). One, the TPM paper's
+# single critical distance: with 3, the TPM's UR5 folded toward itself let its wrist touch its forearm (smallest
+# self distance 0.031 m with k = 1, 0.004 with 2, -0.0004 with 3: tests/app/test_arms.py), the rows of the pairs
+# below the nearest taking from its own in the one avoidance level
+DISTANCES = 1
 
 
 def _w(task: ManipulabilityTask, robot: RobotModel, q: np.ndarray) -> float:

@@ -45,7 +45,7 @@ def test_removing_obstacles_down_to_one_and_none_needs_no_new_kernel_signature()
 
 
 def test_the_number_of_pairs_acted_on_needs_no_new_kernel_signature() -> None:
-    """panda-teleop (3 distances) with each controller, after a first step with 1 and with 3 distances: a sphere brought
+    """panda-teleop with each controller, after a first step with 1 and with 3 distances: a sphere brought
     onto the arm (the TPM from none to several pairs below eps2, obstacle and self pairs), the distances edited live
     to 1 and back to 3, and the sphere removed all step with the kernels' existing signatures only."""
     sim = scenarios.load("panda-teleop", ["duration=100"])
