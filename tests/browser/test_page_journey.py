@@ -6,6 +6,7 @@ Debian's chromium (see test_browser.py).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import threading
@@ -814,8 +815,14 @@ def test_a_session_using_every_control_logs_nothing(journey: Journey) -> None:
         j.choose("Selected task", "sigma_b")
         page.get_by_role("button", name="high", exact=True).click()
         speed = j.snap.speed
-        j.slider("Speed").press("ArrowRight")
-        wait(lambda speed=speed: j.snap.speed != speed, what="the speed changed")
+        # a key press can land before the thumb has focus while the software renderer is busy (seen once in a full
+        # run): a person presses again, and so does this
+        for _ in range(3):
+            j.slider("Speed").press("ArrowRight")
+            with contextlib.suppress(AssertionError):
+                wait(lambda speed=speed: j.snap.speed != speed, timeout=10.0, what="the speed changed")
+                break
+        assert j.snap.speed != speed, "three presses of ArrowRight on the Speed slider left the speed as it was"
         time.sleep(2.0)
         j.choose("Scenario", "lwr-teleop")
         wait(lambda: j.snap.scenario == "lwr-teleop", what="lwr-teleop")
