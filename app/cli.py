@@ -36,14 +36,7 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="add the hierarchy inspector's columns per level to the trace (h_<level>_<field>; slower)",
     )
-    run.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a number of the scenario file, e.g. --set gains.Kp=60 (repeatable)",
-    )
+    _overrides_flag(run, "--set", "overrides", "override a number of the scenario file, e.g. --set gains.Kp=60")
 
     sweep = sub.add_parser("sweep", help="run a parameter study (a sweep spec) headless into a table and figures")
     sweep.add_argument("spec", help="sweep spec: a JSON file, or the name of one in assets/sweeps")
@@ -62,14 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     compare.add_argument("name", help="scenario name (see `tb-demo list`)")
     for flag, which in (("--a", "the first run (default: the scenario as it is)"), ("--b", "the second run")):
-        compare.add_argument(
-            flag,
-            dest=flag[2:],
-            action="append",
-            default=[],
-            metavar="KEY=VALUE",
-            help=f"an override of {which}, as `run --set` (repeatable)",
-        )
+        _overrides_flag(compare, flag, flag[2:], f"an override of {which}, as `run --set`")
     compare.add_argument("--duration", type=float, help="seconds to simulate (default: the scenario's headless run)")
     compare.add_argument("--out", type=Path, help="folder of a.csv, b.csv and compare.png (default: out/compare/NAME)")
 
@@ -81,14 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     record.add_argument("--duration", type=float, help="seconds to simulate (default: the scenario's headless run)")
     record.add_argument("--fps", type=int, default=30, help="frames per second of the replay (1..60, default 30)")
     record.add_argument("--overwrite", action="store_true", help="replace the folder if it exists and is not empty")
-    record.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a number of the scenario file, as `run --set` (repeatable)",
-    )
+    _overrides_flag(record, "--set", "overrides", "override a number of the scenario file, as `run --set`")
 
     serve = sub.add_parser("serve", help="start the live teleoperation server (viser page + API)")
     serve.add_argument("--host", default="127.0.0.1", help="interface to bind (default: loopback only)")
@@ -204,6 +183,11 @@ def main(argv: list[str] | None = None) -> int:
     os._exit(code)
 
 
+def _overrides_flag(parser: argparse.ArgumentParser, flag: str, dest: str, help: str) -> None:
+    """A repeatable KEY=VALUE flag of scenario-file overrides (`files.apply_overrides` reads them)."""
+    parser.add_argument(flag, dest=dest, action="append", default=[], metavar="KEY=VALUE", help=f"{help} (repeatable)")
+
+
 def _robots() -> int:
     from tb_core.robot.catalog import INSTALL_HINT, available
 
@@ -254,11 +238,8 @@ def _run(args: argparse.Namespace) -> int:
     overrides = list(args.overrides)
     try:
         config = scenarios.load_config(args.name)
-        if args.duration is not None:
-            overrides.append(f"duration={args.duration}")
-        elif "run_duration" in config:
-            # a live scenario runs for a day on the server; headless it runs this long unless told otherwise
-            overrides.append(f"duration={config['run_duration']}")
+        duration = args.duration if args.duration is not None else scenarios.headless_duration(config)
+        overrides.append(f"duration={duration}")
         sim = scenarios.load(args.name, overrides)
     except (KeyError, ValueError, LookupError) as exc:
         print(f"tb-demo run: {exc.args[0] if exc.args else exc}", file=sys.stderr)

@@ -126,7 +126,7 @@ def record(
         raise RecordingError(f"fps must be a whole number in {FPS_RANGE[0]}..{FPS_RANGE[1]}, got {fps!r}")
     config = scenarios.load_config(scenario)
     if duration is None:
-        duration = float(config.get("run_duration", config.get("duration", 10.0)))
+        duration = scenarios.headless_duration(config)
     if not (math.isfinite(duration) and 0.0 < duration <= MAX_SECONDS):
         raise RecordingError(f"duration must be in (0, {MAX_SECONDS:.0f}] s, got {duration!r}")
     folder = Path(folder)

@@ -73,7 +73,7 @@ def compare(
     A `progress` bar gets both runs' steps as its total."""
     config = scenarios.load_config(scenario)
     if duration is None:
-        duration = float(config.get("run_duration", config["duration"]))
+        duration = scenarios.headless_duration(config)
     extra = [f"duration={duration}"]
     sim_a = scenarios.load(scenario, [*a, *extra])
     sim_b = scenarios.load(scenario, [*b, *extra])

@@ -104,6 +104,12 @@ def load_config(name: str) -> dict[str, Any]:
     return expand(file_config(name))
 
 
+def headless_duration(config: dict[str, Any]) -> float:
+    """Seconds a headless run of `config` lasts unless told: a live scenario runs for a day on the server, and its
+    `run_duration` headless; any other its `duration`."""
+    return float(config["run_duration"] if config.get("run_duration") is not None else config["duration"])
+
+
 def is_interactive(name: str) -> bool:
     """Whether a viewer may change anything in the scenario (its file's `controls`; every arm-teleop file)."""
     config = file_config(name)
