@@ -189,7 +189,7 @@ class App:
     def _stop_loop_soon(self) -> None:
         """On SIGTERM or Ctrl-C: stop the loop while uvicorn lets connections finish, not after; and if a starved
         machine makes the graceful stop late, end the process at EXIT_DEADLINE all the same (Docker's grace is
-        10 s, an orchestrator's may be less): SIGKILL the loop processes, then exit 0."""
+        10 s, an orchestrator's may be less): SIGKILL the loop and host processes, then exit 0."""
         threading.Thread(target=self.session.close, name="tb-close", daemon=True).start()
         watchdog = threading.Timer(EXIT_DEADLINE, self._exit_now)
         watchdog.daemon = True
@@ -198,6 +198,8 @@ class App:
     def _exit_now(self) -> None:
         log.warning("graceful stop still running after %.1f s: ending the process", EXIT_DEADLINE)
         self.session.kill()
+        if self.visitors is not None:
+            self.visitors.kill_all()  # hosts still starting (importing) would outlive us by a second or more
         logging.shutdown()
         os._exit(0)
 

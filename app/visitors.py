@@ -633,6 +633,12 @@ class Visitors:
                 except Exception as exc:
                     log.error("visitor session %s... could not be reopened: %s", sid[:6], exc)
 
+    def kill_all(self) -> None:
+        """SIGKILL every host at once, without waiting for anything (the process is ending)."""
+        self._closing.set()
+        for host in self._hosts:
+            host.kill()
+
     def close_all(self) -> None:
         self._closing.set()
         self._exited.set()

@@ -91,7 +91,7 @@ def _children(pid: int) -> set[int]:
 
 def test_serve_off_loopback_asks_a_token_and_sigterm_exits_within_2_s(tmp_path: Path) -> None:
     """`tb-demo serve --host 0.0.0.0` prints a URL with a generated token that the API requires; SIGTERM under
-    load, with websockets open, exits 0 within 2 s and leaves no child process (loop and spare) behind."""
+    load, with websockets open, exits 0 within 2 s and leaves no child process (loop, spare, session hosts) behind."""
     import os
     import re
     import signal
