@@ -22,6 +22,7 @@ from app.ui.intro import Intro
 from app.ui.obstacles import ObstaclePanel
 from app.ui.params_panel import ParamsPanel
 from app.ui.plots import LivePlots
+from app.ui.record_panel import RecordPanel
 from app.ui.scene import SceneDrawing, frame_camera
 from app.ui.share_panel import SharePanel, Sharing
 from app.ui.shortcuts import Shortcuts
@@ -98,6 +99,8 @@ class UI:
         self.status = StatusPanel(gui)
         self.tasks = TaskPanel(gui, commands)
         self.hierarchy = HierarchyPanel(gui, scene, self.session, self.viser_loop)
+        recorded = self.session if self.sharing is None else self.sharing.session  # a viewer's: its owner's session
+        self.record = RecordPanel(gui, self.server, self.session, recorded, self.viser_loop)
         self.params = ParamsPanel(gui, commands)
         self.obstacles = ObstaclePanel(gui, scene, commands)
         self.plots = LivePlots(gui)
@@ -134,6 +137,7 @@ class UI:
     def stop(self) -> None:
         self._stop.set()
         self.hierarchy.stop()
+        self.record.stop()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
 

@@ -1,5 +1,5 @@
 """The page's Record toggle (issue 24, items 3 and 4): a press records what the session does from now
-(`app.recording.LiveRecording`, a thread of its own reading the session's snapshots: the loop pays nothing); the
+(`app.ui.replay.LiveRecording`, a thread of its own reading the session's snapshots: the loop pays nothing); the
 readout shows the time recorded and what is left of the bounds; a second press, or a bound, finishes it, and the
 zip of the replay's folder is sent to the browser that pressed (viser's file download, to that client alone), with a
 button to download it again.
@@ -21,7 +21,7 @@ from typing import Any
 
 import viser
 
-from app.recording import MAX_BYTES, MAX_SECONDS, LiveRecording, Progress, RecordingError, Watched
+from app.ui.replay import MAX_BYTES, MAX_SECONDS, LiveRecording, Progress, RecordingError, Watched
 from app.ui.viser_loop import ViserLoop
 
 log = logging.getLogger(__name__)
@@ -48,6 +48,8 @@ def readout(progress: Progress) -> str:
         f"left: {_clock(left_s)} and {left_mib:.0f} MiB of {progress.max_bytes / 2**20:.0f}"
     )
     why = f" ({progress.message})" if progress.message else ""
+    if progress.state == "starting":
+        return "**Starting**: building the replay's scene"
     if progress.state == "recording":
         return f"**Recording**: {held}"
     if progress.state == "packing":

@@ -3,34 +3,20 @@ from the file it writes: viser's embedded recording decoded here as its client d
 
 from __future__ import annotations
 
-import base64
 import math
-import re
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
-import msgspec
 import numpy as np
 import pytest
-import zstandard
+from support.replays import embedded_recording
 
 from app.recording import MAX_SECONDS, RecordingError, record
 from app.ui.deadband import POSITION_M
 from tb_core.scenario import files as scenarios
 from tb_core.scenario.trace import read_csv
-
-
-def embedded_recording(scene_html: Path) -> dict[str, Any]:
-    """The recording inside a replay file: viser 1.1.1's format (an 8-byte size, then zstd of an 8-byte msgpack
-    length, the msgpack document and its binary buffers)."""
-    found = re.search(r'window\.__VISER_EMBED_DATA__="([A-Za-z0-9+/=]+)"', scene_html.read_text())
-    assert found, "no embedded recording in the replay"
-    data = base64.b64decode(found.group(1))
-    inner = zstandard.ZstdDecompressor().decompress(data[8:], max_output_size=int.from_bytes(data[:8], "little"))
-    length = int.from_bytes(inner[:8], "little")
-    return msgspec.msgpack.decode(inner[8 : 8 + length])
 
 
 def test_a_recording_holds_the_run_it_replays(tmp_path: Path) -> None:
@@ -50,7 +36,7 @@ def test_a_recording_holds_the_run_it_replays(tmp_path: Path) -> None:
     for name in trace.columns:
         np.testing.assert_array_equal(recorded[name], trace.column(name))
 
-    replay = embedded_recording(folder / "scene.html")
+    replay = embedded_recording((folder / "scene.html").read_text())
     assert replay["durationSeconds"] == pytest.approx(sim.n_steps * sim.dt, abs=1e-9)
     times = [t for t, _ in replay["messages"]]
     assert times == sorted(times) and times[-1] <= replay["durationSeconds"] + 1e-9
