@@ -38,8 +38,9 @@ def moving_app() -> Iterator[App]:
 
 @pytest.fixture
 def moving(moving_app: App) -> App:
-    """The server with its run started again (lwr-ellipse ends after 18.8 s of simulated time)."""
+    """The server with its run started again (lwr-ellipse ends, and pauses, after 18.8 s of simulated time)."""
     moving_app.session.call("reset")
+    moving_app.session.call("resume")
     return moving_app
 
 
