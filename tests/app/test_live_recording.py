@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import viser
 from support.browser import wait
-from support.replays import embedded_recording
+from support.replays import embedded_recording, moving_server
 
 from app.server import App, free_port
 from app.ui.record_panel import START_LABEL, STOP_LABEL, RecordPanel, _recording
@@ -27,13 +27,8 @@ from tb_core.scenario.trace import read_csv
 
 @pytest.fixture(scope="module")
 def moving_app() -> Iterator[App]:
-    """The whole server on lwr-ellipse, whose target goes round an ellipse on its own: the robot moves."""
-    app = App("127.0.0.1", free_port(), "lwr-ellipse")
-    app.start()
-    try:
+    with moving_server() as app:
         yield app
-    finally:
-        app.stop()
 
 
 @pytest.fixture

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from support.browser import browser_context, wait
-from support.replays import embedded_recording
+from support.replays import embedded_recording, moving_server
 
-from app.server import App, free_port
+from app.server import App
 from app.ui.record_panel import STOP_LABEL
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -21,13 +21,8 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 @pytest.fixture(scope="module")
 def moving_app() -> Iterator[App]:
-    """The whole server on lwr-ellipse, whose target goes round an ellipse on its own."""
-    app = App("127.0.0.1", free_port(), "lwr-ellipse")
-    app.start()
-    try:
+    with moving_server() as app:
         yield app
-    finally:
-        app.stop()
 
 
 def test_record_then_stop_downloads_a_replay_of_what_the_session_did(moving_app: App) -> None:
