@@ -55,7 +55,7 @@ def readout(progress: Progress) -> str:
     if progress.state == "packing":
         return f"**Packing the replay**{why}: {held}"
     if progress.state == "done":
-        return f"**Recorded** {_clock(progress.seconds)}{why}: the zip was sent to this browser."
+        return f"**Recorded** {_clock(progress.seconds)}{why}: the zip went to the browser that stopped it."
     return f"**The recording failed**: {progress.message}"
 
 
@@ -117,6 +117,8 @@ class RecordPanel:
             _recording[self.recorded] = self
 
         def shown() -> None:
+            if recording.done.is_set():  # it failed at once: its last readout is on the loop already
+                return
             self.button.label = STOP_LABEL
             self.again.visible = False
             self.bar.visible = True

@@ -41,10 +41,10 @@ from tb_core.scenario.trace import rows_to_csv
 
 log = logging.getLogger(__name__)
 
-MAX_SECONDS = 600.0  # of simulated time: ten minutes of a lecture's demo
+MAX_SECONDS = 600.0  # of replay time (simulated for `tb-demo record`, wall-clock live): a lecture's demo
 FPS_RANGE = (1, 60)
 DEFAULT_FPS = 30
-MAX_BYTES = 100 * 2**20  # the replay file: a browser loads it whole
+MAX_BYTES = 100 * 2**20  # the replay file, which a browser loads whole (live: what it holds, uncompressed)
 OBSTACLE_RGB = (150, 150, 160)
 MESH_TIMEOUT = 60.0  # s: an arm's visual meshes, read in a thread
 PROGRESS_PERIOD = 0.5  # s between a live recording's progress reports
@@ -126,8 +126,6 @@ class SceneRecorder:
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints its address: no one is to open it
             self.server = viser.ViserServer("127.0.0.1", free_port(), verbose=False)
         self.loop = ViserLoop(self.server)  # every write to viser on its own loop, as the page's
-        self.frames = 0
-        self.seconds = 0.0  # of replay time
         self._held = 0  # bytes of the messages and buffers counted so far
         self._counted = (0, 0)  # how many of the serializer's messages and buffers are in `_held`
         try:
@@ -155,12 +153,10 @@ class SceneRecorder:
             self._drawing = self._new_drawing(snap)
         else:
             self.loop.run(functools.partial(drawing.update, snap))
-        self.frames += 1
 
     def hold(self, seconds: float) -> None:
         """Let `seconds` of replay time pass with the scene as it is."""
         self.serializer.insert_sleep(seconds)
-        self.seconds += seconds
 
     @property
     def held_bytes(self) -> int:

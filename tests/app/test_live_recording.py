@@ -57,15 +57,18 @@ def ee_positions(replay: dict[str, Any]) -> list[tuple[float, np.ndarray]]:
 
 
 def test_a_press_records_the_moving_session_and_a_second_press_gives_the_zip(moving: App, tmp_path: Path) -> None:
-    """Record then, 3 s later, Stop on the page's panel: the zip holds scene.html, index.html and trace.csv; the
-    replay lasts the wall-clock time recorded (within a frame and the time to press), its EE axes move over at
-    least 20 frames spread across it, in time order; the trace covers only the simulated time recorded; the
-    session ran on all along."""
+    """Record then, 3 s after its scene is built, Stop on the page's panel: the zip holds scene.html, index.html
+    and trace.csv; the replay lasts the wall-clock time recorded (within a frame and the time to press), its EE
+    axes move over at least 20 frames spread across it, in time order; the trace covers only the simulated time
+    recorded; the session ran on all along."""
     panel = moving.ui.record
     before = moving.session.snapshot.t
-    started = time.monotonic()
     panel.toggle(None)
     assert panel.button.label == STOP_LABEL
+    recording = panel.recording
+    assert recording is not None
+    wait(lambda: recording.progress.state == "recording", what="the replay's scene built")  # its time starts here
+    started = time.monotonic()
     time.sleep(3.0)
     panel.toggle(None)
     pressed = time.monotonic() - started
