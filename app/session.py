@@ -56,6 +56,7 @@ from app.transport import (
 )
 from tb_core.inspect.view import StackView, stack_view
 from tb_core.scenario import files as scenarios
+from tb_core.scenario.ghost import Ghost
 from tb_core.scenario.simulation import Simulation
 
 log = logging.getLogger(__name__)
@@ -87,7 +88,7 @@ STREAM_TARGET = "stream_target"  # the op of a streamed target (`Session.stream_
 HEARTBEAT = 0.25
 STALE_AFTER = 1.0
 STUCK_AFTER = 3.0
-LONG_COMMANDS = frozenset({"scenario", "step"})  # a scenario's build (files, models), a batch of steps
+LONG_COMMANDS = frozenset({"scenario", "step", "ghost"})  # a scenario's (or a ghost's) build, a batch of steps
 LONG_COMMAND_TIMEOUT = 30.0
 SUPERVISE_PERIOD = 0.25  # s between two looks of a supervisor at its loops' liveness
 
@@ -236,6 +237,7 @@ class _Loop:
         self.busy: Busy | None = None  # the long command being run, published before it starts
         # told the long command this loop starts (None once it ended): a host marks the loops it holds up as busy
         self.on_busy: Callable[[Busy | None], None] | None = None
+        self.ghost: Ghost | None = None  # a second configuration stepped beside the robot (tb_core/scenario/ghost.py)
         self.sim = self._build(scenario)
 
     # ------------------------------------------------------------------ scenario
@@ -285,6 +287,8 @@ class _Loop:
     def _cmd_reset(self) -> None:
         self.sim.reset()
         self._reset_counters()
+        if self.ghost is not None:
+            self.ghost.restart(self.sim)
 
     def _cmd_speed(self, factor: float) -> None:
         factor = float(factor)
@@ -294,6 +298,7 @@ class _Loop:
 
     def _cmd_scenario(self, name: str) -> None:
         self.sim = self._build(name)
+        self.ghost = None  # a ghost of the scenario before compares nothing now
         self._reset_counters()
         self.speed = min(self.speed, max_speed(self.sim.dt))  # a faster scenario's speed may not fit this period
 
@@ -301,6 +306,8 @@ class _Loop:
         self, position: Sequence[float], heading: float | None = None, direction: Sequence[float] | None = None
     ) -> None:
         self.sim.set_target(position, heading, direction)  # type: ignore[arg-type]  # it checks and converts
+        if self.ghost is not None:
+            self.ghost.set_target(position, heading, direction)
 
     def _cmd_add_obstacle(self, position: Sequence[float], radius: float) -> str:
         return self.sim.add_obstacle(np.asarray(position, dtype=float), radius)
@@ -339,6 +346,20 @@ class _Loop:
     def _cmd_hierarchy(self) -> StackView:
         """The stack the last step solved, for the hierarchy inspector (tb_core.inspect.view)."""
         return stack_view(self.sim)
+
+    def _cmd_ghost(self, overrides: Mapping[str, Any]) -> None:
+        """Turn the ghost on (or replace it) with `overrides` of the scenario, from the robot's state now; a refused
+        one (ValueError naming the field) leaves the ghost as it was."""
+        ghost = Ghost(self.sim, overrides)
+        if len(ghost.sim.described()[1]) > MAX_TASKS:  # its step would not fit the robot's period
+            raise ValueError(f"stack: at most {MAX_TASKS} tasks in a live ghost, got {len(ghost.sim.described()[1])}")
+        with contextlib.suppress(Exception):  # its first step compiles nothing new but builds reports: not live
+            ghost.step(self.sim)
+        ghost.restart(self.sim)
+        self.ghost = ghost
+
+    def _cmd_ghost_off(self) -> None:
+        self.ghost = None
 
     def _cmd_inject_fault(self, steps: int = -1) -> None:
         if not self.test_hooks:
@@ -380,6 +401,8 @@ class _Loop:
             if self.fault is not None and self.fault.active:
                 log.info("fault cleared at t=%.3f in %s", sim.t, sim.name)
                 self.fault = replace(self.fault, active=False)
+        if self.ghost is not None:  # after the robot's step, on what it saw (its own faults are its own); off, this
+            self.ghost.step(sim)  # test is all it costs
         self.timer.record_step(start, time.perf_counter())
         if sim.k >= sim.n_steps:  # a headless scenario stops at its duration
             self.finished = self.paused = True
@@ -401,7 +424,9 @@ class _Loop:
                 teleop_seq=self.teleop_seq,
                 busy=self.busy,
             )
-            self.writer.write(sim.status(), state, sim.obstacle_list(), (sim, params, stack), self._document)
+            status = sim.status()
+            ghost = None if self.ghost is None else self.ghost.status(status.q, status.ee_position)
+            self.writer.write(status, state, sim.obstacle_list(), (sim, params, stack), self._document, ghost)
         except Exception:  # a viewer problem must not stop the control loop
             log.exception("the state of %s could not be written", sim.name)
 
@@ -426,6 +451,8 @@ class _Loop:
         except ValueError as exc:
             self.teleop_refused.log(str(exc))
             return
+        if self.ghost is not None:
+            self.ghost.set_target(**kwargs)
         self.teleop_seq = seq
 
     def handle(self, item: Command, reply: Reply) -> None:

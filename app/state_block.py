@@ -32,6 +32,7 @@ import numpy as np
 
 from tb_core.collision.obstacles import MAX_OBSTACLES
 from tb_core.controller.report import TaskReport
+from tb_core.scenario.ghost import GhostStatus
 from tb_core.scenario.simulation import Simulation, Status
 
 # Capacities of a block: every scenario fits (the largest robot has 9 joints; a live stack has at most 8 tasks, a
@@ -71,6 +72,7 @@ _SCALARS = (
     "fault_count",
     "fault_active",
     "busy_since",
+    *(f"ghost_{name}" for name in ("d_minimal", "manipulability", "ee_gap", "joint_gap")),
     *(f"loop_{name}" for name in ("rate_hz", "target_hz", "step_us_median", "step_us_p99")),
     *(f"loop_{name}" for name in ("period_error_us_median", "period_error_us_p99", "overruns", "steps")),
 )
@@ -93,6 +95,9 @@ _ARRAYS: dict[str, tuple[int, tuple[int, ...]]] = {
     "task_error": (MAX_BLOCK_TASKS, (-1,)),
     "obstacle_position": (3 * MAX_OBSTACLES, (-1, 3)),
     "obstacle_radius": (MAX_OBSTACLES, (-1,)),
+    "ghost_q": (MAX_DOF, (-1,)),  # -1 (None): no ghost
+    "ghost_q_pin": (MAX_DOF, (-1,)),
+    "ghost_ee_position": (3, (3,)),
 }
 _STATUS_ARRAYS = tuple(n for n in _ARRAYS if n in {f.name for f in fields(Status)})
 
@@ -181,6 +186,7 @@ class Snapshot:
     robot_source: Any = None  # how the page rebuilds a URDF arm (tb_core.robot.urdf.RobotSource); None: LWR, USM
     step: int = 0  # the simulation's step number k when the frame was written (a command's ack names one)
     busy: Busy | None = None  # a long command holds the loop (or its host) since this frame: not silent, busy
+    ghost: GhostStatus | None = None  # the ghost controller beside the robot (None: off)
 
     def __getattr__(self, name: str) -> Any:
         if name == "status":  # not set yet (unpickling): no recursion
@@ -313,10 +319,11 @@ class StateWriter:
         obstacles: list[dict[str, Any]],
         doc_key: tuple[Any, ...],
         make_doc: Callable[[], dict[str, Any]],
+        ghost: GhostStatus | None = None,
     ) -> None:
-        """One frame; `obstacles` as `Obstacles.as_dicts()` gives them. `doc_key` names the rare document (objects
-        compared by identity): a new key writes `make_doc()` first, so that a frame never names a document the block
-        does not hold yet."""
+        """One frame, with the ghost's state if one runs; `obstacles` as `Obstacles.as_dicts()` gives them.
+        `doc_key` names the rare document (objects compared by identity): a new key writes `make_doc()` first, so
+        that a frame never names a document the block does not hold yet."""
         if len(doc_key) != len(self._doc_key) or any(a is not b for a, b in zip(doc_key, self._doc_key, strict=True)):
             self._write_doc(make_doc())
             self._doc_key = doc_key
@@ -358,6 +365,7 @@ class StateWriter:
             n[scalar[f"loop_{name}"]] = getattr(stats, name)
         for name in _STATUS_ARRAYS:
             self._array(name, getattr(status, name))
+        self._ghost(ghost)
         tasks = status.tasks
         self._array("task_value", [r.value for r in tasks])
         self._array("task_error", [r.error for r in tasks])
@@ -375,6 +383,7 @@ class StateWriter:
             None if fault is None else fault.message,
             None if loop.busy is None else loop.busy.command,
             stats.over_period,
+            None if ghost is None else (ghost.overrides, ghost.controller, ghost.fault),
         )
         if text_source != self._text_source:  # strings change with an edit or a mode switch, not every step
             text = json.dumps(text_source).encode()
@@ -385,6 +394,14 @@ class StateWriter:
             header[_TEXT_LEN] = len(text)
         n[scalar["wall"]] = time.monotonic()
         header[_SEQ] = seq + 2  # even: whole
+
+    def _ghost(self, ghost: GhostStatus | None) -> None:
+        """The ghost's numbers (its overrides go with the text); no ghost is a ghost_q of None."""
+        n, scalar = self.block.numbers, _SCALAR_AT
+        for name in ("d_minimal", "manipulability", "ee_gap", "joint_gap"):
+            n[scalar[f"ghost_{name}"]] = math.nan if ghost is None else getattr(ghost, name)
+        for name in ("q", "q_pin", "ee_position"):
+            self._array(f"ghost_{name}", None if ghost is None else getattr(ghost, name))
 
     def _array(self, name: str, value: Any) -> None:
         at = _ARRAY_AT[name]
@@ -509,9 +526,8 @@ def decode(frame: np.ndarray, doc: dict[str, Any]) -> Snapshot:
     header = frame[: 8 * _HEADER].view(np.int64)
     n = frame[8 * _HEADER : 8 * (_HEADER + _NUMBERS)].view(np.float64)
     text_at = 8 * (_HEADER + _NUMBERS)
-    frozen, order, controller, limits, bounds, task_text, obstacle_ids, fault_message, busy, over_period = json.loads(
-        frame[text_at : text_at + int(header[_TEXT_LEN])].tobytes()
-    )
+    text = json.loads(frame[text_at : text_at + int(header[_TEXT_LEN])].tobytes())
+    frozen, order, controller, limits, bounds, task_text, obstacle_ids, fault_message, busy, over_period, ghost = text
 
     def scalar(name: str) -> float:
         return float(n[_SCALAR_AT[name]])
@@ -604,4 +620,21 @@ def decode(frame: np.ndarray, doc: dict[str, Any]) -> Snapshot:
         robot_source=doc["robot_source"],
         step=int(scalar("k")),
         busy=None if busy is None else Busy(busy, scalar("busy_since")),
+        ghost=None if ghost is None else _ghost_of(ghost, scalar, array),
+    )
+
+
+def _ghost_of(text: list[Any], scalar: Callable[[str], float], array: Callable[[str], Any]) -> GhostStatus:
+    overrides, controller, fault = text
+    return GhostStatus(
+        overrides=overrides,
+        controller=controller,
+        q=array("ghost_q"),
+        q_pin=array("ghost_q_pin"),
+        ee_position=array("ghost_ee_position"),
+        d_minimal=scalar("ghost_d_minimal"),
+        manipulability=scalar("ghost_manipulability"),
+        ee_gap=scalar("ghost_ee_gap"),
+        joint_gap=scalar("ghost_joint_gap"),
+        fault=fault,
     )

@@ -38,6 +38,7 @@ class Obstacles:
         self._moving = False  # whether any velocity is nonzero (the common case, none, costs one test a step)
         self.version = 0
         self._next_id = 0
+        self._copied_version = -1  # the version of the set `copy_from` last copied
 
     def __len__(self) -> int:
         return len(self._ids)
@@ -69,6 +70,7 @@ class Obstacles:
         self.velocities, self._anchors, self._moved_at = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
         self._moving = False
         self._next_id = 0
+        self._copied_version = -1
         self.version += 1
 
     def add(self, position: Any, radius: Any) -> str:
@@ -125,6 +127,19 @@ class Obstacles:
         self._anchors[i] = position
         self._moved_at = self._moved_at.copy()
         self._moved_at[i] = self.now
+
+    def copy_from(self, other: Obstacles) -> None:
+        """Become what `other` is now, velocities and clock included (a ghost controller sees the robot's scene:
+        tb_core/scenario/ghost.py). The arrays are shared, not copied: neither set edits them in place (an edit makes
+        new ones). `version` moves on whenever `other` changed since the last copy, so that this set's distance
+        fields sync to it."""
+        if other.version != self._copied_version:
+            self._ids = list(other._ids)
+            self.centres, self.radii = other.centres, other.radii
+            self.version += 1
+            self._copied_version = other.version
+        self.velocities, self._anchors, self._moved_at = other.velocities, other._anchors, other._moved_at
+        self.now, self._moving = other.now, other._moving
 
     def remove(self, obstacle_id: str) -> None:
         i = self._index(obstacle_id)
