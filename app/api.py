@@ -35,6 +35,8 @@ from pydantic import (
     ConfigDict,
     Field,
     FiniteFloat,
+    StrictBool,
+    StrictStr,
     TypeAdapter,
     ValidationError,
     create_model,
@@ -63,6 +65,7 @@ from tb_core.inspect.levels import LevelReport
 from tb_core.inspect.view import hierarchy_document
 from tb_core.scenario import files as scenarios
 from tb_core.scenario import schema as cfg
+from tb_core.scenario.ghost import MAX_OVERRIDES, GhostStatus, ghost_config
 from tb_core.scenario.keys import set_path
 from tb_core.scenario.simulation import Status
 from tb_core.scenario.trace import rows_to_csv
@@ -249,6 +252,9 @@ def _model_of(cls: type) -> type[BaseModel]:
     )
 
 
+GhostOut = _model_of(GhostStatus)
+
+
 class _LoopState(BaseModel):
     supervisor: LoopHealthOut  # type: ignore[valid-type]
     scenario: str
@@ -263,6 +269,9 @@ class _LoopState(BaseModel):
     controls: dict[str, bool]
     loop: LoopOut
     fault: FaultOut | None
+    ghost: GhostOut | None = Field(  # type: ignore[valid-type]
+        description="the ghost controller beside the robot (PUT /api/ghost), null while off"
+    )
 
 
 StatusOut = _model_of(Status)
@@ -400,6 +409,7 @@ def live_state_of(snap: Snapshot) -> dict[str, Any]:
         "obstacles": json_safe(list(snap.obstacles)),
         "loop": json_safe(vars(snap.loop)),
         "fault": None if snap.fault is None else json_safe(vars(snap.fault)),
+        "ghost": None if snap.ghost is None else json_safe(vars(snap.ghost)),
         **{name: _plain(getattr(status, name)) for name in _STATUS_FIELDS if name not in _RARE_FIELDS},
     }
 
@@ -767,6 +777,48 @@ def get_hierarchy(session: SessionDep) -> dict[str, Any]:
     """The hierarchy inspector's levels: the loop reads its solved stack between two steps, this request's thread
     does the linear algebra (at display rate, never in the control step)."""
     return {"levels": json_safe(hierarchy_document(call(session, "hierarchy"))["levels"])}
+
+
+GhostValue = Annotated[
+    FiniteFloat | StrictBool | StrictStr | list[Any] | dict[str, Any],
+    Field(description="a number, true/false, a name, or a JSON list or table (as `tb-demo run --set` takes it)"),
+]
+
+
+class GhostIn(Strict):
+    overrides: dict[Annotated[str, Field(min_length=1, max_length=200)], GhostValue] = Field(
+        max_length=MAX_OVERRIDES,
+        description=(
+            "scenario key -> value, as `tb-demo run --set KEY=VALUE` and `tb-demo compare --b` take them (for example "
+            '{"controller": "set-based"}); an empty table is the scenario as its file has it. The robot, dt, initial '
+            "state and obstacles are the robot's and cannot be overridden"
+        ),
+    )
+
+
+@router.put("/api/ghost", response_model=StateOut, responses=COMMAND)
+def put_ghost(body: GhostIn, session: SessionDep) -> Response:
+    """Turn the ghost controller on (or replace it): a second simulation of this scenario with `overrides`, from the
+    robot's state now, on its targets and obstacles, stepped after it at its dt. A key or value the scenario schema
+    refuses is a 422 naming it, and nothing changes (a ghost already on stays as it was)."""
+    try:
+        ghost_config(session.snapshot.scenario, body.overrides)
+    except (ValueError, KeyError) as exc:
+        raise HTTPException(422, f"overrides: {exc}") from None
+    return state(session, command(session, "ghost", timeout=LONG_COMMAND_TIMEOUT, overrides=body.overrides))
+
+
+@router.delete("/api/ghost", response_model=StateOut, responses=COMMAND)
+def delete_ghost(session: SessionDep) -> Response:
+    """Turn the ghost controller off (nothing happens if it is off)."""
+    return state(session, command(session, "ghost_off"))
+
+
+@router.get("/api/ghost", response_model=GhostOut | None, responses=READ)  # type: ignore[valid-type]
+def get_ghost(session: SessionDep) -> Any:
+    """The ghost's state and how far it is from the robot (EE in m, joints in rad); null while off."""
+    ghost = session.snapshot.ghost
+    return None if ghost is None else json_safe(vars(ghost))
 
 
 CSV_CHUNK_ROWS = 2000  # rows formatted at a time: the first bytes leave at once, memory stays small
