@@ -16,6 +16,8 @@ from app.ui.avoidance import AvoidanceDrawing
 from app.ui.commands import Commands, always
 from app.ui.cone import PointingCone
 from app.ui.controls import Controls
+from app.ui.ghost_drawing import GhostDrawing
+from app.ui.ghost_panel import GhostPanel
 from app.ui.handle_switch import HandleSwitch
 from app.ui.hierarchy_panel import HierarchyPanel
 from app.ui.intro import Intro
@@ -100,10 +102,12 @@ class UI:
         self.hierarchy = HierarchyPanel(gui, scene, self.session, self.viser_loop)
         self.params = ParamsPanel(gui, commands)
         self.obstacles = ObstaclePanel(gui, scene, commands)
+        self.ghost_panel = GhostPanel(gui, commands)
         self.plots = LivePlots(gui)
         self.drawing = SceneDrawing(scene, commands, gui)
         self.cone = PointingCone(scene, commands)
         self.avoidance = AvoidanceDrawing(scene, commands)
+        self.ghost = GhostDrawing(scene)
         self.shortcuts = Shortcuts(gui, commands, self._deselect)
         self._rebuilt: tuple[_Rebuilt, ...] = (
             self.tasks,
@@ -112,6 +116,8 @@ class UI:
             self.plots,
             self.cone,
             self.avoidance,
+            self.ghost_panel,
+            self.ghost,
         )
 
     def _deselect(self) -> None:
@@ -175,16 +181,19 @@ class UI:
         if snap.t < self._last_t:  # reset: start the plots and trails again
             self.plots.clear()
             self.drawing.trails.clear()
+            self.ghost.clear()
         self._last_t = snap.t
         self._frame_count += 1
         self.plots.record(snap)
         self.drawing.record(snap)
+        self.ghost.record(snap)
         # a paused loop publishes only after commands: each of those snapshots is the last one for a while
         with self.view.atomic():  # the robot first, every frame, in a message of its own
             self.drawing.update(snap)
             self.cone.update(snap)
             self.avoidance.update(snap)
             self.obstacles.update(snap)
+            self.ghost.update(snap)
         if self._frame_count % PLOT_EVERY == 0 or snap.paused:  # after the pose's message has left
             self.viser_loop.loop.call_later(PANEL_DELAY, self._panel, snap)
 
@@ -197,6 +206,7 @@ class UI:
             self.controls.update(snap)
             self.params.update(snap)
             self.plots.update(snap)
+            self.ghost_panel.update(snap)
 
     def _rebuild(self, snap: Snapshot) -> None:
         """Rebuild the scenario-dependent parts whose key changed; all of them for a new scenario."""
