@@ -353,8 +353,9 @@ class _Loop:
         ghost = Ghost(self.sim, overrides)
         if len(ghost.sim.described()[1]) > MAX_TASKS:  # its step would not fit the robot's period
             raise ValueError(f"stack: at most {MAX_TASKS} tasks in a live ghost, got {len(ghost.sim.described()[1])}")
-        with contextlib.suppress(Exception):  # its first step compiles nothing new but builds reports: not live
-            ghost.step(self.sim)
+        # one step, undone by the restart: a new simulation's first step sets up its row plan (and may compile),
+        # which must not stall a live step (a failing step is the ghost's fault, held: `Ghost.step`)
+        ghost.step(self.sim)
         ghost.restart(self.sim)
         self.ghost = ghost
 

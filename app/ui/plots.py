@@ -88,6 +88,15 @@ def _joint_velocity(i: int) -> Read:
     return lambda s: float(s.qdot[i]) if i < len(s.qdot) else None
 
 
+def _ghost(name: str) -> Read:
+    """The ghost controller's value (tb_core/scenario/ghost.py), drawn dashed beside the robot's."""
+    return lambda s: None if s.ghost is None else float(getattr(s.ghost, name))
+
+
+def _ghost_series(snap: Snapshot, name: str) -> tuple[Series, ...]:
+    return () if snap.ghost is None else (Series(f"ghost {name}", f"ghost {name}", _ghost(name), reference=True),)
+
+
 def _published(snap: Snapshot, series: list[Series]) -> list[Series]:
     """The series that this snapshot has a value for (a NaN counts: it is a gap, not an absence)."""
     return [s for s in series if s.read(snap) is not None]
@@ -104,14 +113,19 @@ def plot_layout(snap: Snapshot) -> tuple[Plot, ...]:
         plots.append(
             Plot(
                 "manipulability",
-                (Series("manipulability", "manipulability", lambda s: s.manipulability), *bounds),
+                (
+                    Series("manipulability", "manipulability", lambda s: s.manipulability),
+                    *_ghost_series(snap, "manipulability"),
+                    *bounds,
+                ),
                 resolution=1e-4,
             )
         )
     distances = [Series(k, k, _distance(k)) for k in DISTANCES] if snap.controls.get("obstacles") else []
     if distances:  # with the thresholds they are held above
         thresholds = _published(snap, [Series(k, k, _threshold(k), reference=True) for k in THRESHOLDS])
-        plots.append(Plot("distances (m)", (*distances, *thresholds), resolution=1e-4))  # 0.1 mm
+        ghost = _ghost_series(snap, "d_minimal")
+        plots.append(Plot("distances (m)", (*distances, *ghost, *thresholds), resolution=1e-4))  # 0.1 mm
     if snap.tasks:
         # by name, not in the stack's order: a reorder keeps the chart (and each task its colour)
         plots.append(

@@ -18,9 +18,9 @@ def _run(robot: Simulation, ghost: Ghost, n: int) -> None:
         ghost.step(robot)
 
 
-def _driven_lwr() -> tuple[Simulation, np.ndarray]:
-    """lwr-teleop, 200 steps in, then a target move and an obstacle moved into the arm's way."""
-    robot = scenarios.load("lwr-teleop")
+def _driven(scenario: str = "lwr-teleop") -> tuple[Simulation, np.ndarray]:
+    """The scenario 200 steps in, and a target 18 cm off the one it has."""
+    robot = scenarios.load(scenario)
     robot.run(200)
     return robot, robot.status().target_position + np.array([0.0, -0.15, 0.1])
 
@@ -29,18 +29,20 @@ def _drive(robot: Simulation, ghost: Ghost, target: np.ndarray) -> None:
     robot.set_target(target)
     ghost.set_target(target)
     oid = robot.obstacle_list()[0]["id"]
+    start = np.asarray(robot.obstacle_list()[0]["position"])
     for i in range(300):  # a dragged sphere: 30 moves 10 ms apart, so that it has a velocity too
         if i % 10 == 0:
-            robot.move_obstacle(oid, np.array([0.1, 0.5 - 0.002 * i, 0.1]))
+            robot.move_obstacle(oid, start - np.array([0.0, 0.002 * i, 0.0]))
         robot.step()
         ghost.step(robot)
 
 
-def test_the_robots_own_configuration_stays_on_the_robot() -> None:
-    """A ghost of lwr-teleop with no overrides, started 200 steps into a run, takes the same target and a dragged
-    obstacle: after 300 more steps its joints equal the robot's to 1e-12 rad and its EE to 1e-12 m, and its
-    critical distance is the robot's."""
-    robot, target = _driven_lwr()
+@pytest.mark.parametrize("scenario", ["lwr-teleop", "panda-teleop"])
+def test_the_robots_own_configuration_stays_on_the_robot(scenario: str) -> None:
+    """A ghost with no overrides (of the LWR, and of a URDF arm), started 200 steps into a run, takes the same
+    target and a dragged obstacle: after 300 more steps its joints equal the robot's to 1e-12 rad and its EE to
+    1e-12 m, and its critical distance is the robot's."""
+    robot, target = _driven(scenario)
     ghost = Ghost(robot, {})
     np.testing.assert_array_equal(ghost.sim.q, robot.q)
     _drive(robot, ghost, target)
@@ -54,7 +56,7 @@ def test_the_robots_own_configuration_stays_on_the_robot() -> None:
 def test_another_controller_leaves_the_robot() -> None:
     """The set-based controller as the ghost of the TPM-paper robot, on the same target move, is more than 1 mm
     from it after 300 steps, and the gaps it reports are the norms of the differences."""
-    robot, target = _driven_lwr()
+    robot, target = _driven()
     ghost = Ghost(robot, {"controller": "set-based"})
     _drive(robot, ghost, target)
     status = robot.status()
