@@ -88,6 +88,8 @@ class GhostPanel:
             self.choice.options = options
 
     def _on_choice(self, event: viser.GuiEvent) -> None:
+        if event.client is None:  # set from code (new options that lack the value): no one chose it
+            return
         label = self.choice.value
         if label == OFF:
             self._send(event.client, "ghost_off", {})

@@ -33,8 +33,10 @@ def page_app() -> Iterator[tuple[App, Any]]:
 
 
 def _choose(page: Any, option: str) -> None:
-    page.get_by_role("combobox", name="Ghost", exact=True).click(timeout=120_000)  # software WebGL on busy cores
-    page.get_by_role("option", name=option, exact=True).click(timeout=60_000)
+    # force: on busy cores the panel around it (status, readout, plots) moves as it redraws, and never counts as
+    # "stable"; the option gets the click event itself (its list moves with the panel)
+    page.get_by_role("combobox", name="Ghost", exact=True).click(force=True, timeout=120_000)
+    page.get_by_role("option", name=option, exact=True).dispatch_event("click", timeout=60_000)
 
 
 def _links_apart(app: App) -> float:
@@ -51,6 +53,11 @@ def _links_apart(app: App) -> float:
     return app.ui.viser_loop.run(apart)
 
 
+def _ghost_curves(app: App) -> set[str]:
+    """The ghost's series in the page's live plots (drawn dashed)."""
+    return {s.name for plot in app.ui.plots.layout for s in plot.series if s.name.startswith("ghost ") and s.reference}
+
+
 def _move_target(app: App) -> None:
     target = app.session.snapshot.target_position
     app.session.call("set_target", position=[target[0], target[1] - 0.15, target[2] + 0.1])
@@ -59,9 +66,10 @@ def _move_target(app: App) -> None:
 def test_the_same_configuration_is_drawn_on_the_robot_and_the_other_controller_leaves_it(
     page_app: tuple[App, Any],
 ) -> None:
-    """The preset "the same as the robot" turns a ghost on whose translucent links lie on the robot's (within 1 mm) through a
-    15 cm target move, with a readout of 0.0 mm on the page; "controller set-based" makes a ghost whose links end
-    more than 5 mm from the robot's on the same move, the page's readout saying so; "off" hides it."""
+    """The preset "the same as the robot" turns a ghost on whose translucent links lie on the robot's (within 1 mm)
+    through a 15 cm target move, with a readout of 0.0 mm on the page; "controller set-based" makes a ghost whose
+    links end more than 5 mm from the robot's on the same move, the page's readout saying so and its critical
+    distance and manipulability dashed in the plots; "off" hides it and its curves."""
     app, page = page_app
     _choose(page, "the same as the robot")
     wait(lambda: app.session.snapshot.ghost is not None, what="a ghost on")
@@ -78,9 +86,11 @@ def test_the_same_configuration_is_drawn_on_the_robot_and_the_other_controller_l
     gap = app.session.snapshot.ghost.ee_gap
     assert gap > 1e-3
     page.get_by_text("Ghost (set-based", exact=False).wait_for(timeout=20_000)
+    wait(lambda: _ghost_curves(app) == {"ghost d_minimal", "ghost manipulability"}, what="the ghost's dashed curves")
     _choose(page, "off")
     wait(lambda: app.session.snapshot.ghost is None, what="the ghost off")
     wait(lambda: not any(h.visible for h in app.ui.ghost.handles), what="the ghost hidden")
+    wait(lambda: not _ghost_curves(app), what="the ghost's curves gone")
 
 
 def test_a_refused_comparison_is_shown_on_the_page_and_changes_nothing(page_app: tuple[App, Any]) -> None:
