@@ -99,7 +99,9 @@ def test_a_refused_comparison_is_shown_on_the_page_and_changes_nothing(page_app:
     app, page = page_app
     _choose(page, "controller set-based")
     wait(lambda: (g := app.session.snapshot.ghost) is not None and g.controller == "set-based", what="set-based")
-    page.get_by_label("Overrides", exact=True).fill("controllers.tpm-paper.no_such_key=1", timeout=120_000)
+    field = page.locator("xpath=//*[normalize-space(text())='Overrides']/following::input[1]")  # its label's input
+    field.fill("controllers.tpm-paper.no_such_key=1", timeout=120_000)
+    field.press("Enter")
     page.get_by_role("button", name="Compare with these overrides", exact=True).click(timeout=60_000)
     page.get_by_text("no_such_key", exact=False).first.wait_for(timeout=20_000)
     page.get_by_text("Refused:", exact=False).first.wait_for(timeout=20_000)
