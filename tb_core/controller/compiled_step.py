@@ -31,6 +31,122 @@ from numba import njit
 
 from tb_core.collision.proximity import NO_OBSTACLE, PointProximity, Proximity, point_proximity
 from tb_core.collision.repulsion import magnitude_kernel
+from tb_core.controller.kinds import KINDS
+from tb_core.controller.layout import (
+    C_ACCELERATION,
+    C_ALGORITHM1,
+    C_AV_MEAN,
+    C_AV_RELAXED,
+    C_AVOIDANCE,
+    C_BACKWARD,
+    C_EE_REPULSION,
+    C_EE_TASK,
+    C_FIXED_POINTS,
+    C_IN_ACCELERATION,
+    C_IN_DIRECTION,
+    C_IN_RATE,
+    C_MANIPULABILITY,
+    C_MONITOR,
+    C_MONITOR_FIRST,
+    C_MONITOR_FRAME,
+    C_MONITOR_MEASURE,
+    C_MONITOR_SHARED,
+    C_POINTING,
+    C_POSITION,
+    C_SATURATION,
+    C_SOLVER,
+    C_WITH_JDOT,
+    F_AXIS,
+    F_K,
+    F_KD,
+    F_KP,
+    F_REACH,
+    F_REACH_MAX,
+    F_REACH_MIN,
+    G_BODY,
+    G_D_EE_ABSENT,
+    G_EE,
+    G_EPS1,
+    G_EPS2,
+    G_EPS_EE,
+    G_NULL_DAMPING,
+    G_SMOOTHING,
+    G_TPM_EPS,
+    G_TPM_LAMBDA,
+    I_ENABLED,
+    I_FIRST_JOINT,
+    I_FRAME,
+    I_FRAME_ROWS,
+    I_KIND,
+    I_MEASURE,
+    I_N_SB,
+    I_REACH,
+    I_ROLE,
+    I_ROWS,
+    I_SB0,
+    I_SHARES,
+    IN_DESIRED,
+    K_AV_EVALUATED,
+    K_BAD_REPULSION,
+    K_CRITICAL,
+    K_HAS_N_EE,
+    K_HAS_NORMAL,
+    K_HAS_TOP,
+    K_JOINT_LIMITS,
+    K_LEVELS,
+    K_MANIPULABILITY,
+    K_MODE,
+    K_N_LEVELS,
+    K_NEAREST,
+    K_ORIENTATION,
+    K_PLACEMENT,
+    K_PLANAR_POSE,
+    K_POINTING,
+    K_POSE,
+    K_POSITION,
+    K_POSTURE,
+    LEVEL_BASE,
+    N_CTRL_F,
+    N_CTRL_I,
+    N_PLAN_F,
+    N_PLAN_I,
+    N_SB_F,
+    N_SB_I,
+    N_SCALARS,
+    O_COMMAND,
+    O_DIRECTION,
+    O_ERROR,
+    O_J,
+    O_JDOT,
+    O_N_EE,
+    O_NORMAL,
+    O_POINTS,
+    O_SATURATED,
+    O_SCALARS,
+    O_TOP,
+    O_VALUE,
+    PX_F_PAIRS,
+    PX_F_SCALE,
+    PX_F_STRIDE,
+    PX_I_PAIRS,
+    PX_I_STRIDE,
+    R_EQUALITY,
+    R_INEQUALITY,
+    R_SET_BASED,
+    ROLES,
+    S_D_MIN_EE,
+    S_D_MINIMAL,
+    S_MAGNITUDE,
+    S_MANIPULABILITY,
+    SB_GAIN,
+    SB_HAS_HELD,
+    SB_HELD_LOWER,
+    SB_HELD_UPPER,
+    SB_LOWER,
+    SB_Q,
+    SB_UPPER,
+    SB_V,
+)
 from tb_core.controller.packing import pack
 from tb_core.controller.policy import AVOIDANCE_SLOT, CA_NONE, POSITION_SLOT, algorithm1_kernel, avoidance_placement
 from tb_core.controller.report import StepReport
@@ -50,159 +166,6 @@ if TYPE_CHECKING:
     from tb_core.controller.setup import StackSetup
     from tb_core.controller.stack_tasks import StackTask
     from tb_core.tasks import SetBasedTask
-
-# task kinds and roles, as the kernel numbers them
-(
-    K_POSITION,
-    K_PLANAR_POSE,
-    K_ORIENTATION,
-    K_POSE,
-    K_POSTURE,
-    K_POINTING,
-    K_MANIPULABILITY,
-    K_JOINT_LIMITS,
-    K_AVOIDANCE,
-) = range(9)
-R_EQUALITY, R_INEQUALITY, R_SET_BASED = range(3)
-# plan_i, a row per entry: what it is, where its frame and rows are, where its outputs go
-(
-    I_KIND,
-    I_ROLE,
-    I_ENABLED,
-    I_FRAME,
-    I_ROWS,
-    I_FRAME_ROWS,
-    I_SHARES,
-    I_SB0,
-    I_N_SB,
-    I_REACH,
-    I_MEASURE,
-    I_FIRST_JOINT,
-    O_VALUE,
-    O_ERROR,
-    O_J,
-    O_JDOT,
-    N_PLAN_I,
-) = range(12 + 4 + 1)
-# plan_f, a row per entry: gains, reach, the pointing axis
-F_KP, F_KD, F_K, F_REACH, F_REACH_MIN, F_REACH_MAX, F_AXIS, N_PLAN_F = 0, 1, 2, 3, 6, 7, 8, 11
-# sb_i / sb_f, a row per set-based scalar: the joint of a joint limit; bounds, gain, bounds while frozen
-SB_Q, SB_V, N_SB_I = 0, 1, 2
-SB_LOWER, SB_UPPER, SB_GAIN, SB_HELD_LOWER, SB_HELD_UPPER, SB_HAS_HELD, N_SB_F = range(7)
-# ctrl_i / ctrl_f: the controller's settings
-(
-    C_ACCELERATION,
-    C_WITH_JDOT,
-    C_BACKWARD,
-    C_SOLVER,
-    C_ALGORITHM1,
-    C_POSITION,
-    C_POINTING,
-    C_AVOIDANCE,
-    C_EE_TASK,
-    C_FIXED_POINTS,
-    C_AV_RELAXED,
-    C_AV_MEAN,
-    C_EE_REPULSION,
-    C_MANIPULABILITY,
-    C_MONITOR,
-    C_MONITOR_SHARED,
-    C_MONITOR_FRAME,
-    C_MONITOR_MEASURE,
-    C_MONITOR_FIRST,
-    C_IN_RATE,
-    C_IN_ACCELERATION,
-    C_IN_DIRECTION,
-    C_SATURATION,
-    O_COMMAND,
-    O_POINTS,
-    O_NORMAL,
-    O_N_EE,
-    O_DIRECTION,
-    O_SCALARS,
-    O_TOP,
-    O_SATURATED,
-    N_CTRL_I,
-) = range(23 + 8 + 1)
-(
-    G_NULL_DAMPING,
-    G_TPM_EPS,
-    G_TPM_LAMBDA,
-    G_SMOOTHING,
-    G_EPS1,
-    G_EPS2,
-    G_EPS_EE,
-    G_D_EE_ABSENT,
-    G_BODY,
-    G_EE,
-    N_CTRL_F,
-) = 0, 1, 2, 3, 4, 5, 6, 7, 8, 11, 14
-# the scalars at out[O_SCALARS:]
-S_D_MINIMAL, S_D_MIN_EE, S_MAGNITUDE, S_MANIPULABILITY, N_SCALARS = range(5)
-# codes: what the step decided; the levels in order from K_LEVELS on, each as entry * LEVEL_BASE + scalar
-(
-    K_N_LEVELS,
-    K_MODE,
-    K_PLACEMENT,
-    K_CRITICAL,
-    K_NEAREST,
-    K_AV_EVALUATED,
-    K_HAS_NORMAL,
-    K_HAS_N_EE,
-    K_BAD_REPULSION,
-    K_HAS_TOP,
-    K_LEVELS,
-) = range(11)
-LEVEL_BASE = 1024
-# the dynamic inputs of an entry, a row per entry: its desired value first (a pose's position and rotation are 12
-# numbers), then its rate, its acceleration and a direction, where ctrl_i's C_IN_* say
-IN_DESIRED = 0
-_KINDS = {
-    "position": K_POSITION,
-    "base_position": K_POSITION,
-    "planar_pose": K_PLANAR_POSE,
-    "orientation": K_ORIENTATION,
-    "pose": K_POSE,
-    "posture": K_POSTURE,
-    "pointing": K_POINTING,
-    "manipulability": K_MANIPULABILITY,
-    "joint_limits": K_JOINT_LIMITS,
-    "avoidance": K_AVOIDANCE,
-}
-_ROLES = {"equality": R_EQUALITY, "inequality": R_INEQUALITY, "set-based": R_SET_BASED}
-# the plan and the step's state packed for one call (`packing`): the int slots, then the float slots, in this order;
-# OUT and CODES hold two banks, the step writing one while a report may still be read from the other
-(
-    P_PLAN_I,
-    P_FRAME_ROWS,
-    P_SB_I,
-    P_CTRL_I,
-    P_MONITOR_ROWS,
-    P_CP_FRAMES,
-    P_HAS_PREV,
-    P_FROZEN_PREV,
-    P_PROX_I,
-    P_CODES,
-    P_SAT_Q,
-    P_SAT_V,
-) = range(12)
-(
-    P_PLAN_F,
-    P_SB_F,
-    P_CTRL_F,
-    P_CP_OFFSETS,
-    P_INPUTS,
-    P_PREV_J,
-    P_PREV_PLACEMENTS,
-    P_PREV_J_WORLD,
-    P_OUT,
-    P_PROX_F,
-    P_RB,
-    P_SAT_VELOCITY,
-    P_SAT_ACCELERATION,
-    P_SAT_LOWER,
-    P_SAT_UPPER,
-) = range(15)
 
 
 class CompiledStep:
@@ -227,15 +190,15 @@ class CompiledStep:
         scalars = [sb for t in tasks if t.role == "set-based" for sb in t.set_based_tasks()]
         self.sb_i, self.sb_f = np.full((len(scalars), N_SB_I), -1, dtype=np.int64), np.zeros((len(scalars), N_SB_F))
         # per entry, the rows it takes of its frame's (6 x nv) Jacobian: a position's axes, a manipulability's rows
-        widest = max([6, *(len(t.task.rows) for t in tasks if t.kind == "manipulability")])  # type: ignore[attr-defined]
-        self.frame_rows = np.zeros((T, widest), dtype=np.int64)
         self.level_names: list[list[str]] = []  # per entry, its levels' names (a joint limit's per joint)
+        frame_rows: list[list[int]] = []  # per entry, the rows it takes of its frame's (6 x nv) Jacobian
         self.size, sb = 0, 0
         for k, t in enumerate(tasks):
             ints, floats = self.plan_i[k], self.plan_f[k]
-            ints[I_KIND], ints[I_ROLE], ints[I_ENABLED] = _KINDS[t.kind], _ROLES[t.role], t.entry.enabled
+            ints[I_KIND], ints[I_ROLE], ints[I_ENABLED] = KINDS[t.kind].code, ROLES[t.role], t.entry.enabled
             ints[I_SHARES] = next((j for j in range(k) if t.key is not None and tasks[j].key == t.key), -1)
-            rows = _plan_task(t, ints, floats, self.frame_rows[k])
+            rows, taken = _plan_task(t, ints, floats)
+            frame_rows.append(taken)
             names = [s.name for s in t.set_based_tasks()] if t.role == "set-based" else [t.name]
             self.level_names.append(names)
             if t.role == "set-based":
@@ -246,6 +209,9 @@ class CompiledStep:
             for key, n in ((O_VALUE, rows), (O_ERROR, rows), (O_J, rows * nv), (O_JDOT, rows)):
                 ints[key] = self.size
                 self.size += n
+        self.frame_rows = np.zeros((T, max(6, *map(len, frame_rows))), dtype=np.int64)
+        for k, taken in enumerate(frame_rows):
+            self.frame_rows[k, : len(taken)] = taken
         self.rows = self.plan_i[:, I_ROWS].tolist()
         self.roles = self.plan_i[:, I_ROLE].tolist()
         # per entry: its name, the name of the entry whose evaluation it shares ("" for none), whether it is the
@@ -613,10 +579,6 @@ class CompiledStep:
 
 
 _IDENTITY = np.eye(3)
-# a proximity packed for the kernel, ints: (critical, frame id, has normal, has n_ee, obstacle, pairs), then per pair
-# after the critical (frame id, obstacle); floats: (d_minimal, d_min_ee, offset, normal, n_ee, scale), then per pair
-# after the critical (distance, scale, offset, normal). The distances are those the controller acts on (scale * d).
-PX_I_PAIRS, PX_I_STRIDE, PX_F_SCALE, PX_F_PAIRS, PX_F_STRIDE = 6, 2, 11, 12, 8
 
 
 def no_proximity(count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -666,36 +628,15 @@ def measure(setup: StackSetup, robot: Any) -> Proximity:
     )
 
 
-def _plan_task(t: StackTask, ints: np.ndarray, floats: np.ndarray, frame_rows: np.ndarray) -> int:
-    """Fill an entry's plan rows and the rows it takes of its frame's Jacobian; the number of rows of its
-    evaluation."""
+def _plan_task(t: StackTask, ints: np.ndarray, floats: np.ndarray) -> tuple[int, list[int]]:
+    """Fill an entry's plan rows (its gains, then what its kind's row plans); the number of rows of its evaluation
+    and the rows it takes of its frame's Jacobian."""
     task = t.task
     if task is not None:
         floats[F_KP], floats[F_KD], floats[F_K] = task.gain, task.damping, task.velocity_gain
-    if t.kind in ("position", "base_position"):
-        ints[I_FRAME], ints[I_ROWS] = task.frame_id, len(task.axes)  # type: ignore[attr-defined]
-        ints[I_FRAME_ROWS], frame_rows[: len(task.axes)] = len(task.axes), task.axes  # type: ignore[attr-defined]
-        if task.reach is not None:  # type: ignore[attr-defined]
-            ints[I_REACH] = 1
-            floats[F_REACH : F_REACH + 3], floats[F_REACH_MIN], floats[F_REACH_MAX] = task.reach  # type: ignore[attr-defined]
-    elif t.kind in ("planar_pose", "orientation"):
-        ints[I_FRAME], ints[I_ROWS] = task.frame_id, 3  # type: ignore[attr-defined]
-    elif t.kind == "pose":
-        ints[I_FRAME], ints[I_ROWS] = task.frame_id, 6  # type: ignore[attr-defined]
-    elif t.kind == "posture":
-        ints[I_FRAME], ints[I_FIRST_JOINT], ints[I_ROWS] = task.q_offset, task.n_base, task.dim  # type: ignore[attr-defined]
-    elif t.kind == "pointing":
-        ints[I_FRAME], ints[I_ROWS] = task.frame_id, 1  # type: ignore[attr-defined]
-        floats[F_AXIS : F_AXIS + 3] = task.axis_local  # type: ignore[attr-defined]
-    elif t.kind == "manipulability":
-        ints[I_FRAME], ints[I_ROWS], ints[I_MEASURE] = task.frame_id, 1, MEASURES[task.measure]  # type: ignore[attr-defined]
-        ints[I_FIRST_JOINT] = task.joints.start  # type: ignore[attr-defined]
-        ints[I_FRAME_ROWS], frame_rows[: len(task.rows)] = len(task.rows), task.rows  # type: ignore[attr-defined]
-    elif t.kind == "joint_limits":
-        ints[I_ROWS] = len(t.set_based_tasks())
-    else:  # avoidance
-        ints[I_ROWS] = t.count if t.entry.form == "relaxed" else 3  # type: ignore[attr-defined]
-    return int(ints[I_ROWS])
+    taken = KINDS[t.kind].plan(t, ints, floats)
+    ints[I_FRAME_ROWS] = len(taken)
+    return int(ints[I_ROWS]), taken
 
 
 def _feed(t: StackTask, k: int, rate: int, acceleration: int, direction: int) -> Any:
@@ -704,13 +645,14 @@ def _feed(t: StackTask, k: int, rate: int, acceleration: int, direction: int) ->
 
     The tasks replace these arrays when they change (`set_desired`, `set_direction`, the schedule), never write
     into them: a feed copies only when one of them is another array than at its last copy."""
-    write = _DESIRED.get(t.kind)
+    kind = KINDS[t.kind]
+    write = kind.desired
     if write is None:
         return None
-    sources = attrgetter(*_SOURCES[t.kind], "desired_rate", "desired_acceleration")
+    sources = attrgetter(*kind.sources, "desired_rate", "desired_acceleration")
     task = t.task
     n = task.dim
-    copied = [tuple(object() for _ in range(len(_SOURCES[t.kind]) + 2))]  # nothing copied yet
+    copied = [tuple(object() for _ in range(len(kind.sources) + 2))]  # nothing copied yet
 
     def feed(inputs: np.ndarray) -> None:
         now = sources(task)
@@ -723,51 +665,6 @@ def _feed(t: StackTask, k: int, rate: int, acceleration: int, direction: int) ->
         copied[0] = now
 
     return feed
-
-
-def _vector(row: np.ndarray, task: Any, direction: int) -> None:
-    row[IN_DESIRED : IN_DESIRED + len(task.desired)] = task.desired
-
-
-def _planar_pose(row: np.ndarray, task: Any, direction: int) -> None:
-    row[IN_DESIRED : IN_DESIRED + 2] = task.position.desired
-    row[IN_DESIRED + 2] = task.heading.desired[0]
-
-
-def _orientation(row: np.ndarray, task: Any, direction: int) -> None:
-    row[IN_DESIRED : IN_DESIRED + 9] = task.desired.reshape(9)
-
-
-def _pose(row: np.ndarray, task: Any, direction: int) -> None:
-    row[IN_DESIRED : IN_DESIRED + 3] = task.position
-    row[IN_DESIRED + 3 : IN_DESIRED + 12] = task.rotation.reshape(9)
-
-
-def _pointing(row: np.ndarray, task: Any, direction: int) -> None:
-    row[IN_DESIRED] = task.desired[0]
-    row[direction : direction + 3] = task.direction
-
-
-# the attributes each kind's desired value is read from
-_SOURCES = {
-    "position": ("desired",),
-    "base_position": ("desired",),
-    "posture": ("desired",),
-    "planar_pose": ("position.desired", "heading.desired"),
-    "orientation": ("desired",),
-    "pose": ("position", "rotation"),
-    "pointing": ("desired", "direction"),
-}
-# how each kind's desired value is laid out in its row of the inputs
-_DESIRED = {
-    "position": _vector,
-    "base_position": _vector,
-    "posture": _vector,
-    "planar_pose": _planar_pose,
-    "orientation": _orientation,
-    "pose": _pose,
-    "pointing": _pointing,
-}
 
 
 @njit(cache=True)

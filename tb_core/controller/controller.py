@@ -16,10 +16,11 @@ import numpy as np
 from tb_core.collision import make_proximity
 from tb_core.collision.obstacles import Obstacles
 from tb_core.controller.compiled_step import CompiledStep
+from tb_core.controller.kinds import build
 from tb_core.controller.report import StepReport
 from tb_core.controller.saturation import Saturation
 from tb_core.controller.setup import StackSetup, Stepper
-from tb_core.controller.stack_tasks import AvoidanceStackTask, StackTask, build, manipulability_key
+from tb_core.controller.stack_tasks import AvoidanceStackTask, StackTask, manipulability_key
 from tb_core.robot.model import RobotModel
 from tb_core.scenario import schema as cfg
 from tb_core.tasks import ManipulabilityTask, SetBasedTask

@@ -1,19 +1,17 @@
 """The live form of a task entry: the library task it builds and the parameters the step reads of it.
 
-One class per role family, one builder per kind (`build`). An entry is rebuilt whenever its configuration changes,
-so the entry (`config.py`) is the only source of its parameters. The step itself is the controller's
-(`compiled_step`); how each family is measured and referenced is written out, one entry at a time, in the
-reference the step is tested against (`tests/support/phased_step.py`).
+One class per role family; each kind's builder is in its registry row (`controller.kinds`). An entry is rebuilt
+whenever its configuration changes, so the entry (`scenario.schema`) is the only source of its parameters. The step
+itself is the controller's (`compiled_step`); how each family is measured and referenced is written out, one entry
+at a time, in the reference the step is tested against (`tests/support/phased_step.py`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 from numba import njit
 
 from tb_core.collision.repulsion import check_repulsion
@@ -21,19 +19,11 @@ from tb_core.robot.model import RobotModel
 from tb_core.scenario import schema as cfg
 from tb_core.tasks import (
     AvoidanceTask3D,
-    BasePositionTask,
-    FrameOrientationTask,
-    FramePoseTask,
-    FramePositionTask,
-    ManipulabilityTask,
-    PlanarPoseTask,
     PointingTask,
-    PostureTask,
     RelaxedAvoidanceTask,
     SetBasedTask,
     Task,
     TaskEval,
-    joint_limit_tasks,
 )
 
 
@@ -146,97 +136,5 @@ def backward_jdot_v_kernel(J: np.ndarray, J_previous: np.ndarray, dt: float, v: 
     return np.ascontiguousarray((J - J_previous) / dt) @ v
 
 
-def _position(entry: cfg.PositionEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    r = entry.reach
-    reach = None if r is None else (r.center, r.r_min, r.r_max)
-    return StackTask(
-        entry, FramePositionTask(entry.name, robot, entry.frame, entry.target, axes=entry.axes, reach=reach)
-    )
-
-
-def _planar_pose(entry: cfg.PlanarPoseEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    return StackTask(entry, PlanarPoseTask(entry.name, robot, entry.frame, entry.target))
-
-
-def _base_position(entry: cfg.BasePositionEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    return StackTask(entry, BasePositionTask(entry.name, robot, entry.target, axes=(0, 1)))
-
-
-def _orientation(entry: cfg.OrientationEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    return StackTask(entry, FrameOrientationTask(entry.name, robot, entry.frame, _rotation(entry.target)))
-
-
-def _pose(entry: cfg.PoseEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    return StackTask(entry, FramePoseTask(entry.name, robot, entry.frame, entry.position, _rotation(entry.orientation)))
-
-
-def _posture(entry: cfg.PostureEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    task = PostureTask(entry.name, robot, entry.target)
-    if not task.one_dof:
-        raise ValueError(
-            f"{entry.name}: a posture needs one-dof joints; {robot.name} has a continuous or spherical joint"
-        )
-    return StackTask(entry, task)
-
-
-def _rotation(wxyz: list[float]) -> np.ndarray:
-    w, x, y, z = wxyz
-    return pin.Quaternion(w, x, y, z).normalized().matrix()
-
-
-def _pointing(entry: cfg.PointingEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    mode = "equality" if entry.role == "equality" else "inequality"
-    task = PointingTask(
-        entry.name,
-        robot,
-        entry.frame,
-        entry.direction,
-        math.radians(entry.half_angle_deg),
-        axis_local=entry.axis_local,
-        mode=mode,
-    )
-    return PointingStackTask(entry, task)
-
-
-def _manipulability(entry: cfg.ManipulabilityEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    task = ManipulabilityTask(entry.name, robot, entry.frame, rows=entry.rows, measure=entry.measure)
-    live = SetBasedStackTask(entry, task, [SetBasedTask(task, entry.lower, entry.upper, gain=entry.gains.k)])
-    live.key = manipulability_key(entry.frame, entry.rows, entry.measure)
-    return live
-
-
 def manipulability_key(frame: str, rows: list[int] | tuple[int, ...], measure: str) -> tuple:
     return ("manipulability", frame, tuple(rows), measure)
-
-
-def _joint_limits(entry: cfg.JointLimitsEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    limits = joint_limit_tasks(robot, margin=entry.margin, gain=entry.gains.k)
-    if not limits:
-        raise ValueError(f"{entry.name}: the robot has no joint with finite limits")
-    return SetBasedStackTask(entry, None, limits)
-
-
-def _avoidance(entry: cfg.AvoidanceEntry, robot: RobotModel, ee_frame: str) -> StackTask:
-    return AvoidanceStackTask(entry, robot, ee_frame)
-
-
-BUILDERS: dict[str, Callable[[Any, RobotModel, str], StackTask]] = {
-    "position": _position,
-    "planar_pose": _planar_pose,
-    "base_position": _base_position,
-    "orientation": _orientation,
-    "pose": _pose,
-    "posture": _posture,
-    "pointing": _pointing,
-    "manipulability": _manipulability,
-    "joint_limits": _joint_limits,
-    "avoidance": _avoidance,
-}
-
-
-def build(entry: Any, robot: RobotModel, ee_frame: str) -> StackTask:
-    """The live task of an entry; a frame the robot does not have is a ValueError naming it."""
-    try:
-        return BUILDERS[entry.kind](entry, robot, ee_frame)
-    except KeyError as exc:
-        raise ValueError(f"task {entry.name!r}: {exc.args[0]}") from None

@@ -19,7 +19,8 @@ import math
 import numpy as np
 from numba import njit
 
-from tb_core.controller.compiled_step import (
+from tb_core.controller.compiled_step import stack_kernel
+from tb_core.controller.layout import (
     C_ACCELERATION,
     C_IN_ACCELERATION,
     C_IN_RATE,
@@ -58,7 +59,6 @@ from tb_core.controller.compiled_step import (
     P_SAT_VELOCITY,
     P_SB_F,
     P_SB_I,
-    stack_kernel,
 )
 from tb_core.controller.packing import (
     float_view1,

@@ -10,8 +10,8 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pinocchio as pin
 
+from tb_core.controller.kinds import KINDS, Here
 from tb_core.scenario import schema as cfg
 from tb_core.scenario.keys import flat_keys, set_path
 from tb_core.validation import finite_array, finite_number
@@ -193,10 +193,9 @@ class LiveEdits:
 
     # ------------------------------------------------------------------ one task at a time (the page's buttons)
     def task_kinds(self) -> tuple[str, ...]:
-        """The task kinds this robot supports."""
-        if self.robot.root == "planar":  # type: ignore[attr-defined]
-            return ("planar_pose", "base_position", "manipulability", "joint_limits")
-        return ("position", "orientation", "pose", "posture", "pointing", "manipulability", "joint_limits", "avoidance")
+        """The task kinds this robot supports (their registry rows' `robots`)."""
+        robot = "planar" if self.robot.root == "planar" else "arm"  # type: ignore[attr-defined]
+        return tuple(name for name, kind in KINDS.items() if robot in kind.robots)
 
     def add_task(self, kind: str) -> str:
         """Append a task of `kind` at the bottom of the stack, with defaults taken from the robot's current pose."""
@@ -222,60 +221,10 @@ class LiveEdits:
         self.set_tasks([e | {"role": role} if e["name"] == name else e for e in stack])
 
     def _new_entry(self, kind: str) -> dict[str, Any]:
-        """A task of `kind` that holds the robot where it is now (targets from the current pose)."""
+        """A task of `kind` that holds the robot where it is now (targets from the current pose; its registry row's
+        `new_entry`)."""
         robot = self.robot  # type: ignore[attr-defined]
         controller = self.controllers[self.controller_name]
         robot.update(self.q_pin())  # type: ignore[attr-defined]
-        ee = robot.frame(controller.ee_frame_id)
-        frame = controller.ee_frame
-        gains = {"kp": 40.0, "kd": 20.0, "k": 5.0}
-        planar = robot.root == "planar"
-        if kind == "position":
-            return {"kind": kind, "frame": frame, "target": ee.position.tolist(), "gains": gains}
-        if kind == "planar_pose":
-            heading = math.atan2(ee.rotation[1, 0], ee.rotation[0, 0])
-            return {"kind": kind, "frame": frame, "target": [*ee.position[:2].tolist(), heading], "gains": gains}
-        if kind == "base_position":
-            return {"kind": kind, "target": robot.data.oMi[1].translation[:2].tolist(), "gains": {"k": 1.0}}
-        if kind == "orientation":
-            q = pin.Quaternion(ee.rotation)
-            return {"kind": kind, "frame": frame, "target": [q.w, q.x, q.y, q.z], "gains": gains}
-        if kind == "pose":
-            q = pin.Quaternion(ee.rotation)
-            return {
-                "kind": kind,
-                "frame": frame,
-                "position": ee.position.tolist(),
-                "orientation": [q.w, q.x, q.y, q.z],
-                "gains": gains,
-            }
-        if kind == "posture":  # the joints where they are, gently (below the other tasks, it takes what they leave)
-            return {
-                "kind": kind,
-                "target": robot.q[robot.n_base_q :].tolist(),
-                "gains": {"kp": 1.0, "kd": 2.0, "k": 1.0},
-            }
-        if kind == "pointing":
-            return {
-                "kind": kind,
-                "frame": frame,
-                "direction": ee.rotation[:, 2].tolist(),
-                "half_angle_deg": 20.0,
-                "gains": {"kp": 5.0, "kd": 2.0, "k": 5.0},
-            }
-        if kind == "manipulability":
-            # the planar robot's measure is the set-based paper's (eq. 13, rows vx, vy, wz)
-            return {
-                "kind": kind,
-                "frame": frame,
-                "measure": "w2" if planar else "w",
-                "rows": [0, 1, 5] if planar else [0, 1, 2],
-                "lower": 0.4 if planar else 0.01,
-            }
-        if kind == "joint_limits":
-            return {"kind": kind}
-        return {
-            "kind": kind,
-            "role": "set-based" if controller.config.level == "velocity" else "equality",
-            "body_repulsion": {"r_max": 1.0, "rho": 0.1, "gamma": 2.0},
-        }
+        here = Here(robot, robot.frame(controller.ee_frame_id), controller.ee_frame, controller.config.level)
+        return KINDS[kind].new_entry(here)

@@ -20,7 +20,8 @@ from numba import njit
 
 from tb_core.collision.obstacles import Obstacles
 from tb_core.controller import Controller, StepReport
-from tb_core.controller.compiled_step import (
+from tb_core.controller.compiled_step import CompiledStep
+from tb_core.controller.layout import (
     C_AVOIDANCE,
     C_FIXED_POINTS,
     C_IN_DIRECTION,
@@ -44,7 +45,6 @@ from tb_core.controller.compiled_step import (
     S_D_MIN_EE,
     S_D_MINIMAL,
     S_MANIPULABILITY,
-    CompiledStep,
 )
 from tb_core.controller.policy import CA_ABOVE_POSITION, CA_BELOW_POSITION, CA_LAST, CA_NONE
 from tb_core.robot.model import RobotModel, point_kinematics
