@@ -3,8 +3,8 @@
 A row (`TaskKind`) names the kind's schema entry (`schema.*Entry`, what a scenario file writes), its live task
 builder (a task of `tb_core.tasks` wrapped as a `StackTask`), its code for the kernel, its row of the compiled
 step's plan, its feed (what the kernel reads of it every step), the entry a viewer's "add task" starts from (live
-edits), and the robots it applies to. The kernel's evaluate stage (`controller.kernel.evaluate`) has a branch per
-kernel code. `tests/core/test_task_kinds.py` checks that every row has each part and every schema kind a row.
+edits), and the robots it applies to. The kernel's evaluate stage (in `compiled_step.stack_kernel`) has a branch
+per kernel code. `tests/core/test_task_kinds.py` checks that every row has each part and every schema kind a row.
 """
 
 from __future__ import annotations

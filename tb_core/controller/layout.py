@@ -2,8 +2,8 @@
 
 The plan is one row per stack entry (`plan_i`, `plan_f`), one per set-based scalar (`sb_i`, `sb_f`) and the
 controller's settings (`ctrl_i`, `ctrl_f`); the step writes what it measured into `out` (offsets kept in `plan_i`
-and `ctrl_i`) and what it decided into `codes`. A leaf: the task kinds' rows (`kinds`), the planner (`plan`), the
-kernel (`kernel`) and the fused simulation step all read it.
+and `ctrl_i`) and what it decided into `codes`. A leaf: the task kinds' rows (`kinds`), the compiled step
+(`compiled_step`), the fused simulation step and the trace layout all read it.
 """
 
 # task kinds and roles, as the kernel numbers them
