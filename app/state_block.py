@@ -32,6 +32,7 @@ import numpy as np
 
 from tb_core.collision.obstacles import MAX_OBSTACLES
 from tb_core.controller.report import TaskReport
+from tb_core.scenario.schema import MAX_DISTANCES
 from tb_core.scenario.simulation import Simulation, Status
 
 # Capacities of a block: every scenario fits (the largest robot has 9 joints; a live stack has at most 8 tasks, a
@@ -39,6 +40,7 @@ from tb_core.scenario.simulation import Simulation, Status
 MAX_DOF = 32
 MAX_BLOCK_TASKS = 32
 MAX_CONTROL_POINTS = 64
+PAIR_COLUMNS = 8  # a row of Status.pairs
 TEXT_BYTES = 16 << 10  # the step's strings as JSON: order, frozen, tasks' names, obstacle ids, fault, limits
 DOC_BYTES = 256 << 10  # the rare document, pickled (written only when it changes, read once per version)
 READ_TRIES = 1000  # copies a reader tries before it gives up on a writer that never leaves a frame whole
@@ -86,6 +88,7 @@ _ARRAYS: dict[str, tuple[int, tuple[int, ...]]] = {
     "pointing_direction": (3, (3,)),
     "witness": (3, (3,)),
     "witness_obstacle": (3, (3,)),
+    "pairs": (PAIR_COLUMNS * MAX_DISTANCES, (-1, PAIR_COLUMNS)),  # Status.pairs: distance, scale, two points
     "repulsion": (3, (3,)),
     "base_home": (MAX_DOF, (-1,)),
     "control_points": (3 * MAX_CONTROL_POINTS, (-1, 3)),
@@ -552,6 +555,7 @@ def decode(frame: np.ndarray, doc: dict[str, Any]) -> Snapshot:
         half_angle=_or_none(scalar("half_angle")),
         witness=array("witness"),
         witness_obstacle=array("witness_obstacle"),
+        pairs=array("pairs"),
         repulsion=array("repulsion"),
         control_points=array("control_points"),
         approach_speed=scalar("approach_speed"),

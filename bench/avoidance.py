@@ -1,9 +1,9 @@
 """A sphere driven onto an arm at rest, and the arm folded toward itself: how close each controller lets them come.
 
 `python -m bench.avoidance [--quick] [--json OUT] [--markdown OUT] [--speeds ...] [--arms ...] [--controllers ...]
-[--jobs N] [--distances K]` (issue 21, item 5): headless, the real controllers, no server. `--distances K` sets the
-controllers' `distances` (the nearest pairs they act on, issue 21 item 2) in every run; by default each scenario's
-own (1 for lwr-teleop, 3 for the arm-teleop arms).
+[--jobs N] [--distances K] [--folds N]` (issue 21, item 5): headless, the real controllers, no server.
+`--distances K` sets the controllers' `distances` (the nearest pairs they act on, issue 21 item 2) in every run; by
+default each scenario's own (`tb_core.scenario.arm_teleop.DISTANCES` for the arm-teleop arms, 1 for lwr-teleop).
 
 The scenarios are the ones `tb-demo serve` runs (`lwr-teleop`, and `panda-teleop` / `ur5-teleop`, which
 `tb-demo serve --robot panda` loads as `scenarios.load("panda-teleop")`: the `arm-teleop` expansion of its file).
@@ -240,6 +240,7 @@ def run_case(
     direction: Sequence[float],
     speed: float,
     distances: int | None = None,
+    fold_count: int | None = None,
 ) -> dict[str, Any]:
     """One sphere run: the sphere driven from START_DISTANCE along `direction` (a unit vector, away from the
     point) onto the arm's `point` at `speed` m/s, held HOLD; its figures (see the module's docstring). The
@@ -403,9 +404,11 @@ def jobs(
     families: Sequence[str] = tuple(FAMILIES),
     fast_families: Sequence[str] | None = None,
     distances: int | None = None,
+    fold_count: int | None = None,
 ) -> list[tuple[str, tuple[Any, ...]]]:
     """Every run to make, longest first (the slowest speed, then the folds), for the workers to share evenly.
-    `fast_families`: the direction families at the speeds above the slowest (default: `families`)."""
+    `fast_families`: the direction families at the speeds above the slowest (default: `families`); `fold_count`:
+    the first of the FOLD_DIRECTIONS folds (default: all, QUICK_FOLDS when quick)."""
     slowest = min(speeds)
     points = ("elbow", "ee") if quick else POINTS
     out: list[tuple[str, tuple[Any, ...]]] = []
@@ -421,7 +424,7 @@ def jobs(
         if speed == slowest and folds:
             for arm in arms:
                 for controller in controllers:
-                    n = QUICK_FOLDS if quick else FOLD_DIRECTIONS
+                    n = (QUICK_FOLDS if quick else FOLD_DIRECTIONS) if fold_count is None else fold_count
                     out.extend(("fold", (arm, controller, i, distances)) for i in range(n))
     return out
 
@@ -550,6 +553,7 @@ def run(
     families: Sequence[str] = tuple(FAMILIES),
     fast_families: Sequence[str] | None = None,
     distances: int | None = None,
+    fold_count: int | None = None,
 ) -> dict[str, Any]:
     """Every run, with a progress bar; the results (runs, folds, summaries, arms' pairs, wall time)."""
     from tqdm import tqdm
@@ -563,6 +567,7 @@ def run(
         families=families,
         fast_families=fast_families,
         distances=distances,
+        fold_count=fold_count,
     )
     t0 = time.perf_counter()
     done: list[dict[str, Any]] = []
@@ -620,6 +625,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--arms", nargs="+", choices=ARMS, default=list(ARMS), help="arm scenarios")
     parser.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=list(CONTROLLERS))
     parser.add_argument("--no-folds", action="store_true", help="leave out the fold runs")
+    parser.add_argument(
+        "--folds",
+        type=int,
+        choices=range(FOLD_DIRECTIONS + 1),
+        metavar="N",
+        help=f"the first N of the {FOLD_DIRECTIONS} fold directions (default: all, {QUICK_FOLDS} with --quick)",
+    )
     parser.add_argument("--jobs", type=int, default=1, help="worker processes")
     parser.add_argument(
         "--distances", type=int, metavar="K", help="the nearest pairs each controller acts on (default: the scenario's)"
@@ -642,6 +654,7 @@ def main(argv: list[str] | None = None) -> int:
         families=args.directions,
         fast_families=args.fast_directions,
         distances=args.distances,
+        fold_count=args.folds,
     )
     table = markdown(results)
     print(table)

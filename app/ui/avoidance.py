@@ -7,6 +7,10 @@ beyond eps2 (nothing), orange within eps2 (the avoidance task is in the stack), 
 it above the EE task). The magenta arrow is the repulsion acceleration at the critical point (eq. 27), its length
 proportional to the magnitude (eq. 23) and capped. The rings lie in the plane of the pair and the world's vertical
 (as near as it goes), so the obstacle point sits in their plane: inside a ring means closer than that distance.
+
+With `distances` k > 1 the avoidance acts on the next nearest pairs within eps2 too (issue 21): each is a thinner
+segment between its witness points, orange within eps2 and red within eps1, by the distance the controller compares
+with them (scale * d: a self pair near at rest has thresholds of its own).
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ REPULSION_DIRECTION_ONLY = 0.1  # m: the arrow's length when the scenario publis
 EPS_STEP = 0.001  # m: the number field's step (app/ui/params_panel.py)
 CLEAR, ACTIVE, CLOSE = (130, 130, 130), (245, 140, 20), (220, 30, 30)  # beyond eps2, within eps2, within eps1
 RING_COLORS = {"eps1": CLOSE, "eps2": ACTIVE}
+OTHER_PAIR_THICKNESS = 0.005  # m: half the critical pair's, so the critical one stands out
 UNIT_CIRCLE = polyline(np.column_stack((np.cos(s := np.linspace(0.0, 2 * np.pi, 65)), np.sin(s), np.zeros(65))))
 # where the text goes, so that none covers another or a handle: the distance beyond the obstacle, on the pair's line
 # (a leader line from the obstacle point), away from the robot and the target gizmo at its hand; each ring's name
@@ -48,6 +53,27 @@ def critical_pair(snap: Snapshot) -> tuple[np.ndarray, np.ndarray] | None:
     if C is None or not 0 <= crit < len(C) or not len(O):
         return None
     return C[crit], O[int(np.argmin(np.linalg.norm(O - C[crit], axis=1)))]
+
+
+def other_pairs(snap: Snapshot, eps: dict[str, float]) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """(robot point, other point, the distance the controller acts on) of each pair beyond the critical one that
+    the avoidance acts on within eps2, nearest first (none with one distance, or without the task's thresholds)."""
+    rows = snap.pairs
+    if rows is None or not eps:
+        return []
+    out = []
+    for row in rows[1:]:
+        acted = float(row[0] * row[1])
+        if acted < eps["eps2"]:
+            out.append((row[2:5], row[5:8], acted))
+    return out
+
+
+def pair_color(distance: float, eps: dict[str, float]) -> tuple[int, int, int]:
+    """What the avoidance does at `distance`: red within eps1, orange within eps2, grey beyond."""
+    if eps and distance < eps["eps1"]:
+        return CLOSE
+    return ACTIVE if eps and distance < eps["eps2"] else CLEAR
 
 
 def ring_frame(robot_point: np.ndarray, obstacle_point: np.ndarray) -> np.ndarray:
@@ -99,6 +125,14 @@ class AvoidanceDrawing:
             "/critical/leader", polyline(np.zeros((2, 3))), colors=CLEAR, thickness=1.0, thickness_units="screen"
         )
         self.distance = scene.add_label("/critical/distance", "", anchor="center-center")
+        # the other pairs the avoidance acts on (k > 1): segments and their witness points, one colour each
+        self.others = scene.add_line_segments(
+            "/pairs", polyline(np.zeros((2, 3))), colors=ACTIVE, thickness=OTHER_PAIR_THICKNESS, visible=False
+        )
+        self.other_ends = scene.add_point_cloud(
+            "/pairs/ends", np.zeros((2, 3)), colors=ACTIVE, point_size=0.02, point_shape="circle"
+        )
+        self._others_drawn: tuple[np.ndarray, list[tuple[int, int, int]]] | None = None
         self.repulsion = scene.add_arrows(
             "/repulsion",
             np.zeros((1, 2, 3)),
@@ -182,6 +216,7 @@ class AvoidanceDrawing:
         task = avoidance_task(snap)
         eps = {} if task is None else {k: float(task[k]) for k in ("eps1", "eps2")}
         self._update_zone(snap, pair if task is not None and task.get("enabled", True) else None, eps)
+        self._update_others(other_pairs(snap, eps) if pair is not None else [], eps)
         if pair is None:
             if self.repulsion.visible:
                 self.repulsion.visible = False
@@ -193,20 +228,40 @@ class AvoidanceDrawing:
         self._drawn = drawn
         self.pair.points = polyline(np.array([c, o]))
         self.ends.points = np.array([c, o])
-        d = float(np.linalg.norm(o - c))
-        color = CLOSE if eps and d < eps["eps1"] else ACTIVE if eps and d < eps["eps2"] else CLEAR
+        color = pair_color(float(np.linalg.norm(o - c)), eps)
         if color != self._color:
             self._color = color
             self.pair.colors = np.tile(np.array(color, dtype=np.uint8), (1, 2, 1))
             self.ends.colors = np.array(color, dtype=np.uint8)
             self.leader.colors = self.pair.colors
-        text = f"{d:.3f} m"
+        text = f"{float(np.linalg.norm(o - c)):.3f} m"
         if self.distance.text != text:
             self.distance.text = text
         at = distance_label_position(snap, c, o)
         self.leader.points = polyline(np.array([o, at]))
         self.distance.position = at
         self._update_repulsion(snap, c, o)
+
+    def _update_others(self, pairs: list[tuple[np.ndarray, np.ndarray, float]], eps: dict[str, float]) -> None:
+        """The other pairs' segments and witness points, sent only when one moved visibly or changed colour."""
+        shown = bool(pairs)
+        if shown != self.others.visible:
+            self.others.visible = shown
+        if not shown:
+            self._others_drawn = None
+            return
+        points = np.array([(c, o) for c, o, _ in pairs], dtype=float)
+        colors = [pair_color(d, eps) for _, _, d in pairs]
+        drawn = self._others_drawn
+        if drawn is not None and drawn[1] == colors and not visibly_different(points, drawn[0]):
+            return
+        self._others_drawn = (points, colors)
+        # one message (the page's frame is atomic): the colours' shape always matches the points'
+        rgb = np.array(colors, dtype=np.uint8)
+        self.others.colors = np.repeat(rgb[:, None, :], 2, axis=1)
+        self.others.points = points
+        self.other_ends.colors = np.repeat(rgb, 2, axis=0)
+        self.other_ends.points = points.reshape(-1, 3)
 
     def _update_repulsion(self, snap: Snapshot, c: np.ndarray, o: np.ndarray) -> None:
         if snap.repulsion is not None:
@@ -248,7 +303,8 @@ class AvoidanceDrawing:
 
     def remove(self) -> None:
         self._clear_zone()
-        for h in (self.zone, self.points, self.pair, self.ends, self.leader, self.distance, self.repulsion):
+        parts = (self.zone, self.points, self.pair, self.ends, self.leader, self.distance, self.repulsion)
+        for h in (*parts, self.other_ends, self.others):
             h.remove()
 
 

@@ -21,6 +21,7 @@ LEGEND = """| drawing | meaning |
 | green ellipsoid | manipulability at the end effector |
 | blue line / red line | end-effector trail / target path |
 | grey / orange / red segment, distance | critical pair: clear / within eps2 (avoiding) / within eps1 |
+| thin orange / red segments | the other pairs the avoidance acts on (distances > 1): within eps2 / eps1 |
 | orange / red ring, arrow (Drag handles) | eps2 / eps1 around the critical point; drag the arrow to change it |
 | magenta arrow | the repulsion pushing the critical point away |
 | black dots | control points |

@@ -735,6 +735,54 @@ def test_an_obstacle_dragged_onto_the_arm_at_rest_keeps_its_distance(journey: Jo
         j.open_folder("Obstacles")
 
 
+def test_every_pair_the_avoidance_acts_on_is_drawn(journey: Journey) -> None:
+    """lwr-teleop with the TPM acting on 3 distances, paused at its start, where two pairs lie within eps2 (its
+    sphere 0 against two links): the page draws the critical pair as before and the other pair as its own segment
+    between the state's witness points, each coloured by its distance (red within eps1, orange within eps2), and the
+    browser logs no error; back at 1 distance the extra segment goes."""
+    from app.ui.avoidance import ACTIVE, CLOSE, pair_color
+
+    j = journey
+    j.scenario("lwr-teleop")
+    since = len(j.console)
+    j.app.session.call("pause")
+    j.app.session.call("set_params", values={"controller": "tpm-paper", "distances": 3})
+    j.app.session.call("step", n=5)
+    entry = next(e for e in j.snap.stack if e["kind"] == "avoidance")
+    eps = {k: float(entry[k]) for k in ("eps1", "eps2")}
+    wait(lambda: j.snap.pairs is not None and len(j.snap.pairs) >= 2, what="two pairs in the state")
+    pairs = np.array(j.snap.pairs)
+    inside = [row for row in pairs if row[0] * row[1] < eps["eps2"]]
+    assert len(inside) >= 2, f"lwr-teleop's start should have two pairs within eps2: {pairs[:, 0]}"
+    drawing = j.app.ui.avoidance
+    others = inside[1:]
+    expected_points = np.array([(row[2:5], row[5:8]) for row in others])
+    expected_colours = {pair_color(row[0] * row[1], eps) for row in others}
+
+    def drawn() -> bool:
+        points = np.asarray(drawing.others.points)
+        return (
+            drawing.others.visible
+            and points.shape == expected_points.shape
+            and np.allclose(points, expected_points, atol=1e-3)
+        )
+
+    wait(drawn, what="the second pair's segment at the state's witness points")
+    colours = {tuple(int(x) for x in c[0]) for c in np.asarray(drawing.others.colors)}
+    assert colours == expected_colours and colours <= {ACTIVE, CLOSE}, colours
+    critical = np.asarray(drawing.pair.points)[0]
+    assert np.allclose(critical, [pairs[0, 2:5], pairs[0, 5:8]], atol=1e-3), "the critical pair as the state says"
+    assert drawing._color == pair_color(float(pairs[0, 0]), eps)
+    ends = np.asarray(drawing.other_ends.points)
+    assert np.allclose(ends, expected_points.reshape(-1, 3), atol=1e-3), "the witness points of the other pairs"
+    time.sleep(1.0)  # the page has had the frames
+    assert not j.problems(since), j.problems(since)
+    j.app.session.call("set_params", values={"distances": 1})
+    j.app.session.call("step", n=1)
+    wait(lambda: not drawing.others.visible, what="the extra segment gone at one distance")
+    j.app.session.call("resume")
+
+
 # ---------------------------------------------------------------------- the console over a session
 def test_controller_and_scenario_switches_log_nothing(journey: Journey) -> None:
     """Controller switches both ways in lwr-teleop's panel (twice, the second pair in quick succession) and scenario
