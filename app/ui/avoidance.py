@@ -228,13 +228,14 @@ class AvoidanceDrawing:
         self._drawn = drawn
         self.pair.points = polyline(np.array([c, o]))
         self.ends.points = np.array([c, o])
-        color = pair_color(float(np.linalg.norm(o - c)), eps)
+        d = float(np.linalg.norm(o - c))
+        color = pair_color(d, eps)
         if color != self._color:
             self._color = color
             self.pair.colors = np.tile(np.array(color, dtype=np.uint8), (1, 2, 1))
             self.ends.colors = np.array(color, dtype=np.uint8)
             self.leader.colors = self.pair.colors
-        text = f"{float(np.linalg.norm(o - c)):.3f} m"
+        text = f"{d:.3f} m"
         if self.distance.text != text:
             self.distance.text = text
         at = distance_label_position(snap, c, o)
