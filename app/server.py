@@ -11,7 +11,6 @@ import io
 import logging
 import os
 import signal
-import socket
 import sys
 import threading
 import time
@@ -26,6 +25,7 @@ from app import stream
 from app.access import WILDCARD_HOSTS, AccessPolicy, is_loopback
 from app.api import create_app
 from app.limits import MAX_FRAME
+from app.ports import free_port
 from app.session import Mode, Session
 from app.transport import return_big_blocks
 from app.ui import UI
@@ -41,13 +41,6 @@ log = logging.getLogger(__name__)
 DEFAULT_MODE: Mode = "process"
 SHUTDOWN_GRACE = 0.5  # s that open connections get to finish when the server stops
 EXIT_DEADLINE = 1.6  # s after a shutdown signal at which the process ends, whatever is still running
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A port that was free a moment ago (for viser's internal port and for tests)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
 
 
 class App:

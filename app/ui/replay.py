@@ -31,6 +31,7 @@ import msgspec
 import numpy as np
 import viser
 
+from app.ports import free_port
 from app.session import SessionError
 from app.state_block import Snapshot
 from app.ui.deadband import place
@@ -121,8 +122,6 @@ class SceneRecorder:
     toggle (`LiveRecording`). Not thread-safe: one thread feeds it (it waits on viser's loop, never runs on it)."""
 
     def __init__(self, first: Snapshot) -> None:
-        from app.server import free_port  # here: app.server builds the page, whose Record panel imports this module
-
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints its address: no one is to open it
             self.server = viser.ViserServer("127.0.0.1", free_port(), verbose=False)
         self.loop = ViserLoop(self.server)  # every write to viser on its own loop, as the page's
