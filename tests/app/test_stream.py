@@ -3,6 +3,7 @@ back at the asked rate, bad messages are refused without closing, and the exampl
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -43,22 +44,27 @@ def states(ws: websockets.sync.client.ClientConnection, until: float) -> Iterato
 
 def test_a_burst_of_targets_ends_on_the_newest(lwr: App) -> None:
     """500 targets sent back to back: the states' seq never goes back, and the loop ends on the last target sent,
-    which the state then shows; state messages come at about the asked 50 per second."""
+    which the state then shows; state messages then come at about the asked 50 per second (10 to 65 in a second)."""
     with websockets.sync.client.connect(ws_url(lwr)) as ws:
         ws.send(json.dumps({"rate": 50}))
         for seq in range(500):
             ws.send(json.dumps({"seq": seq, "position": [0.3 + 0.0002 * seq, 0.4, 0.3], "direction": [1, 0, 0]}))
-        seen, t0 = [], time.monotonic()
+        seen = []
         for msg in states(ws, time.monotonic() + 10.0):
             assert msg["type"] == "state", msg
             seen.append(msg)
             if msg["seq"] == 499 and len(seen) >= 25:
                 break
-        elapsed = time.monotonic() - t0
+        # the rate, over a second of fresh states: those sent while the burst went out wait in the socket's buffer
+        # and are read all at once, whatever the rate they were sent at
+        with contextlib.suppress(TimeoutError):
+            while True:
+                ws.recv(timeout=0)  # what is buffered now, without waiting
+        fresh = sum(1 for _ in states(ws, time.monotonic() + 1.0))
     seqs = [m["seq"] for m in seen if m["seq"] is not None]
     assert seqs == sorted(seqs) and seqs[-1] == 499, seqs
     assert seen[-1]["target_position"] == pytest.approx([0.3 + 0.0002 * 499, 0.4, 0.3])
-    assert 25 / elapsed < 50 * 1.3, "states faster than asked"
+    assert 10 <= fresh < 50 * 1.3, f"{fresh} states in a second, 50 asked"
 
 
 def test_bad_messages_are_refused_and_the_stream_goes_on(lwr: App) -> None:

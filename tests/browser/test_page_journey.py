@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 from support.browser import browser_context, drag_target_along_x, project_to_page, wait
 
 from app.server import App, free_port
@@ -56,8 +57,17 @@ class Journey:
         self.shown(name)
 
     def choose(self, box: str, option: str) -> None:
-        self.page.get_by_role("combobox", name=box, exact=True).click()
-        self.page.get_by_role("option", name=option, exact=True).click()
+        """Pick `option` in the dropdown `box`. A list that closes before the click (the panel rebuilt as the choice
+        before took effect, seen in a full run) is opened again, as a person would, up to twice."""
+        for attempt in range(3):
+            self.page.get_by_role("combobox", name=box, exact=True).click()
+            try:
+                self.page.get_by_role("option", name=option, exact=True).click(timeout=20_000)
+                return
+            except PlaywrightTimeoutError:
+                if attempt == 2:
+                    raise
+                self.page.keyboard.press("Escape")  # a list still open, if it is, closes
 
     def slider(self, label: str) -> Any:
         """The thumb of the slider `label` names: viser gives the thumb no accessible name, its label names the
