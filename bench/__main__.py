@@ -1,5 +1,5 @@
 """python -m bench [--quick] [--json PATH] [--only FAMILY ...]: step costs, srmtp against Pink, headless runs,
-the live loop with browsers watching, what a page shows and receives.
+the live loop with browsers watching, the API's and the stream's rates, capacity, what a page shows and receives.
 
 Every figure is a median over many steps after a warm-up, with its p99; the compared controllers run interleaved
 in one process. The table shows each figure against its target; the benchmark never fails on a missed target.
@@ -19,7 +19,7 @@ from bench import report, runs, steps
 
 log = logging.getLogger("bench")
 
-FAMILIES = ("steps", "pink", "runs", "live", "load", "capacity", "page")
+FAMILIES = ("steps", "pink", "runs", "live", "load", "stream", "capacity", "page")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -44,10 +44,18 @@ def main(argv: list[str] | None = None) -> int:
         from bench import loop_jitter  # needs Debian's chromium and playwright (the test set-up installs both)
 
         results["live"] = loop_jitter.run(args.quick)
+        if "lwr-teleop" in results:  # the live step against the lock-step one, same run (issue 22's 1.5x)
+            results["live"]["step_over_lockstep"] = (
+                results["live"]["step_us_p50"] / results["lwr-teleop"]["step_us_median"]
+            )
     if "load" in args.only:
         from bench import load
 
         results["load"] = load.run(args.quick)
+    if "stream" in args.only:
+        from bench import stream_latency
+
+        results["stream"] = stream_latency.run(args.quick)
     if "capacity" in args.only:
         from bench import capacity  # with pages: Debian's chromium and playwright, as `live`
 

@@ -53,8 +53,7 @@ FLAGS = [
 STATUS_T = re.compile(r"· t = ([0-9.]+) s ·")
 # the EE frame as the page's three.js scene holds it (viser's client exposes its scene's nodes by name)
 EE_SHOWN = (
-    "() => { const n = window.__viserMutable?.current?.nodeRefFromName?.['/ee'];"
-    " return n ? n.position.toArray() : null; }"
+    "() => { const n = window.__viserMutable?.nodeRefFromName?.['/ee']; return n ? n.position.toArray() : null; }"
 )
 CIRCLE_CENTER = np.array([0.4, 0.3, 0.4])  # the moving target (bench/load.py's circle), m
 CIRCLE_RADIUS = 0.1  # m

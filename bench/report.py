@@ -67,17 +67,23 @@ class Target:
         return value <= self.limit if self.upper else value >= self.limit
 
 
-# the compiled-step issue's targets, for this 2-core machine when it is quiet
+# the live-path issue's targets (issue 22), for this 2-core machine when it is quiet
 TARGETS = (
     Target("lwr-ellipse step median", ("lwr-ellipse", "step_us_median"), 20.0, "us"),
     Target("lwr-ellipse step p99", ("lwr-ellipse", "step_us_p99"), 60.0, "us"),
-    Target("usm-case4 step median", ("usm-case4", "step_us_median"), 20.0, "us"),
-    Target("lwr-teleop step median", ("lwr-teleop", "step_us_median"), 40.0, "us"),
-    Target("pink / srmtp step time", ("pink", "ratio"), 5.0, "x", upper=False),
+    Target("usm-case4 step median", ("usm-case4", "step_us_median"), 25.0, "us"),
+    Target("lwr-teleop step median", ("lwr-teleop", "step_us_median"), 45.0, "us"),
+    Target("pink / srmtp step time", ("pink", "ratio"), 3.5, "x", upper=False),
     Target("srmtp / pink EE error max", ("pink", "err_max_ratio"), 1.0, "x"),
     Target("tb-demo run lwr-ellipse wall", ("runs", "lwr-ellipse", "wall_s"), 2.0, "s"),
     Target("live lwr-teleop overruns (3 browsers)", ("live", "overrun_fraction"), 0.005, ""),
     Target("live lwr-teleop period error p99", ("live", "period_error_us_p99"), 300.0, "us"),
+    Target("live step p50 / lock-step median", ("live", "step_over_lockstep"), 1.5, "x"),
+    Target("capacity at 1 kHz, no pages", ("capacity", "without_pages", "capacity"), 10.0, "sessions", upper=False),
+    Target("capacity at 1 kHz, 3 pages", ("capacity", "with_3_pages", "capacity"), 6.0, "sessions", upper=False),
+    Target("PUT /api/target, one client", ("load", "put_target_max", "requests_per_s"), 1000.0, "req/s", upper=False),
+    Target("PUT /api/target p99", ("load", "put_target_max", "p99_ms"), 10.0, "ms"),
+    Target("/api/stream target age p99", ("stream", "lag_ms_p99"), 5.0, "ms"),
     # issue 22, item 5: what a page shows and receives (bench/page_lag.py)
     Target("page robot pose age median (1 page)", ("page_lag", "pose_age_ms_p50_1"), 60.0, "ms"),
     Target("page robot pose age median (3 pages)", ("page_lag", "pose_age_ms_p50_3"), 150.0, "ms"),

@@ -87,17 +87,28 @@ def overruns_during(port: int, run: Any) -> tuple[float, Any]:
     return 100.0 * (over1 - over0) / max(1, steps1 - steps0), result
 
 
+def measure(scenario: str, seconds: float, rate: float, root: str = ".") -> dict[str, Any]:
+    """The target's lag while streaming at `rate`, and the loop's overrun rate idle and while streaming."""
+    with served(scenario, root) as (_, port):
+        idle, _ = overruns_during(port, lambda: time.sleep(min(seconds, 10.0)))
+        streaming, figures = overruns_during(port, lambda: stream(port, seconds, rate))
+    return figures | {"overrun_pct_idle": idle, "overrun_pct_streaming": streaming, "scenario": scenario}
+
+
+def run(quick: bool) -> dict[str, Any]:
+    """The bench's `stream` figures: 1000 targets a second over /api/stream for 5 s when quick, 20 else."""
+    return measure("lwr-teleop", 5.0 if quick else 20.0, 1000.0)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--rate", type=float, default=1000.0, help="targets per second")
     parser.add_argument("--scenario", default="lwr-teleop")
+    parser.add_argument("--root", default=".", help="the checkout whose server to run (default: this one)")
     parser.add_argument("--json", help="write the figures here too")
     args = parser.parse_args(argv)
-    with served(args.scenario) as (_, port):
-        idle, _ = overruns_during(port, lambda: time.sleep(min(args.seconds, 10.0)))
-        streaming, figures = overruns_during(port, lambda: stream(port, args.seconds, args.rate))
-    figures |= {"overrun_pct_idle": idle, "overrun_pct_streaming": streaming, "scenario": args.scenario}
+    figures = measure(args.scenario, args.seconds, args.rate, args.root)
     print("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in figures.items()))
     if args.json:
         with open(args.json, "w") as f:
