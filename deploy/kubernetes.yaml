@@ -46,11 +46,12 @@ spec:
             - name: http
               containerPort: 8080
           # two cores a replica for two seats: bench/capacity.py measured two teleoperated sessions at 0.2-0.3 %
-          # overrun steps each on two cores, three at 1-1.3 % (README, "Capacity")
+          # overrun steps each on two cores, three at 1-1.3 % (README, "Capacity"); memory as measured by the same
+          # bench on 2026-12-24: 808 MiB PSS with two lwr-teleop sessions open (445 idle, about 31 more a session)
           resources:
             requests:
               cpu: "2"
-              memory: 1536Mi
+              memory: 1Gi
             limits:
               cpu: "2"
               memory: 3Gi
