@@ -59,6 +59,7 @@ CIRCLE_CENTER = np.array([0.4, 0.3, 0.4])  # the moving target (bench/load.py's 
 CIRCLE_RADIUS = 0.1  # m
 CIRCLE_PERIOD = 4.0  # s: the EE moves at about 0.15 m/s
 TARGET_HZ = 20.0
+REST_SPEED = 1e-3  # rad/s: below it on every joint the arm is at rest
 HISTORY_HZ = 50.0
 MATCH_WINDOW = 2.0  # s of the server's EE history searched for a shown pose (less than a turn of the circle)
 MATCH_TOLERANCE = 0.003  # m: a shown pose further than this from the history's path is not matched
@@ -312,6 +313,7 @@ def measure_wire(
                 while len(clients) < count:
                     clients.append(WireClient(url))
                 time.sleep(3.0)  # the scene's backlog
+                wait_at_rest(url)
                 before = [c.bytes for c in clients]
                 time.sleep(seconds)
                 result["rest_kB_s"][count] = [
@@ -358,6 +360,18 @@ def serve(scenario: str, port: int, app_dir: Path, output: IO[bytes]) -> subproc
         stdout=output,
         stderr=output,
     )
+
+
+def wait_at_rest(url: str, timeout: float = 60.0) -> None:
+    """Until the arm is still (every joint below REST_SPEED): after a start or a target move it settles first, and
+    what a page is sent meanwhile is not what it is sent at rest."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        qdot = httpx.get(url + "api/state", timeout=5.0).json()["qdot"]
+        if max(abs(v) for v in qdot) < REST_SPEED:
+            return
+        time.sleep(0.5)
+    log.warning("the arm did not come to rest within %.0f s: the rest figures include its motion", timeout)
 
 
 def wait_healthy(url: str, process: subprocess.Popen[bytes], output: IO[bytes]) -> None:
