@@ -19,7 +19,9 @@ from app.ui.commands import Commands
 PAPER_CASES = {"case 1": (False, False), "case 2": (False, True), "case 3": (True, False), "case 4": (True, True)}
 ROLES = ("equality", "set-based", "inequality")
 UNMEASURED = "—"
-ERROR_FLOOR = 1e-9  # below it a task's error is the solver's rounding (1e-12 and less for a reached position)
+# below it an error is nothing a person sees: a tenth of a millimetre, or of a milliradian (the page's deadband);
+# the trace keeps every digit
+ERROR_FLOOR = 1e-4
 UNMEASURED_NOTE = (
     f"{UNMEASURED} no error to show: the task was not evaluated in the last step, or it has no error of its own "
     "(avoidance as an equality task is a push away from the obstacle, with no value to reach)"
@@ -27,9 +29,9 @@ UNMEASURED_NOTE = (
 
 
 def error_cell(error: float) -> str:
-    """A task's error as the table shows it: two significant digits, and below ERROR_FLOOR the solver's rounding,
-    not an error. Digits past those change every step with the arm at rest, and each change resends the table to
-    every page (at 10 Hz, 5 kB/s of a page's 20 kB/s at rest). The controller reports NaN for a task it did not
+    """A task's error as the table shows it: two significant digits, and below ERROR_FLOOR as below it. Digits past
+    those change every step with the arm at rest, and each change resends the table to every page (at 10 Hz, 5
+    kB/s of a page's 20 kB/s at rest). The controller reports NaN for a task it did not
     evaluate, and for the avoidance as an equality task (a repulsion, with no error of its own): "nan" there reads
     as a fault."""
     if not math.isfinite(error):
