@@ -45,18 +45,11 @@ from pydantic import Strict as StrictType
 
 from app import viser_proxy, visitor_routes
 from app.access import MAX_BODY, AccessMiddleware, AccessPolicy
-from app.session import (
-    LONG_COMMAND_TIMEOUT,
-    MAX_STEP_RATE,
-    MAX_TASKS,
-    SPEED_RANGE,
-    Applied,
-    LoopHealth,
-    Session,
-    SessionError,
-    Snapshot,
-    max_speed,
-)
+from app.loop.liveness import LONG_COMMAND_TIMEOUT, LoopHealth
+from app.loop.loop import MAX_STEP_RATE, MAX_TASKS, SPEED_RANGE, max_speed
+from app.session import Session
+from app.state_block import Snapshot
+from app.transport import Applied, SessionError
 from app.viser_proxy import VISER_INDEX
 from app.visitors import SeatsTakenError, Visitors, VisitorSession, listed_watch_path, visit_path, watch_path
 from tb_core.collision.obstacles import MAX_OBSTACLES, MAX_RADIUS

@@ -1,13 +1,13 @@
 """Many sessions' loops in one process, stepped by one schedule: no thread per loop, no interpreter shared by loops.
 
-A visitor's session is a `_Loop` (app/session.py) like the shared one, but a process per visitor would spend a core's
+A visitor's session is a `Loop` (app/loop/loop.py) like the shared one, but a process per visitor would spend a core's
 worth of memory and scheduling on each; here a host process (one per core) runs several sessions in one schedule:
 every turn applies each session's commands at its step boundary and steps each session that is due, at its own
 period, then sleeps until the next one is due or a command arrives. A step holds the interpreter for its 0.1-0.3 ms
 whichever thread runs it, so threads would only add switches and contention; one schedule adds neither, and the
 step's cost alone sets how many sessions fit.
 
-A session whose step faults is held by its loop as any loop's (`_Loop._step_once`); one whose loop raises outside a
+A session whose step faults is held by its loop as any loop's (`Loop._step_once`); one whose loop raises outside a
 step (a bug) is dropped from the schedule, its commands refused, and its neighbours go on. A scenario is built (the
 slow part of opening a session: files, models, compiled kernels) in a thread of its own, at normal priority, so that
 the schedule keeps stepping the others meanwhile.
@@ -25,15 +25,16 @@ import contextlib
 import logging
 import os
 import queue
-import signal
 import threading
 import time
 from multiprocessing.connection import Connection
 from typing import Any
 
-from app.session import HEARTBEAT, _Loop, raise_priority
+from app.loop.liveness import HEARTBEAT
+from app.loop.loop import Loop
+from app.loop.process import child_pipe, serve_then_exit
 from app.state_block import Busy, StateBlock
-from app.transport import ChildPipe, Command, SessionError, return_big_blocks
+from app.transport import ChildPipe, Command, SessionError
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +45,7 @@ IDLE_WAIT = 0.05  # s the schedule waits for a command when no session is due so
 class _Hosted:
     """One session in the schedule: its loop, the commands waiting for its next step boundary, its heartbeat."""
 
-    def __init__(self, session_id: str, loop: _Loop, block: StateBlock) -> None:
+    def __init__(self, session_id: str, loop: Loop, block: StateBlock) -> None:
         self.session_id = session_id
         self.loop = loop
         self.block = block
@@ -58,7 +59,7 @@ class _Hosted:
             loop.handle(self.inbox.popleft(), reply)
         if loop.paused:
             if now >= self.beat_at:  # a paused loop is alive too, and health can tell it from a stopped one
-                loop._publish()
+                loop.publish()
                 self.beat_at = now + HEARTBEAT
             loop.hold()
             return self.beat_at
@@ -67,7 +68,7 @@ class _Hosted:
         return loop.next_t
 
     def close(self) -> None:
-        self.loop._acknowledge()
+        self.loop.acknowledge()
         self.block.close()  # unmapped here; the server, which created it, unlinks it
 
 
@@ -77,7 +78,7 @@ def _build(session_id: str, scenario: str, block: StateBlock, test_hooks: bool, 
     with contextlib.suppress(OSError, AttributeError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # this thread only, on Linux
     try:
-        built.put((session_id, _Loop(scenario, block, test_hooks)))
+        built.put((session_id, Loop(scenario, block, test_hooks)))
     except Exception as exc:  # a bad scenario: the opener gets the error, the host goes on
         built.put((session_id, exc if isinstance(exc, ValueError) else ValueError(f"{type(exc).__name__}: {exc}")))
 
@@ -90,7 +91,7 @@ class _Schedule:
         self.test_hooks = test_hooks
         self.hosted: dict[str, _Hosted] = {}
         self.opening: dict[str, tuple[Any, StateBlock]] = {}  # session id -> (the opener's token, its block)
-        self.built: queue.SimpleQueue[tuple[str, _Loop | Exception]] = queue.SimpleQueue()
+        self.built: queue.SimpleQueue[tuple[str, Loop | Exception]] = queue.SimpleQueue()
 
     def route(self, item: Command) -> bool:
         """Take one message from the server; False once it says stop."""
@@ -186,20 +187,14 @@ class _Schedule:
 def host_main(conn: Connection, test_hooks: bool, realtime: bool) -> None:
     """Body of a host process (the target of `ProcessTransport`): open, step and close sessions in one schedule
     until the server says stop or goes."""
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server stops its hosts with a "stop" command
-    return_big_blocks()
-    pipe = ChildPipe(conn)
+    pipe = child_pipe(conn)
     if pipe.wait_start() is None:
         pipe.stopped()
         return
-    if realtime:
-        log.info("session host priority: %s", raise_priority())  # the schedule's thread: every session's steps
     schedule = _Schedule(pipe, test_hooks)
-    schedule.run()
-    schedule.stop()
-    pipe.stopped()
-    logging.shutdown()
-    with contextlib.suppress(Exception):
-        conn.close()
-    os._exit(0)  # nothing left to save: skip the interpreter's teardown (numba, pinocchio)
+
+    def serve() -> None:
+        schedule.run()
+        schedule.stop()
+
+    serve_then_exit(conn, pipe, serve, "session host", realtime)  # its priority: every session's steps

@@ -36,7 +36,10 @@ from pydantic import Field, ValidationError
 
 from app.api import Coordinate, TargetIn, json_safe, target_command
 from app.limits import SESSION_ENDED, STREAM_BURST, STREAM_MAX_MESSAGE, STREAM_RATE, TOO_BIG, TokenBucket
-from app.session import RateLimitedLog, Session, SessionError, Snapshot
+from app.rate_limited_log import RateLimitedLog
+from app.session import Session
+from app.state_block import Snapshot
+from app.transport import SessionError
 from app.visitors import VisitorSession
 
 log = logging.getLogger(__name__)

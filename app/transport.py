@@ -4,7 +4,7 @@ Both transports carry the same traffic. Commands `(op, kwargs, token)` go to the
 `reply(token, result, error)` (a session command's result is an `Applied`); the state itself never crosses a transport:
 the loop writes it into its state block (app/state_block.py), which readers copy. The caller side is the small
 `Transport` protocol (`send` gives a `Future` for the command's result); the loop side is `receive(timeout)` and
-`reply`, so `_Loop.run` never knows which transport it runs behind. Only the pipe's message format needs both ends, so
+`reply`, so `Loop.run` never knows which transport it runs behind. Only the pipe's message format needs both ends, so
 both live here.
 """
 
@@ -349,7 +349,7 @@ class ProcessTransport:
 
 
 class ChildPipe:
-    """The loop's end of `ProcessTransport`'s pipe, in the child: `receive` and `reply` for `_Loop`."""
+    """The loop's end of `ProcessTransport`'s pipe, in the child: `receive` and `reply` for `Loop`."""
 
     def __init__(self, conn: Connection) -> None:
         self._conn = conn

@@ -19,7 +19,7 @@ from fastapi.responses import HTMLResponse
 from websockets.asyncio.client import ClientConnection
 
 from app.limits import PAGE_BURST, PAGE_RATE, POLICY, TokenBucket
-from app.session import RateLimitedLog
+from app.rate_limited_log import RateLimitedLog
 
 log = logging.getLogger(__name__)
 

@@ -15,7 +15,7 @@ import urllib.parse
 from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
-from app.session import SessionError
+from app.transport import SessionError
 from app.viser_proxy import forward_to_viser
 from app.visitors import JOIN, VISIT, WATCH, SeatsTakenError, Visitors, visit_path
 from tb_core.scenario import files as scenarios

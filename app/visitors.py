@@ -22,21 +22,10 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from app.host import CLOSE, OPEN, SESSION, host_main
-from app.session import (
-    REFUSAL_GRACE,
-    START_TIMEOUT,
-    STREAM_TARGET,
-    STUCK_AFTER,
-    SUPERVISE_PERIOD,
-    Fault,
-    LoopHealth,
-    SessionError,
-    Snapshot,
-    busy_text,
-    staleness,
-)
-from app.state_block import StateBlock, StateReader
-from app.transport import Applied, ProcessTransport
+from app.loop.liveness import START_TIMEOUT, STUCK_AFTER, SUPERVISE_PERIOD, LoopHealth, busy_text, staleness
+from app.session_like import SessionLike, command_with_deadline
+from app.state_block import Fault, Snapshot, StateBlock, StateReader
+from app.transport import Applied, ProcessTransport, SessionError
 
 log = logging.getLogger(__name__)
 
@@ -124,8 +113,8 @@ class Watchable:
     path: str
 
 
-class VisitorSession:
-    """One visitor's session: the `Session` interface (call, stream_target, snapshot, health) over its host.
+class VisitorSession(SessionLike):
+    """One visitor's session: the `SessionLike` interface (commands, targets, snapshot, health) over its host.
 
     Two keys reach it: `id` drives it (its owner's page and API routes), `viewer_key` only watches it (the page a
     "share" link opens), unless the owner lets viewers drive. A third, `listed_key`, exists only while its owner
@@ -165,11 +154,7 @@ class VisitorSession:
         self.running = False  # its loop runs in its host (False while it is opened or reopened)
         self.closed = False
 
-    # ------------------------------------------------------------------ the Session interface
-    def call(self, op: str, timeout: float | None = None, **kwargs: Any) -> Any:
-        """`command(...).value`, as `Session.call`."""
-        return self.command(op, timeout, **kwargs).value
-
+    # ------------------------------------------------------------------ the SessionLike interface
     def command(self, op: str, timeout: float | None = None, **kwargs: Any) -> Applied:
         """As `Session.command`: the loop's result and the step it took effect at, ValueError if it rejected the
         command, SessionError if it did not answer in time (the command is then refused by the loop, never applied
@@ -180,24 +165,11 @@ class VisitorSession:
     def send_command(self, op: str, timeout: float | None, kwargs: dict[str, Any]) -> Applied:
         """As `command`, without counting as activity (a watcher's page: app/ui/visitor_pages.py)."""
         timeout = self.timeout if timeout is None else timeout
-        fut = self._host.send(self.id, op, kwargs, time.monotonic() + timeout)
-        try:
-            return fut.result(timeout=timeout + REFUSAL_GRACE)  # type: ignore[no-any-return]
-        except FutureTimeout:
-            fut.cancel()
-            raise SessionError(f"the loop did not answer {op!r} within {timeout} s; it will not be applied") from None
+        return command_with_deadline(lambda deadline: self._host.send(self.id, op, kwargs, deadline), op, timeout)
 
-    def stream_target(
-        self,
-        position: list[float],
-        heading: float | None = None,
-        direction: list[float] | None = None,
-        seq: int | None = None,
-    ) -> None:
+    def post_latest(self, op: str, kwargs: dict[str, Any]) -> None:
         self.touch()
-        self._host.post_latest(
-            self.id, STREAM_TARGET, {"position": position, "heading": heading, "direction": direction, "seq": seq}
-        )
+        self._host.post_latest(self.id, op, kwargs)
 
     @property
     def snapshot(self) -> Snapshot:

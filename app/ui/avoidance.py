@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import viser
 
-from app.session import Snapshot
+from app.state_block import Snapshot
 from app.ui.commands import Commands
 from app.ui.deadband import place, set_points, visibly_different
 from app.ui.geometry import matrix_to_quat, polyline

@@ -9,7 +9,9 @@ from typing import Any
 
 import viser
 
-from app.session import Session, SessionError, Snapshot
+from app.session_like import SessionLike
+from app.state_block import Snapshot
+from app.transport import SessionError
 from app.ui.viser_loop import ViserLoop
 
 log = logging.getLogger(__name__)
@@ -25,7 +27,7 @@ class Commands:
     """Sends commands to the session from the widgets' callbacks (viser runs them in a thread pool); a page that
     may not drive (a viewer's, `may_drive` False) sends none and tells its browser why."""
 
-    def __init__(self, session: Session, viser_loop: ViserLoop, may_drive: Callable[[], bool] = always) -> None:
+    def __init__(self, session: SessionLike, viser_loop: ViserLoop, may_drive: Callable[[], bool] = always) -> None:
         self.session = session
         self.viser_loop = viser_loop
         self.may_drive = may_drive

@@ -15,7 +15,7 @@ import pinocchio as pin
 import trimesh
 import viser
 
-from app.session import Snapshot
+from app.state_block import Snapshot
 from app.ui.commands import Commands
 from app.ui.deadband import place
 from app.ui.geometry import matrix_to_quat, quat_to_matrix, rotation_from_z

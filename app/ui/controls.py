@@ -6,7 +6,8 @@ import logging
 
 import viser
 
-from app.session import SessionError, Snapshot
+from app.state_block import Snapshot
+from app.transport import SessionError
 from app.ui.commands import SLOW_TIMEOUT, Commands
 from tb_core.scenario import files as scenarios
 from tb_core.scenario.files import is_interactive

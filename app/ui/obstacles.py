@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import viser
 
-from app.session import Snapshot
+from app.state_block import Snapshot
 from app.ui.commands import Commands
 
 NEW_OBSTACLE_OFFSET = np.array([0.0, 0.0, 0.25])  # m above the target: near the robot, not on the target

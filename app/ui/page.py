@@ -11,7 +11,8 @@ from typing import Any, Protocol
 
 import viser
 
-from app.session import Session, Snapshot
+from app.session_like import SessionLike
+from app.state_block import Snapshot
 from app.ui.avoidance import AvoidanceDrawing
 from app.ui.commands import Commands, always
 from app.ui.cone import PointingCone
@@ -58,7 +59,7 @@ class UI:
     def __init__(
         self,
         server: viser.ViserServer,
-        session: Session,
+        session: SessionLike,
         client: viser.ClientHandle | None = None,
         sharing: Sharing | None = None,
     ) -> None:

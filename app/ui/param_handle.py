@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
-from app.session import Snapshot
+from app.state_block import Snapshot
 from app.ui.commands import Commands
 
 

@@ -7,7 +7,7 @@ from typing import Any
 
 import viser
 
-from app.session import Snapshot
+from app.state_block import Snapshot
 from app.ui.commands import Commands
 
 

@@ -22,7 +22,7 @@ import numpy as np
 import viser
 import viser.uplot
 
-from app.session import Snapshot
+from app.state_block import Snapshot
 from app.ui.plot_history import PlotHistory
 
 PLOT_SECONDS = 15.0

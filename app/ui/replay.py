@@ -32,8 +32,8 @@ import numpy as np
 import viser
 
 from app.ports import free_port
-from app.session import SessionError
 from app.state_block import Snapshot
+from app.transport import SessionError
 from app.ui.deadband import place
 from app.ui.robot_meshes import MeshRobotDrawing
 from app.ui.scene import CAMERA_OFFSET, EEFrame, ManipulabilityDrawing, RobotDrawing, TargetMarker, Trails

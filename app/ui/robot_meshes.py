@@ -25,7 +25,7 @@ import pinocchio as pin
 import trimesh
 import viser
 
-from app.session import Snapshot
+from app.state_block import Snapshot
 from app.ui.deadband import place
 from app.ui.geometry import matrix_to_quat
 from tb_core.collision.link_shapes import LinkShape, collision_shapes

@@ -15,7 +15,7 @@ import pinocchio as pin
 import trimesh
 import viser
 
-from app.session import Snapshot
+from app.state_block import Snapshot
 from app.ui.commands import Commands
 from app.ui.deadband import POSITION_M, place, set_points, visibly_different
 from app.ui.geometry import heading_to_quat, matrix_to_quat, polyline, quat_to_matrix

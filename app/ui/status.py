@@ -9,7 +9,7 @@ import math
 import numpy as np
 import viser
 
-from app.session import Snapshot
+from app.state_block import Snapshot
 from app.ui.avoidance import avoidance_task
 
 AT_TARGET = 0.01  # m: closer than this the end effector counts as at the target

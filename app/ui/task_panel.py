@@ -12,7 +12,7 @@ from typing import Any
 import viser
 
 from app.api import placement_order
-from app.session import Snapshot
+from app.state_block import Snapshot
 from app.ui.commands import Commands
 
 # the swimming manipulator's four cases of the set-based paper: (sigma_a enabled, sigma_b enabled)

@@ -26,8 +26,9 @@ from websockets.exceptions import ConnectionClosed
 
 from app.api import MAX_NAMED, MAX_PARAMS, MAX_STEPS
 from app.limits import MAX_FRAME, SESSION_ENDED, STREAM_MAX_MESSAGE, TOO_BIG
+from app.loop.liveness import STALE_AFTER, STUCK_AFTER
+from app.loop.loop import MAX_TASKS
 from app.server import App, free_port
-from app.session import MAX_TASKS, STALE_AFTER, STUCK_AFTER
 from app.visitors import REAP_PERIOD, VISIT
 
 pytestmark = pytest.mark.server

@@ -293,7 +293,7 @@ def test_declared_bounds_are_422_with_the_documented_body(
 def test_openapi_declares_the_bounds_and_every_status(api: httpx.Client) -> None:
     """The schema states the simulation's bounds (radius, speed) and documents each error status of a command with
     its body's schema: 422 as the string-detail error the server sends, not FastAPI's default."""
-    from app.session import SPEED_RANGE
+    from app.loop.loop import SPEED_RANGE
     from tb_core.collision.obstacles import MAX_RADIUS
 
     doc = api.get("/openapi.json").json()

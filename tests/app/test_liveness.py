@@ -10,8 +10,8 @@ from collections.abc import Iterator
 import httpx
 import pytest
 
+from app.loop.liveness import LONG_COMMAND_TIMEOUT
 from app.server import App, free_port
-from app.session import LONG_COMMAND_TIMEOUT
 from app.ui.status import status_text
 from app.visitors import Visitors
 

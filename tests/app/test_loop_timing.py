@@ -10,17 +10,9 @@ from dataclasses import replace
 
 import pytest
 
-from app.session import (
-    LONG_COMMAND_TIMEOUT,
-    OVER_PERIOD_CLEAR,
-    OVER_PERIOD_MIN_STEPS,
-    STALE_AFTER,
-    STATS_WINDOW,
-    LoopTimer,
-    Session,
-    busy_text,
-    staleness,
-)
+from app.loop.liveness import LONG_COMMAND_TIMEOUT, STALE_AFTER, busy_text, staleness
+from app.loop.timer import OVER_PERIOD_CLEAR, OVER_PERIOD_MIN_STEPS, STATS_WINDOW, LoopTimer
+from app.session import Session
 from app.state_block import Busy
 
 DT = 1e-3  # s, a 1 kHz scenario's step

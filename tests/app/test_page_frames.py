@@ -19,7 +19,8 @@ import websockets.sync.client
 import zstandard
 
 from app.server import free_port
-from app.session import Session, Snapshot
+from app.session import Session
+from app.state_block import Snapshot
 from app.ui.deadband import ANGLE_RAD, POSITION_M
 from app.ui.plot_history import PlotHistory
 from app.ui.scene import RobotDrawing

@@ -12,7 +12,8 @@ import pytest
 import viser
 
 from app.server import free_port
-from app.session import Fault, Session, Snapshot
+from app.session import Session
+from app.state_block import Fault, Snapshot
 from app.ui.commands import Commands
 from app.ui.controls import run_pause_enabled
 from app.ui.params_panel import ParamsPanel

@@ -7,8 +7,10 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from support.snapshots import wait_for
 
-from app.session import Session, SessionError
+from app.session import Session
+from app.transport import SessionError
 
 
 @pytest.fixture
@@ -74,14 +76,14 @@ def test_pause_step_and_speed(usm: Session) -> None:
 def test_fault_never_kills_the_loop(usm: Session) -> None:
     """An exception inside the step holds the safe command (zero velocity), is reported, and reset clears it."""
     usm.call("inject_fault", steps=-1)
-    snap = usm.wait_for(lambda s: s.fault is not None and s.fault.active)
+    snap = wait_for(usm, lambda s: s.fault is not None and s.fault.active)
     t_fault = snap.t
-    held = usm.wait_for(lambda s: s.t > t_fault + 0.1)
+    held = wait_for(usm, lambda s: s.t > t_fault + 0.1)
     assert np.allclose(held.qdot, 0.0)
     assert held.q == pytest.approx(snap.q)  # the robot does not move while held
     usm.call("reset")
     assert usm.snapshot.fault is None
-    usm.wait_for(lambda s: s.t > 0.1 and s.fault is None and np.linalg.norm(s.qdot) > 0)
+    wait_for(usm, lambda s: s.t > 0.1 and s.fault is None and np.linalg.norm(s.qdot) > 0)
 
 
 def test_fault_hook_is_off_unless_asked() -> None:
@@ -116,7 +118,7 @@ def test_headless_scenario_stops_at_its_duration() -> None:
     try:
         session.call("pause")
         session.call("step", timeout=120.0, n=6001 - round(session.snapshot.t / session.snapshot.dt))
-        snap = session.wait_for(lambda s: s.finished, timeout=10.0)
+        snap = wait_for(session, lambda s: s.finished, timeout=10.0)
         assert snap.paused and snap.t >= snap.duration - 1e-9
         session.call("reset")
         assert not session.snapshot.finished
@@ -141,7 +143,7 @@ def test_process_mode_behaves_like_thread_mode() -> None:
         assert session.snapshot.target_position[:2] == pytest.approx([1.0, 2.0])
         with pytest.raises(ValueError, match="finite"):
             session.call("set_target", position=[1.0, np.inf])
-        session.wait_for(lambda s: s.t > 0.2)
+        wait_for(session, lambda s: s.t > 0.2)
     finally:
         session.close()
     with pytest.raises(SessionError):

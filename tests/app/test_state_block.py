@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from support.snapshots import wait_for
 
 from app.session import Session
 from app.state_block import LoopState, LoopStats, StateBlock, StateReader, StateWriter
@@ -164,7 +165,7 @@ def _target_rows(session: Session) -> np.ndarray:
 def test_a_command_is_acknowledged_with_the_step_it_took_effect_at(teleop: Session) -> None:
     """A running loop acknowledges a target with step s: the trace's target is the old one in every row before s
     and the new one from row s on, and the snapshot read once the command returns is of a step after s."""
-    teleop.wait_for(lambda s: s.t > 0.05)
+    wait_for(teleop, lambda s: s.t > 0.05)
     old = teleop.snapshot.target_position.copy()
     new = old + np.array([0.0, 0.05, -0.03])
     applied = teleop.command("set_target", position=new.tolist())
