@@ -34,7 +34,9 @@ from collections.abc import Callable
 from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect
 from pydantic import Field, ValidationError
 
-from app.api import Coordinate, TargetIn, json_safe, target_command
+from app.api.checks import target_command
+from app.api.models import Coordinate, TargetIn
+from app.api.state_document import json_safe
 from app.limits import SESSION_ENDED, STREAM_BURST, STREAM_MAX_MESSAGE, STREAM_RATE, TOO_BIG, TokenBucket
 from app.rate_limited_log import RateLimitedLog
 from app.session import Session

@@ -24,7 +24,7 @@ from support.servers import per_visitor_app
 from support.viser_page import page_socket
 from websockets.exceptions import ConnectionClosed
 
-from app.api import MAX_NAMED, MAX_PARAMS, MAX_STEPS
+from app.api.models import MAX_NAMED, MAX_PARAMS, MAX_STEPS
 from app.limits import MAX_FRAME, SESSION_ENDED, STREAM_MAX_MESSAGE, TOO_BIG
 from app.loop.liveness import STALE_AFTER, STUCK_AFTER
 from app.loop.loop import MAX_TASKS

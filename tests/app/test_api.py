@@ -67,7 +67,7 @@ def test_state_document_is_its_model_and_follows_every_command(api: httpx.Client
     """/api/state is served from one rendering per snapshot: the bytes validate against StateOut and lose nothing
     its rendering keeps; two reads of a paused loop are the same document, and a command's answer is the state
     after the command, never the cached one before it."""
-    from app.api import StateOut
+    from app.api.models import StateOut
 
     api.post("/api/pause")
     first, second = api.get("/api/state"), api.get("/api/state")
@@ -365,7 +365,7 @@ def test_hierarchy_route_gives_the_solved_stack_in_strict_json(api: httpx.Client
     dimension, dofs left never growing down the stack, achievement in [0, 1] or null)."""
     import json
 
-    from app.api import HierarchyOut
+    from app.api.models import HierarchyOut
 
     api.post("/api/pause")
     order = api.get("/api/state").json()["order"]
