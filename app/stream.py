@@ -39,10 +39,11 @@ from app.api.models import Coordinate, TargetIn
 from app.api.state_document import json_safe
 from app.limits import SESSION_ENDED, STREAM_BURST, STREAM_MAX_MESSAGE, STREAM_RATE, TOO_BIG, TokenBucket
 from app.rate_limited_log import RateLimitedLog
-from app.session import Session
+from app.session_like import SessionLike
 from app.state_block import Snapshot
 from app.transport import SessionError
 from app.visitors import VisitorSession
+from tb_core.scenario.schema import describe_errors
 
 log = logging.getLogger(__name__)
 
@@ -82,12 +83,12 @@ def state_message(snap: Snapshot, dropped: int = 0) -> str:
     )
 
 
-def _apply(session: Session, raw: str) -> float | None:
+def _apply(session: SessionLike, raw: str) -> float | None:
     """Act on one message; the new rate if it asks one. ValueError naming the bad field otherwise."""
     try:
         msg = StreamIn.model_validate_json(raw)
     except ValidationError as exc:
-        raise ValueError("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())) from None
+        raise ValueError(describe_errors(exc)) from None
     if msg.position is not None:
         target = TargetIn.model_validate(msg.model_dump(include={"position", "heading", "direction", "orientation"}))
         try:
@@ -116,7 +117,7 @@ async def visitor_stream(ws: WebSocket, session_id: str) -> None:
     await _serve(ws, session)
 
 
-async def _serve(ws: WebSocket, session: Session | VisitorSession) -> None:
+async def _serve(ws: WebSocket, session: SessionLike) -> None:
     await ws.accept()
     rate = asyncio.Event()  # set when the client changes its rate
     period: list[float] = [0.0]  # seconds between state messages (0: none)
@@ -193,9 +194,7 @@ def _closer(ws: WebSocket) -> Callable[[str], None]:
     return close_soon
 
 
-async def _send_states(
-    ws: WebSocket, session: Session | VisitorSession, period: list[float], rate: asyncio.Event
-) -> None:
+async def _send_states(ws: WebSocket, session: SessionLike, period: list[float], rate: asyncio.Event) -> None:
     """State messages every period[0] seconds (none while it is 0), each from the latest snapshot. A state due while
     the previous one is still being written (a reader slower than the rate) is dropped, not queued."""
     last_seq = -1

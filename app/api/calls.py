@@ -12,6 +12,7 @@ from fastapi.responses import JSONResponse
 from app.session_like import SessionLike
 from app.transport import Applied, SessionError
 from app.visitors import Visitors, VisitorSession
+from tb_core.scenario.schema import describe_errors
 
 
 async def get_session(request: Request) -> SessionLike:
@@ -54,6 +55,5 @@ def call(session: SessionLike, op: str, **kwargs: Any) -> Any:
 
 async def validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
     """One readable message that names each bad field, plus the structured errors."""
-    parts = [f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
     errors = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]
-    return JSONResponse({"detail": "; ".join(parts), "errors": errors}, status_code=422)
+    return JSONResponse({"detail": describe_errors(exc.errors()), "errors": errors}, status_code=422)

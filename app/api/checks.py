@@ -16,6 +16,7 @@ from app.state_block import Snapshot
 from tb_core.controller import policy as stack_policy
 from tb_core.scenario import schema as cfg
 from tb_core.scenario.keys import set_path
+from tb_core.scenario.schema import describe_errors, quoted
 
 _TASK_ENTRY: TypeAdapter[Any] = TypeAdapter(cfg.TaskEntry)
 
@@ -30,7 +31,7 @@ def check_params(snap: Snapshot, values: dict[str, Any]) -> None:
     unknown = [key for key in values if key not in snap.params]
     if unknown:  # named once, the list of parameters once: the answer does not grow with the attack
         more = f" and {len(unknown) - MAX_NAMED} more" if len(unknown) > MAX_NAMED else ""
-        named = ", ".join(repr(_short(k)) for k in unknown[:MAX_NAMED])
+        named = ", ".join(quoted(k) for k in unknown[:MAX_NAMED])
         bad.append(f"unknown parameters {named}{more}; parameters are {sorted(snap.params)}")
     for key, value in values.items():
         if key not in snap.params:
@@ -47,16 +48,11 @@ def check_params(snap: Snapshot, values: dict[str, Any]) -> None:
                 set_path(entry, path, value)
                 _TASK_ENTRY.validate_python(entry)
         except ValidationError as exc:
-            bad.append(f"{key}: {exc.errors()[0]['msg']}, got {_short(value)!r}")
+            bad.append(describe_errors(exc, at=key) if field is not None else describe_errors(exc, entry, at=name))
         except ValueError as exc:
-            bad.append(f"{key}: {exc}, got {_short(value)!r}")
+            bad.append(f"{key}: {exc}, got {quoted(value)}")
     if bad:
         raise HTTPException(422, "; ".join(bad))
-
-
-def _short(value: Any, limit: int = 40) -> Any:
-    """A string as an error message quotes it: at most `limit` characters of it."""
-    return value[:limit] + "..." if isinstance(value, str) and len(value) > limit else value
 
 
 def placement_order(snap: Snapshot, placement: dict[str, str]) -> list[str]:

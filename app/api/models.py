@@ -303,9 +303,9 @@ class GhostIn(Strict):
 
 # ---------------------------------------------------------------------- per-visitor sessions
 def _json_bool(value: Any) -> bool:
-    """A JSON true or false only: "yes", 1 or "false" are refused, naming what came."""
+    """A JSON true or false only: "yes", 1 or "false" are refused (the 422 quotes what came)."""
     if not isinstance(value, bool):
-        raise ValueError(f"must be true or false, got {value!r}")
+        raise ValueError("must be true or false")
     return value
 
 

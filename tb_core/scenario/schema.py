@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import (
@@ -503,11 +503,22 @@ class ScenarioConfig(Strict):
         return self
 
 
-def describe_errors(exc: ValidationError, data: Any = None) -> str:
-    """One line per error: the JSON path, the message and the value found there."""
+QUOTED_CHARS = 40  # characters of a string that an error message quotes: its size does not grow with the input
+
+
+def quoted(value: Any) -> str:
+    """`value` as an error message quotes it: repr, a string cut to its first QUOTED_CHARS characters."""
+    if isinstance(value, str) and len(value) > QUOTED_CHARS:
+        value = value[:QUOTED_CHARS] + "..."
+    return repr(value)
+
+
+def describe_errors(errors: ValidationError | Iterable[Mapping[str, Any]], data: Any = None, at: str = "") -> str:
+    """One part per error (of a ValidationError, or its `errors()` as a request's validation gives them), joined by
+    "; ": the JSON path (below `at`, the path of `data` in its document), the message and the value found there."""
     lines = []
-    for err in exc.errors():
-        loc, node, tag_skipped = [], data, False
+    for err in errors.errors() if isinstance(errors, ValidationError) else errors:
+        loc, node, tag_skipped = [at] if at else [], data, False
         for part in err["loc"]:
             # pydantic puts a discriminated union's tag first in a union's path (stack.0.position.gains): no JSON key
             if isinstance(node, Mapping) and node.get("kind") == part and not tag_skipped:
@@ -521,7 +532,7 @@ def describe_errors(exc: ValidationError, data: Any = None) -> str:
                 node = None
         msg = err["msg"].removeprefix("Value error, ")
         got = err.get("input")
-        tail = "" if err["type"] == "missing" or isinstance(got, Mapping | list) else f", got {got!r}"
+        tail = "" if err["type"] == "missing" or isinstance(got, Mapping | list) else f", got {quoted(got)}"
         lines.append(f"{'.'.join(loc)}: {msg}{tail}" if loc else f"{msg}{tail}")
     return "; ".join(lines)
 
