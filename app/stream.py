@@ -31,12 +31,12 @@ import json
 import logging
 from collections.abc import Callable
 
-from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import Field, ValidationError
 
-from app.api.checks import target_command
 from app.api.models import Coordinate, TargetIn
 from app.api.state_document import json_safe
+from app.commands import target_command
 from app.limits import SESSION_ENDED, STREAM_BURST, STREAM_MAX_MESSAGE, STREAM_RATE, TOO_BIG, TokenBucket
 from app.rate_limited_log import RateLimitedLog
 from app.session_like import SessionLike
@@ -91,10 +91,7 @@ def _apply(session: SessionLike, raw: str) -> float | None:
         raise ValueError(describe_errors(exc)) from None
     if msg.position is not None:
         target = TargetIn.model_validate(msg.model_dump(include={"position", "heading", "direction", "orientation"}))
-        try:
-            kwargs = target_command(target, session.snapshot)
-        except HTTPException as exc:
-            raise ValueError(exc.detail) from None
+        kwargs = target_command(session.snapshot, target.position, target.heading, target.direction, target.orientation)
         session.stream_target(**kwargs, seq=msg.seq)
     elif msg.rate is None:
         raise ValueError("a message needs a position (a target) or a rate")

@@ -1,19 +1,19 @@
-"""The checks of a request against the session's state before it reaches the loop: parameters against their
-schema fields, a target's reach and direction, an obstacle's place in the scene."""
+"""The API's own checks of a request against the session's state before it reaches the loop: parameters against
+their schema fields, an obstacle's id; and the command layer's ValueErrors (app/commands.py) as HTTP errors."""
 
 from __future__ import annotations
 
+import contextlib
 import copy
-import math
+from collections.abc import Iterator
 from typing import Annotated, Any
 
 from fastapi import HTTPException
 from pydantic import TypeAdapter, ValidationError
 
-from app.api.models import MAX_NAMED, MAX_PARAMS, SCENE_SCALE, TargetIn
+from app.api.models import MAX_NAMED, MAX_PARAMS
 from app.session_like import SessionLike
 from app.state_block import Snapshot
-from tb_core.controller import policy as stack_policy
 from tb_core.scenario import schema as cfg
 from tb_core.scenario.keys import set_path
 from tb_core.scenario.schema import describe_errors, quoted
@@ -55,44 +55,16 @@ def check_params(snap: Snapshot, values: dict[str, Any]) -> None:
         raise HTTPException(422, "; ".join(bad))
 
 
-def placement_order(snap: Snapshot, placement: dict[str, str]) -> list[str]:
-    """The stack's order after moving set-based tasks high or low (`tb_core.controller.policy.placement_order`)."""
-    return stack_policy.placement_order(
-        [e["name"] for e in snap.stack], {e["name"]: e["role"] for e in snap.stack}, placement
-    )
-
-
-def target_command(body: TargetIn, snap: Snapshot) -> dict[str, Any]:
-    """The `set_target` arguments of a target, or a 422 naming what is out of bounds (also the stream's check)."""
-    position = body.position[:2] if snap.root == "planar" else body.position
-    if math.hypot(*position) > snap.target_range:
-        raise HTTPException(
-            422,
-            f"position: {body.position} is out of reach (> {snap.target_range} m from the base "
-            f"frame's origin in {snap.scenario})",
-        )
-    direction = body.direction
-    if body.orientation is not None:
-        norm = math.hypot(*body.orientation)  # hypot: no overflow of the squares
-        if not 1e-9 < norm < math.inf:
-            raise HTTPException(422, f"orientation: the quaternion's norm must be finite and non-zero, got {norm}")
-        w, x, y, z = (c / norm for c in body.orientation)
-        direction = [2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)]  # R e_z
-    if direction is not None and math.hypot(*direction) < 1e-9:
-        raise HTTPException(422, "direction: must not be the zero vector")
-    return {"position": list(body.position), "heading": body.heading, "direction": direction}
-
-
-def in_scene(snap: Snapshot, position: list[float]) -> None:
-    """A 422 unless an obstacle at `position` lies in the scene: within SCENE_SCALE times the reach of the origin."""
-    bound = SCENE_SCALE * snap.target_range
-    if math.hypot(*position) > bound:
-        raise HTTPException(
-            422, f"position: {position} is outside the scene (> {bound:g} m from the base frame's origin)"
-        )
-
-
 def known_obstacle(session: SessionLike, obstacle_id: str) -> None:
     ids = [str(o.get("id")) for o in session.snapshot.obstacles]
     if obstacle_id not in ids:
         raise HTTPException(404, f"id: unknown obstacle {obstacle_id!r}; obstacles are {ids}")
+
+
+@contextlib.contextmanager
+def refused(status: int = 422) -> Iterator[None]:
+    """A ValueError of the command layer (app/commands.py) inside as an HTTP error of `status`, with its message."""
+    try:
+        yield
+    except ValueError as exc:
+        raise HTTPException(status, str(exc)) from None

@@ -23,6 +23,7 @@ from pydantic import (
 from pydantic import Strict as StrictType
 
 from app.access import MAX_BODY
+from app.commands import SCENE_SCALE
 from app.loop.liveness import LoopHealth
 from app.loop.loop import SPEED_RANGE
 from app.state_block import Fault, LoopStats
@@ -43,7 +44,6 @@ class Strict(BaseModel):
 # (not a numeric string) of at most MAX_COORDINATE metres, an obstacle lies within SCENE_SCALE times the scenario's
 # reach of the base frame's origin, a params body has at most MAX_PARAMS entries, a step command at most MAX_STEPS.
 MAX_COORDINATE = 1000.0
-SCENE_SCALE = 10.0  # an obstacle beyond the arm's reach does nothing, one at 1e308 breaks the geometry
 MAX_PARAMS = 128
 MAX_STEPS = 1000  # a batch of steps holds the loop: 1000 take 0.1-0.3 s
 MAX_NAMED = 10  # unknown parameters named in one 422 (the rest are counted): its size does not grow with the body

@@ -13,7 +13,7 @@ from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import FiniteFloat
 
 from app.api.calls import SessionDep, call, command
-from app.api.checks import check_params, in_scene, known_obstacle, placement_order, target_command
+from app.api.checks import check_params, known_obstacle, refused
 from app.api.models import (
     COMMAND,
     READ,
@@ -37,6 +37,7 @@ from app.api.models import (
     errors,
 )
 from app.api.state_document import json_safe, state
+from app.commands import in_scene, placement_order, target_command
 from app.loop.liveness import LONG_COMMAND_TIMEOUT
 from app.loop.loop import MAX_STEP_RATE, MAX_TASKS, max_speed
 from app.visitors import Visitors
@@ -111,7 +112,9 @@ def switch_scenario(body: ScenarioIn, session: SessionDep) -> Response:
 
 @router.put("/api/target", response_model=StateOut, responses=COMMAND)
 def put_target(body: TargetIn, session: SessionDep) -> Response:
-    return state(session, command(session, "set_target", **target_command(body, session.snapshot)))
+    with refused(422):
+        kwargs = target_command(session.snapshot, body.position, body.heading, body.direction, body.orientation)
+    return state(session, command(session, "set_target", **kwargs))
 
 
 @router.get("/api/obstacles", response_model=list[ObstacleOut], responses=READ)
@@ -123,7 +126,8 @@ def get_obstacles(session: SessionDep) -> list[dict[str, Any]]:
 def post_obstacle(body: ObstacleIn, session: SessionDep) -> dict[str, Any]:
     if len(session.snapshot.obstacles) >= MAX_OBSTACLES:
         raise HTTPException(422, f"obstacles: a scene holds at most {MAX_OBSTACLES}; remove one first")
-    in_scene(session.snapshot, body.position)
+    with refused(422):
+        in_scene(session.snapshot, body.position)
     obstacle_id = call(session, "add_obstacle", position=list(body.position), radius=body.radius)
     return {"id": obstacle_id, "obstacles": json_safe(list(session.snapshot.obstacles))}
 
@@ -132,7 +136,8 @@ def post_obstacle(body: ObstacleIn, session: SessionDep) -> dict[str, Any]:
 def put_obstacle(obstacle_id: str, body: ObstacleMove, session: SessionDep) -> list[dict[str, Any]]:
     known_obstacle(session, obstacle_id)
     if body.position is not None:
-        in_scene(session.snapshot, body.position)
+        with refused(422):
+            in_scene(session.snapshot, body.position)
     call(session, "move_obstacle", id=obstacle_id, position=body.position, radius=body.radius)
     return json_safe(list(session.snapshot.obstacles))
 
@@ -157,10 +162,8 @@ def put_tasks(body: list[dict[str, Any]] | TasksIn, session: SessionDep) -> Any:
     if body.placement:
         if order is not None:
             raise HTTPException(422, "placement: give either order or placement, not both")
-        try:
+        with refused(400):
             order = placement_order(session.snapshot, body.placement)
-        except ValueError as exc:
-            raise HTTPException(400, str(exc)) from None
     return state(session, command(session, "configure_tasks", order=order, enabled=body.enabled))
 
 

@@ -9,6 +9,7 @@ from typing import Any
 
 import viser
 
+from app.commands import target_command
 from app.session_like import SessionLike
 from app.state_block import Snapshot
 from app.transport import SessionError
@@ -61,8 +62,30 @@ class Commands:
                 self.session.call(op, timeout=SLOW_TIMEOUT if op == "scenario" else None, **kwargs)
             return True
         except (ValueError, SessionError) as exc:
-            log.info("UI command %s rejected: %s", op, exc)
-            if client is not None:
-                title, body = f"{op} rejected", str(exc)
-                self.show(lambda: client.add_notification(title=title, body=body, color="red", auto_close_seconds=6.0))
+            self._rejected(client, op, exc)
             return False
+
+    def send_target(
+        self,
+        client: viser.ClientHandle | None,
+        position: list[float],
+        heading: float | None = None,
+        direction: list[float] | None = None,
+    ) -> bool:
+        """`send` a target once the command layer's checks pass (app/commands.py: the API's and the stream's, on the
+        snapshot's reach); a refused one is shown as the loop's rejections are."""
+        if not self.may_drive():
+            return self.send(client, "set_target")  # sends nothing, and tells a viewer why
+        try:
+            kwargs = target_command(self.snapshot, position, heading, direction)
+        except ValueError as exc:
+            self._rejected(client, "set_target", exc)
+            return False
+        return self.send(client, "set_target", **kwargs)
+
+    def _rejected(self, client: viser.ClientHandle | None, op: str, exc: Exception) -> None:
+        """Log a refused command and show why to the browser that asked."""
+        log.info("UI command %s rejected: %s", op, exc)
+        if client is not None:
+            title, body = f"{op} rejected", str(exc)
+            self.show(lambda: client.add_notification(title=title, body=body, color="red", auto_close_seconds=6.0))

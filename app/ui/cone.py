@@ -175,7 +175,7 @@ class PointingCone:
         assert self.turn is not None
         direction = quat_to_matrix(np.asarray(self.turn.wxyz))[:, 2]
         target = np.asarray(self.commands.snapshot.target_position, dtype=float)
-        self.commands.send(event.client, "set_target", position=target.tolist(), direction=direction.tolist())
+        self.commands.send_target(event.client, target.tolist(), direction=direction.tolist())
         if event.phase == "end":
             self._turn_dragging = False
             self._followed = None  # the next frame shows the direction that holds

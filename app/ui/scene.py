@@ -269,14 +269,11 @@ class TargetGizmo:
         pos = np.asarray(self.handle.position, dtype=float)
         if self.commands.snapshot.root == "planar":
             R = quat_to_matrix(np.asarray(self.handle.wxyz))
-            self.commands.send(
-                event.client,
-                "set_target",
-                position=[float(pos[0]), float(pos[1])],
-                heading=float(math.atan2(R[1, 0], R[0, 0])),
+            self.commands.send_target(
+                event.client, [float(pos[0]), float(pos[1])], heading=float(math.atan2(R[1, 0], R[0, 0]))
             )
         else:
-            self.commands.send(event.client, "set_target", position=pos.tolist())
+            self.commands.send_target(event.client, pos.tolist())
         if phase == "end":
             self._dragging = False
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import viser
 
-from app.api.checks import placement_order
+from app.commands import placement_order
 from app.state_block import Snapshot
 from app.ui.commands import Commands
 
