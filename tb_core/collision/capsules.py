@@ -194,22 +194,6 @@ class Obstacle:
         """World end points of the axis, (2, 3): the position twice for anything but a capsule."""
         return self._axis_segment
 
-    # ------------------------------------------------------------------ changes
-    def set_pose(self, position: Sequence[float] | np.ndarray, rotation: np.ndarray | None = None) -> None:
-        """Move the obstacle (rotation None keeps the current one); the fcl object is moved, not rebuilt."""
-        self._position = _vector3(position, "position")
-        if rotation is not None:
-            self._rotation = _rotation(rotation)
-        self._sync_transform()
-
-    def set_radius(self, radius: float) -> None:
-        """New radius of a sphere or capsule; rebuilds the fcl object (fcl shapes cache their bounds)."""
-        if self.kind not in ("sphere", "capsule"):
-            raise ValueError(f"a {self.kind} obstacle has no radius (id {self.id!r})")
-        self._radius = _nonnegative(radius, "radius")
-        self._fcl_object = fcl.CollisionObject(self._make_geometry(), self._transform)
-        self._sync_transform()
-
     def _make_geometry(self) -> fcl.CollisionGeometry:
         if self.kind in _POINT_LIKE:
             return fcl.Sphere(self._radius)
@@ -386,12 +370,6 @@ class DistanceField:
         self._half_length = np.array([0.5 * getattr(body, "length", 0.0) for body in self.bodies], dtype=float)
         self._body_names = tuple(body.name for body in self.bodies)
         self._pairs_stale = True
-
-    @property
-    def body_axes(self) -> tuple[np.ndarray, np.ndarray]:
-        """World start and end points of each body's axis at the last `compute`, (nb, 3) each (a body object's
-        own pose is moved only when an fcl pair needs it)."""
-        return self._start, self._end
 
     # ------------------------------------------------------------------ obstacles
     @property

@@ -55,10 +55,6 @@ class Saturation:
         self.lower = np.array([r[2] for r in rows], dtype=float)
         self.upper = np.array([r[3] for r in rows], dtype=float)
 
-    def position_of(self, q: np.ndarray) -> np.ndarray:
-        """The limited joints' positions in a (pinocchio) configuration."""
-        return q[self.q_index]
-
     def clip(
         self,
         command: np.ndarray,

@@ -11,6 +11,7 @@ import pinocchio as pin
 import pytest
 import trimesh
 from support.models import random_q
+from support.obstacle_edits import body_axes, set_pose, set_radius
 
 from tb_core.collision.capsules import Capsule, ControlPoint, DistanceField, Obstacle, capsules_from_urdf
 from tb_core.collision.repulsion import mean_direction, nearest_direction, repulsion_magnitude, repulsion_vector
@@ -299,12 +300,12 @@ def test_moving_an_obstacle_keeps_its_fcl_object(lwr):
     field = DistanceField([ControlPoint("p", UNIVERSE)], [obstacle])
     fcl_object = obstacle.fcl_object
     assert field.compute(lwr).distance[0, 0] == pytest.approx(0.9, abs=1e-9)
-    obstacle.set_pose((1.5, 0.0, 0.0))
+    set_pose(obstacle, (1.5, 0.0, 0.0))
     assert obstacle.fcl_object is fcl_object
     np.testing.assert_allclose(fcl_object.getTranslation(), (1.5, 0.0, 0.0))
     assert field.compute(lwr).distance[0, 0] == pytest.approx(1.4, abs=1e-9)
     R = pin.utils.rotate("z", np.pi / 4)
-    obstacle.set_pose((1.5, 0.0, 0.0), R)
+    set_pose(obstacle, (1.5, 0.0, 0.0), R)
     assert obstacle.fcl_object is fcl_object
     assert field.compute(lwr).distance[0, 0] == pytest.approx(1.5 - 0.1 * np.sqrt(2), abs=1e-9)
 
@@ -315,8 +316,8 @@ def test_set_radius_changes_the_distance(lwr):
     capsule = Obstacle("capsule", (0.0, 1.0, 0.0), radius=0.1, length=0.2, id="c")
     field = DistanceField([world_capsule("cap", np.zeros(3), np.eye(3), 0.05, 0.2)], [sphere, capsule])
     np.testing.assert_allclose(field.compute(lwr).distance, [[0.85, 0.85]], atol=1e-9)
-    sphere.set_radius(0.3)
-    capsule.set_radius(0.2)
+    set_radius(sphere, 0.3)
+    set_radius(capsule, 0.2)
     np.testing.assert_allclose(field.compute(lwr).distance, [[0.65, 0.75]], atol=1e-12)
 
 
@@ -362,7 +363,7 @@ def test_lwr_upper_arm_spans_dh2_to_dh3():
         robot.update(q)
         field.compute(robot)
         upper_arm.update(robot.data)
-        (start,), (end,) = field.body_axes
+        (start,), (end,) = body_axes(field)
         for a, b in ((start, end), (upper_arm.start, upper_arm.end)):
             np.testing.assert_allclose(a, robot.data.oMf[robot.frame_id("dh2")].translation, atol=1e-12)
             np.testing.assert_allclose(b, robot.data.oMf[robot.frame_id("dh3")].translation, atol=1e-12)
@@ -504,9 +505,9 @@ def test_bad_moves_are_refused():
     """A NaN pose or a negative radius raises ValueError naming it and leaves the obstacle as it was."""
     obstacle = Obstacle("sphere", (1.0, 2.0, 3.0), radius=0.1)
     with pytest.raises(ValueError, match="nan"):
-        obstacle.set_pose((np.nan, 0.0, 0.0))
+        set_pose(obstacle, (np.nan, 0.0, 0.0))
     with pytest.raises(ValueError, match="-1"):
-        obstacle.set_radius(-1)
+        set_radius(obstacle, -1)
     np.testing.assert_array_equal(obstacle.position, (1.0, 2.0, 3.0))
     assert obstacle.radius == 0.1
     with pytest.raises(ValueError, match="radius"):

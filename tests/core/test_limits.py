@@ -32,7 +32,7 @@ def run_within_limits(sim: Simulation, seconds: float) -> float:
     for _ in range(round(seconds / sim.dt)):
         v_before = sim.v.copy()
         sim.step()  # a fault would raise here
-        q = sat.position_of(sim.q_pin())
+        q = sim.q_pin()[sat.q_index]  # the limited joints' positions
         assert np.all(q >= lower) and np.all(q <= upper), f"t={sim.t:.3f}: q {q} outside the URDF's range"
         assert np.all(np.abs(sim.v) <= sat.velocity * (1 + RTOL)), f"t={sim.t:.3f}: qdot {sim.v}"
         qddot = (sim.v - v_before) / sim.dt
