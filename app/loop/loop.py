@@ -279,12 +279,10 @@ class Loop:
         assert kwargs is not None
         seq = kwargs.pop("seq", None)
         try:
-            self.sim.set_target(**kwargs)
+            self._cmd_set_target(**kwargs)
         except ValueError as exc:
             self.teleop_refused.log(str(exc))
             return
-        if self.ghost is not None:
-            self.ghost.set_target(**kwargs)
         self.teleop_seq = seq
 
     def handle(self, item: Command, reply: Reply) -> None:
