@@ -39,7 +39,7 @@ MAX_BODY = 1 << 20  # bytes of a request body (1 MiB)
 MUTATING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 OPEN_PATHS = frozenset({"/api/health"})  # answer without a token (health checks)
 PAGE_PREFIXES = (VISIT, WATCH, JOIN)  # a visitor's page, its owner's and its viewers', and the join link
-SESSION_ROUTES = "/api/sessions/"  # + a session id: that visitor's routes (app/api.py, app/stream.py)
+SESSION_ROUTES = "/api/sessions/"  # + a session id: that visitor's routes (app/api/sessions.py, app/stream.py)
 SECURITY_HEADERS = [
     (b"x-content-type-options", b"nosniff"),
     (b"content-security-policy", b"frame-ancestors 'none'"),

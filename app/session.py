@@ -254,7 +254,7 @@ class Session(SessionLike):
         health = self._health
         raw, seen, shown = self._shown
         if raw is snap and seen is health and shown is not None:
-            return shown  # the same object for the same frame: readers cache by identity (app/api.py)
+            return shown  # the same object for the same frame: readers cache by identity (app/api/state_document.py)
         shown = snap
         if health.last_failure is not None and snap.fault is None:  # the page shows the last restart as a fault
             shown = replace(

@@ -180,7 +180,7 @@ class VisitorSession(SessionLike):
         failure = self.last_failure
         raw, seen, shown = self._shown
         if raw is snap and seen is failure and shown is not None:
-            return shown  # the same object for the same frame: readers cache by identity (app/api.py)
+            return shown  # the same object for the same frame: readers cache by identity (app/api/state_document.py)
         shown = snap
         if failure is not None and snap.fault is None:
             shown = replace(snap, fault=Fault(f"{failure} ({self.restarts} restarts)", snap.t, self.restarts, False))
