@@ -228,6 +228,15 @@ def test_bad_input_is_rejected_and_changes_nothing(
         assert after[key] == before[key], key
 
 
+def test_a_422_quotes_the_bad_value_cut_to_forty_characters(api: httpx.Client) -> None:
+    """A refused value is quoted in the 422's detail after the field it was given for, a long string cut to its first
+    40 characters, whether the request's validation or the parameters' check refuses it."""
+    long = "x" * 1000
+    for path, body in (("/api/params", {"solver": long}), ("/api/target", {"position": [0.1, 0.2], "bogus": long})):
+        detail = api.put(path, json=body).json()["detail"]
+        assert f"got '{'x' * 40}...'" in detail and "x" * 41 not in detail, detail
+
+
 def test_trace_csv_has_the_runner_columns(api: httpx.Client) -> None:
     """GET /api/trace.csv returns the current run's rows with the headless runner's columns."""
     wait_state(api, lambda s: s["t"] > 0.3)
