@@ -1,4 +1,4 @@
-"""What waking up costs a 1 kHz loop: one `lwr-teleop` `_Loop` paced in real time in this process, at the loop
+"""What waking up costs a 1 kHz loop: one `lwr-teleop` `Loop` paced in real time in this process, at the loop
 process's priority, sleeping between steps or spinning the last part of each wait.
 
     python -m bench.loop_wakeup [--seconds 12] [--spin 0 0.0003 0.001] [--publish 0.01]
@@ -16,8 +16,9 @@ import sys
 import time
 from typing import Any
 
-import app.session
-from app.session import _Loop, raise_priority
+import app.loop.loop
+from app.loop.loop import Loop
+from app.loop.process import raise_priority
 from app.state_block import StateBlock
 
 WARMUP_STEPS = 500
@@ -25,8 +26,8 @@ WARMUP_STEPS = 500
 
 def measure(seconds: float, spin: float, publish: float, scenario: str = "lwr-teleop") -> dict[str, Any]:
     """One paced run: the loop's timer figures after `seconds` of real time."""
-    app.session.SNAPSHOT_PERIOD = publish  # read by `paced_step` at each step
-    loop = _Loop(scenario, StateBlock(shared=False))
+    app.loop.loop.SNAPSHOT_PERIOD = publish  # read by `paced_step` at each step
+    loop = Loop(scenario, StateBlock(shared=False))
     for _ in range(WARMUP_STEPS):
         loop.sim.step()
     end = time.perf_counter() + seconds
@@ -62,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=12.0, help="real time per run")
     parser.add_argument("--spin", type=float, nargs="+", default=[0.0, 0.0003, 0.001], help="spin lengths, s")
-    parser.add_argument("--publish", type=float, default=app.session.SNAPSHOT_PERIOD, help="state block period, s")
+    parser.add_argument("--publish", type=float, default=app.loop.loop.SNAPSHOT_PERIOD, help="state block period, s")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     print(f"priority: {raise_priority()}")

@@ -67,7 +67,7 @@ def test_state_document_is_its_model_and_follows_every_command(api: httpx.Client
     """/api/state is served from one rendering per snapshot: the bytes validate against StateOut and lose nothing
     its rendering keeps; two reads of a paused loop are the same document, and a command's answer is the state
     after the command, never the cached one before it."""
-    from app.api import StateOut
+    from app.api.models import StateOut
 
     api.post("/api/pause")
     first, second = api.get("/api/state"), api.get("/api/state")
@@ -228,6 +228,15 @@ def test_bad_input_is_rejected_and_changes_nothing(
         assert after[key] == before[key], key
 
 
+def test_a_422_quotes_the_bad_value_cut_to_forty_characters(api: httpx.Client) -> None:
+    """A refused value is quoted in the 422's detail after the field it was given for, a long string cut to its first
+    40 characters, whether the request's validation or the parameters' check refuses it."""
+    long = "x" * 1000
+    for path, body in (("/api/params", {"solver": long}), ("/api/target", {"position": [0.1, 0.2], "bogus": long})):
+        detail = api.put(path, json=body).json()["detail"]
+        assert f"got '{'x' * 40}...'" in detail and "x" * 41 not in detail, detail
+
+
 def test_trace_csv_has_the_runner_columns(api: httpx.Client) -> None:
     """GET /api/trace.csv returns the current run's rows with the headless runner's columns."""
     wait_state(api, lambda s: s["t"] > 0.3)
@@ -293,7 +302,7 @@ def test_declared_bounds_are_422_with_the_documented_body(
 def test_openapi_declares_the_bounds_and_every_status(api: httpx.Client) -> None:
     """The schema states the simulation's bounds (radius, speed) and documents each error status of a command with
     its body's schema: 422 as the string-detail error the server sends, not FastAPI's default."""
-    from app.session import SPEED_RANGE
+    from app.loop.loop import SPEED_RANGE
     from tb_core.collision.obstacles import MAX_RADIUS
 
     doc = api.get("/openapi.json").json()
@@ -365,7 +374,7 @@ def test_hierarchy_route_gives_the_solved_stack_in_strict_json(api: httpx.Client
     dimension, dofs left never growing down the stack, achievement in [0, 1] or null)."""
     import json
 
-    from app.api import HierarchyOut
+    from app.api.models import HierarchyOut
 
     api.post("/api/pause")
     order = api.get("/api/state").json()["order"]
