@@ -64,6 +64,7 @@ from tb_core.controller.layout import (
     F_REACH_MAX,
     F_REACH_MIN,
     G_BODY,
+    G_BRAKING,
     G_D_EE_ABSENT,
     G_EE,
     G_EPS1,
@@ -152,7 +153,7 @@ from tb_core.controller.policy import AVOIDANCE_SLOT, CA_NONE, POSITION_SLOT, al
 from tb_core.controller.report import StepReport
 from tb_core.controller.stack_tasks import backward_jdot_v_kernel
 from tb_core.robot.model import point_kinematics
-from tb_core.solvers.set_based import SB_COLUMNS, SOLVER_CODES, select_mode_kernel, solve_kernel
+from tb_core.solvers.set_based import SB_COLUMNS, SOLVER_CODES, braking_columns, select_mode_kernel, solve_kernel
 from tb_core.tasks import JointPositionTask, TaskEval
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
 from tb_core.tasks.collision import avoidance_feedforward, relaxed_rows, repulsion_direction
@@ -248,6 +249,8 @@ class CompiledStep:
         )
         f[G_SMOOTHING] = config.smoothing
         c[C_SATURATION] = setup.saturation is not None
+        # the joints' smallest acceleration limit, which the set-based distance tasks brake within (0: no limits)
+        f[G_BRAKING] = 0.0 if setup.saturation is None else float(setup.saturation.acceleration.min())
         avoidance = setup.avoidance
         self.fixed_points: PointProximity | None = None
         if avoidance is not None:
@@ -1057,6 +1060,9 @@ def stack_kernel(
                 # the distance's rate at rest, -n^T v_obstacle; the set's own bounds; whether it has a hysteresis
                 sb[lv, 5] = -closings[s] if k == av else 0.0
                 sb[lv, 6], sb[lv, 7], sb[lv, 8] = sb_f[i, SB_LOWER], sb_f[i, SB_UPPER], sb_f[i, SB_HAS_HELD]
+                if k == av:
+                    # the distance's rate now and the deceleration the joints' limits allow it (it brakes in time)
+                    sb[lv, 9], sb[lv, 10] = braking_columns(J[s], v, sb[lv, 5], ctrl_f[G_BRAKING])
                 A[r], b[r] = J[s], 0.0
                 r += 1
                 ends[lv], level_codes[lv], sb_ids[lv] = r, k * LEVEL_BASE + s, i

@@ -90,8 +90,9 @@ SB_LOWER, SB_UPPER, SB_GAIN, SB_HELD_LOWER, SB_HELD_UPPER, SB_HAS_HELD, N_SB_F =
     G_D_EE_ABSENT,
     G_BODY,
     G_EE,
+    G_BRAKING,
     N_CTRL_F,
-) = 0, 1, 2, 3, 4, 5, 6, 7, 8, 11, 14
+) = 0, 1, 2, 3, 4, 5, 6, 7, 8, 11, 14, 15
 # the scalars at out[O_SCALARS:]
 S_D_MINIMAL, S_D_MIN_EE, S_MAGNITUDE, S_MANIPULABILITY, N_SCALARS = range(5)
 # codes: what the step decided; the levels in order from K_LEVELS on, each as entry * LEVEL_BASE + scalar

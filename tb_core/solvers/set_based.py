@@ -14,6 +14,12 @@ the band rather than pulled to the band's edge, and beyond its own bound it stay
 least at the frozen rate (a task left below its bound at rest is brought back, not kept there by a zero rate).
 A drifting task meets its bound PREDICTION_HORIZON early (the bound it drifts toward moves in by the horizon times
 the drift), so that an obstacle moving in steps, as a drag moves it, does not cross eps1 before the task is frozen.
+
+Also beyond the paper (whose velocity commands take effect at once): under a saturation stage a joint's speed changes
+by at most its acceleration limit, so a task approaching its bound at rate r cannot stop short of it unless frozen
+r^2 / (2 a) early, with a the deceleration of its value the limits allow. A task given that deceleration (`braking`,
+with `rate`, its rate at the current joint velocity J qdot + drift) meets the bound it approaches that much early, as
+the saturation's braking curve keeps a joint off its position limit (`tb_core.controller.saturation`).
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ from tb_core.tasks.set_based import SetBasedTask
 SolverName = Literal["tpm", "srmtp", "recursive"]
 SOLVER_CODES: dict[str, int] = {"tpm": 0, "srmtp": 1, "recursive": 2}
 _ZERO_RATE = np.zeros(1)
-SB_COLUMNS = 9
+SB_COLUMNS = 11
 # s: how far ahead a drifting task's bound is met: a page drag's period (30 Hz) and the velocity estimate's lag
 PREDICTION_HORIZON = 0.05
 _EQUALITY = (0.0,) * SB_COLUMNS
@@ -50,13 +56,16 @@ class EqualityLevel(NamedTuple):
 
 class SetBasedLevel(NamedTuple):
     """A set-based task evaluated at this step: its value, 1 x n Jacobian and the task that knows its interval;
-    its drift (rate at rest) and, for a task with a hysteresis, its set's own bounds (see the module)."""
+    its drift (rate at rest), for a task with a hysteresis its set's own bounds, and for a task that brakes its rate
+    at the current joint velocity and the deceleration of its value the joints' limits allow (see the module)."""
 
     task: SetBasedTask
     value: float
     jacobian: np.ndarray
     drift: float = 0.0
     reference: tuple[float, float] | None = None
+    rate: float = 0.0
+    braking: float = 0.0
 
     @property
     def name(self) -> str:
@@ -78,7 +87,7 @@ class ModeResult(NamedTuple):
 class PackedLevels(NamedTuple):
     """Levels packed for the compiled solvers: the rows of every level top first (`ends` after each), the rates
     of the equality levels, and per level (is set-based, value, lower, upper, gain, drift, the set's own lower and
-    upper bounds, has a hysteresis) (`SB_COLUMNS`)."""
+    upper bounds, has a hysteresis, rate now, braking deceleration) (`SB_COLUMNS`)."""
 
     A: np.ndarray
     ends: np.ndarray
@@ -99,12 +108,37 @@ def pack_levels(levels: Sequence[Level]) -> PackedLevels:
             t = lv.task
             rates.append(_ZERO_RATE)
             own = (t.lower, t.upper) if lv.reference is None else lv.reference
-            set_based.append((1.0, lv.value, t.lower, t.upper, t.gain, lv.drift, *own, lv.reference is not None))
+            set_based.append(
+                (1.0, lv.value, t.lower, t.upper, t.gain, lv.drift, *own, lv.reference is not None, lv.rate, lv.braking)
+            )
         else:
             rates.append(lv.rate)
             set_based.append(_EQUALITY)
     A, ends, b = pack([lv.jacobian for lv in levels], rates)
     return PackedLevels(A, ends, b, np.array(set_based))
+
+
+@njit(cache=True)
+def braking_distance(rate: float, deceleration: float) -> float:
+    """How far a value moving at `rate` travels while braked at `deceleration` to a stop, rate^2 / (2 deceleration);
+    zero without a deceleration (no limits known: the command takes effect at once, as in the paper)."""
+    if not deceleration > 0.0:
+        return 0.0
+    return rate * rate / (2.0 * deceleration)
+
+
+@njit(cache=True)
+def braking_columns(row: np.ndarray, v: np.ndarray, drift: float, acceleration_limit: float) -> tuple[float, float]:
+    """A set-based task's (rate, braking) columns: its rate at the joint velocity v, row . v + drift, and the
+    deceleration of its value half the joints' acceleration limit allows, 0.5 A sum_i |row_i| (the best a box of
+    joint accelerations |qddot_i| <= A gives, halved as the saturation's braking curve halves it); (rate, 0) with
+    no limit (A = 0)."""
+    rate = drift
+    total = 0.0
+    for i in range(row.shape[0]):
+        rate += row[i] * v[i]
+        total += abs(row[i])
+    return rate, 0.5 * acceleration_limit * total
 
 
 @njit(cache=True)
@@ -174,6 +208,13 @@ def select_mode_kernel(
     lower = lower - PREDICTION_HORIZON * np.minimum(drift, 0.0)
     upper = upper - PREDICTION_HORIZON * np.maximum(drift, 0.0)
     n_levels, n = len(ends), A.shape[1]
+    # a braking task is met its braking distance early: the bound it approaches moves in by rate^2 / (2 a)
+    for k in range(n_levels):
+        margin = braking_distance(sb[k, 9], sb[k, 10])
+        if sb[k, 9] < 0.0:
+            lower[k] += margin
+        elif sb[k, 9] > 0.0:
+            upper[k] -= margin
     starts = np.zeros(n_levels, dtype=np.int64)
     starts[1:] = ends[:-1]
     j = 0

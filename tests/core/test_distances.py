@@ -21,10 +21,16 @@ from tb_core.scenario import schema as cfg
 from tb_core.scenario.simulation import Simulation
 from tb_core.solvers.tpm import tpm
 
+# lwr-teleop's sphere 0 until issue 21 moved it: 0.022 m from link5 and 0.076 m from link7 at the initial posture, so
+# that two pairs are below eps2 at rest
+SPHERE_0_BEFORE = [0.1, 0.5, 0.1]
+
 
 def _tpm_over_a_posture(k: int) -> Simulation:
-    """lwr-teleop's TPM controller reduced to [avoidance, posture] in that order, no saturation, acting on k pairs."""
+    """lwr-teleop's TPM controller reduced to [avoidance, posture] in that order, no saturation, acting on k pairs,
+    its sphere 0 at SPHERE_0_BEFORE."""
     config = scenarios.load_config("lwr-teleop")
+    config["obstacles"][0]["position"] = SPHERE_0_BEFORE
     controller = config["controllers"]["tpm-paper"]
     avoidance = next(e for e in controller["stack"] if e["kind"] == "avoidance")
     posture = {"name": "posture", "kind": "posture", "target": config["initial"], "gains": {"kp": 5.0, "kd": 4.0}}
@@ -35,7 +41,7 @@ def _tpm_over_a_posture(k: int) -> Simulation:
 
 
 def test_the_k_rows_equal_a_hand_assembled_relaxed_task() -> None:
-    """Two computations equal, on one state of lwr-teleop (its spheres 5 and 9 cm from the arm, moving joints):
+    """Two computations equal, on one state of lwr-teleop (sphere 0 at SPHERE_0_BEFORE, moving joints):
     the compiled step's avoidance level is one row n_i^T J_i per pair below eps2 (J_i the linear Jacobian of the
     pair's witness point by pinocchio, n_i its normal), each with its own reference r(d_i) - n_i^T Jdot_i v (eqs. 23,
     29, 12), and its command is the TPM of [those rows; the posture] (eqs. 7-15) with the null-space damping."""
@@ -91,8 +97,10 @@ def test_bad_distances_are_refused_naming_the_value_and_change_nothing(bad: Any)
 
 def test_a_live_edit_of_distances_acts_on_the_next_step() -> None:
     """`set_params({"distances": 3})` (the path `PUT /api/params` takes) on lwr-teleop: the next step's set-based
-    controller holds one distance task per pair (its two pairs below eps2 at rest), the state's parameters say 3."""
+    controller holds one distance task per pair (two pairs below eps2 at rest with sphere 0 at SPHERE_0_BEFORE), the
+    state's parameters say 3."""
     sim = scenarios.load("lwr-teleop")
+    sim.move_obstacle(sim.obstacle_list()[0]["id"], SPHERE_0_BEFORE)
     sim.set_params({"controller": "set-based", "distances": 3})
     assert sim.params()["distances"] == 3
     sim.step()
@@ -131,13 +139,15 @@ def test_a_self_pair_inside_eps2_at_rest_leaves_the_tpm_stack_free_with_its_own_
 
 
 def _two_spheres(k: int) -> tuple[float, float]:
-    """lwr-teleop's TPM controller on k pairs, its own spheres kept, the target and the pointing axis where the EE's
-    are: settled 1.5 s (sphere 0, 2 cm from link5 at reset, is then the nearest, at about eps1); a 3 cm sphere then
+    """lwr-teleop's TPM controller on k pairs, its own spheres kept (sphere 0 put where the scenario had it until issue
+    21, 2 cm from link5 at reset), the target and the pointing axis where the EE's are: settled 1.5 s (sphere 0 is
+    then the nearest, at about eps1); a 3 cm sphere then
     driven at 0.1 m/s, a move every 10 ms as a drag sends them, from 0.35 m along -x onto the elbow (joint4's origin
     at rest) and held 1 s. The smallest distance of sphere 0 and of the driven sphere to the moving links' capsules
     over the drive, by a measure of its own (every capsule against every sphere, not the controller's choice)."""
     sim = scenarios.load("lwr-teleop")
     sim.set_params({"controller": "tpm-paper", "distances": k})
+    sim.move_obstacle(sim.obstacle_list()[0]["id"], SPHERE_0_BEFORE)
     robot = sim.robot
     robot.update(sim.q_pin())
     elbow = robot.data.oMi[robot.model.getJointId("joint4")].translation.copy()

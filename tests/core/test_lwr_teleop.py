@@ -103,12 +103,15 @@ def test_bad_input_is_rejected_and_changes_nothing(sim: LWRTeleopSimulation) -> 
 
 
 def test_fixed_control_points_option(sim: LWRTeleopSimulation) -> None:
-    """The TPM paper's eight fixed control points can replace the witness points and still keep a clear arm."""
+    """The TPM paper's eight fixed control points can replace the witness points and still keep a clear arm, with a
+    sphere 2 cm from link5 at the start (where lwr-teleop had its sphere 0 until issue 21)."""
     config = scenarios.load_config("lwr-teleop")
     fixed = scenarios.load_config("lwr-ellipse")["controllers"]["tpm-paper"]["stack"][2]["control_points"]
     config["controllers"]["tpm-paper"]["stack"][2]["control_points"] = fixed
     s = scenarios.build(config)
+    s.move_obstacle(s.obstacle_list()[0]["id"], (0.1, 0.5, 0.1))
     s.run(2000)
+    assert np.isfinite(s.trace.column("d_minimal")).any(), "the sphere should come within eps2 of a control point"
     assert np.nanmin(s.trace.column("d_minimal")) > 0.0
 
 

@@ -9,16 +9,22 @@ import itertools
 import numpy as np
 import pytest
 
+from bench.avoidance import run_case
 from tb_core.collision.capsule_proximity import WitnessProximity
 from tb_core.collision.link_shapes import collision_shapes
 from tb_core.collision.obstacles import MAX_SPEED, STALE_AFTER, Obstacles
 from tb_core.collision.shape_proximity import ShapeProximity
 from tb_core.controller.saturation import command_bounds
+from tb_core.robot.papers import load_lwr
 from tb_core.scenario import files as scenarios
 from tb_core.scenario.simulation import Simulation
+from tb_core.solvers.set_based import EqualityLevel, SetBasedLevel, select_mode
+from tb_core.tasks import JointPositionTask, SetBasedTask
 
 DRAG_PERIOD = 0.01  # s between two moves of a dragged sphere, as a page sends them
 SPHERE = 0.03  # m
+# lwr-teleop's sphere 0 until issue 21 moved it: 0.022 m from link5 at the rest posture, the avoidance frozen at once
+FROZEN_AT = (0.1, 0.5, 0.1)
 
 
 def test_an_obstacle_velocity_is_its_moves_filtered_and_bounded() -> None:
@@ -132,12 +138,13 @@ def test_a_sphere_dragged_onto_an_arm_at_rest_never_enters_a_link(name: str, con
 
 
 def test_a_frozen_distance_is_held_where_it_is_without_an_excursion() -> None:
-    """Set-based lwr-teleop after a reset: with its avoidance frozen at eps1 (the scenario's own obstacle), a
-    target put where the EE is keeps the EE within 5 mm of it for 12 s (the hysteresis band holds the distance
-    where it froze instead of pulling the arm out to the band's edge), and the distance never goes below eps1 -
-    5 mm."""
+    """Set-based lwr-teleop after a reset with its sphere 0 where the scenario had it until issue 21 (FROZEN_AT,
+    0.022 m from link5, inside eps1): with the avoidance frozen at eps1, a target put where the EE is keeps the EE
+    within 5 mm of it for 12 s (the hysteresis band holds the distance where it froze instead of pulling the arm out
+    to the band's edge), and the distance never goes below eps1 - 5 mm."""
     sim = scenarios.build(scenarios.load_config("lwr-teleop"))
     sim.set_params({"controller": "set-based"})
+    sim.move_obstacle(sim.obstacle_list()[0]["id"], FROZEN_AT)
     for _ in range(1000):
         sim.step()
     assert "avoidance" in sim.status().frozen, "the repro needs the avoidance frozen"
@@ -201,3 +208,52 @@ def test_the_saturation_keeps_the_top_level_whole_when_it_fits() -> None:
         assert np.isclose(out, low).any() or np.isclose(out, high).any(), "as far as fits: a joint at its bound"
     inside = 0.5 * (low + high)
     np.testing.assert_array_equal(saturation.clip(inside, q, v, dt, True, rng.normal(size=v.shape[0])), inside)
+
+
+def test_a_set_based_distance_approaching_faster_than_it_can_brake_is_frozen_early() -> None:
+    """The tangent cone under joint acceleration limits: a distance 1 cm above its bound, closing at 0.3 m/s with
+    2 m/s^2 of deceleration available (braking distance 0.3^2 / 4 = 2.25 cm), is frozen now, its reference asking it
+    to stop closing (J qdot = 0: it is above its own bound); the same distance without a deceleration (no limits, the
+    paper's case) or closing slowly enough (0.1 m/s: 0.25 cm) stays free, the command the equality task's."""
+    rng = np.random.default_rng(21)
+    n = 7
+    row = rng.normal(size=(1, n))
+    distance = SetBasedTask(JointPositionTask("d", load_lwr(), 0, gain=10.0), 0.05, np.inf)
+    J1 = rng.normal(size=(3, n))
+    # an equality task whose solution closes the distance (row . x < 0)
+    push = J1 @ (-row[0] / float(row[0] @ row[0]))
+    below = EqualityLevel("ee", J1, push)
+    level = SetBasedLevel(distance, 0.06, row, rate=-0.3, braking=2.0)
+    frozen = select_mode([level, below], "srmtp")
+    assert frozen.frozen == ("d",)
+    assert float(row[0] @ frozen.command) == pytest.approx(0.0, abs=1e-12)
+    for free in (level._replace(braking=0.0), level._replace(rate=-0.1)):
+        result = select_mode([free, below], "srmtp")
+        assert result.frozen == ()
+        np.testing.assert_allclose(result.command, select_mode([below], "srmtp").command, atol=1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("arm", "point", "direction", "distances"),
+    [
+        # the arm's own return after the sphere stopped, frozen only at eps1 (main: 0.0409 and 0.0433 m)
+        ("lwr-teleop", "ee", (1, 0, 0), 1),
+        ("lwr-teleop", "elbow", (0, 0, 1), 1),
+        # the nearest pair alternating between link7 and link5 (main, k = 1: 0.0449 m)
+        ("lwr-teleop", "ee", (0, 1, 0), 3),
+        # the sphere's pair hidden behind a self pair while the arm returns at 0.8 m/s (main, k = 1: 0.0068 m)
+        ("ur5-teleop", "elbow", (0, 1, 0), 3),
+        ("ur5-teleop", "ee", (1, 0, 0), 3),
+    ],
+)
+def test_set_based_runs_that_crossed_eps1_now_keep_it(
+    arm: str, point: str, direction: tuple[int, int, int], distances: int
+) -> None:
+    """bench.avoidance's sphere runs (0.1 m/s, drag moves every 10 ms, held 1 s; the bench's ruler over every link)
+    that went below eps1 - 5 mm with the set-based controller before issue 21's braking fix stay at or above it:
+    with k = 1 where the arm, released once the sphere stopped, came back at up to 0.44 m/s and was frozen only at
+    eps1; with k = 3 where the nearest pair alternated or the sphere's pair was not the nearest."""
+    record = run_case(arm, "set-based", point, direction, 0.1, distances)
+    assert not record["left_out"] and not record["infeasible"]
+    assert record["min_distance"] >= record["eps1"] - 0.005, record["min_distance"]

@@ -31,7 +31,14 @@ from tb_core.controller.stack_tasks import (
     backward_jdot_v_kernel,
 )
 from tb_core.robot.model import RobotModel, point_kinematics
-from tb_core.solvers.set_based import EqualityLevel, Level, SetBasedLevel, select_mode, solve_equalities
+from tb_core.solvers.set_based import (
+    EqualityLevel,
+    Level,
+    SetBasedLevel,
+    braking_columns,
+    select_mode,
+    solve_equalities,
+)
 from tb_core.tasks import TaskEval
 from tb_core.tasks.collision import avoidance_feedforward
 from tb_core.validation import all_finite
@@ -165,7 +172,8 @@ class PhasedStep:
         avoidance = self.c.avoidance
         if avoidance is not None and avoidance.name in levels and avoidance.count == 1:
             levels[avoidance.name] = [
-                moving_obstacle(lv, avoidance, sensed.closing, v, self.c.acceleration) for lv in levels[avoidance.name]
+                moving_obstacle(lv, avoidance, sensed.closing, v, self.c.acceleration, self._acceleration_limit())
+                for lv in levels[avoidance.name]
             ]
         if avoidance is not None and avoidance.entry.enabled and sensed.proximity is not None:
             ee = levels.get(avoidance.entry.ee_task)
@@ -347,8 +355,9 @@ class PhasedStep:
         """The pairs' rows as one level, each its repulsion (less n^T Jdot v at the acceleration level) and its
         obstacle's feed-forward; or one set-based distance task per pair, drifting at minus its closing speed."""
         if t.role == "set-based":
+            limit = self._acceleration_limit()
             return [
-                SetBasedLevel(sb, float(ev.value[s]), ev.jacobian[s : s + 1], drift=-row[3])
+                braking(SetBasedLevel(sb, float(ev.value[s]), ev.jacobian[s : s + 1], drift=-row[3]), v, limit)
                 for s, (sb, row) in enumerate(zip(t.set_based_tasks(), self._pair_rows, strict=False))
             ]
         acceleration, rates = self.c.acceleration, []
@@ -358,6 +367,11 @@ class PhasedStep:
                 rate += avoidance_feedforward(closing, direction, ev.jacobian[s : s + 1], v, True, acceleration)[0]
             rates.append(rate)
         return [EqualityLevel(t.name, ev.jacobian, np.array(rates))]
+
+    def _acceleration_limit(self) -> float:
+        """The joints' smallest acceleration limit, which the set-based distance tasks brake within (0: none)."""
+        saturation = self.c.saturation
+        return 0.0 if saturation is None else float(saturation.acceleration.min())
 
     def _backward_jdot_v(
         self, t: StackTask, ev: TaskEval, v: np.ndarray, dt: float, previous: np.ndarray | None
@@ -415,17 +429,25 @@ def task_levels(t: StackTask, ev: TaskEval, acceleration: bool, v: np.ndarray) -
     return [EqualityLevel(t.name, ev.jacobian, rate)]
 
 
-def moving_obstacle(lv: Level, t: AvoidanceStackTask, closing: float, v: np.ndarray, acceleration: bool) -> Level:
-    """The avoidance's level with the obstacle's motion: a set-based distance drifts at -closing; an equality's
-    reference gets the feed-forward of an approaching obstacle."""
+def moving_obstacle(
+    lv: Level, t: AvoidanceStackTask, closing: float, v: np.ndarray, acceleration: bool, acceleration_limit: float
+) -> Level:
+    """The avoidance's level with the obstacle's motion: a set-based distance drifts at -closing (and brakes within
+    the joints' acceleration limit); an equality's reference gets the feed-forward of an approaching obstacle."""
     if type(lv) is SetBasedLevel:
-        return lv._replace(drift=-closing)
+        return braking(lv._replace(drift=-closing), v, acceleration_limit)
     if closing > 0.0:
         direction = t.task.direction  # type: ignore[attr-defined]
         relaxed = t.entry.form == "relaxed"
         push = avoidance_feedforward(closing, direction, lv.jacobian, v, relaxed, acceleration)
         return lv._replace(rate=lv.rate + push)  # type: ignore[union-attr]
     return lv
+
+
+def braking(lv: SetBasedLevel, v: np.ndarray, acceleration_limit: float) -> SetBasedLevel:
+    """A set-based distance with its rate at the joint velocity v and the deceleration the joints' limit allows it."""
+    rate, deceleration = braking_columns(lv.jacobian[0], v, lv.drift, acceleration_limit)
+    return lv._replace(rate=rate, braking=deceleration)
 
 
 def ee_repulsion(t: AvoidanceStackTask, proximity: Proximity) -> np.ndarray | None:
