@@ -244,6 +244,7 @@ def test_a_set_based_distance_approaching_faster_than_it_can_brake_is_frozen_ear
         ("lwr-teleop", "ee", (0, 1, 0), 3),
         # the sphere's pair hidden behind a self pair while the arm returns at 0.8 m/s (main, k = 1: 0.0068 m)
         ("ur5-teleop", "elbow", (0, 1, 0), 3),
+        # the sphere closing on wrist_1 near the EE during the drive (main, k = 1: 0.0438 m; with braking, k = 1 too)
         ("ur5-teleop", "ee", (1, 0, 0), 3),
     ],
 )
