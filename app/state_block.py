@@ -101,6 +101,8 @@ _ARRAYS: dict[str, tuple[int, tuple[int, ...]]] = {
     "ghost_q": (MAX_DOF, (-1,)),  # -1 (None): no ghost
     "ghost_q_pin": (MAX_DOF, (-1,)),
     "ghost_ee_position": (3, (3,)),
+    "ghost_witness": (3, (3,)),  # -1 (None): a ghost without a critical pair
+    "ghost_witness_obstacle": (3, (3,)),
 }
 _STATUS_ARRAYS = tuple(n for n in _ARRAYS if n in {f.name for f in fields(Status)})
 
@@ -403,7 +405,7 @@ class StateWriter:
         n, scalar = self.block.numbers, _SCALAR_AT
         for name in ("d_minimal", "manipulability", "ee_gap", "joint_gap"):
             n[scalar[f"ghost_{name}"]] = math.nan if ghost is None else getattr(ghost, name)
-        for name in ("q", "q_pin", "ee_position"):
+        for name in ("q", "q_pin", "ee_position", "witness", "witness_obstacle"):
             self._array(f"ghost_{name}", None if ghost is None else getattr(ghost, name))
 
     def _array(self, name: str, value: Any) -> None:
@@ -640,5 +642,7 @@ def _ghost_of(text: list[Any], scalar: Callable[[str], float], array: Callable[[
         manipulability=scalar("ghost_manipulability"),
         ee_gap=scalar("ghost_ee_gap"),
         joint_gap=scalar("ghost_joint_gap"),
+        witness=array("ghost_witness"),
+        witness_obstacle=array("ghost_witness_obstacle"),
         fault=fault,
     )

@@ -1,6 +1,10 @@
 """The ghost controller drawn beside the robot: a translucent copy of the arm (its capsules, or a URDF arm's
-collision shapes: no second load of the visual meshes), its EE and its EE trail, shown while the snapshot has a
-ghost (tb_core/scenario/ghost.py)."""
+collision shapes: no second load of the visual meshes), its EE, its EE trail and its critical pair, shown while the
+snapshot has a ghost (tb_core/scenario/ghost.py).
+
+The ghost's critical pair is a dashed segment in the ghost's blue, thinner than the robot's (app/ui/avoidance.py,
+grey, orange or red by distance), with small dots at its witness points: the two pairs can lie side by side and
+still be told apart."""
 
 from __future__ import annotations
 
@@ -12,8 +16,8 @@ import trimesh
 import viser
 
 from app.session import Snapshot
-from app.ui.deadband import POSITION_M, place
-from app.ui.geometry import matrix_to_quat
+from app.ui.deadband import POSITION_M, place, visibly_different
+from app.ui.geometry import matrix_to_quat, polyline
 from app.ui.trail import GrowingPolyline
 from tb_core.collision.link_shapes import collision_shapes
 from tb_core.robot.model import RobotModel
@@ -22,6 +26,16 @@ from tb_core.robot.urdf import load_arm
 GHOST_RGB = (90, 150, 255)
 GHOST_OPACITY = 0.35
 TRAIL_POINTS = 300
+PAIR_DASHES = 7  # drawn pieces of the critical pair (with the gaps between them, 2 * PAIR_DASHES - 1 equal parts)
+PAIR_THICKNESS = 0.004  # m: under half the robot's pair (0.01)
+
+
+def dashes(start: np.ndarray, end: np.ndarray, n: int = PAIR_DASHES) -> np.ndarray:
+    """A dashed segment from `start` to `end` as (n, 2, 3) line segments: n equal dashes with n - 1 gaps of the same
+    length between them, the first starting at `start` and the last ending at `end`."""
+    s = np.linspace(0.0, 1.0, 2 * n)[:, None]
+    points = (1.0 - s) * np.asarray(start, dtype=float) + s * np.asarray(end, dtype=float)
+    return points.reshape(n, 2, 3)
 
 
 class GhostDrawing:
@@ -33,6 +47,18 @@ class GhostDrawing:
         self.handles: list[viser.MeshHandle] = []
         self.ee = scene.add_icosphere("/ghost/ee", radius=0.015, color=GHOST_RGB, visible=False, cast_shadow=False)
         self.trail = GrowingPolyline(scene, "/ghost_trail", GHOST_RGB, 0.006, TRAIL_POINTS, POSITION_M)
+        self.pair = scene.add_line_segments(
+            "/ghost_critical", polyline(np.zeros((2, 3))), colors=GHOST_RGB, thickness=PAIR_THICKNESS, visible=False
+        )
+        self.pair_ends = scene.add_point_cloud(  # float32: viser's default float16 is off by up to 0.25 mm at 1 m
+            "/ghost_critical/ends",
+            np.zeros((2, 3)),
+            colors=GHOST_RGB,
+            point_size=0.015,
+            point_shape="circle",
+            precision="float32",
+        )
+        self._pair_drawn: np.ndarray | None = None  # the witness points last sent
         self.visible = False
         self.robot: RobotModel | None = None
 
@@ -88,6 +114,7 @@ class GhostDrawing:
         ghost, robot = snap.ghost, self.robot
         if ghost is None or ghost.q_pin is None or robot is None:
             self._show(False)
+            self._update_pair(None)
             self.trail.draw()
             return
         robot.update(ghost.q_pin)
@@ -99,8 +126,25 @@ class GhostDrawing:
         for handle, (R, t) in zip(self.handles, placements, strict=True):
             place(handle, t, matrix_to_quat(R))
         place(self.ee, ghost.ee_position)
+        has_pair = ghost.witness is not None and ghost.witness_obstacle is not None
+        self._update_pair((ghost.witness, ghost.witness_obstacle) if has_pair else None)
         self.trail.draw()
         self._show(True)
+
+    def _update_pair(self, pair: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """The ghost's critical pair, sent only when it appears, goes or one of its ends moved visibly."""
+        shown = pair is not None
+        if shown != self.pair.visible:
+            self.pair.visible = shown
+        if pair is None:
+            self._pair_drawn = None
+            return
+        ends = np.array(pair, dtype=float)
+        if self._pair_drawn is not None and not visibly_different(ends, self._pair_drawn):
+            return
+        self._pair_drawn = ends
+        self.pair.points = dashes(ends[0], ends[1])
+        self.pair_ends.points = ends
 
     def _show(self, visible: bool) -> None:
         if self.visible == visible:
@@ -110,7 +154,7 @@ class GhostDrawing:
             handle.visible = visible
 
     def remove(self) -> None:
-        for handle in (*self.handles, self.ee):
+        for handle in (*self.handles, self.ee, self.pair_ends, self.pair):
             handle.remove()
         self.trail.remove()
 

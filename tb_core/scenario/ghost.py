@@ -52,6 +52,10 @@ class GhostStatus:
     manipulability: float  # NaN where the scenario monitors none
     ee_gap: float  # |p_ee,ghost - p_ee,robot| [m]
     joint_gap: float  # |q_ghost - q_robot| [rad]
+    # its critical pair, as the robot's (`Status.witness`): the critical point and the nearest obstacle point, world;
+    # None where its controller has no avoidance or the scene no obstacle
+    witness: np.ndarray | None = None
+    witness_obstacle: np.ndarray | None = None
     fault: str | None = None  # the ghost's step failed: it holds its safe command (the robot is not affected)
 
 
@@ -143,10 +147,14 @@ class Ghost:
         ee = sim.robot.frame(sim.controller.ee_frame_id).position.copy()
         report = sim.last
         d_minimal = manipulability = math.nan
+        witness = witness_obstacle = None
         if report is not None:
             manipulability = float(report.manipulability)
-            if report.proximity is not None:
-                d_minimal = float(report.proximity.d_minimal)
+            prox = report.proximity
+            if prox is not None:
+                d_minimal = float(prox.d_minimal)
+                if prox.critical >= 0 and prox.witness is not None and prox.witness_obstacle is not None:
+                    witness, witness_obstacle = prox.witness.copy(), prox.witness_obstacle.copy()
         q = sim.q.copy()
         return GhostStatus(
             overrides=self.overrides,
@@ -158,5 +166,7 @@ class Ghost:
             manipulability=manipulability,
             ee_gap=float(np.linalg.norm(ee - robot_ee)),
             joint_gap=float(np.linalg.norm(q - robot_q)),
+            witness=witness,
+            witness_obstacle=witness_obstacle,
             fault=self.fault,
         )

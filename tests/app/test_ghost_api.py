@@ -73,7 +73,8 @@ def test_a_refused_comparison_names_the_field_and_changes_nothing(session: tuple
 
 def test_the_robots_own_configuration_stays_on_the_robot(session: tuple[httpx.Client, str]) -> None:
     """A ghost with no overrides (the robot's configuration), turned on mid-run, follows a target move over HTTP:
-    its EE and joints stay within 1e-9 of the robot's while the robot moves centimetres."""
+    its EE and joints stay within 1e-9 of the robot's while the robot moves centimetres, and the state's ghost
+    critical pair (`witness`, `witness_obstacle`) is the robot's to 1e-9 m."""
     client, base = session
     on = client.put(f"{base}/ghost", json={"overrides": {}})
     assert on.status_code == 200, on.text
@@ -81,16 +82,23 @@ def test_the_robots_own_configuration_stays_on_the_robot(session: tuple[httpx.Cl
     ghost = state["ghost"]
     assert ghost["overrides"] == {}
     assert ghost["ee_gap"] < 1e-9 and ghost["joint_gap"] < 1e-9, ghost
+    for key in ("witness", "witness_obstacle"):
+        assert ghost[key] is not None and state[key] is not None, key
+        assert max(abs(g - r) for g, r in zip(ghost[key], state[key], strict=True)) < 1e-9, key
 
 
 def test_another_controller_leaves_the_robot_and_off_is_null(session: tuple[httpx.Client, str]) -> None:
     """The set-based controller as the ghost of the TPM-paper robot, on the same target move, ends more than 1 mm
-    from it; DELETE turns it off (`ghost` null in the state and in GET /api/ghost)."""
+    from it, its critical pair its own (witness points as far apart as its critical distance, 1e-9 m); DELETE turns
+    it off (`ghost` null in the state and in GET /api/ghost)."""
     client, base = session
     on = client.put(f"{base}/ghost", json={"overrides": {"controller": "set-based"}})
     assert on.status_code == 200, on.text
     state = _move_target_and_settle(client, base)
-    assert state["ghost"]["ee_gap"] > 1e-3, state["ghost"]
+    ghost = state["ghost"]
+    assert ghost["ee_gap"] > 1e-3, ghost
+    apart = sum((a - b) ** 2 for a, b in zip(ghost["witness"], ghost["witness_obstacle"], strict=True)) ** 0.5
+    assert abs(apart - ghost["d_minimal"]) < 1e-9, ghost
     off = client.delete(f"{base}/ghost")
     assert off.status_code == 200 and off.json()["ghost"] is None, off.text
     assert client.get(f"{base}/ghost").json() is None

@@ -41,7 +41,7 @@ def _drive(robot: Simulation, ghost: Ghost, target: np.ndarray) -> None:
 def test_the_robots_own_configuration_stays_on_the_robot(scenario: str) -> None:
     """A ghost with no overrides (of the LWR, and of a URDF arm), started 200 steps into a run, takes the same
     target and a dragged obstacle: after 300 more steps its joints equal the robot's to 1e-12 rad and its EE to
-    1e-12 m, and its critical distance is the robot's."""
+    1e-12 m, and its critical distance and critical pair (both witness points) are the robot's."""
     robot, target = _driven(scenario)
     ghost = Ghost(robot, {})
     np.testing.assert_array_equal(ghost.sim.q, robot.q)
@@ -50,12 +50,16 @@ def test_the_robots_own_configuration_stays_on_the_robot(scenario: str) -> None:
     g = ghost.status(status.q, status.ee_position)
     assert g.joint_gap < 1e-12 and g.ee_gap < 1e-12, (g.joint_gap, g.ee_gap)
     assert g.d_minimal == pytest.approx(status.d_minimal, abs=1e-12)
+    assert status.witness is not None and status.witness_obstacle is not None
+    np.testing.assert_allclose(g.witness, status.witness, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(g.witness_obstacle, status.witness_obstacle, rtol=0, atol=1e-12)
     assert np.linalg.norm(robot.v) > 1e-3  # the robot did move: the test compares motions, not two arms at rest
 
 
 def test_another_controller_leaves_the_robot() -> None:
     """The set-based controller as the ghost of the TPM-paper robot, on the same target move, is more than 1 mm
-    from it after 300 steps, and the gaps it reports are the norms of the differences."""
+    from it after 300 steps, the gaps it reports are the norms of the differences, and its critical pair is its own:
+    apart from the robot's, its witness points as far apart as its critical distance (to 1e-9 m)."""
     robot, target = _driven()
     ghost = Ghost(robot, {"controller": "set-based"})
     _drive(robot, ghost, target)
@@ -65,6 +69,9 @@ def test_another_controller_leaves_the_robot() -> None:
     assert g.ee_gap > 1e-3, g.ee_gap
     assert g.joint_gap == pytest.approx(float(np.linalg.norm(ghost.sim.q - robot.q)), abs=1e-15)
     assert g.ee_gap == pytest.approx(float(np.linalg.norm(g.ee_position - status.ee_position)), abs=1e-15)
+    assert g.witness is not None and g.witness_obstacle is not None
+    assert float(np.linalg.norm(g.witness - status.witness)) > 1e-4
+    assert float(np.linalg.norm(g.witness_obstacle - g.witness)) == pytest.approx(g.d_minimal, abs=1e-9)
 
 
 @pytest.mark.parametrize(
