@@ -80,8 +80,12 @@ def override_items(overrides: Mapping[str, Any]) -> list[str]:
 
 def ghost_config(scenario: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
     """The scenario's whole configuration with `overrides`, validated by the scenario schema: a ValueError names an
-    unknown key, a bad value or a key the ghost must take from the robot (FOLLOWED_KEYS)."""
-    config = scenarios.apply_overrides(scenarios.load_config(scenario), override_items(overrides))
+    unknown key, a bad value or a key the ghost must take from the robot (FOLLOWED_KEYS). The overrides apply to the
+    configuration with every default written out, so that a key the file leaves at its default (a task's `enabled`,
+    a controller's `distances`) can be overridden too."""
+    written = scenarios.load_config(scenario)
+    whole = parse(ScenarioConfig, written, f"scenario {scenario!r}").model_dump()
+    config = scenarios.apply_overrides(whole, override_items(overrides))
     parse(ScenarioConfig, config, f"ghost of {scenario!r}")
     return config
 
