@@ -1,5 +1,5 @@
 """python -m bench [--quick] [--json PATH] [--only FAMILY ...]: step costs, srmtp against Pink, headless runs,
-the live loop with browsers watching, what a page shows and receives.
+the live loop with browsers watching, what a page shows and receives, the teaching instruments on the live loop.
 
 Every figure is a median over many steps after a warm-up, with its p99; the compared controllers run interleaved
 in one process. The table shows each figure against its target; the benchmark never fails on a missed target.
@@ -19,7 +19,7 @@ from bench import report, runs, steps
 
 log = logging.getLogger("bench")
 
-FAMILIES = ("steps", "pink", "runs", "live", "load", "capacity", "page")
+FAMILIES = ("steps", "pink", "runs", "live", "load", "capacity", "page", "ghost")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,9 +56,15 @@ def main(argv: list[str] | None = None) -> int:
         from bench import page_lag  # headless pages on `tb-demo serve`: chromium and playwright, as `live`
 
         results["page_lag"] = page_lag.run(args.quick)
+    if "ghost" in args.only:
+        from bench import ghost_loop  # the teaching instruments (ghost, inspector) on the live loop
+
+        results["ghost"] = ghost_loop.run(args.quick)
     results["bench_wall_s"] = time.perf_counter() - t0
 
     print(report.render(results, steps.STEP_NAMES))
+    if "ghost" in results:
+        print("\n" + ghost_loop.table(results["ghost"]))
     log.info("bench done in %.0f s", results["bench_wall_s"])
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
