@@ -6,13 +6,17 @@ nearest to each other, nearer than they are), so that the picture shows the rela
 pointing cone and the live plots; a URDF arm's picture waits for its visual meshes. The software-WebGL notice
 that headless Chromium raises is dismissed as a user would dismiss it, and the picture is taken only once the loop
 runs at its rate. The scene is drawn at full size (viser's `fixedDpr=1`), not at the lower resolution viser picks
-for a slow, software-rendered page. `--handles` ticks the page's "Drag handles" first.
+for a slow, software-rendered page. `--handles` ticks the page's "Drag handles" first. `--instruments` shows the
+teaching instruments (issue 24): the page's "Hierarchy inspector" (its "Inspect live" ticked), "Compare with..." and
+"Record a replay" folders opened, then a ghost of the other controller turned on through the API and a 15 cm target
+move that the two follow.
 
 `--full-server` takes the page a visitor meets on a full per-visitor server instead: two seats, both taken through
 the API, one by a session whose owner lets visitors watch it.
 
     .venv/bin/python scripts/screenshot.py [--scenario lwr-teleop] [--out docs/screenshot.png]
     .venv/bin/python scripts/screenshot.py --scenario panda-teleop --out docs/panda.png
+    .venv/bin/python scripts/screenshot.py --instruments --height 1000 --out docs/instruments.png
     .venv/bin/python scripts/screenshot.py --full-server --width 1000 --height 300 --out docs/full-server.png
 
 Run it from the checkout (the server runs as `python -m app.cli`, the checkout's code). Needs the test extra
@@ -59,6 +63,7 @@ FLAGS = [
 RATE_SHARE = 0.95  # the loop must run at this share of its target rate when the picture is taken
 FULL_SIZE = 1  # the scene's render scale (viser's fixedDpr): one device pixel per CSS pixel, as a user sees it
 FULL_SEATS = 2  # the seats of the full server's picture (the default on two cores)
+GHOST = {"controller": "set-based"}  # the other controller of lwr-teleop and of the arm-teleop arms (TPM first)
 
 
 def wait(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
@@ -151,6 +156,21 @@ def stage_arm(api: httpx.Client, config: dict[str, Any], state: dict[str, Any], 
     )
 
 
+def stage_ghost(api: httpx.Client) -> None:
+    """A ghost of the other controller (GHOST), then a 15 cm target move that the two follow each their own way."""
+    api.put("/api/ghost", json={"overrides": GHOST}).raise_for_status()
+    target = api.get("/api/state").json()["target_position"]
+    api.put("/api/target", json={"position": [target[0], target[1] - 0.15, target[2] + 0.1]}).raise_for_status()
+    log.info("ghost on with %s, the target moved 15 cm", GHOST)
+
+
+def open_instruments(page: Any) -> None:
+    """Open the instruments' folders of the panel and tick the inspector's "Inspect live"."""
+    for folder in ("Hierarchy inspector", "Compare with...", "Record a replay"):
+        page.get_by_text(folder, exact=True).first.click(force=True)  # the panel moves as it updates
+    page.get_by_label("Inspect live", exact=True).check(force=True)
+
+
 def meshes_drawn(page: Any) -> bool:
     """Whether the browser holds the arm's visual meshes (they load in a worker thread after the page opens)."""
     nodes = page.evaluate("() => { const t = window.__viserSceneTree; return t ? Object.keys(t.getState()) : []; }")
@@ -179,10 +199,17 @@ def browser_page(width: int, height: int) -> Iterator[Any]:
 
 
 def take(
-    api: httpx.Client, out: Path, settle: float, size: tuple[int, int], meshes: bool, handles: bool
+    api: httpx.Client,
+    out: Path,
+    settle: float,
+    size: tuple[int, int],
+    meshes: bool,
+    handles: bool,
+    instruments: bool = False,
 ) -> dict[str, Any]:
     """Open the page at full render size, dismiss the software-WebGL notice, wait for the arm's meshes (`meshes`),
-    tick "Drag handles" (`handles`), let the plots fill, and save the picture."""
+    tick "Drag handles" (`handles`), open the instruments' folders (`instruments`), let the plots fill, and save the
+    picture."""
     with browser_page(*size) as page:
         page.goto(f"{api.base_url}?fixedDpr={FULL_SIZE}")
         page.get_by_role("button", name="Pause").wait_for()
@@ -195,6 +222,9 @@ def take(
             wait(lambda: meshes_drawn(page), 180.0, "the arm's visual meshes in the browser")
         if handles:
             page.get_by_label("Drag handles", exact=True).check()
+        if instruments:
+            open_instruments(page)
+            stage_ghost(api)  # with the page open: it draws both moves and their trails
         time.sleep(settle)
 
         def at_rate() -> dict[str, Any] | None:
@@ -233,6 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=860)
     parser.add_argument("--handles", action="store_true", help='tick "Drag handles" before the picture')
     parser.add_argument("--full-server", action="store_true", help="the page of a full per-visitor server")
+    parser.add_argument("--instruments", action="store_true", help="a ghost on, the instruments' folders open")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if not CHROMIUM.is_file():
@@ -243,7 +274,8 @@ def main(argv: list[str] | None = None) -> int:
     with served(args.scenario) as api:
         stage_avoidance(api)
         meshes = scenarios.load_config(args.scenario).get("kind") == "arm-teleop"
-        loop = take(api, args.out, args.settle, (args.width, args.height), meshes, args.handles)
+        size = (args.width, args.height)
+        loop = take(api, args.out, args.settle, size, meshes, args.handles, args.instruments)
     log.info(
         "%s written: loop %.0f Hz (target %.0f), step %.0f us median, %d overruns in %d steps",
         args.out,
