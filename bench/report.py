@@ -90,6 +90,14 @@ TARGETS = (
     Target("page first state with 3 open", ("page_lag", "connect_with_3_open_s"), 5.0, "s"),
     Target("page received at rest (3 pages)", ("page_lag", "rest_kB_s_3"), 20.0, "kB/s"),
     Target("page received, target moving (3 pages)", ("page_lag", "moving_kB_s_3"), 200.0, "kB/s"),
+    # issue 24: the live loop holds its rate with the teaching instruments on (bench/ghost_loop.py)
+    Target(
+        "live overruns, ghost of the other controller",
+        ("ghost", "configs", "ghost_other", "overruns_per_1000"),
+        5.0,
+        "/1000",
+    ),
+    Target("live overruns, inspector open", ("ghost", "configs", "inspector", "overruns_per_1000"), 5.0, "/1000"),
 )
 
 
