@@ -59,8 +59,11 @@ def test_the_robots_own_configuration_stays_on_the_robot(scenario: str) -> None:
 def test_another_controller_leaves_the_robot() -> None:
     """The set-based controller as the ghost of the TPM-paper robot, on the same target move, is more than 1 mm
     from it after 300 steps, the gaps it reports are the norms of the differences, and its critical pair is its own:
-    apart from the robot's, its witness points as far apart as its critical distance (to 1e-9 m)."""
+    more than 1 mm from the robot's, the pair its own simulation measures (to 1e-12 m), its witness points as far
+    apart as its critical distance (to 1e-9 m)."""
     robot, target = _driven()
+    # the sphere 12 cm below the target, so that the nearest pair is on the links the two controllers move apart
+    robot.move_obstacle(robot.obstacle_list()[0]["id"], target - np.array([0.0, 0.0, 0.12]))
     ghost = Ghost(robot, {"controller": "set-based"})
     _drive(robot, ghost, target)
     status = robot.status()
@@ -70,7 +73,10 @@ def test_another_controller_leaves_the_robot() -> None:
     assert g.joint_gap == pytest.approx(float(np.linalg.norm(ghost.sim.q - robot.q)), abs=1e-15)
     assert g.ee_gap == pytest.approx(float(np.linalg.norm(g.ee_position - status.ee_position)), abs=1e-15)
     assert g.witness is not None and g.witness_obstacle is not None
-    assert float(np.linalg.norm(g.witness - status.witness)) > 1e-4
+    assert float(np.linalg.norm(g.witness - status.witness)) > 1e-3
+    own = ghost.sim.status()
+    np.testing.assert_allclose(g.witness, own.witness, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(g.witness_obstacle, own.witness_obstacle, rtol=0, atol=1e-12)
     assert float(np.linalg.norm(g.witness_obstacle - g.witness)) == pytest.approx(g.d_minimal, abs=1e-9)
 
 
