@@ -19,11 +19,13 @@ def paused_teleop() -> Iterator[Session]:
 
 
 def test_the_state_publishes_every_pair_the_avoidance_acts_on(paused_teleop: Session) -> None:
-    """lwr-teleop's start with the TPM acting on 3 distances: the snapshot's `pairs` has the critical pair first
-    (its distance the state's d_minimal, its points the state's witness points), then the other pairs within eps2,
-    nearest first; each row's distance is the length between its two witness points (a sphere pair, outside
-    the link); with 1 distance there is only the critical row."""
+    """lwr-teleop's start with a sphere 0.022 m from link5, the TPM acting on 3 distances: the snapshot's `pairs`
+    has the critical pair first (its distance the state's d_minimal, its points the state's witness points), then
+    the other pairs within eps2, nearest first; each row's distance is the length between its two witness points
+    (a sphere pair, outside the link); with 1 distance there is only the critical row."""
     session = paused_teleop
+    # where the scenario's sphere 0 stood before issue 21 moved it out of eps2: several pairs within eps2 at rest
+    session.call("move_obstacle", id=session.snapshot.obstacles[0]["id"], position=[0.1, 0.5, 0.1])
     session.call("set_params", values={"controller": "tpm-paper", "distances": 3})
     session.call("step", n=3)
     snap = session.snapshot
