@@ -9,14 +9,14 @@ runs at its rate. The scene is drawn at full size (viser's `fixedDpr=1`), not at
 for a slow, software-rendered page. `--handles` ticks the page's "Drag handles" first. `--instruments` shows the
 teaching instruments (issue 24): the page's "Hierarchy inspector" (its "Inspect live" ticked), "Compare with..." and
 "Record a replay" folders opened, then a ghost of the other controller turned on through the API and a 15 cm target
-move that the two follow.
+move that the two follow (`--settle 1` takes the picture while they are still apart).
 
 `--full-server` takes the page a visitor meets on a full per-visitor server instead: two seats, both taken through
 the API, one by a session whose owner lets visitors watch it.
 
     .venv/bin/python scripts/screenshot.py [--scenario lwr-teleop] [--out docs/screenshot.png]
     .venv/bin/python scripts/screenshot.py --scenario panda-teleop --out docs/panda.png
-    .venv/bin/python scripts/screenshot.py --instruments --height 1000 --out docs/instruments.png
+    .venv/bin/python scripts/screenshot.py --instruments --settle 1 --height 1000 --out docs/instruments.png
     .venv/bin/python scripts/screenshot.py --full-server --width 1000 --height 300 --out docs/full-server.png
 
 Run it from the checkout (the server runs as `python -m app.cli`, the checkout's code). Needs the test extra
@@ -165,7 +165,9 @@ def stage_ghost(api: httpx.Client) -> None:
 
 
 def open_instruments(page: Any) -> None:
-    """Open the instruments' folders of the panel and tick the inspector's "Inspect live"."""
+    """Close the task stack's folder (open by default, it pushes the instruments below the fold), open the
+    instruments' folders of the panel and tick the inspector's "Inspect live"."""
+    page.get_by_text("Task stack (top priority first)", exact=True).first.click(force=True)
     for folder in ("Hierarchy inspector", "Compare with...", "Record a replay"):
         page.get_by_text(folder, exact=True).first.click(force=True)  # the panel moves as it updates
     page.get_by_label("Inspect live", exact=True).check(force=True)

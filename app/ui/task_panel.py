@@ -31,9 +31,8 @@ UNMEASURED_NOTE = (
 def error_cell(error: float) -> str:
     """A task's error as the table shows it: two significant digits, and below ERROR_FLOOR as below it. Digits past
     those change every step with the arm at rest, and each change resends the table to every page (at 10 Hz, 5
-    kB/s of a page's 20 kB/s at rest). The controller reports NaN for a task it did not
-    evaluate, and for the avoidance as an equality task (a repulsion, with no error of its own): "nan" there reads
-    as a fault."""
+    kB/s of a page's 20 kB/s at rest). The controller reports NaN for a task it did not evaluate, and for the
+    avoidance as an equality task (a repulsion, with no error of its own): "nan" there reads as a fault."""
     if not math.isfinite(error):
         return UNMEASURED
     return f"< {ERROR_FLOOR:.0e}" if abs(error) < ERROR_FLOOR else f"{error:.2g}"

@@ -746,16 +746,18 @@ def test_an_obstacle_dragged_onto_the_arm_at_rest_keeps_its_distance(journey: Jo
 
 
 def test_every_pair_the_avoidance_acts_on_is_drawn(journey: Journey) -> None:
-    """lwr-teleop with the TPM acting on 3 distances, paused at its start, where two pairs lie within eps2 (its
-    sphere 0 against two links): the page draws the critical pair as before and the other pair as its own segment
-    between the state's witness points, each coloured by its distance (red within eps1, orange within eps2), and the
-    browser logs no error; back at 1 distance the extra segment goes."""
+    """lwr-teleop with the TPM acting on 3 distances, paused at its start with its sphere 0 where it stood before
+    issue 21 moved it out of eps2, so that two pairs lie within eps2 (the sphere against two links): the page draws
+    the critical pair as before and the other pair as its own segment between the state's witness points, each
+    coloured by its distance (red within eps1, orange within eps2), and the browser logs no error; back at 1
+    distance the extra segment goes."""
     from app.ui.avoidance import ACTIVE, CLOSE, pair_color
 
     j = journey
     j.scenario("lwr-teleop")
     since = len(j.console)
     j.app.session.call("pause")
+    j.app.session.call("move_obstacle", id=j.snap.obstacles[0]["id"], position=[0.1, 0.5, 0.1])
     j.app.session.call("set_params", values={"controller": "tpm-paper", "distances": 3})
     j.app.session.call("step", n=5)
     entry = next(e for e in j.snap.stack if e["kind"] == "avoidance")
@@ -763,7 +765,7 @@ def test_every_pair_the_avoidance_acts_on_is_drawn(journey: Journey) -> None:
     wait(lambda: j.snap.pairs is not None and len(j.snap.pairs) >= 2, what="two pairs in the state")
     pairs = np.array(j.snap.pairs)
     inside = [row for row in pairs if row[0] * row[1] < eps["eps2"]]
-    assert len(inside) >= 2, f"lwr-teleop's start should have two pairs within eps2: {pairs[:, 0]}"
+    assert len(inside) >= 2, f"the sphere at link5 should give two pairs within eps2: {pairs[:, 0]}"
     drawing = j.app.ui.avoidance
     others = inside[1:]
     expected_points = np.array([(row[2:5], row[5:8]) for row in others])
