@@ -32,6 +32,8 @@ ALLOWED_CONSOLE = re.compile(r"GL Driver Message|WebGL|SwiftShader|THREE\.Clock:
 # viser's client logs (console.log, "(OK) ...") an update that reaches a removed scene node or component: a problem
 # of the page's own making, whatever the level it is logged at
 STALE_UPDATE = re.compile(r"non-existent")
+# lwr-teleop's sphere 0 before issue 21 moved it out of eps2: 0.022 m from link5, the avoidance in the TPM's stack
+SPHERE_0_BEFORE = [0.1, 0.5, 0.1]
 
 
 class Journey:
@@ -125,7 +127,12 @@ def test_move_buttons_reorder_the_lwr_stack(journey: Journey, controller: str) -
     j.scenario("lwr-teleop")
     if controller != j.snap.params["controller"]:
         j.app.session.call("set_params", values={"controller": controller})
-    wait(lambda: j.page.get_by_label(f"enable {j.names()[-1]}", exact=True).count() == 1, what="the checkboxes")
+    # the new controller's stack in the state first: until then names() is the old stack, whose checkboxes are there
+    wait(lambda: j.snap.params["controller"] == controller, what=f"the {controller} stack")
+    wait(
+        lambda: all(j.page.get_by_label(f"enable {n}", exact=True).count() == 1 for n in j.names()),
+        what="every task's checkbox",
+    )
     names = j.names()
     for name in names:  # every task of the server's stack has its checkbox (manipulability too)
         assert j.page.get_by_label(f"enable {name}", exact=True).count() == 1, name
@@ -149,9 +156,12 @@ def test_move_buttons_reorder_the_lwr_stack(journey: Journey, controller: str) -
 def test_panel_widgets_survive_order_changes(journey: Journey) -> None:
     """A change of the user's and of the solver's order recreates no widget: the Selected task dropdown and every
     chart stay the same page elements, the selection stays, and the page logs no "non-existent component"; the
-    table shows the user's order and the solver's side by side."""
+    table shows the user's order and the solver's side by side. Sphere 0 sits where it stood before issue 21 moved it
+    out of eps2, 0.022 m from link5, so that the avoidance is in the TPM's stack (Algorithm 1) and a move changes
+    the solver's order."""
     j = journey
     j.scenario("lwr-teleop")
+    j.app.session.call("move_obstacle", id=j.snap.obstacles[0]["id"], position=SPHERE_0_BEFORE)
     j.app.session.call("set_params", values={"controller": "tpm-paper"})
     # this controller's charts drawn: a change of controller changes series, which uPlot draws in a new element
     wait(lambda: j.app.ui.plots.layout == plot_layout(j.snap), what="the controller's plot layout")
@@ -757,7 +767,7 @@ def test_every_pair_the_avoidance_acts_on_is_drawn(journey: Journey) -> None:
     j.scenario("lwr-teleop")
     since = len(j.console)
     j.app.session.call("pause")
-    j.app.session.call("move_obstacle", id=j.snap.obstacles[0]["id"], position=[0.1, 0.5, 0.1])
+    j.app.session.call("move_obstacle", id=j.snap.obstacles[0]["id"], position=SPHERE_0_BEFORE)
     j.app.session.call("set_params", values={"controller": "tpm-paper", "distances": 3})
     j.app.session.call("step", n=5)
     entry = next(e for e in j.snap.stack if e["kind"] == "avoidance")
