@@ -171,6 +171,7 @@ def open_instruments(page: Any) -> None:
     for folder in ("Hierarchy inspector", "Compare with...", "Record a replay"):
         page.get_by_text(folder, exact=True).first.click(force=True)  # the panel moves as it updates
     page.get_by_label("Inspect live", exact=True).check(force=True)
+    page.mouse.move(1, 1)  # off the checkbox, whose tooltip would cover the inspector's heading
 
 
 def meshes_drawn(page: Any) -> bool:
