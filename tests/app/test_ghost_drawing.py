@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import viser
 
-from app.server import free_port
 from app.session import Session, Snapshot
 from app.ui.deadband import POSITION_M
 from app.ui.ghost_drawing import PAIR_DASHES, GhostDrawing
@@ -29,15 +28,6 @@ def session() -> Iterator[Session]:
         yield session
     finally:
         session.close()
-
-
-@pytest.fixture(scope="module")
-def server() -> Iterator[viser.ViserServer]:
-    server = viser.ViserServer("127.0.0.1", free_port(), verbose=False)
-    try:
-        yield server
-    finally:
-        server.stop()
 
 
 def _moved(session: Session, by: list[float], steps: int) -> Snapshot:
@@ -65,7 +55,7 @@ def _assert_drawn_between(drawing: GhostDrawing, start: np.ndarray, end: np.ndar
 
 
 def test_the_ghost_pair_is_drawn_between_the_states_ghost_witness_points(
-    session: Session, server: viser.ViserServer
+    session: Session, viser_server: viser.ViserServer
 ) -> None:
     """After a 15 cm target move and 400 steps, the state carries the ghost's own critical pair (its witness points
     as far apart as its critical distance, to 1e-9 m, and away from the robot's pair); drawn from that state, the
@@ -78,7 +68,7 @@ def test_the_ghost_pair_is_drawn_between_the_states_ghost_witness_points(
     assert float(np.linalg.norm(ghost.witness_obstacle - ghost.witness)) == pytest.approx(ghost.d_minimal, abs=1e-9)
     assert snap.witness is not None
     assert float(np.linalg.norm(ghost.witness - snap.witness)) > 1e-4  # the ghost's pair, not the robot's
-    drawing = GhostDrawing(server.scene)
+    drawing = GhostDrawing(viser_server.scene)
     try:
         drawing.rebuild(snap)
         drawing.update(snap)

@@ -18,7 +18,6 @@ import viser
 import websockets.sync.client
 import zstandard
 
-from app.server import free_port
 from app.session import Session
 from app.state_block import Snapshot
 from app.ui.deadband import ANGLE_RAD, POSITION_M
@@ -88,18 +87,9 @@ def _with_arrays(value: Any, buffers: list[bytes]) -> Any:
     return value
 
 
-@pytest.fixture(scope="module")
-def server() -> Iterator[viser.ViserServer]:
-    server = viser.ViserServer("127.0.0.1", free_port(), verbose=False)
-    try:
-        yield server
-    finally:
-        server.stop()
-
-
 @pytest.fixture
-def wire(server: viser.ViserServer) -> Iterator[Wire]:
-    wire = Wire(server.get_port())
+def wire(viser_server: viser.ViserServer) -> Iterator[Wire]:
+    wire = Wire(viser_server.get_port())
     try:
         wire.take()  # the scene as it was
         yield wire
@@ -133,14 +123,14 @@ def _moved(snap: Snapshot, dq: np.ndarray) -> Snapshot:
 
 
 def test_a_pose_change_below_the_deadband_sends_nothing_and_one_above_sends_it(
-    server: viser.ViserServer, wire: Wire, snap: Snapshot
+    viser_server: viser.ViserServer, wire: Wire, snap: Snapshot
 ) -> None:
     """The LWR's links drawn from a snapshot, then from the same configuration moved by 1e-6 rad a joint (every
     link moves less than 0.1 mm and turns less than the angle deadband): no position or orientation message reaches
     the client. Moved by 0.05 rad a joint: every link but the base's sends its new pose, equal to pinocchio's
     placement of that link at the new configuration."""
-    loop = ViserLoop(server)
-    robot = loop.run(lambda: RobotDrawing(server.scene, snap))
+    loop = ViserLoop(viser_server)
+    robot = loop.run(lambda: RobotDrawing(viser_server.scene, snap))
     try:
         loop.run(lambda: robot.update(snap))
         wire.take()
@@ -170,13 +160,15 @@ def test_a_pose_change_below_the_deadband_sends_nothing_and_one_above_sends_it(
         loop.run(robot.remove)
 
 
-def test_a_drift_below_the_deadband_each_frame_is_sent_once_it_adds_up(server: viser.ViserServer, wire: Wire) -> None:
+def test_a_drift_below_the_deadband_each_frame_is_sent_once_it_adds_up(
+    viser_server: viser.ViserServer, wire: Wire
+) -> None:
     """A node moved 0.03 mm a frame for 10 frames: each move is below the deadband, but the node is compared with
     what was last sent, so the page is sent a position every 4 frames (0.12 mm) and never lags by 0.1 mm or more."""
     from app.ui.deadband import place
 
-    loop = ViserLoop(server)
-    node = loop.run(lambda: server.scene.add_frame("/drift", position=(0.0, 0.0, 0.0)))
+    loop = ViserLoop(viser_server)
+    node = loop.run(lambda: viser_server.scene.add_frame("/drift", position=(0.0, 0.0, 0.0)))
     try:
         wire.take()
         sent = []
@@ -220,16 +212,16 @@ class PageLines:
         return np.concatenate(list(self.nodes.values())) if self.nodes else np.zeros((0, 2, 3))
 
 
-def test_a_trail_is_sent_as_appended_points_that_make_up_the_whole_trail(server: viser.ViserServer) -> None:
+def test_a_trail_is_sent_as_appended_points_that_make_up_the_whole_trail(viser_server: viser.ViserServer) -> None:
     """A trail of 50 points on a helix, one drawn per frame: each frame sends at most CHUNK segments (one node),
     and the nodes the client holds, replayed from what it was sent, join into the whole trail's segments (its
     last points, at most max_points); a point closer than min_step to the last one adds nothing and sends
     nothing."""
-    loop = ViserLoop(server)
-    trail = GrowingPolyline(server.scene, "/helix", (0, 0, 255), 0.01, max_points=40, min_step=POSITION_M)
+    loop = ViserLoop(viser_server)
+    trail = GrowingPolyline(viser_server.scene, "/helix", (0, 0, 255), 0.01, max_points=40, min_step=POSITION_M)
     s = np.linspace(0.0, 6.0, 50)  # more points than the trail keeps: its oldest nodes are dropped
     helix = np.column_stack((np.cos(s), np.sin(s), 0.05 * s))
-    wire = Wire(server.get_port())
+    wire = Wire(viser_server.get_port())
     page = PageLines("/helix")
     try:
         wire.take()
