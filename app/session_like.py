@@ -1,5 +1,6 @@
 """What the API, the stream and the page use of a session: the interface the shared session (app/session.py) and a
-visitor's (app/visitors.py) both implement, and the one command-with-a-deadline they share."""
+visitor's (app/visitors.py) both implement, the narrower one a page needs (which a watcher's view of a visitor's
+session has too), and the one command-with-a-deadline they share."""
 
 from __future__ import annotations
 
@@ -15,6 +16,20 @@ from app.state_block import Snapshot
 from app.transport import Applied, SessionError
 
 REFUSAL_GRACE = 0.5  # s a caller waits past its timeout for the loop's refusal of the late command
+
+
+class PageSession(Protocol):
+    """What a page uses of a session: its latest state and commands that wait for the loop. A visitor's session,
+    the shared one and a watcher's view of a visitor's session (`app.visitors.WatchedSession`) all have it."""
+
+    @property
+    def snapshot(self) -> Snapshot:
+        """The latest whole frame of the session's state block."""
+        ...
+
+    def call(self, op: str, timeout: float | None = None, **kwargs: Any) -> Any:
+        """Apply a command in the loop and return its result; ValueError if the loop refused it."""
+        ...
 
 
 class SessionLike(Protocol):

@@ -124,7 +124,7 @@ BLOCK_BYTES = _DOC_AT + 8 * _HEADER + DOC_BYTES
 
 @dataclass(frozen=True)
 class LoopStats:
-    """Timing of the loop over its last steps (app/session.py, `LoopTimer`)."""
+    """Timing of the loop over its last steps (app/loop/timer.py, `LoopTimer`)."""
 
     rate_hz: float = 0.0
     target_hz: float = 0.0

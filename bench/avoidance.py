@@ -3,7 +3,8 @@
 `python -m bench.avoidance [--quick] [--json OUT] [--markdown OUT] [--speeds ...] [--arms ...] [--controllers ...]
 [--jobs N] [--distances K] [--folds N]` (issue 21, item 5): headless, the real controllers, no server.
 `--distances K` sets the controllers' `distances` (the nearest pairs they act on, issue 21 item 2) in every run; by
-default each scenario's own (`tb_core.scenario.arm_teleop.DISTANCES` for the arm-teleop arms, 1 for lwr-teleop).
+default each scenario's own (`tb_core.scenario.arm_teleop.TPM_DISTANCES` and `SET_BASED_DISTANCES` for the
+arm-teleop arms, 1 for lwr-teleop).
 
 The scenarios are the ones `tb-demo serve` runs (`lwr-teleop`, and `panda-teleop` / `ur5-teleop`, which
 `tb-demo serve --robot panda` loads as `scenarios.load("panda-teleop")`: the `arm-teleop` expansion of its file).

@@ -10,7 +10,7 @@ from typing import Any
 import viser
 
 from app.commands import target_command
-from app.session_like import SessionLike
+from app.session_like import PageSession
 from app.state_block import Snapshot
 from app.transport import SessionError
 from app.ui.viser_loop import ViserLoop
@@ -28,7 +28,7 @@ class Commands:
     """Sends commands to the session from the widgets' callbacks (viser runs them in a thread pool); a page that
     may not drive (a viewer's, `may_drive` False) sends none and tells its browser why."""
 
-    def __init__(self, session: SessionLike, viser_loop: ViserLoop, may_drive: Callable[[], bool] = always) -> None:
+    def __init__(self, session: PageSession, viser_loop: ViserLoop, may_drive: Callable[[], bool] = always) -> None:
         self.session = session
         self.viser_loop = viser_loop
         self.may_drive = may_drive

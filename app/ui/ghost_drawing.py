@@ -15,7 +15,7 @@ import pinocchio as pin
 import trimesh
 import viser
 
-from app.session import Snapshot
+from app.state_block import Snapshot
 from app.ui.deadband import POSITION_M, place, visibly_different
 from app.ui.geometry import matrix_to_quat, polyline
 from app.ui.trail import GrowingPolyline

@@ -9,7 +9,8 @@ from typing import Any
 
 import viser
 
-from app.session import SessionError, Snapshot
+from app.state_block import Snapshot
+from app.transport import SessionError
 from app.ui.commands import SLOW_TIMEOUT, Commands
 
 log = logging.getLogger(__name__)

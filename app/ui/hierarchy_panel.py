@@ -18,7 +18,7 @@ from typing import Any
 import viser
 
 from app.rate_limited_log import RateLimitedLog
-from app.session_like import SessionLike
+from app.session_like import PageSession
 from app.transport import SessionError
 from app.ui.viser_loop import ViserLoop
 from tb_core.inspect.view import hierarchy_document
@@ -94,7 +94,7 @@ def level_rows(levels: list[dict[str, Any]], n: int) -> str:
 class HierarchyPanel:
     """The inspector's folder and its highlight in the scene; `start` and `stop` its refresh thread."""
 
-    def __init__(self, gui: viser.GuiApi, scene: viser.SceneApi, session: SessionLike, viser_loop: ViserLoop) -> None:
+    def __init__(self, gui: viser.GuiApi, scene: viser.SceneApi, session: PageSession, viser_loop: ViserLoop) -> None:
         self.session = session
         self.viser_loop = viser_loop
         with gui.add_folder("Hierarchy inspector", expand_by_default=False):

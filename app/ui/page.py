@@ -11,7 +11,7 @@ from typing import Any, Protocol
 
 import viser
 
-from app.session_like import SessionLike
+from app.session_like import PageSession
 from app.state_block import Snapshot
 from app.ui.avoidance import AvoidanceDrawing
 from app.ui.commands import Commands, always
@@ -59,7 +59,7 @@ class UI:
     def __init__(
         self,
         server: viser.ViserServer,
-        session: SessionLike,
+        session: PageSession,
         client: viser.ClientHandle | None = None,
         sharing: Sharing | None = None,
     ) -> None:

@@ -92,7 +92,7 @@ class VisitorPages:
             return
         session = sharing.session
         shown = WatchedSession(session, sharing.may_drive) if sharing.viewer else session
-        ui = UI(self.server, shown, client, sharing)  # type: ignore[arg-type]  # the calls and state a page uses
+        ui = UI(self.server, shown, client, sharing)
         with self._lock:
             self._pages[client.client_id] = (ui, session)
             session.page_opened(watcher=sharing.viewer)

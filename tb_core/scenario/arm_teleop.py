@@ -10,7 +10,8 @@ instead of the derived one; `expand` writes the whole scenario from the model:
 - the TPM paper's controller (Algorithm 1, relaxed avoidance eq. 29 with the EE repulsion eq. 30, the relaxed
   pointing cone eq. 21, acceleration level) and the set-based one (srmtp; the URDF's joint limits, the avoidance
   distance, manipulability and the pointing cone as set-based tasks with tangent-cone mode selection), each behind
-  the saturation stage, each acting on the DISTANCES nearest pairs. Gains and repulsion shapes are lwr-teleop's.
+  the saturation stage, acting on the TPM_DISTANCES and SET_BASED_DISTANCES nearest pairs. Gains and repulsion
+  shapes are lwr-teleop's.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ SAMPLES = 400  # seeded configurations for the posture and the reach
 WELL_CONDITIONED = 0.25  # the reference posture is kept when its w is at least this fraction of the sample's best
 REACH_FRACTION = 0.9
 R_MIN_FRACTION = 0.4  # lwr-teleop: 0.35 of 0.8
+START_INSIDE = 0.95  # the inner radius this fraction of the EE's distance from the shoulder, if it starts inside
 W_LOWER_FRACTION = 0.1  # lwr-teleop: w >= 0.01 from w = 0.098 at its initial posture
 JOINT_MARGIN = 0.05  # rad: the set-based joint-limit task's margin (the saturation stage keeps 0.02)
 OBSTACLE_RADIUS = 0.03
@@ -50,11 +52,18 @@ POSITION_GAINS = {"kp": 40.0, "kd": 20.0, "k": 5.0}
 BODY_REPULSION = {"r_max": 1.0, "rho": 0.1, "gamma": 2.0}
 EE_REPULSION = {"r_max": 5.0, "rho": 0.13333333333333333, "gamma": 10.0}
 SATURATION = {"acceleration": [10.0], "position_margin": 0.02}
-# the nearest pairs each controller acts on (`--set controllers.NAME.distances=3` for more). One, the TPM paper's
-# single critical distance: with 3, the TPM's UR5 folded toward itself let its wrist touch its forearm (smallest
-# self distance 0.031 m with k = 1, 0.004 with 2, -0.0004 with 3: tests/app/test_arms.py), the rows of the pairs
-# below the nearest taking from its own in the one avoidance level
-DISTANCES = 1
+# the nearest pairs each controller acts on (`--set controllers.NAME.distances=K` for others). The TPM's: two. With
+# one, the paper's single critical distance, the TPM never comes to rest at an arm's own target: a self pair sits
+# inside eps2 there, its relaxed avoidance (eq. 29) asks for a distance the EE task leaves no room for, and the null
+# space keeps moving (peak joint speed 0.05-0.5 rad/s from 2 s to 8 s on the Panda, UR5, xArm7 and Z1, the Panda's
+# critical pair flipping between two links; so at b3ee4f7 too). With two, each self pair within eps2 at rest has
+# thresholds of its own (tb_core.collision.shape_proximity) and all four settle (tests/core/test_arms_at_rest.py).
+# The price, in folds of an arm into itself: the UR5's wrist comes closer to its forearm (smallest self distance
+# 0.031 m with one, 0.004 with two, -0.0004 with three: tests/app/test_arms.py), and one of the Panda's 8 fold
+# directions of `python -m bench.avoidance` enters a link by 0.021 m (none with one, the worst 0.029 m clear).
+# The set-based controller rests with one.
+TPM_DISTANCES = 2
+SET_BASED_DISTANCES = 1
 
 
 def _w(task: ManipulabilityTask, robot: RobotModel, q: np.ndarray) -> float:
@@ -133,9 +142,14 @@ def expand(spec: dict[str, Any]) -> dict[str, Any]:
     if farthest < 1e-3:
         raise UrdfError(f"{arm.source.urdf}: the end-effector frame {ee!r} stays at the shoulder: it has no reach")
     r_max = REACH_FRACTION * farthest
+    # the shell holds the EE where the arm starts, so that the first target (the EE's position) needs no move
+    # (the xArm7's starts 0.229 m from its shoulder, inside 0.4 r_max)
+    r_min, start = R_MIN_FRACTION * r_max, float(np.linalg.norm(fk.position - centre))
+    if start <= r_min:
+        r_min = START_INSIDE * start
     reach = {
         "center": [round(float(x), 4) for x in centre],
-        "r_min": round(R_MIN_FRACTION * r_max, 4),
+        "r_min": round(r_min, 4),
         "r_max": round(r_max, 4),
     }
     target = [round(float(x), 4) for x in fk.position]
@@ -186,7 +200,7 @@ def expand(spec: dict[str, Any]) -> dict[str, Any]:
             "policy": "algorithm1",
             "jdot": "analytic",
             "null_space_damping": 5.0,
-            "distances": DISTANCES,
+            "distances": TPM_DISTANCES,
             "saturation": SATURATION,
             "stack": [
                 position,
@@ -198,7 +212,7 @@ def expand(spec: dict[str, Any]) -> dict[str, Any]:
             "solver": "srmtp",
             "level": "velocity",
             "policy": "fixed",
-            "distances": DISTANCES,
+            "distances": SET_BASED_DISTANCES,
             "saturation": SATURATION,
             "stack": [
                 joint_limits,

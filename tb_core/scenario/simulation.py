@@ -532,11 +532,12 @@ class Simulation(LiveEdits):
         """The critical obstacle's approach against what the arm can do: the fastest the critical point can move
         away along n by the time the distance is down to eps1, from its speed along n now, J_n qdot, accelerating
         at most sum_i |J_n,i| qddot_max,i over the margin d - eps1, and at most sum_i |J_n,i| qdot_max,i (J_n = n^T
-        J_c, the relaxed row)."""
+        J_c, the critical pair's relaxed row)."""
         avoid, saturation = self.controller.avoidance, self.controller.saturation
         assert avoid is not None
         direction = avoid.task.direction  # type: ignore[attr-defined]
-        J_n = jacobian[0] if jacobian.shape[0] == 1 else direction @ jacobian
+        # the 3-D form's rows are J_c; the relaxed form's are n^T J_c, one per pair, the critical pair's first
+        J_n = direction @ jacobian if avoid.entry.form == "3d" else jacobian[0]
         if obstacle >= 0:
             status.approach_speed = float(direction @ self.obstacles.velocities[obstacle])
         if saturation is None:
