@@ -1,4 +1,4 @@
-"""A simulation's control step in one compiled call: the controller's kernel (`compiled_step.stack_kernel`), the
+"""A simulation's control step in one compiled call: the controller's kernel (`controller.kernel.stack_kernel`), the
 saturation stage, the trace row and the integration, on the controller's packed plan (`controller.packing`).
 
 Before the call, Python runs what numba cannot: pinocchio's kinematics, the entries' inputs and python-fcl's
@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-from tb_core.controller.compiled_step import stack_kernel
+from tb_core.controller.kernel import stack_kernel
 from tb_core.controller.layout import (
     C_ACCELERATION,
     C_IN_ACCELERATION,
