@@ -15,7 +15,7 @@ import pinocchio as pin
 import trimesh
 import viser
 
-from app.session import Snapshot
+from app.state_block import Snapshot
 from app.ui.commands import Commands
 from app.ui.deadband import place
 from app.ui.geometry import matrix_to_quat, quat_to_matrix, rotation_from_z
@@ -175,7 +175,7 @@ class PointingCone:
         assert self.turn is not None
         direction = quat_to_matrix(np.asarray(self.turn.wxyz))[:, 2]
         target = np.asarray(self.commands.snapshot.target_position, dtype=float)
-        self.commands.send(event.client, "set_target", position=target.tolist(), direction=direction.tolist())
+        self.commands.send_target(event.client, target.tolist(), direction=direction.tolist())
         if event.phase == "end":
             self._turn_dragging = False
             self._followed = None  # the next frame shows the direction that holds

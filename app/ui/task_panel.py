@@ -11,14 +11,17 @@ from typing import Any
 
 import viser
 
-from app.api import placement_order
-from app.session import Snapshot
+from app.commands import placement_order
+from app.state_block import Snapshot
 from app.ui.commands import Commands
 
 # the swimming manipulator's four cases of the set-based paper: (sigma_a enabled, sigma_b enabled)
 PAPER_CASES = {"case 1": (False, False), "case 2": (False, True), "case 3": (True, False), "case 4": (True, True)}
 ROLES = ("equality", "set-based", "inequality")
 UNMEASURED = "—"
+# below it an error is nothing a person sees: a tenth of a millimetre, or of a milliradian (the page's deadband);
+# the trace keeps every digit
+ERROR_FLOOR = 1e-4
 UNMEASURED_NOTE = (
     f"{UNMEASURED} no error to show: the task was not evaluated in the last step, or it has no error of its own "
     "(avoidance as an equality task is a push away from the obstacle, with no value to reach)"
@@ -26,9 +29,13 @@ UNMEASURED_NOTE = (
 
 
 def error_cell(error: float) -> str:
-    """A task's error as the table shows it. The controller reports NaN for a task it did not evaluate, and for the
+    """A task's error as the table shows it: two significant digits, and below ERROR_FLOOR as below it. Digits past
+    those change every step with the arm at rest, and each change resends the table to every page (at 10 Hz, 5
+    kB/s of a page's 20 kB/s at rest). The controller reports NaN for a task it did not evaluate, and for the
     avoidance as an equality task (a repulsion, with no error of its own): "nan" there reads as a fault."""
-    return f"{error:.4g}" if math.isfinite(error) else UNMEASURED
+    if not math.isfinite(error):
+        return UNMEASURED
+    return f"< {ERROR_FLOOR:.0e}" if abs(error) < ERROR_FLOOR else f"{error:.2g}"
 
 
 def stack_table(snap: Snapshot) -> str:

@@ -49,6 +49,7 @@ from tb_core.controller.layout import (
     F_REACH_MAX,
     F_REACH_MIN,
     G_BODY,
+    G_BRAKING,
     G_D_EE_ABSENT,
     G_EE,
     G_EPS1,
@@ -126,7 +127,7 @@ from tb_core.controller.layout import (
 from tb_core.controller.policy import AVOIDANCE_SLOT, POSITION_SLOT, algorithm1_kernel
 from tb_core.controller.stack_tasks import backward_jdot_v_kernel
 from tb_core.robot.model import point_kinematics
-from tb_core.solvers.set_based import SB_COLUMNS, select_mode_kernel, solve_kernel
+from tb_core.solvers.set_based import SB_COLUMNS, braking_columns, select_mode_kernel, solve_kernel
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
 from tb_core.tasks.collision import avoidance_feedforward, relaxed_rows, repulsion_direction
 from tb_core.tasks.frame_orientation import orientation_kernel
@@ -171,7 +172,6 @@ def stack_kernel(
 ) -> None:
     """One control step (see the module), into `out` and `codes`; a bad repulsion stops it after `evaluate`
     (`codes[K_BAD_REPULSION]`)."""
-    nv = v.shape[0]
     crit, d_minimal, d_min_ee, normal, n_ee, n_pairs, pairs = sense(
         placements, plan_i, ctrl_i, ctrl_f, cp_frames, cp_offsets, centres, radii, prox_i, prox_f, out, codes
     )
@@ -241,7 +241,7 @@ def stack_kernel(
     )
     order, n_order, placement = policy(ctrl_i, ctrl_f, in_levels, d_minimal, d_min_ee, n_ee)
     A, b, ends, sb, level_codes, sb_ids, n_levels = pack(
-        plan_i, sb_f, ctrl_i, frozen_prev, out, rates, order, n_order, n_active, repulsions, nv
+        plan_i, sb_f, ctrl_i, ctrl_f, frozen_prev, out, rates, order, n_order, n_active, repulsions, v
     )
     solve(A, b, ends, sb, level_codes, sb_ids, n_levels, v, ctrl_i, ctrl_f, frozen_prev, placement, out, codes)
 
@@ -692,6 +692,7 @@ def pack(
     plan_i: np.ndarray,
     sb_f: np.ndarray,
     ctrl_i: np.ndarray,
+    ctrl_f: np.ndarray,
     frozen_prev: np.ndarray,
     out: np.ndarray,
     rates: np.ndarray,
@@ -699,11 +700,11 @@ def pack(
     n_order: int,
     n_active: int,
     repulsions: tuple,
-    nv: int,
+    v: np.ndarray,
 ) -> tuple:
     """The levels packed top first, an equality entry one level, a set-based entry one per scalar: (A, b, each
     level's end, the set-based columns, each level's code, each level's set-based scalar, the number of levels)."""
-    av, relaxed = ctrl_i[C_AVOIDANCE], ctrl_i[C_AV_RELAXED] == 1
+    nv, av, relaxed = v.shape[0], ctrl_i[C_AVOIDANCE], ctrl_i[C_AV_RELAXED] == 1
     closings = repulsions[2]
     n_levels, n_rows = 0, 0
     # the avoidance takes a row (or a set-based task) per pair acted on
@@ -743,6 +744,9 @@ def pack(
                 # the distance's rate at rest, -n^T v_obstacle; the set's own bounds; whether it has a hysteresis
                 sb[lv, 5] = -closings[s] if k == av else 0.0
                 sb[lv, 6], sb[lv, 7], sb[lv, 8] = sb_f[i, SB_LOWER], sb_f[i, SB_UPPER], sb_f[i, SB_HAS_HELD]
+                if k == av:
+                    # the distance's rate now and the deceleration the joints' limits allow it (it brakes in time)
+                    sb[lv, 9], sb[lv, 10] = braking_columns(J[s], v, sb[lv, 5], ctrl_f[G_BRAKING])
                 A[r], b[r] = J[s], 0.0
                 r += 1
                 ends[lv], level_codes[lv], sb_ids[lv] = r, k * LEVEL_BASE + s, i

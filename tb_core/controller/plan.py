@@ -45,6 +45,7 @@ from tb_core.controller.layout import (
     F_KD,
     F_KP,
     G_BODY,
+    G_BRAKING,
     G_D_EE_ABSENT,
     G_EE,
     G_EPS1,
@@ -187,6 +188,8 @@ class StackPlan:
         )
         f[G_SMOOTHING] = config.smoothing
         c[C_SATURATION] = setup.saturation is not None
+        # the joints' smallest acceleration limit, which the set-based distance tasks brake within (0: no limits)
+        f[G_BRAKING] = 0.0 if setup.saturation is None else float(setup.saturation.acceleration.min())
         avoidance = setup.avoidance
         self.fixed_points: PointProximity | None = None
         if avoidance is not None:

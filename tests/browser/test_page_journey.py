@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 from support.browser import browser_context, drag_target_along_x, project_to_page, wait
 
 from app.server import App, free_port
@@ -31,6 +32,8 @@ ALLOWED_CONSOLE = re.compile(r"GL Driver Message|WebGL|SwiftShader|THREE\.Clock:
 # viser's client logs (console.log, "(OK) ...") an update that reaches a removed scene node or component: a problem
 # of the page's own making, whatever the level it is logged at
 STALE_UPDATE = re.compile(r"non-existent")
+# lwr-teleop's sphere 0 before issue 21 moved it out of eps2: 0.022 m from link5, the avoidance in the TPM's stack
+SPHERE_0_BEFORE = [0.1, 0.5, 0.1]
 
 
 class Journey:
@@ -56,8 +59,17 @@ class Journey:
         self.shown(name)
 
     def choose(self, box: str, option: str) -> None:
-        self.page.get_by_role("combobox", name=box, exact=True).click()
-        self.page.get_by_role("option", name=option, exact=True).click()
+        """Pick `option` in the dropdown `box`. A list that closes before the click (the panel rebuilt as the choice
+        before took effect, seen in a full run) is opened again, as a person would, up to twice."""
+        for attempt in range(3):
+            self.page.get_by_role("combobox", name=box, exact=True).click()
+            try:
+                self.page.get_by_role("option", name=option, exact=True).click(timeout=20_000)
+                return
+            except PlaywrightTimeoutError:
+                if attempt == 2:
+                    raise
+                self.page.keyboard.press("Escape")  # a list still open, if it is, closes
 
     def slider(self, label: str) -> Any:
         """The thumb of the slider `label` names: viser gives the thumb no accessible name, its label names the
@@ -115,7 +127,12 @@ def test_move_buttons_reorder_the_lwr_stack(journey: Journey, controller: str) -
     j.scenario("lwr-teleop")
     if controller != j.snap.params["controller"]:
         j.app.session.call("set_params", values={"controller": controller})
-    wait(lambda: j.page.get_by_label(f"enable {j.names()[-1]}", exact=True).count() == 1, what="the checkboxes")
+    # the new controller's stack in the state first: until then names() is the old stack, whose checkboxes are there
+    wait(lambda: j.snap.params["controller"] == controller, what=f"the {controller} stack")
+    wait(
+        lambda: all(j.page.get_by_label(f"enable {n}", exact=True).count() == 1 for n in j.names()),
+        what="every task's checkbox",
+    )
     names = j.names()
     for name in names:  # every task of the server's stack has its checkbox (manipulability too)
         assert j.page.get_by_label(f"enable {name}", exact=True).count() == 1, name
@@ -139,9 +156,12 @@ def test_move_buttons_reorder_the_lwr_stack(journey: Journey, controller: str) -
 def test_panel_widgets_survive_order_changes(journey: Journey) -> None:
     """A change of the user's and of the solver's order recreates no widget: the Selected task dropdown and every
     chart stay the same page elements, the selection stays, and the page logs no "non-existent component"; the
-    table shows the user's order and the solver's side by side."""
+    table shows the user's order and the solver's side by side. Sphere 0 sits where it stood before issue 21 moved it
+    out of eps2, 0.022 m from link5, so that the avoidance is in the TPM's stack (Algorithm 1) and a move changes
+    the solver's order."""
     j = journey
     j.scenario("lwr-teleop")
+    j.app.session.call("move_obstacle", id=j.snap.obstacles[0]["id"], position=SPHERE_0_BEFORE)
     j.app.session.call("set_params", values={"controller": "tpm-paper"})
     # this controller's charts drawn: a change of controller changes series, which uPlot draws in a new element
     wait(lambda: j.app.ui.plots.layout == plot_layout(j.snap), what="the controller's plot layout")
@@ -733,6 +753,56 @@ def test_an_obstacle_dragged_onto_the_arm_at_rest_keeps_its_distance(journey: Jo
     wait(lambda: j.app.ui.avoidance._color == expected, what=f"the pair's colour for {final:.3f} m")
     if opened:
         j.open_folder("Obstacles")
+
+
+def test_every_pair_the_avoidance_acts_on_is_drawn(journey: Journey) -> None:
+    """lwr-teleop with the TPM acting on 3 distances, paused at its start with its sphere 0 where it stood before
+    issue 21 moved it out of eps2, so that two pairs lie within eps2 (the sphere against two links): the page draws
+    the critical pair as before and the other pair as its own segment between the state's witness points, each
+    coloured by its distance (red within eps1, orange within eps2), and the browser logs no error; back at 1
+    distance the extra segment goes."""
+    from app.ui.avoidance import ACTIVE, CLOSE, pair_color
+
+    j = journey
+    j.scenario("lwr-teleop")
+    since = len(j.console)
+    j.app.session.call("pause")
+    j.app.session.call("move_obstacle", id=j.snap.obstacles[0]["id"], position=SPHERE_0_BEFORE)
+    j.app.session.call("set_params", values={"controller": "tpm-paper", "distances": 3})
+    j.app.session.call("step", n=5)
+    entry = next(e for e in j.snap.stack if e["kind"] == "avoidance")
+    eps = {k: float(entry[k]) for k in ("eps1", "eps2")}
+    wait(lambda: j.snap.pairs is not None and len(j.snap.pairs) >= 2, what="two pairs in the state")
+    pairs = np.array(j.snap.pairs)
+    inside = [row for row in pairs if row[0] * row[1] < eps["eps2"]]
+    assert len(inside) >= 2, f"the sphere at link5 should give two pairs within eps2: {pairs[:, 0]}"
+    drawing = j.app.ui.avoidance
+    others = inside[1:]
+    expected_points = np.array([(row[2:5], row[5:8]) for row in others])
+    expected_colours = {pair_color(row[0] * row[1], eps) for row in others}
+
+    def drawn() -> bool:
+        points = np.asarray(drawing.others.points)
+        return (
+            drawing.others.visible
+            and points.shape == expected_points.shape
+            and np.allclose(points, expected_points, atol=1e-3)
+        )
+
+    wait(drawn, what="the second pair's segment at the state's witness points")
+    colours = {tuple(int(x) for x in c[0]) for c in np.asarray(drawing.others.colors)}
+    assert colours == expected_colours and colours <= {ACTIVE, CLOSE}, colours
+    critical = np.asarray(drawing.pair.points)[0]
+    assert np.allclose(critical, [pairs[0, 2:5], pairs[0, 5:8]], atol=1e-3), "the critical pair as the state says"
+    assert drawing._color == pair_color(float(pairs[0, 0]), eps)
+    ends = np.asarray(drawing.other_ends.points)
+    assert np.allclose(ends, expected_points.reshape(-1, 3), atol=1e-3), "the witness points of the other pairs"
+    time.sleep(1.0)  # the page has had the frames
+    assert not j.problems(since), j.problems(since)
+    j.app.session.call("set_params", values={"distances": 1})
+    j.app.session.call("step", n=1)
+    wait(lambda: not drawing.others.visible, what="the extra segment gone at one distance")
+    j.app.session.call("resume")
 
 
 # ---------------------------------------------------------------------- the console over a session
