@@ -246,7 +246,7 @@ def stack_kernel(
     solve(A, b, ends, sb, level_codes, sb_ids, n_levels, v, ctrl_i, ctrl_f, frozen_prev, placement, out, codes)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sense(
     placements: np.ndarray,
     plan_i: np.ndarray,
@@ -318,7 +318,7 @@ def sense(
     return crit, d_minimal, d_min_ee, normal, n_ee, n_pairs, pairs
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def evaluate(
     placements: np.ndarray,
     J_world: np.ndarray,
@@ -512,7 +512,7 @@ def evaluate(
     return True, av_evaluated, n_active, (magnitude, direction, closing), (magnitudes, directions, closings), point_Js
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def backward_differences(
     placements: np.ndarray,
     J_world: np.ndarray,
@@ -576,7 +576,7 @@ def backward_differences(
     has_prev[T] = 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def references(
     v: np.ndarray,
     plan_i: np.ndarray,
@@ -659,7 +659,7 @@ def references(
     return in_levels, rates
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def policy(
     ctrl_i: np.ndarray, ctrl_f: np.ndarray, in_levels: np.ndarray, d_minimal: float, d_min_ee: float, n_ee: np.ndarray
 ) -> tuple:
@@ -687,7 +687,7 @@ def policy(
     return order, n_order, placement
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def pack(
     plan_i: np.ndarray,
     sb_f: np.ndarray,
@@ -759,7 +759,7 @@ def pack(
     return A, b, ends, sb, level_codes, sb_ids, n_levels
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def solve(
     A: np.ndarray,
     b: np.ndarray,
