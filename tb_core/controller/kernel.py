@@ -6,7 +6,8 @@ The stages, in the order `stack_kernel` calls them: `sense` (the critical point 
 `backward_differences` (Jdot v as the TPM paper's authors discretise it), `references` (each entry's desired rate or
 acceleration), `policy` (the levels in the stack, in order), `pack` (the levels as rows for the solver) and `solve`.
 They call the same compiled functions as the phase-by-phase path (`tests/support/phased_step.py`), so the math has
-one source.
+one source. The stages are inlined into `stack_kernel` in numba's IR (`inline="always"`), so that it compiles to
+one function as a kernel written whole does: called as compiled functions, they made the step 4-12% slower.
 """
 
 from __future__ import annotations
