@@ -4,7 +4,7 @@
 `CompiledStep(setup)` is its stack's plan (`plan.StackPlan`: one row per entry, each kind's part from its registry
 row), stepped. `step` makes three calls: pinocchio's kinematics with the entries' feeds, the distances when they
 need python-fcl (witness points; fixed control points are measured inside the kernel), and the kernel
-(`kernel.stack_kernel`, its stages compiled functions of their own); the controller saturates the command. The kernel
+(`kernel.stack_kernel`, its stages compiled functions inlined into it); the controller saturates the command. The kernel
 calls the same compiled functions as the phase-by-phase path, so the math has one source; the tasks' own
 phase-by-phase step in Python (`tests/support/phased_step.py`) is the reference `tests/core/test_compiled_stack.py`
 holds it to, step by step.
