@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
-from support.browser import browser_context, drag_target_along_x, project_to_page, wait
+from support.browser import browser_context, drag_target_along_x, project_to_page, show_view, wait
 
 from app.server import App, free_port
 from app.ui.geometry import quat_to_matrix
@@ -451,12 +451,8 @@ def _client(j: Journey) -> Any:
 
 def _look_at(j: Journey, point: np.ndarray, from_direction: np.ndarray, distance: float = 0.6) -> None:
     """Point the browser's camera at `point` from `distance` along `from_direction`."""
-    client = _client(j)
     d = np.asarray(from_direction, dtype=float)
-    # position first: the browser keeps its orbit offset when only the look-at point changes
-    client.camera.position = point + distance * d / np.linalg.norm(d)
-    client.camera.look_at = point
-    time.sleep(1.5)  # the browser renders the new view
+    show_view(j.page, _client(j), point + distance * d / np.linalg.norm(d), point)
 
 
 def _pixel(j: Journey, point: np.ndarray) -> tuple[float, float]:

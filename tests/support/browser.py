@@ -1,5 +1,8 @@
-"""Headless Chromium for the browser tests: Debian's chromium driven by playwright, one fresh profile per context.
+"""Headless Chromium for the browser tests: Debian's chromium driven by playwright, one fresh context (its own
+cookies, storage and cache) per `browser_context`.
 
+One Chromium runs for a stretch of consecutive browser tests (tests/conftest.py closes it after the last of them):
+starting playwright's driver and Chromium took seconds per module on 2 busy cores, a context takes a fraction of one.
 Needs Debian's chromium at /usr/bin/chromium; with TB_REQUIRE_BROWSER=1 (CI) a missing browser is a failure, else
 the test is skipped.
 """
@@ -9,8 +12,6 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import shutil
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -57,29 +58,54 @@ def require_chromium() -> Path:
     pytest.skip(message)
 
 
+class _SharedChromium:
+    """The one playwright driver and Chromium of this process, started on first use (a crashed browser is started
+    again) and stopped by `close_browser`."""
+
+    def __init__(self) -> None:
+        self._playwright: Any = None
+        self._browser: Any = None
+
+    def browser(self) -> Any:
+        chromium = require_chromium()
+        if self._browser is not None and self._browser.is_connected():
+            return self._browser
+        self.close()
+        from playwright.sync_api import sync_playwright
+
+        self._playwright = sync_playwright().start()
+        self._browser = self._playwright.chromium.launch(executable_path=str(chromium), args=FLAGS)
+        return self._browser
+
+    def close(self) -> None:
+        # the sync driver marks its asyncio loop as running in this thread while it lives: stopped, it leaves the
+        # thread as the non-browser tests expect it
+        if self._browser is not None:
+            with contextlib.suppress(Exception):  # a browser that crashed is closed already
+                self._browser.close()
+        if self._playwright is not None:
+            self._playwright.stop()
+        self._playwright = self._browser = None
+
+
+_SHARED = _SharedChromium()
+
+
+def close_browser() -> None:
+    """Stop the shared Chromium and its driver, if they run (the next `browser_context` starts them again)."""
+    _SHARED.close()
+
+
 @contextlib.contextmanager
 def browser_context(width: int = 1100, height: int = 720, **options: Any) -> Iterator[Any]:
-    """A playwright browser context of its own profile (its own cookies and storage), closed and removed after."""
-    from playwright.sync_api import sync_playwright
-
-    chromium = require_chromium()
-    profile = tempfile.mkdtemp(prefix="tb-chromium-")
+    """A playwright browser context of its own (its own cookies, storage and cache) in the shared Chromium, closed
+    after."""
+    context = _SHARED.browser().new_context(viewport={"width": width, "height": height}, **options)
     try:
-        with sync_playwright() as pw:
-            context = pw.chromium.launch_persistent_context(
-                profile,
-                executable_path=str(chromium),
-                args=FLAGS,
-                viewport={"width": width, "height": height},
-                **options,
-            )
-            context.add_init_script(_FIXED_DPR)
-            try:
-                yield context
-            finally:
-                context.close()
+        context.add_init_script(_FIXED_DPR)
+        yield context
     finally:
-        shutil.rmtree(profile, ignore_errors=True)
+        context.close()
 
 
 def wait(predicate: Callable[[], Any], timeout: float = 20.0, what: str = "condition") -> Any:
@@ -91,7 +117,40 @@ def wait(predicate: Callable[[], Any], timeout: float = 20.0, what: str = "condi
             return value
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.1)
+        time.sleep(0.05)
+
+
+# three.js counts the frames its renderer drew; viser's page exposes the renderer's info for tests
+_FRAMES_DRAWN = (
+    "() => { const t = window.__viserTestpoints; return t && t.rendererInfo ? t.rendererInfo.render.frame : null; }"
+)
+
+
+def wait_drawn(page: Any, frames: int = 2, timeout: float = 20.0) -> None:
+    """Return once the page's scene has drawn `frames` more frames: what it shows (a new camera view, say) is on
+    the canvas. The page draws on demand, and a change asks for frames, so this waits for the software renderer,
+    at whatever rate it draws, not for a fixed time."""
+    start = page.evaluate(_FRAMES_DRAWN)
+    assert start is not None, "the page exposes no renderer info (window.__viserTestpoints)"
+    wait(lambda: page.evaluate(_FRAMES_DRAWN) >= start + frames, timeout, f"{frames} frames drawn")
+
+
+def show_view(page: Any, client: Any, position: np.ndarray, look_at: np.ndarray) -> None:
+    """Move the browser's camera to `position`, looking at `look_at`, and return once the page has drawn that view:
+    the browser has sent back a camera that looks there (the server's copy changes at once when set) and the scene
+    has drawn frames after it."""
+    camera = client.camera
+    moves = not (np.allclose(camera.position, position) and np.allclose(camera.look_at, look_at))
+    # position first: the browser keeps its orbit offset when only the look-at point changes
+    camera.position = position
+    camera.look_at = look_at
+    sent = camera.update_timestamp
+    if moves:  # a camera that does not move is not sent back
+        wait(
+            lambda: camera.update_timestamp > sent and np.allclose(camera.look_at, look_at, atol=1e-3),
+            what="the browser's camera",
+        )
+    wait_drawn(page)
 
 
 def project_to_page(page: Any, client: Any, point: np.ndarray) -> tuple[float, float]:
@@ -123,11 +182,7 @@ def drag_target_along_x(
     `target()` (the session's target, or any gizmo's position) moves along it by more than 5 cm; that position, or
     the test fails."""
     start = target().copy()
-    # position first: the browser keeps its orbit offset when only the look-at point changes
-    client.camera.position = start + np.array([0.0, -1.2, 2.2])
-    client.camera.look_at = start
-    wait(lambda: np.allclose(client.camera.look_at, start, atol=1e-3), what="the browser's camera")
-    time.sleep(1.0)
+    show_view(page, client, start + np.array([0.0, -1.2, 2.2]), start)
     axis = quat_to_matrix(np.asarray(gizmo.wxyz))[:, 0]  # the x arrow turns with the target heading
     # a press can land on another handle of the gizmo (or miss it while the software renderer catches up): each
     # attempt starts from where the target is now and succeeds only by a move along the x arrow
