@@ -6,7 +6,6 @@ from collections.abc import Iterator
 
 import httpx
 import pytest
-from support.browser import close_browser
 
 from app.server import App, free_port
 
@@ -39,12 +38,3 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.browser)
         if "app" in parts[-2:-1]:
             item.add_marker(pytest.mark.server)
-
-
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
-    """After the last of a run of consecutive browser tests (their module fixtures' pages closed by then), stop the
-    Chromium they shared, so that it does not outlive them into the other tests."""
-    yield
-    if item.get_closest_marker("browser") and (nextitem is None or not nextitem.get_closest_marker("browser")):
-        close_browser()

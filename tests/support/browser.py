@@ -1,8 +1,5 @@
-"""Headless Chromium for the browser tests: Debian's chromium driven by playwright, one fresh context (its own
-cookies, storage and cache) per `browser_context`.
+"""Headless Chromium for the browser tests: Debian's chromium driven by playwright, one fresh profile per context.
 
-One Chromium runs for a stretch of consecutive browser tests (tests/conftest.py closes it after the last of them):
-starting playwright's driver and Chromium took seconds per module on 2 busy cores, a context takes a fraction of one.
 Needs Debian's chromium at /usr/bin/chromium; with TB_REQUIRE_BROWSER=1 (CI) a missing browser is a failure, else
 the test is skipped.
 """
@@ -12,6 +9,8 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import shutil
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -58,54 +57,29 @@ def require_chromium() -> Path:
     pytest.skip(message)
 
 
-class _SharedChromium:
-    """The one playwright driver and Chromium of this process, started on first use (a crashed browser is started
-    again) and stopped by `close_browser`."""
-
-    def __init__(self) -> None:
-        self._playwright: Any = None
-        self._browser: Any = None
-
-    def browser(self) -> Any:
-        chromium = require_chromium()
-        if self._browser is not None and self._browser.is_connected():
-            return self._browser
-        self.close()
-        from playwright.sync_api import sync_playwright
-
-        self._playwright = sync_playwright().start()
-        self._browser = self._playwright.chromium.launch(executable_path=str(chromium), args=FLAGS)
-        return self._browser
-
-    def close(self) -> None:
-        # the sync driver marks its asyncio loop as running in this thread while it lives: stopped, it leaves the
-        # thread as the non-browser tests expect it
-        if self._browser is not None:
-            with contextlib.suppress(Exception):  # a browser that crashed is closed already
-                self._browser.close()
-        if self._playwright is not None:
-            self._playwright.stop()
-        self._playwright = self._browser = None
-
-
-_SHARED = _SharedChromium()
-
-
-def close_browser() -> None:
-    """Stop the shared Chromium and its driver, if they run (the next `browser_context` starts them again)."""
-    _SHARED.close()
-
-
 @contextlib.contextmanager
 def browser_context(width: int = 1100, height: int = 720, **options: Any) -> Iterator[Any]:
-    """A playwright browser context of its own (its own cookies, storage and cache) in the shared Chromium, closed
-    after."""
-    context = _SHARED.browser().new_context(viewport={"width": width, "height": height}, **options)
+    """A playwright browser context of its own profile (its own cookies and storage), closed and removed after."""
+    from playwright.sync_api import sync_playwright
+
+    chromium = require_chromium()
+    profile = tempfile.mkdtemp(prefix="tb-chromium-")
     try:
-        context.add_init_script(_FIXED_DPR)
-        yield context
+        with sync_playwright() as pw:
+            context = pw.chromium.launch_persistent_context(
+                profile,
+                executable_path=str(chromium),
+                args=FLAGS,
+                viewport={"width": width, "height": height},
+                **options,
+            )
+            context.add_init_script(_FIXED_DPR)
+            try:
+                yield context
+            finally:
+                context.close()
     finally:
-        context.close()
+        shutil.rmtree(profile, ignore_errors=True)
 
 
 def wait(predicate: Callable[[], Any], timeout: float = 20.0, what: str = "condition") -> Any:
