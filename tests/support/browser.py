@@ -91,7 +91,40 @@ def wait(predicate: Callable[[], Any], timeout: float = 20.0, what: str = "condi
             return value
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.1)
+        time.sleep(0.05)
+
+
+# three.js counts the frames its renderer drew; viser's page exposes the renderer's info for tests
+_FRAMES_DRAWN = (
+    "() => { const t = window.__viserTestpoints; return t && t.rendererInfo ? t.rendererInfo.render.frame : null; }"
+)
+
+
+def wait_drawn(page: Any, frames: int = 2, timeout: float = 20.0) -> None:
+    """Return once the page's scene has drawn `frames` more frames: what it shows (a new camera view, say) is on
+    the canvas. The page draws on demand, and a change asks for frames, so this waits for the software renderer,
+    at whatever rate it draws, not for a fixed time."""
+    start = page.evaluate(_FRAMES_DRAWN)
+    assert start is not None, "the page exposes no renderer info (window.__viserTestpoints)"
+    wait(lambda: page.evaluate(_FRAMES_DRAWN) >= start + frames, timeout, f"{frames} frames drawn")
+
+
+def show_view(page: Any, client: Any, position: np.ndarray, look_at: np.ndarray) -> None:
+    """Move the browser's camera to `position`, looking at `look_at`, and return once the page has drawn that view:
+    the browser has sent back a camera that looks there (the server's copy changes at once when set) and the scene
+    has drawn frames after it."""
+    camera = client.camera
+    moves = not (np.allclose(camera.position, position) and np.allclose(camera.look_at, look_at))
+    # position first: the browser keeps its orbit offset when only the look-at point changes
+    camera.position = position
+    camera.look_at = look_at
+    sent = camera.update_timestamp
+    if moves:  # a camera that does not move is not sent back
+        wait(
+            lambda: camera.update_timestamp > sent and np.allclose(camera.look_at, look_at, atol=1e-3),
+            what="the browser's camera",
+        )
+    wait_drawn(page)
 
 
 def project_to_page(page: Any, client: Any, point: np.ndarray) -> tuple[float, float]:
@@ -123,11 +156,7 @@ def drag_target_along_x(
     `target()` (the session's target, or any gizmo's position) moves along it by more than 5 cm; that position, or
     the test fails."""
     start = target().copy()
-    # position first: the browser keeps its orbit offset when only the look-at point changes
-    client.camera.position = start + np.array([0.0, -1.2, 2.2])
-    client.camera.look_at = start
-    wait(lambda: np.allclose(client.camera.look_at, start, atol=1e-3), what="the browser's camera")
-    time.sleep(1.0)
+    show_view(page, client, start + np.array([0.0, -1.2, 2.2]), start)
     axis = quat_to_matrix(np.asarray(gizmo.wxyz))[:, 0]  # the x arrow turns with the target heading
     # a press can land on another handle of the gizmo (or miss it while the software renderer catches up): each
     # attempt starts from where the target is now and succeeds only by a move along the x arrow
