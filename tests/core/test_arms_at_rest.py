@@ -38,8 +38,8 @@ def test_an_arm_at_its_own_target_comes_to_rest(name: str, controller: str) -> N
 @pytest.mark.parametrize("distances", [2, 3])
 def test_the_retreat_speed_reads_the_critical_pairs_row_with_several_distances(distances: int) -> None:
     """The TPM on the Z1 with several distances, whose relaxed avoidance has a row per pair (the critical pair's
-    first): the state's retreat speed is that row's |J_n| qdot_max bound or less, finite, and reading it raises
-    nothing (it used to take the rows for the 3-D form's J_c and fail, or mix the pairs' rows with three)."""
+    first, not the 3-D form's three rows of J_c): reading the state raises nothing, and its retreat speed is finite
+    and at most the critical row's bound sum_i |J_n,i| qdot_max,i."""
     sim = scenarios.load("z1-teleop")
     sim.set_params({"controller": "tpm-paper", "distances": distances})
     rows = 0
