@@ -90,7 +90,7 @@ _ARRAYS: dict[str, tuple[int, tuple[int, ...]]] = {
     "pointing_direction": (3, (3,)),
     "witness": (3, (3,)),
     "witness_obstacle": (3, (3,)),
-    "pairs": (PAIR_COLUMNS * MAX_DISTANCES, (-1, PAIR_COLUMNS)),  # Status.pairs: distance, scale, two points
+    "pairs": (PAIR_COLUMNS * MAX_DISTANCES, (-1, PAIR_COLUMNS)),  # Status.pairs: distance, acted distance, two points
     "repulsion": (3, (3,)),
     "base_home": (MAX_DOF, (-1,)),
     "control_points": (3 * MAX_CONTROL_POINTS, (-1, 3)),

@@ -10,7 +10,7 @@ proportional to the magnitude (eq. 23) and capped. The rings lie in the plane of
 
 With `distances` k > 1 the avoidance acts on the next nearest pairs within eps2 too (issue 21): each is a thinner
 segment between its witness points, orange within eps2 and red within eps1, by the distance the controller compares
-with them (scale * d: a self pair near at rest has thresholds of its own).
+with them (the state's `pairs` column 1: a self pair near at rest has thresholds of its own).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def other_pairs(snap: Snapshot, eps: dict[str, float]) -> list[tuple[np.ndarray,
         return []
     out = []
     for row in rows[1:]:
-        acted = float(row[0] * row[1])
+        acted = float(row[1])
         if acted < eps["eps2"]:
             out.append((row[2:5], row[5:8], acted))
     return out

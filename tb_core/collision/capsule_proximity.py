@@ -43,10 +43,10 @@ class WitnessProximity:
         eps_ee: float,
         always_normal: bool,
         count: int = 1,
-        scaled: bool = False,
+        eps1: float | None = None,
     ) -> Proximity:
-        """The nearest pair, and up to `count` - 1 more pairs below eps2, nearest first (`scaled` has nothing to
-        scale here: the capsules have no self pairs)."""
+        """The nearest pair, and up to `count` - 1 more pairs below eps2, nearest first (`eps1` gives no pair
+        thresholds of its own here: the capsules have no self pairs)."""
         self._sync(obstacles)
         dist = self.field.compute(robot)
         D = dist.distance  # the links' rows, then the EE point's
@@ -92,8 +92,10 @@ class WitnessProximity:
         placement = robot.placements[frame_id]
         # the witness in its link's frame: R^T (w - t), R^T being the placement's column-major rotation read by rows
         offset = placement[:9].reshape(3, 3) @ (witness - placement[9:])
+        d = float(dist.distance[body, obstacle])
         return Pair(
-            float(dist.distance[body, obstacle]),
+            d,
+            d,
             1.0,
             frame_id,
             offset,

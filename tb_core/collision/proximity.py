@@ -26,11 +26,13 @@ PAIR_KEY_BASE = 1 << 16  # a (body, obstacle) pair's key: body * PAIR_KEY_BASE +
 
 class Pair(NamedTuple):
     """One measured pair (a link against an obstacle or another link) the avoidance may act on: its distance, the
-    factor its thresholds are read in (`scale`: the controller acts on scale * distance, see `shape_proximity`), its
+    distance the controller compares with its thresholds (`acted`, the distance itself but for a self pair near at
+    rest, see `shape_proximity.rest_thresholds`) and d acted / d distance (`scale`, which its row is scaled by), its
     control point (frame and offset), its repulsion direction, witness points, obstacle (-1 for a link pair) and a
     key that names the pair from one step to the next (a set-based task's frozen state follows it)."""
 
     distance: float
+    acted: float
     scale: float
     frame_id: int
     offset_local: np.ndarray
@@ -82,9 +84,10 @@ class PointProximity:
         eps_ee: float,
         always_normal: bool,
         count: int = 1,
-        scaled: bool = False,
+        eps1: float | None = None,
     ) -> Proximity:
-        """The critical point (fixed points measure one: `count` and `scaled` are refused above 1 by the schema)."""
+        """The critical point (fixed points measure one: `count` is refused above 1 by the schema, and they have no
+        self pairs for `eps1` to give thresholds of their own)."""
         O, radii = obstacles.centres, obstacles.radii
         points, crit, d_minimal, nearest, normal, d_min_ee, n_ee = point_proximity(
             robot.placements, self.frame_ids, self.offsets, O, radii, eps2, eps_ee, always_normal, self.mean_rule

@@ -107,15 +107,13 @@ class ShapeProximity:
         eps_ee: float,
         always_normal: bool,
         count: int = 1,
-        scaled: bool = False,
+        eps1: float | None = None,
     ) -> Proximity:
         """The nearest pair (TPM paper, eq. 22) and up to `count` - 1 more pairs below eps2, nearest first.
 
-        `scaled` (the TPM's relaxed avoidance with more than one distance): a self pair that sits within eps2 /
-        REST_FRACTION at the reference posture (d_ref) has thresholds of its own: its distance is taken as d eps2 /
-        (REST_FRACTION d_ref) (`Pair.scale`, its row scaled alike), so that it enters the stack at REST_FRACTION
-        d_ref rather than at rest (where it would always be in), and Algorithm 1 puts it above the EE task at
-        REST_FRACTION d_ref eps1 / eps2. Pairs are ranked by the distance the controller acts on, scale * d."""
+        With `eps1` (the TPM's relaxed avoidance), a self pair that sits within eps2 / REST_FRACTION at the reference
+        posture has thresholds of its own (`rest_thresholds`): the controller acts on an affine map of its distance
+        (`Pair.acted`, its row scaled by the map's slope). Pairs are ranked by the distance the controller acts on."""
         O, R_o = obstacles.centres, obstacles.radii
         pairs = self.pairs(robot)
         has_pairs = pairs is not None and len(pairs.a) > 0
@@ -128,9 +126,9 @@ class ShapeProximity:
         self._R = rot @ self.rotations
         self._t = (rot @ self.translations[:, :, None])[:, :, 0] + P[:, 9:12]
         best, placed = math.inf, [False] * len(self.all_shapes)
-        # every pair fcl measured: (scale * d, d, scale, shape k, witness, other witness, normal, frame, obstacle, key)
+        # every pair fcl measured: (acted d, d, scale, shape k, witness, other witness, normal, frame, obstacle, key)
         found: list[tuple] = []
-        # the `count` smallest scale * d below eps2 so far: a pair whose bound is at or beyond both the nearest and
+        # the `count` smallest acted d below eps2 so far: a pair whose bound is at or beyond both the nearest and
         # the count-th of them cannot be chosen, so fcl measures only pairs whose bound is below one of them
         extra = _Extra(count, eps2)
         if len(O):
@@ -157,14 +155,18 @@ class ShapeProximity:
             # millimetre of the distance, which leaves fcl the one or two pairs that can be nearest
             motion = self._motion(centres)
             self._slack += motion[a] + motion[b]
-            scale = np.maximum(1.0, eps2 / (REST_FRACTION * pairs.at_rest)) if scaled else np.ones(len(a))
-            bounds = scale * np.maximum(
+            raw = np.maximum(
                 np.linalg.norm(centres[a] - centres[b], axis=1) - self.radii[a] - self.radii[b],
                 self._known - self._slack,
             )
+            if eps1 is None:
+                scale, floor, bounds = np.ones(len(a)), np.zeros(len(a)), raw
+            else:
+                scale, floor = rest_thresholds(pairs.at_rest, eps1, eps2)
+                bounds = acted_distances(raw, scale, floor, eps1)  # increasing in d: still a lower bound
             # last step's nearest pair first: it is likely still the nearest, and its distance prunes the rest
             last, pair_bounds, order = self._last_pair, bounds.tolist(), np.argsort(bounds).tolist()
-            scales = scale.tolist()
+            scales, floors = scale.tolist(), floor.tolist()
             if last >= 0:
                 order.remove(last)
                 order.insert(0, last)
@@ -181,10 +183,11 @@ class ShapeProximity:
                 # from the other link's witness (its shape's centre once they overlap)
                 normal = (p_a - p_b) / d if d > 1e-9 else _unit(centres[ia] - centres[ib], _Z)
                 c = scales[m]
-                found.append((c * d, d, c, self._moving_index[ia], p_a, p_b, normal, pairs.frame_ids[m], -1, -1 - m))
-                extra.add(c * d)
-                if c * d < best:
-                    best = c * d
+                acted = d if c == 1.0 else eps1 + c * (d - floors[m])  # type: ignore[operator]
+                found.append((acted, d, c, self._moving_index[ia], p_a, p_b, normal, pairs.frame_ids[m], -1, -1 - m))
+                extra.add(acted)
+                if acted < best:
+                    best = acted
                     self._last_pair = m
         ee_distance, n_ee = _ee_distance(robot.placements[self.ee_frame_id][9:12], O, R_o, eps_ee)
         assert found  # the first pair visited has a finite bound
@@ -212,11 +215,11 @@ class ShapeProximity:
         )
 
     def _pair(self, robot: RobotModel, f: tuple) -> Pair:
-        _, d, scale, k, witness, witness_other, normal, frame_id, obstacle, key = f
+        acted, d, scale, k, witness, witness_other, normal, frame_id, obstacle, key = f
         frame_id = self.shapes[k].frame_id if frame_id < 0 else frame_id
         row = robot.placements[frame_id]
         offset = row[:9].reshape(3, 3) @ (witness - row[9:12])  # R^T (w - t): the column-major rotation read by rows
-        return Pair(float(d), scale, frame_id, offset, normal, witness, witness_other, obstacle, key)
+        return Pair(float(d), float(acted), scale, frame_id, offset, normal, witness, witness_other, obstacle, key)
 
     def _motion(self, centres: np.ndarray) -> np.ndarray:
         """Per shape, a bound on how far any of its points moved since the last measure: |dc| + ||dR||_F r."""
@@ -232,6 +235,27 @@ class ShapeProximity:
         if not placed[i]:
             self.all_shapes[i].fcl_object.setTransform(fcl.Transform(self._R[i], self._t[i]))
             placed[i] = True
+
+
+def rest_thresholds(at_rest: np.ndarray, eps1: float, eps2: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per self pair, the slope a and floor p of the distance the TPM's relaxed avoidance acts on, eps1 + a (d - p)
+    (a = 1, p = eps1: the distance itself, for a pair beyond eps2 / REST_FRACTION at the reference posture).
+
+    A pair within eps2 there would sit in the stack at rest, its relaxed avoidance (TPM paper, eq. 29) asking for a
+    distance the EE task leaves no room for. Its thresholds are moved instead: it enters the stack at e = REST_FRACTION
+    d_ref (acted eps2) and Algorithm 1 puts it on top at p = eps1 (acted eps1), eps1 kept where it is in metres, or
+    at REST_FRACTION e for a pair that rests nearer than eps1 / REST_FRACTION. Between them the map is affine, so
+    that a pair near at rest is held as firmly as any other, in a band of its own."""
+    enter = REST_FRACTION * at_rest
+    near = enter < eps2
+    floor = np.where(near, np.minimum(eps1, REST_FRACTION * enter), eps1)
+    slope = np.where(near, (eps2 - eps1) / np.maximum(enter - floor, _EPS), 1.0)
+    return slope, floor
+
+
+def acted_distances(d: np.ndarray, scale: np.ndarray, floor: np.ndarray, eps1: float) -> np.ndarray:
+    """The distances the controller acts on (`rest_thresholds`), each pair's own exactly where its slope is 1."""
+    return np.where(scale == 1.0, d, eps1 + scale * (d - floor))
 
 
 class _Extra:

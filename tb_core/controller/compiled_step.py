@@ -41,6 +41,7 @@ from tb_core.controller.layout import (
     K_NEAREST,
     K_PLACEMENT,
     LEVEL_BASE,
+    PX_F_DISTANCE,
     PX_F_PAIRS,
     PX_F_SCALE,
     PX_F_STRIDE,
@@ -277,8 +278,8 @@ class CompiledStep(StackPlan):
 def _pack_proximity_into(p: Proximity, i: np.ndarray, f: np.ndarray) -> None:
     f[:] = 0.0
     i[:] = 0
-    scale = p.pairs[0].scale if p.pairs else 1.0
-    f[0], f[1], f[PX_F_SCALE] = scale * p.d_minimal, p.d_min_ee, scale
+    acted, scale = (p.pairs[0].acted, p.pairs[0].scale) if p.pairs else (p.d_minimal, 1.0)
+    f[0], f[1], f[PX_F_SCALE], f[PX_F_DISTANCE] = acted, p.d_min_ee, scale, p.d_minimal
     if p.offset_local is not None:
         f[2:5] = p.offset_local
     if p.normal is not None:
@@ -291,14 +292,14 @@ def _pack_proximity_into(p: Proximity, i: np.ndarray, f: np.ndarray) -> None:
     for s, pair in enumerate(p.pairs[1:count]):
         i0, f0 = PX_I_PAIRS + PX_I_STRIDE * s, PX_F_PAIRS + PX_F_STRIDE * s
         i[i0], i[i0 + 1] = pair.frame_id, pair.obstacle
-        f[f0], f[f0 + 1] = pair.scale * pair.distance, pair.scale
+        f[f0], f[f0 + 1] = pair.acted, pair.scale
         f[f0 + 2 : f0 + 5], f[f0 + 5 : f0 + 8] = pair.offset_local, pair.normal
 
 
 def measure(setup: StackSetup, robot: Any) -> Proximity:
     """The avoidance's distances this step: the nearest pair and, with `distances` k > 1, up to k - 1 more below
-    eps2, the TPM's relaxed rows then reading a self pair in its own thresholds' units (`ShapeProximity.measure`;
-    k = 1 is the TPM paper's single critical distance, eq. 22, as it was)."""
+    eps2 (k = 1 is the TPM paper's single critical distance, eq. 22), the TPM's relaxed rows reading a self pair
+    near at rest in thresholds of its own (`shape_proximity.rest_thresholds`)."""
     e = setup.avoidance.entry  # type: ignore[union-attr]
     k = setup.config.distances
     return setup.distances.measure(
@@ -308,5 +309,5 @@ def measure(setup: StackSetup, robot: Any) -> Proximity:
         e.eps_ee,
         always_normal=e.role == "set-based",
         count=k,
-        scaled=k > 1 and e.role == "equality",
+        eps1=e.eps1 if e.role == "equality" else None,
     )

@@ -104,6 +104,7 @@ from tb_core.controller.layout import (
     O_SCALARS,
     O_TOP,
     O_VALUE,
+    PX_F_DISTANCE,
     PX_F_PAIRS,
     PX_F_SCALE,
     PX_F_STRIDE,
@@ -315,6 +316,9 @@ def sense(
         out[ctrl_i[O_NORMAL] : ctrl_i[O_NORMAL] + 3] = normal
     if n_ee.shape[0] != 0:
         out[ctrl_i[O_N_EE] : ctrl_i[O_N_EE] + 3] = n_ee
+    # the critical pair's own distance, as the proximity reports it (the controller acts on `Pair.acted`)
+    fed = av >= 0 and ctrl_i[C_FIXED_POINTS] != 1
+    out[ctrl_i[O_SCALARS] + S_D_MINIMAL] = prox_f[PX_F_DISTANCE] if fed else d_minimal
     pairs = (pair_frame, pair_obstacle, pair_d, pair_scale, pair_offset, pair_normal)
     return crit, d_minimal, d_min_ee, normal, n_ee, n_pairs, pairs
 
@@ -474,7 +478,7 @@ def evaluate(
                     )
                 av_evaluated = True
                 magnitudes[s], directions[s], n_active = magnitude_s, direction_s, s + 1
-                # a pair read in its own thresholds' units (`Pair.scale`) moves at scale times its distance's rate
+                # a pair in thresholds of its own moves at `Pair.scale` times its distance's rate
                 c = pair_scale[s]
                 if pair_obstacle[s] >= 0:
                     closings[s] = c * (direction_s @ velocities[pair_obstacle[s]])
@@ -494,9 +498,7 @@ def evaluate(
     out[ctrl_i[O_DIRECTION] : ctrl_i[O_DIRECTION] + 3] = direction if direction.shape[0] == 3 else origin
     codes[K_AV_EVALUATED] = int(av_evaluated)
     scalars = ctrl_i[O_SCALARS]
-    # the critical pair's own distance, as the proximity reports it (the controller acted on scale * d)
-    d_reported = d_minimal / pair_scale[0]
-    out[scalars + S_D_MINIMAL], out[scalars + S_D_MIN_EE], out[scalars + S_MAGNITUDE] = d_reported, d_min_ee, magnitude
+    out[scalars + S_D_MIN_EE], out[scalars + S_MAGNITUDE] = d_min_ee, magnitude
     # ---- the manipulability reported
     manipulability = math.nan
     if ctrl_i[C_MONITOR] == 1 and ctrl_i[C_MONITOR_SHARED] >= 0:

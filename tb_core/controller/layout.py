@@ -149,6 +149,7 @@ ROLES = {"equality": R_EQUALITY, "inequality": R_INEQUALITY, "set-based": R_SET_
 ) = range(15)
 
 # a proximity packed for the kernel, ints: (critical, frame id, has normal, has n_ee, obstacle, pairs), then per pair
-# after the critical (frame id, obstacle); floats: (d_minimal, d_min_ee, offset, normal, n_ee, scale), then per pair
-# after the critical (distance, scale, offset, normal). The distances are those the controller acts on (scale * d).
-PX_I_PAIRS, PX_I_STRIDE, PX_F_SCALE, PX_F_PAIRS, PX_F_STRIDE = 6, 2, 11, 12, 8
+# after the critical (frame id, obstacle); floats: (d_minimal, d_min_ee, offset, normal, n_ee, scale, the critical
+# pair's own distance), then per pair after the critical (distance, scale, offset, normal). The distances are those
+# the controller acts on (`Pair.acted`), the own distance the one reported.
+PX_I_PAIRS, PX_I_STRIDE, PX_F_SCALE, PX_F_DISTANCE, PX_F_PAIRS, PX_F_STRIDE = 6, 2, 11, 12, 13, 8

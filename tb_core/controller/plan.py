@@ -83,6 +83,7 @@ from tb_core.controller.layout import (
     O_SCALARS,
     O_TOP,
     O_VALUE,
+    PX_F_DISTANCE,
     PX_F_PAIRS,
     PX_F_SCALE,
     PX_F_STRIDE,
@@ -321,7 +322,7 @@ def no_proximity(count: int) -> tuple[np.ndarray, np.ndarray]:
     i = np.zeros(PX_I_PAIRS + PX_I_STRIDE * (count - 1), dtype=np.int64)
     i[0], i[4] = -1, -1
     f = np.zeros(PX_F_PAIRS + PX_F_STRIDE * (count - 1))
-    f[0], f[1], f[PX_F_SCALE] = math.inf, math.inf, 1.0
+    f[0], f[1], f[PX_F_SCALE], f[PX_F_DISTANCE] = math.inf, math.inf, 1.0, math.inf
     return i, f
 
 

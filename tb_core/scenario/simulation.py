@@ -81,9 +81,10 @@ class Status:
     approach_speed: float = math.nan  # the critical pair's obstacle's speed toward the robot (m/s), n^T v_obstacle
     retreat_speed: float = math.nan  # the fastest the critical point can move away along n by eps1 (joint limits)
     limits: str | None = None  # in words, when the obstacle approaches faster than the arm can retreat
-    # the pairs the avoidance acts on (`distances`), the critical first, one row each: the distance (m), its scale
-    # (the controller compares scale * distance with eps1 and eps2: a self pair near at rest has thresholds of its
-    # own), the robot's witness point and the other one (obstacle or link), world; k x 8, None without witness points
+    # the pairs the avoidance acts on (`distances`), the critical first, one row each: the distance (m), the distance
+    # the controller compares with eps1 and eps2 (the same but for a self pair near at rest, which has thresholds of
+    # its own), the robot's witness point and the other one (obstacle or link), world; k x 8, None without witness
+    # points
     pairs: np.ndarray | None = None
     path: np.ndarray | None = None  # one turn of a scheduled path, n x 3
     base_home: np.ndarray | None = None
@@ -519,7 +520,7 @@ class Simulation(LiveEdits):
             status.active_cp = prox.critical + 1 if has_critical else -1
             status.control_points = None if prox.control_points is None else prox.control_points.copy()
             if prox.pairs:
-                status.pairs = np.array([(p.distance, p.scale, *p.witness, *p.witness_other) for p in prox.pairs])
+                status.pairs = np.array([(p.distance, p.acted, *p.witness, *p.witness_other) for p in prox.pairs])
             if prox.critical >= 0:
                 status.witness = prox.witness.copy()  # type: ignore[union-attr]
                 status.witness_obstacle = prox.witness_obstacle.copy()  # type: ignore[union-attr]

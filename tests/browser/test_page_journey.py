@@ -770,12 +770,12 @@ def test_every_pair_the_avoidance_acts_on_is_drawn(journey: Journey) -> None:
     eps = {k: float(entry[k]) for k in ("eps1", "eps2")}
     wait(lambda: j.snap.pairs is not None and len(j.snap.pairs) >= 2, what="two pairs in the state")
     pairs = np.array(j.snap.pairs)
-    inside = [row for row in pairs if row[0] * row[1] < eps["eps2"]]
+    inside = [row for row in pairs if row[1] < eps["eps2"]]
     assert len(inside) >= 2, f"the sphere at link5 should give two pairs within eps2: {pairs[:, 0]}"
     drawing = j.app.ui.avoidance
     others = inside[1:]
     expected_points = np.array([(row[2:5], row[5:8]) for row in others])
-    expected_colours = {pair_color(row[0] * row[1], eps) for row in others}
+    expected_colours = {pair_color(row[1], eps) for row in others}
 
     def drawn() -> bool:
         points = np.asarray(drawing.others.points)

@@ -16,6 +16,7 @@ import pytest
 
 from tb_core.collision.capsule_proximity import WitnessProximity
 from tb_core.collision.repulsion import magnitude_kernel
+from tb_core.collision.shape_proximity import REST_FRACTION, acted_distances, rest_thresholds
 from tb_core.scenario import files as scenarios
 from tb_core.scenario import schema as cfg
 from tb_core.scenario.simulation import Simulation
@@ -123,19 +124,40 @@ def test_more_than_one_distance_needs_witness_points_and_the_relaxed_row() -> No
         cfg.parse(cfg.ControllerConfig, teleop | {"distances": 2})
 
 
-def test_a_self_pair_inside_eps2_at_rest_leaves_the_tpm_stack_free_with_its_own_thresholds() -> None:
-    """The Panda at rest (hand and link5 0.067 m apart, inside eps2 = 0.15): with k = 1 (the paper's rule) the relaxed
-    avoidance is in the TPM's stack at rest; with k = 3 each self pair within eps2 at rest is read in units of its rest
-    distance (enters at 0.9 of it), so the stack at rest is the EE's task alone."""
-    orders = {}
-    for k in (1, 3):
-        sim = scenarios.load("panda-teleop")
-        sim.set_params({"controller": "tpm-paper", "distances": k})
-        for _ in range(50):
-            sim.step()
-        orders[k] = sim.last.order  # type: ignore[union-attr]
-    assert "avoidance" in orders[1]
-    assert "avoidance" not in orders[3]
+@pytest.mark.parametrize("k", [1, 3])
+def test_a_self_pair_inside_eps2_at_rest_leaves_the_tpm_stack_free_with_its_own_thresholds(k: int) -> None:
+    """The Panda at rest (hand and link5 0.067 m apart, inside eps2 = 0.15): with one distance (the paper's rule) as
+    with three, each self pair within eps2 at rest has thresholds of its own (it enters at 0.9 of its rest distance),
+    so the stack at rest is the EE's task alone; the state reports the critical pair's own distance and, beside it,
+    the one the controller acts on."""
+    sim = scenarios.load("panda-teleop")
+    sim.set_params({"controller": "tpm-paper", "distances": k})
+    for _ in range(50):
+        sim.step()
+    assert "avoidance" not in sim.last.order  # type: ignore[union-attr]
+    pairs = sim.status().pairs
+    assert pairs is not None
+    assert pairs[0, 0] == pytest.approx(sim.status().d_minimal)
+    assert pairs[0, 1] >= 0.15, "the critical pair is read beyond eps2"
+    assert pairs[0, 1] >= pairs[0, 0], "a self pair near at rest is read farther than it is"
+
+
+def test_a_self_pair_near_at_rest_keeps_eps1_in_metres_and_enters_at_its_own_band() -> None:
+    """`rest_thresholds`: a pair beyond eps2 / 0.9 at rest is read as its distance (slope 1); a nearer one enters
+    the stack (acted eps2) at 0.9 of its rest distance and goes on top (acted eps1) at eps1 itself when it rests
+    beyond eps1 / 0.9, else at 0.9 of where it enters; between them the map is affine and increasing."""
+    eps1, eps2 = 0.05, 0.15
+    at_rest = np.array([0.30, 0.1667, 0.12, 0.0668, 0.0519])
+    slope, floor = rest_thresholds(at_rest, eps1, eps2)
+    acted = acted_distances(at_rest, slope, floor, eps1)
+    np.testing.assert_array_equal(slope[:2], 1.0)
+    np.testing.assert_array_equal(acted[:2], at_rest[:2])  # bit for bit: the paper's reading of a distance
+    enter = REST_FRACTION * at_rest[2:]
+    np.testing.assert_allclose(acted_distances(enter, slope[2:], floor[2:], eps1), eps2, rtol=1e-12)
+    np.testing.assert_array_equal(floor[2:4], eps1)  # room below the band: eps1 where it is, in metres
+    np.testing.assert_allclose(acted_distances(floor[2:], slope[2:], floor[2:], eps1), eps1, rtol=1e-12)
+    assert floor[4] == pytest.approx(REST_FRACTION * enter[2]) and floor[4] < eps1  # rests nearer than eps1 / 0.9
+    assert np.all(slope[2:] > 1.0) and np.all(acted[2:] > eps2)  # at rest above eps2: out of the stack
 
 
 def _two_spheres(k: int) -> tuple[float, float]:

@@ -91,6 +91,7 @@ class PhasedStep:
 
     def reset(self) -> None:
         self._point: tuple[int, np.ndarray] | None = None  # the avoidance's control point at its last evaluation
+        self._point_scale = 1.0  # its relaxed row's scale (`Pair.scale`): a self pair near at rest has its own
         self._previous_jacobians: dict[str, np.ndarray] = {}
         self._previous_kinematics: KinematicsSnapshot | None = None
         self._frozen: tuple[str, ...] = ()  # last step's frozen set-based tasks, for the hysteresis
@@ -296,17 +297,22 @@ class PhasedStep:
         e = t.entry
         if proximity is None or proximity.critical < 0:
             return None
-        if t.role == "equality" and not proximity.d_minimal < e.eps2:
+        d = acting_distance(proximity)
+        if t.role == "equality" and not d < e.eps2:
             return None
         task = t.task
         task.set_point(proximity.frame_id, proximity.offset_local)  # type: ignore[attr-defined]
-        magnitude = magnitude_kernel(proximity.d_minimal, *t.body_repulsion, e.eps2)  # TPM paper, eq. 23
+        magnitude = magnitude_kernel(d, *t.body_repulsion, e.eps2)  # TPM paper, eq. 23
         task.set_repulsion(proximity.normal, magnitude)  # type: ignore[attr-defined]
         self._point = (proximity.frame_id, proximity.offset_local)
         ev = task.evaluate(robot)
         if t.role == "set-based":
             # d(distance)/dt = n . pdot of the critical point: the relaxed row n^T J_c is the distance's gradient
-            return ev._replace(value=np.array([proximity.d_minimal]))
+            return ev._replace(value=np.array([d]))
+        self._point_scale = proximity.pairs[0].scale if proximity.pairs and e.form == "relaxed" else 1.0
+        if self._point_scale != 1.0:  # a self pair near at rest, in thresholds of its own
+            c = self._point_scale
+            return ev._replace(jacobian=c * ev.jacobian, jdot_v=None if ev.jdot_v is None else c * ev.jdot_v)
         return ev
 
     def _follow_pairs(self, t: AvoidanceStackTask, proximity: Proximity) -> None:
@@ -320,7 +326,7 @@ class PhasedStep:
 
     def _evaluate_pairs(self, t: AvoidanceStackTask, robot: RobotModel, proximity: Proximity | None) -> TaskEval | None:
         """`distances` > 1: a relaxed row (eq. 29) per pair acted on, the critical one while below eps2 (as
-        `_evaluate_avoidance`), the next ones while theirs are, each row for its pair's distance scale * d; as
+        `_evaluate_avoidance`), the next ones while theirs are, each row for its pair's acted distance; as
         set-based tasks, the pairs' distances with those rows as their gradients."""
         e, task = t.entry, t.task
         if proximity is None or proximity.critical < 0:
@@ -329,7 +335,7 @@ class PhasedStep:
             return None
         rows, values, jacobians, jdots = [], [], [], []
         for s, pair in enumerate(proximity.pairs):
-            d = pair.scale * pair.distance
+            d = pair.acted
             if s > 0 and not d < e.eps2:
                 break
             magnitude = magnitude_kernel(d, *t.body_repulsion, e.eps2)  # TPM paper, eq. 23
@@ -403,12 +409,14 @@ class PhasedStep:
             return np.zeros(ev.jacobian.shape[0])
         J = t.task.point_jacobian  # type: ignore[attr-defined]  # this step's, from the evaluation
         jdot_v = backward_jdot_v_kernel(J, self._previous_kinematics.point_jacobian(frame_id, offset), dt, v)
-        return np.array([t.task.direction @ jdot_v]) if t.entry.form == "relaxed" else jdot_v  # type: ignore[attr-defined]
+        if t.entry.form != "relaxed":
+            return jdot_v
+        return np.array([self._point_scale * (t.task.direction @ jdot_v)])  # type: ignore[attr-defined]
 
 
 def acting_distance(proximity: Proximity) -> float:
-    """The critical distance the controller acts on: scale * d of its pair (`Pair.scale`; d without pairs)."""
-    return proximity.pairs[0].scale * proximity.d_minimal if proximity.pairs else proximity.d_minimal
+    """The critical distance the controller acts on: its pair's `Pair.acted` (d without pairs)."""
+    return proximity.pairs[0].acted if proximity.pairs else proximity.d_minimal
 
 
 def in_stack(t: StackTask, ev: TaskEval) -> bool:
