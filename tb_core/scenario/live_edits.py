@@ -20,6 +20,7 @@ CONTROLLER_KEYS = ("solver", "level", "policy", "null_space_damping", "distances
 
 if TYPE_CHECKING:
     from tb_core.controller import Controller
+    from tb_core.scenario.targets import Targets
 
 
 class LiveEdits:
@@ -30,6 +31,7 @@ class LiveEdits:
     controller_name: str
     obstacles: Any
     name: str
+    targets: Targets
 
     @property
     def controls(self) -> cfg.Controls:
@@ -67,16 +69,10 @@ class LiveEdits:
             if np.linalg.norm(d) < 1e-12:
                 raise ValueError(f"target.direction must be a non-zero vector, got {d.tolist()}")
             unit = (d / np.linalg.norm(d)).tolist()
-        for controller in self.controllers.values():
-            for live in controller.tasks:
-                if live.name == task.name:
-                    live.entry = live.entry.model_copy(update={"target": target})
-                    live.task.set_desired(target)  # type: ignore[attr-defined]
-                elif live.kind == "pointing" and unit is not None:
-                    live.entry = live.entry.model_copy(update={"direction": unit})
-                    live.task.set_direction(unit)  # type: ignore[attr-defined]
-            # the entries stay the stack's only source: a rebuild or a read of the stack sees the new target
-            controller.config = controller.config.model_copy(update={"stack": [t.entry for t in controller.tasks]})
+        values = {task.name: target}
+        if unit is not None:  # every pointing task's, in every controller
+            values |= {t.name: unit for c in self.controllers.values() for t in c.tasks if t.kind == "pointing"}
+        self.targets.set(values)
 
     # ------------------------------------------------------------------ obstacles
     def obstacle_list(self) -> list[dict[str, Any]]:
@@ -172,6 +168,7 @@ class LiveEdits:
         data = controller.config.model_dump()
         data["stack"] = [e.model_dump() if isinstance(e, cfg.BaseModel) else e for e in entries]
         controller.configure(cfg.parse(cfg.ControllerConfig, data))
+        self.targets.take(controller)  # a target it gives is every controller's, as a set one is
 
     def configure_tasks(self, order: list[str] | None = None, enabled: Mapping[str, bool] | None = None) -> None:
         """Reorder the stack (names, top first) and enable or disable tasks."""

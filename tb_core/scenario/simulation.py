@@ -43,6 +43,7 @@ from tb_core.scenario.fused_step import (
 from tb_core.scenario.live_edits import LiveEdits
 from tb_core.scenario.obstacle_motion import ObstacleMoves, moves_of
 from tb_core.scenario.ruler import Ruler
+from tb_core.scenario.targets import Targets
 from tb_core.scenario.trace import Trace
 from tb_core.scenario.trace_layout import RP_SCHEDULE, RULER_COLUMN, layout_for
 from tb_core.validation import all_finite
@@ -132,6 +133,7 @@ class Simulation(LiveEdits):
             for name, c in config.controllers.items()
         }
         self._initial_configs = dict(config.controllers)
+        self.targets = Targets(self.controllers)  # the target a viewer moves, once for every controller
         self.controller_name: str = config.controller  # type: ignore[assignment]
         self.ruler: Ruler | None = None
         if config.ruler:
@@ -241,6 +243,8 @@ class Simulation(LiveEdits):
         for name, c in self._initial_configs.items():
             self.controllers[name].configure(c)
         self.controller_name = self.config.controller  # type: ignore[assignment]
+        target = self._target_task()
+        self.targets.reset(self.controller, None if target is None else target.name)
         if self.config.target_at_ee:
             self.target_to_ee()
         self.mode_switches = 0
