@@ -124,7 +124,7 @@ def test_the_planar_target_is_held_once() -> None:
     the store's, and a target without a heading keeps the stored heading."""
     sim = scenarios.load("usm-teleop")
     c = sim.controller
-    name = sim._target_task().name
+    name = next(t.name for t in c.tasks if t.kind == "planar_pose")
     sim.set_target([2.0, 2.5], heading=0.3)
     sim.set_target([1.8, 2.2])
     target = [1.8, 2.2, 0.3]
