@@ -129,7 +129,7 @@ from tb_core.controller.layout import (
 from tb_core.controller.policy import AVOIDANCE_SLOT, POSITION_SLOT, algorithm1_kernel
 from tb_core.controller.stack_tasks import backward_jdot_v_kernel
 from tb_core.robot.model import point_kinematics
-from tb_core.solvers.set_based import SB_COLUMNS, braking_columns, select_mode_kernel, solve_kernel
+from tb_core.solvers.set_based import SB_COLUMNS, braking_columns, braking_distance, select_mode_kernel, solve_kernel
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
 from tb_core.tasks.collision import avoidance_feedforward, relaxed_rows, repulsion_direction
 from tb_core.tasks.frame_orientation import orientation_kernel
@@ -241,7 +241,8 @@ def stack_kernel(
         n_ee,
         out,
     )
-    order, n_order, placement = policy(ctrl_i, ctrl_f, in_levels, d_minimal, d_min_ee, n_ee)
+    margin = braking_margin(v, plan_i, ctrl_i, ctrl_f, in_levels, d_minimal, n_active, pairs[2], repulsions[2], out)
+    order, n_order, placement = policy(ctrl_i, ctrl_f, in_levels, d_minimal, d_min_ee, n_ee, margin)
     A, b, ends, sb, level_codes, sb_ids, n_levels = pack(
         plan_i, sb_f, ctrl_i, ctrl_f, frozen_prev, out, rates, order, n_order, n_active, repulsions, v
     )
@@ -620,10 +621,12 @@ def references(
         J = out[plan_i[k, O_J] : plan_i[k, O_J] + n * nv].reshape(n, nv)
         if k == av and relaxed:
             # a row per pair (TPM paper, eq. 29): its repulsion, less n^T Jdot v at the acceleration level (eq. 12),
-            # and an approaching obstacle's feed-forward
+            # and an approaching obstacle's feed-forward; under joint limits the arm's own approach too (a still
+            # obstacle's closing speed being 0: `avoidance_feedforward` servos the distance's rate up to it)
+            brakes = acceleration and ctrl_f[G_BRAKING] > 0.0
             for s in range(n_active):
                 rates[k, s] = magnitudes[s] - jdot[s] if acceleration else magnitudes[s]
-                if closings[s] > 0.0:
+                if closings[s] > 0.0 or brakes:
                     rates[k, s] += avoidance_feedforward(
                         closings[s], directions[s], J[s : s + 1], v, True, acceleration
                     )[0]
@@ -663,18 +666,67 @@ def references(
 
 
 @njit(cache=True, inline="always")
+def braking_margin(
+    v: np.ndarray,
+    plan_i: np.ndarray,
+    ctrl_i: np.ndarray,
+    ctrl_f: np.ndarray,
+    in_levels: np.ndarray,
+    d_minimal: float,
+    n_active: int,
+    pair_d: np.ndarray,
+    closings: np.ndarray,
+    out: np.ndarray,
+) -> float:
+    """What Algorithm 1 raises eps1 by, so that the avoidance goes above the EE task while every pair it acts on can
+    still stop by eps1, not once one is there (where eq. 23's repulsion alone takes millimetres to stop it); beyond
+    the papers. A pair at distance d closing at rate r, n^T (J_c qdot - v_obstacle), still travels r^2 / (2 a) if
+    braked now, a = 0.5 A sum_i |n^T J_c,i| being the deceleration the joints' acceleration limit A allows it (as
+    the set-based distance brakes); the margin is the largest r^2 / (2 a) - (d - d_minimal), so that d_minimal <=
+    eps1 + margin once any pair's d - r^2 / (2 a) <= eps1. 0 without joint limits (the papers' scenarios), at the
+    velocity level, or for a set-based or 3-D avoidance."""
+    av = ctrl_i[C_AVOIDANCE]
+    if (
+        av < 0
+        or not in_levels[av]
+        or ctrl_f[G_BRAKING] <= 0.0
+        or ctrl_i[C_ACCELERATION] != 1
+        or ctrl_i[C_AV_RELAXED] != 1
+        or plan_i[av, I_ROLE] != R_EQUALITY
+    ):
+        return 0.0
+    nv, margin = v.shape[0], 0.0
+    j0 = plan_i[av, O_J]
+    for s in range(max(n_active, 1)):  # the critical pair's row first
+        row = out[j0 + s * nv : j0 + (s + 1) * nv]
+        rate, deceleration = braking_columns(row, v, -closings[s], ctrl_f[G_BRAKING])
+        if rate < 0.0:
+            ahead = (pair_d[s] if s > 0 else d_minimal) - d_minimal
+            margin = max(margin, braking_distance(rate, deceleration) - ahead)
+    return margin
+
+
+@njit(cache=True, inline="always")
 def policy(
-    ctrl_i: np.ndarray, ctrl_f: np.ndarray, in_levels: np.ndarray, d_minimal: float, d_min_ee: float, n_ee: np.ndarray
+    ctrl_i: np.ndarray,
+    ctrl_f: np.ndarray,
+    in_levels: np.ndarray,
+    d_minimal: float,
+    d_min_ee: float,
+    n_ee: np.ndarray,
+    margin: float,
 ) -> tuple:
     """Algorithm 1 (TPM paper) over position, avoidance and pointing, the rest after them; or as listed: (the entries
-    in order, how many, Algorithm 1's placement of the avoidance or -1)."""
+    in order, how many, Algorithm 1's placement of the avoidance or -1). The avoidance's eps1 is raised by its
+    braking margin (`braking_margin`)."""
     T, av = in_levels.shape[0], ctrl_i[C_AVOIDANCE]
     order = np.empty(T, dtype=np.int64)
     n_order, placement = 0, -1
     pos, pt = ctrl_i[C_POSITION], ctrl_i[C_POINTING]
     if ctrl_i[C_ALGORITHM1] == 1 and av >= 0 and pos >= 0 and in_levels[pos]:
         d_ee = d_min_ee if n_ee.shape[0] != 0 else ctrl_f[G_D_EE_ABSENT]
-        slots, placement = algorithm1_kernel(in_levels[av], d_minimal, d_ee, pt >= 0 and in_levels[pt], ctrl_f[G_EPS1])
+        eps1 = ctrl_f[G_EPS1] + margin
+        slots, placement = algorithm1_kernel(in_levels[av], d_minimal, d_ee, pt >= 0 and in_levels[pt], eps1)
         for s in slots:
             order[n_order] = pos if s == POSITION_SLOT else (av if s == AVOIDANCE_SLOT else pt)
             n_order += 1

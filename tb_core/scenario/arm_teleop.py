@@ -52,16 +52,13 @@ POSITION_GAINS = {"kp": 40.0, "kd": 20.0, "k": 5.0}
 BODY_REPULSION = {"r_max": 1.0, "rho": 0.1, "gamma": 2.0}
 EE_REPULSION = {"r_max": 5.0, "rho": 0.13333333333333333, "gamma": 10.0}
 SATURATION = {"acceleration": [10.0], "position_margin": 0.02}
-# the nearest pairs each controller acts on (`--set controllers.NAME.distances=K` for others). The TPM's: two. With
-# one, the paper's single critical distance, the TPM never comes to rest at an arm's own target: a self pair sits
-# inside eps2 there, its relaxed avoidance (eq. 29) asks for a distance the EE task leaves no room for, and the null
-# space keeps moving (peak joint speed 0.05-0.5 rad/s from 2 s to 8 s on the Panda, UR5, xArm7 and Z1, the Panda's
-# critical pair flipping between two links; so at b3ee4f7 too). With two, each self pair within eps2 at rest has
-# thresholds of its own (tb_core.collision.shape_proximity) and all four settle (tests/core/test_arms_at_rest.py).
-# The price, in folds of an arm into itself: the UR5's wrist comes closer to its forearm (smallest self distance
-# 0.031 m with one, 0.004 with two, -0.0004 with three: tests/app/test_arms.py), and one of the Panda's 8 fold
-# directions of `python -m bench.avoidance` enters a link by 0.021 m (none with one, the worst 0.029 m clear).
-# The set-based controller rests with one.
+# the nearest pairs each controller acts on (`--set controllers.NAME.distances=K` for others). The TPM's: two, so that
+# a second pair closing in (a sphere between two links, a link folding onto another) is held before it is the
+# nearest: with its braking margin (tb_core.controller.kernel.braking_margin) two keep every quick sphere run at
+# 0.1 m/s and every fold of `python -m bench.avoidance` above eps1 - 5 mm on the Panda and the UR5, where one lets a
+# UR5 forearm come back onto a still sphere (0.026 m) and a Panda sphere run to 0.0445 m. Every arm comes to rest at
+# its own target with either (a self pair near at rest has thresholds of its own: tests/core/test_arms_at_rest.py).
+# The set-based controller: one.
 TPM_DISTANCES = 2
 SET_BASED_DISTANCES = 1
 

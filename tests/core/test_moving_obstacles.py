@@ -9,7 +9,7 @@ import itertools
 import numpy as np
 import pytest
 
-from bench.avoidance import run_case
+from bench.avoidance import run_case, run_fold
 from tb_core.collision.capsule_proximity import WitnessProximity
 from tb_core.collision.link_shapes import collision_shapes
 from tb_core.collision.obstacles import MAX_SPEED, STALE_AFTER, Obstacles
@@ -258,3 +258,34 @@ def test_set_based_runs_that_crossed_eps1_now_keep_it(
     record = run_case(arm, "set-based", point, direction, 0.1, distances)
     assert not record["left_out"] and not record["infeasible"]
     assert record["min_distance"] >= record["eps1"] - 0.005, record["min_distance"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("arm", "point", "direction", "speed"),
+    [
+        # the forearm returning onto the sphere after it stopped (35ea883, k = 2 without the margin: 0.0357 m)
+        ("ur5-teleop", "elbow", (0, 1, 0), 0.1),
+        # a sphere at 0.3 m/s onto the elbow from above (35ea883: 0.0024 m, nearly touching)
+        ("ur5-teleop", "elbow", (0, 0, -1), 0.3),
+    ],
+)
+def test_tpm_runs_that_crossed_eps1_now_keep_it(
+    arm: str, point: str, direction: tuple[int, int, int], speed: float
+) -> None:
+    """bench.avoidance's sphere runs with the TPM's controller as shipped (2 distances, joint limits): Algorithm 1
+    puts the avoidance above the EE task while every pair it acts on can still stop by eps1 (the braking margin) and
+    the relaxed rows brake the arm's own approach, so runs that went below eps1 - 5 mm stay at or above it."""
+    record = run_case(arm, "tpm-paper", point, direction, speed)
+    assert not record["left_out"] and not record["infeasible"]
+    assert record["min_distance"] >= record["eps1"] - 0.005, record["min_distance"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("arm", "fold"), [("panda-teleop", 4), ("ur5-teleop", 4), ("ur5-teleop", 3)])
+def test_tpm_folds_that_crossed_eps1_now_keep_it(arm: str, fold: int) -> None:
+    """bench.avoidance's fold runs with the TPM's controller as shipped (the EE target dragged at 0.1 m/s below and
+    behind the first joint, into the arm itself): every measured self pair stays at or above eps1 - 5 mm, where at
+    35ea883 the Panda's hand entered link5 by 0.0206 m and the UR5 came to 0.0083 and 0.0284 m."""
+    record = run_fold(arm, "tpm-paper", fold)
+    assert record["min_self_distance"] >= record["eps1"] - 0.005, record["min_self_distance"]

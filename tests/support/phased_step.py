@@ -36,6 +36,7 @@ from tb_core.solvers.set_based import (
     Level,
     SetBasedLevel,
     braking_columns,
+    braking_distance,
     select_mode,
     solve_equalities,
 )
@@ -103,7 +104,7 @@ class PhasedStep:
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
         sensed = self.sense(q, v, dt)
         levels = self.references(sensed, v)
-        ordered = self.policy(sensed, levels)
+        ordered = self.policy(sensed, levels, v)
         command, top, mode, frozen = self.solve(ordered.levels, v)
         return self.report(sensed, ordered, command, top, mode, frozen)
 
@@ -183,7 +184,7 @@ class PhasedStep:
                 ee[0] = ee[0]._replace(rate=ee[0].rate + push)  # TPM paper, eq. 30
         return levels
 
-    def policy(self, sensed: Sensed, levels: dict[str, list[Level]]) -> Ordered:
+    def policy(self, sensed: Sensed, levels: dict[str, list[Level]], v: np.ndarray) -> Ordered:
         """The levels top first: Algorithm 1 (TPM paper) over position, avoidance and pointing, the other tasks
         after them in the user's order; or the user's order."""
         avoidance, position, pointing = self.c.avoidance, self.c.position_name, self.c.pointing_name
@@ -196,7 +197,7 @@ class PhasedStep:
                 acting_distance(prox),
                 d_ee,
                 pointing in levels,
-                avoidance.entry.eps1,
+                avoidance.entry.eps1 + self._braking_margin(sensed, levels, v),
                 (position, avoidance.name, pointing),
             )
             names += [t.name for t in self.c.tasks if t.name in levels and t.name not in names]
@@ -367,12 +368,36 @@ class PhasedStep:
                 for s, (sb, row) in enumerate(zip(t.set_based_tasks(), self._pair_rows, strict=False))
             ]
         acceleration, rates = self.c.acceleration, []
+        own = brakes(acceleration, self._acceleration_limit())
         for s, (_, magnitude, direction, closing, _) in enumerate(self._pair_rows):
             rate = magnitude - ev.jdot_v[s] if acceleration else magnitude  # type: ignore[index]
-            if closing > 0.0:
+            if closing > 0.0 or own:
                 rate += avoidance_feedforward(closing, direction, ev.jacobian[s : s + 1], v, True, acceleration)[0]
             rates.append(rate)
         return [EqualityLevel(t.name, ev.jacobian, np.array(rates))]
+
+    def _braking_margin(self, sensed: Sensed, levels: dict[str, list[Level]], v: np.ndarray) -> float:
+        """What Algorithm 1 raises eps1 by (the kernel's `braking_margin`): the largest r^2 / (2 a) - (d - d_minimal)
+        over the pairs acted on. 0 without limits, at the velocity level, or for a set-based or 3-D avoidance."""
+        t = self.c.avoidance
+        limit = self._acceleration_limit()
+        if t is None or t.name not in levels or t.role != "equality" or t.entry.form != "relaxed":
+            return 0.0
+        if not brakes(self.c.acceleration, limit):
+            return 0.0
+        rows = levels[t.name][0].jacobian  # type: ignore[union-attr]
+        d_minimal = acting_distance(sensed.proximity)  # type: ignore[arg-type]
+        if t.count > 1:
+            pairs = [(pair.acted, closing) for pair, _, _, closing, _ in self._pair_rows]
+        else:
+            pairs = [(d_minimal, sensed.closing)]
+        margin = 0.0
+        for s, (d, closing) in enumerate(pairs):
+            rate, deceleration = braking_columns(rows[s], v, -closing, limit)
+            if rate < 0.0:
+                ahead = d - d_minimal if s > 0 else 0.0
+                margin = max(margin, braking_distance(rate, deceleration) - ahead)
+        return margin
 
     def _acceleration_limit(self) -> float:
         """The joints' smallest acceleration limit, which the set-based distance tasks brake within (0: none)."""
@@ -441,15 +466,21 @@ def moving_obstacle(
     lv: Level, t: AvoidanceStackTask, closing: float, v: np.ndarray, acceleration: bool, acceleration_limit: float
 ) -> Level:
     """The avoidance's level with the obstacle's motion: a set-based distance drifts at -closing (and brakes within
-    the joints' acceleration limit); an equality's reference gets the feed-forward of an approaching obstacle."""
+    the joints' acceleration limit); an equality's reference gets the feed-forward of an approaching obstacle (and,
+    relaxed under joint limits, of the arm's own approach)."""
     if type(lv) is SetBasedLevel:
         return braking(lv._replace(drift=-closing), v, acceleration_limit)
-    if closing > 0.0:
+    relaxed = t.entry.form == "relaxed"
+    if closing > 0.0 or (relaxed and brakes(acceleration, acceleration_limit)):
         direction = t.task.direction  # type: ignore[attr-defined]
-        relaxed = t.entry.form == "relaxed"
         push = avoidance_feedforward(closing, direction, lv.jacobian, v, relaxed, acceleration)
         return lv._replace(rate=lv.rate + push)  # type: ignore[union-attr]
     return lv
+
+
+def brakes(acceleration: bool, acceleration_limit: float) -> bool:
+    """Whether the relaxed avoidance brakes the arm's own approach (joint limits known, the acceleration level)."""
+    return acceleration and acceleration_limit > 0.0
 
 
 def braking(lv: SetBasedLevel, v: np.ndarray, acceleration_limit: float) -> SetBasedLevel:
