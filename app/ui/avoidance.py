@@ -35,7 +35,10 @@ UNIT_CIRCLE = polyline(np.column_stack((np.cos(s := np.linspace(0.0, 2 * np.pi, 
 # where the text goes, so that none covers another or a handle: the distance beyond the obstacle, on the pair's line
 # (a leader line from the obstacle point), away from the robot and the target gizmo at its hand; each ring's name
 # at the ring's bottom (-x, the handles being at +x), eps1's inside its ring and eps2's outside, so the two never meet
-LABEL_GAP = 0.04  # m beyond the obstacle (a sphere's far side, else the obstacle point) to the distance
+# how far beyond the obstacle (a sphere's far side, else the obstacle point) the distance is written: clear of the
+# target gizmo in every arm's first view (tests/browser/test_scene_overlap.py; at 0.04 m it covered the Panda's, its
+# critical pair at rest being a finger and link5)
+LABEL_GAP = 0.12
 RING_LABEL_ANCHORS = {"eps1": "bottom-center", "eps2": "top-center"}
 
 
