@@ -307,10 +307,10 @@ class PhasedStep:
         task.set_repulsion(proximity.normal, magnitude)  # type: ignore[attr-defined]
         self._point = (proximity.frame_id, proximity.offset_local)
         ev = task.evaluate(robot)
+        self._point_scale = proximity.pairs[0].scale if proximity.pairs and e.form == "relaxed" else 1.0
         if t.role == "set-based":
             # d(distance)/dt = n . pdot of the critical point: the relaxed row n^T J_c is the distance's gradient
             return ev._replace(value=np.array([d]))
-        self._point_scale = proximity.pairs[0].scale if proximity.pairs and e.form == "relaxed" else 1.0
         if self._point_scale != 1.0:  # a self pair near at rest, in thresholds of its own
             c = self._point_scale
             return ev._replace(jacobian=c * ev.jacobian, jdot_v=None if ev.jdot_v is None else c * ev.jdot_v)
