@@ -42,6 +42,7 @@ class _SelfPairs:
         self.b = np.array([index[b] for _, b in pairs], dtype=np.int64)
         self.a_list, self.b_list = self.a.tolist(), self.b.tolist()
         self.at_rest = np.array(chosen.reference_distances)  # each pair's distance at the reference posture
+        self._thresholds: tuple[float, float, np.ndarray, np.ndarray] | None = None  # the last (eps1, eps2)'s
         # against the fixed base a link's own frame is relative to it; else the frame relative to the other body
         self.frame_ids = [
             shapes[a].frame_id
@@ -49,6 +50,13 @@ class _SelfPairs:
             else robot.relative_frame(shapes[a].joint_id, shapes[b].joint_id)  # type: ignore[attr-defined]
             for a, b in zip(self.a, self.b, strict=True)
         ]
+
+    def thresholds(self, eps1: float, eps2: float) -> tuple[np.ndarray, np.ndarray]:
+        """`rest_thresholds` of these pairs, computed again only when eps1 or eps2 changed (a live edit)."""
+        held = self._thresholds
+        if held is None or held[0] != eps1 or held[1] != eps2:
+            held = self._thresholds = (eps1, eps2, *rest_thresholds(self.at_rest, eps1, eps2))
+        return held[2], held[3]
 
 
 class ShapeProximity:
@@ -162,7 +170,7 @@ class ShapeProximity:
             if eps1 is None:
                 scale, floor, bounds = np.ones(len(a)), np.zeros(len(a)), raw
             else:
-                scale, floor = rest_thresholds(pairs.at_rest, eps1, eps2)
+                scale, floor = pairs.thresholds(eps1, eps2)
                 bounds = acted_distances(raw, scale, floor, eps1)  # increasing in d: still a lower bound
             # last step's nearest pair first: it is likely still the nearest, and its distance prunes the rest
             last, pair_bounds, order = self._last_pair, bounds.tolist(), np.argsort(bounds).tolist()
