@@ -40,6 +40,7 @@ from tb_core.controller.layout import (
     K_N_LEVELS,
     K_NEAREST,
     K_PLACEMENT,
+    K_TOP_ROWS,
     LEVEL_BASE,
     PX_F_DISTANCE,
     PX_F_PAIRS,
@@ -213,9 +214,12 @@ class CompiledStep(StackPlan):
             avoid = setup.avoidance
             placement = CA_NONE if avoid is None else avoidance_placement(order, avoid.name, setup.position_name)
         manipulability = out[self.at_scalars][S_MANIPULABILITY]
+        nv, m = setup.robot.nv, code[K_TOP_ROWS]
+        top_rows = out[self.at_top_rows : self.at_top_rows + m * nv].reshape(m, nv) if code[K_HAS_TOP] else None
         return StepReport(
             command,
             out[self.at_top] if code[K_HAS_TOP] else None,
+            top_rows,
             tuple(order),
             code[K_MODE],
             tuple(frozen),

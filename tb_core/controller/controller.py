@@ -125,17 +125,24 @@ class Controller:
     # ------------------------------------------------------------------ one step
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
         report = self.stepper.step(q, v, dt)
-        report.command = self.saturate(report.command, q, v, dt, report.top_command)
+        report.command = self.saturate(report.command, q, v, dt, report.top_command, report.top_rows)
         return report
 
     def saturate(
-        self, command: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float, top: np.ndarray | None = None
+        self,
+        command: np.ndarray,
+        q: np.ndarray,
+        v: np.ndarray,
+        dt: float,
+        top: np.ndarray | None = None,
+        top_rows: np.ndarray | None = None,
     ) -> np.ndarray:
         """The command within the joints' limits (the saturation stage), or as it is without a stage; with the top
-        level's own command, what does not fit is taken from the levels below it (see `Saturation.clip`)."""
+        level's own command (and rows), what does not fit is taken from the levels below it, then from the top
+        level's joints that cannot give it (see `Saturation.clip`)."""
         if self.saturation is None:
             return command
-        return self.saturation.clip(command, q, v, dt, self.acceleration, top)
+        return self.saturation.clip(command, q, v, dt, self.acceleration, top, top_rows)
 
     # ------------------------------------------------------------------ after a fault
     def safe_command(self, v: np.ndarray, q: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:

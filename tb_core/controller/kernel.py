@@ -92,6 +92,7 @@ from tb_core.controller.layout import (
     K_POSE,
     K_POSITION,
     K_POSTURE,
+    K_TOP_ROWS,
     LEVEL_BASE,
     O_COMMAND,
     O_DIRECTION,
@@ -103,6 +104,7 @@ from tb_core.controller.layout import (
     O_POINTS,
     O_SCALARS,
     O_TOP,
+    O_TOP_ROWS,
     O_VALUE,
     PX_F_DISTANCE,
     PX_F_PAIRS,
@@ -843,7 +845,8 @@ def solve(
             # the top level's own solution, which the saturation keeps whole while it scales the rest
             top = solve_kernel(A[: ends[0]], ends[:1], b[: ends[0]], solver, eps, lambda_max, null_term)
             out[ctrl_i[O_TOP] : ctrl_i[O_TOP] + nv] = top
-            codes[K_HAS_TOP] = 1
+            out[ctrl_i[O_TOP_ROWS] : ctrl_i[O_TOP_ROWS] + ends[0] * nv] = A[: ends[0]].ravel()
+            codes[K_HAS_TOP], codes[K_TOP_ROWS] = 1, ends[0]
     elif n_levels == 0:
         command = np.zeros(nv)
     else:

@@ -76,9 +76,10 @@ SB_LOWER, SB_UPPER, SB_GAIN, SB_HELD_LOWER, SB_HELD_UPPER, SB_HAS_HELD, N_SB_F =
     O_DIRECTION,
     O_SCALARS,
     O_TOP,
+    O_TOP_ROWS,
     O_SATURATED,
     N_CTRL_I,
-) = range(23 + 8 + 1)
+) = range(23 + 9 + 1)
 (
     G_NULL_DAMPING,
     G_TPM_EPS,
@@ -107,8 +108,9 @@ S_D_MINIMAL, S_D_MIN_EE, S_MAGNITUDE, S_MANIPULABILITY, N_SCALARS = range(5)
     K_HAS_N_EE,
     K_BAD_REPULSION,
     K_HAS_TOP,
+    K_TOP_ROWS,
     K_LEVELS,
-) = range(11)
+) = range(12)
 LEVEL_BASE = 1024
 # the dynamic inputs of an entry, a row per entry: its desired value first (a pose's position and rotation are 12
 # numbers), then its rate, its acceleration and a direction, where ctrl_i's C_IN_* say

@@ -82,6 +82,7 @@ from tb_core.controller.layout import (
     O_SATURATED,
     O_SCALARS,
     O_TOP,
+    O_TOP_ROWS,
     O_VALUE,
     PX_F_DISTANCE,
     PX_F_PAIRS,
@@ -222,6 +223,7 @@ class StackPlan:
         """Where the step's other outputs go in `out`, the inputs' layout, the state kept between steps."""
         c, robot, T = self.ctrl_i, self.setup.robot, len(self.setup.tasks)
         nv = robot.nv
+        most = max(3, *self.rows)  # rows of the largest entry
         for key, n in (
             (O_COMMAND, nv),
             (O_POINTS, 3 * len(self.cp_frames)),
@@ -230,12 +232,12 @@ class StackPlan:
             (O_DIRECTION, 3),
             (O_SCALARS, N_SCALARS),
             (O_TOP, nv),
+            (O_TOP_ROWS, most * nv),  # the top level's rows (one entry's), for the saturation
             (O_SATURATED, nv),
         ):
             c[key] = self.size
             self.size += n
         self.codes_size = K_LEVELS + max(1, sum(len(n) for n in self.level_names))
-        most = max(3, *self.rows)  # rows of the largest entry
         desired = max(12, most)
         c[C_IN_RATE], c[C_IN_ACCELERATION], c[C_IN_DIRECTION] = desired, desired + most, desired + 2 * most
         self.inputs = np.zeros((T, desired + 2 * most + 3))
@@ -302,6 +304,7 @@ class StackPlan:
         self.at_command, self.at_normal, self.at_n_ee = at(O_COMMAND, nv), at(O_NORMAL, 3), at(O_N_EE, 3)
         self.at_direction, self.at_points = at(O_DIRECTION, 3), at(O_POINTS, 3 * len(self.cp_frames))
         self.at_scalars, self.at_top, self.at_saturated = at(O_SCALARS, N_SCALARS), at(O_TOP, nv), at(O_SATURATED, nv)
+        self.at_top_rows = int(self.ctrl_i[O_TOP_ROWS])
         self.cp_frame_list = self.cp_frames.tolist()
 
     def _plan_set_based(self, i: int, s: SetBasedTask, held: SetBasedTask | None) -> None:

@@ -36,6 +36,7 @@ class StepReport:
         self,
         command: np.ndarray,
         top_command: np.ndarray | None,
+        top_rows: np.ndarray | None,
         order: tuple[str, ...],
         mode: int,
         frozen: tuple[str, ...],
@@ -47,6 +48,7 @@ class StepReport:
     ) -> None:
         self.command = command  # qdot or qddot
         self.top_command = top_command  # the top level's own command, when the saturation may scale below it
+        self.top_rows = top_rows  # and the top level's rows J_1 (with it, the saturation keeps J_1 top_command)
         self.order = order  # the solved stack, top first
         self.mode = mode  # set-based mode m (set-based paper, section III-B), 0 without set-based tasks
         self.frozen = frozen

@@ -9,8 +9,10 @@ acceleration limit A, the command must lie in the interval that keeps, after one
   the curve braking at A stays on it: the curve is viable).
 When the bounds conflict (a joint already past its curve), braking at A wins. A command outside is clipped joint by
 joint, or, given the top level's own command, moved toward it just enough to fit, so that the top level of the
-stack is kept whole (see `Saturation.clip`). The papers' scenarios run without this stage; it changes nothing while
-every bound is slack.
+stack is kept whole (see `Saturation.clip`). Given also the top level's rows, a top command that does not fit by
+itself is first brought inside by saturating its joints one at a time and handing what they can no longer give to
+the others (Flacco, De Luca, Khatib's SNS, TRO 2015): a joint at its limit no longer takes the top level's task
+with it. The papers' scenarios run without this stage; it changes nothing while every bound is slack.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from tb_core.scenario import schema as cfg
 
 _NO_LIMIT = 1e10  # pinocchio's "unlimited" is +-max float
 _NO_TOP = np.zeros(0)
+_DAMPING = 1e-6  # of the redistribution's least squares, against a free set that lost the top level's rank
 
 
 class Saturation:
@@ -63,14 +66,19 @@ class Saturation:
         dt: float,
         acceleration: bool,
         top: np.ndarray | None = None,
+        top_rows: np.ndarray | None = None,
     ) -> np.ndarray:
         """The command (qddot when `acceleration`, else qdot) within the bounds at state (q, v): as it is when it
         fits; else clipped joint by joint, or, given the top level's own command `top`, moved from the command
         toward `top` just enough to fit (the top level kept whole, the levels below scaled: a task-scaling in the
-        spirit of Flacco, De Luca, Khatib's SNS, TRO 2015), then clipped where even `top` does not fit."""
+        spirit of Flacco, De Luca, Khatib's SNS, TRO 2015), then clipped where even `top` does not fit. Given the
+        top level's rows J_1 too, a `top` that does not fit is first saturated joint by joint with J_1 top kept
+        (`top_within`), and the levels below keep to the joints it left free."""
+        n = len(command)
         return clip_kernel(
             np.asarray(command, dtype=float),
             _NO_TOP if top is None else top,
+            np.zeros((0, n)) if top is None or top_rows is None else np.ascontiguousarray(top_rows, dtype=float),
             q,
             v,
             dt,
@@ -127,9 +135,45 @@ def command_bounds(
 
 
 @njit(cache=True)
+def _redistribute(x: np.ndarray, rows: np.ndarray, residual: np.ndarray, fixed: np.ndarray) -> None:
+    """x's free joints moved by the least change that takes `residual` off rows @ x (damped least squares)."""
+    m, n = rows.shape
+    J = rows.copy()
+    for i in range(n):
+        if fixed[i]:
+            J[:, i] = 0.0
+    y = np.linalg.solve(J @ J.T + _DAMPING * np.eye(m), residual)
+    x -= J.T @ y
+
+
+@njit(cache=True)
+def top_within(top: np.ndarray, rows: np.ndarray, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The top level's command brought inside [low, high] with its task J_1 x = J_1 top kept while it can be (SNS,
+    Flacco, De Luca, Khatib, TRO 2015, Algorithm 1 without its task scaling): the joint furthest outside is held at
+    its bound and what it no longer gives is handed to the free joints, until every joint fits or none is left;
+    (x, the joints held). What still does not fit is for the caller to clip."""
+    n = top.shape[0]
+    x, fixed = top.copy(), np.zeros(n, dtype=np.bool_)
+    target = rows @ top
+    for _ in range(n):
+        worst, excess = -1, 0.0
+        for i in range(n):
+            e = max(x[i] - high[i], low[i] - x[i])
+            if not fixed[i] and e > excess:
+                worst, excess = i, e
+        if worst < 0:
+            break
+        fixed[worst] = True
+        x[worst] = min(max(x[worst], low[worst]), high[worst])
+        _redistribute(x, rows, rows @ x - target, fixed)
+    return x, fixed
+
+
+@njit(cache=True)
 def clip_kernel(
     command: np.ndarray,
     top: np.ndarray,
+    top_rows: np.ndarray,
     q: np.ndarray,
     v: np.ndarray,
     dt: float,
@@ -141,7 +185,7 @@ def clip_kernel(
     lower: np.ndarray,
     upper: np.ndarray,
 ) -> np.ndarray:
-    """`Saturation.clip` on arrays (`top` empty: none)."""
+    """`Saturation.clip` on arrays (`top` empty: none; `top_rows` with no row: not given)."""
     low, high = command_bounds(q, v, dt, acceleration, V, A, q_index, v_index, lower, upper)
     n = command.shape[0]
     inside = True
@@ -149,19 +193,32 @@ def clip_kernel(
         inside = inside and low[i] <= command[i] <= high[i]
     if inside:
         return command.copy()
-    scale = 0.0
-    if top.shape[0] == n:
-        # the largest s in [0, 1] with top + s (command - top) inside on every joint where top is inside
-        scale = 1.0
+    if top.shape[0] != n:
+        out = np.empty_like(command)
         for i in range(n):
-            step = command[i] - top[i]
-            if low[i] <= top[i] <= high[i]:
-                if top[i] + step > high[i]:
-                    scale = min(scale, (high[i] - top[i]) / step)
-                elif top[i] + step < low[i]:
-                    scale = min(scale, (low[i] - top[i]) / step)
+            out[i] = min(max(command[i], low[i]), high[i])
+        return out
+    base, below = top, command - top  # the top level's command and what the levels below add to it
+    top_fits = True
+    for i in range(n):
+        top_fits = top_fits and low[i] <= top[i] <= high[i]
+    if not top_fits and top_rows.shape[0] > 0:
+        base, fixed = top_within(top, top_rows, low, high)
+        # the levels below keep off the held joints and, through the free ones, off the top level's task
+        below = below.copy()
+        for i in range(n):
+            if fixed[i]:
+                below[i] = 0.0
+        _redistribute(below, top_rows, top_rows @ below, fixed)
+    # the largest s in [0, 1] with base + s below inside on every joint where base is inside
+    scale = 1.0
+    for i in range(n):
+        if low[i] <= base[i] <= high[i]:
+            if base[i] + below[i] > high[i]:
+                scale = min(scale, (high[i] - base[i]) / below[i])
+            elif base[i] + below[i] < low[i]:
+                scale = min(scale, (low[i] - base[i]) / below[i])
     out = np.empty_like(command)
     for i in range(n):
-        c = command[i] if top.shape[0] != n else top[i] + scale * (command[i] - top[i])
-        out[i] = min(max(c, low[i]), high[i])
+        out[i] = min(max(base[i] + scale * below[i], low[i]), high[i])
     return out

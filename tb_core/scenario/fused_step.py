@@ -29,9 +29,11 @@ from tb_core.controller.layout import (
     K_BAD_REPULSION,
     K_HAS_TOP,
     K_MODE,
+    K_TOP_ROWS,
     O_COMMAND,
     O_SATURATED,
     O_TOP,
+    O_TOP_ROWS,
     P_CODES,
     P_CP_FRAMES,
     P_CP_OFFSETS,
@@ -218,11 +220,14 @@ def fused_step(
     acceleration = ctrl_i[C_ACCELERATION] == 1
     saturated = out[ctrl_i[O_SATURATED] : ctrl_i[O_SATURATED] + nv]
     if ctrl_i[C_SATURATION] == 1:
-        # Saturation.clip, with the top level's own command when the stack has one
-        top = out[ctrl_i[O_TOP] : ctrl_i[O_TOP] + nv] if codes[K_HAS_TOP] == 1 else np.zeros(0)
+        # Saturation.clip, with the top level's own command and rows when the stack has them
+        has_top, m, at_rows = codes[K_HAS_TOP] == 1, codes[K_TOP_ROWS], ctrl_i[O_TOP_ROWS]
+        top = out[ctrl_i[O_TOP] : ctrl_i[O_TOP] + nv] if has_top else np.zeros(0)
+        top_rows = out[at_rows : at_rows + m * nv].reshape(m, nv) if has_top else np.zeros((0, nv))
         saturated[:] = clip_kernel(
             command,
             top,
+            top_rows,
             q_pin,
             v,
             dt,

@@ -260,6 +260,38 @@ def test_set_based_runs_that_crossed_eps1_now_keep_it(
     assert record["min_distance"] >= record["eps1"] - 0.005, record["min_distance"]
 
 
+def test_the_saturation_keeps_the_top_level_when_its_own_command_does_not_fit() -> None:
+    """A top-level command outside the joints' limits, given its rows J_1 (SNS, Flacco et al., TRO 2015): the result
+    is inside the limits and keeps J_1 x = J_1 x_top (to the solve's damping) whenever the joints left free after
+    holding the ones outside at their bounds still span J_1's rows; without the rows the same top is clipped joint
+    by joint, and J_1 x is lost (the Panda's forearm that entered a link: the avoidance on top, a_top +2.9 m/s^2 on
+    the distance, a_cmd -4.4 once joints 1 and 2 were clipped)."""
+    sim = _at_rest("panda-teleop", "tpm-paper")
+    saturation = sim.controller.saturation
+    assert saturation is not None
+    q, v, dt = sim.q_pin(), sim.v.copy(), sim.dt
+    rng = np.random.default_rng(5)
+    limits = (saturation.velocity, saturation.acceleration, saturation.q_index, saturation.v_index)
+    low, high = command_bounds(q, v, dt, True, *limits, saturation.lower, saturation.upper)
+    n, kept, lost_without_rows = v.shape[0], 0, 0
+    for _ in range(200):
+        J1 = rng.normal(size=(2, n))
+        top = rng.uniform(low, high)
+        for i in rng.choice(n, 2, replace=False):  # two joints past their bounds
+            past = rng.uniform(0.1, 1.0) * (high[i] - low[i])
+            top[i] = high[i] + past if rng.random() < 0.5 else low[i] - past
+        command = top + (np.eye(n) - np.linalg.pinv(J1) @ J1) @ rng.normal(scale=5.0, size=n)
+        out = saturation.clip(command, q, v, dt, True, top, J1)
+        assert np.all(out >= low - 1e-12) and np.all(out <= high + 1e-12)
+        held = np.flatnonzero(np.isclose(out, low) | np.isclose(out, high))
+        if np.linalg.matrix_rank(np.delete(J1, held, 1)) == 2:
+            kept += 1
+            np.testing.assert_allclose(J1 @ out, J1 @ top, atol=1e-4 * np.abs(J1 @ top).max() + 1e-6)
+        clipped = saturation.clip(command, q, v, dt, True, top)
+        lost_without_rows += not np.allclose(J1 @ clipped, J1 @ top, atol=1e-3)
+    assert kept >= 100 and lost_without_rows >= 150, (kept, lost_without_rows)  # neither check is vacuous
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("arm", "point", "direction", "speed"),
@@ -268,14 +300,18 @@ def test_set_based_runs_that_crossed_eps1_now_keep_it(
         ("ur5-teleop", "elbow", (0, 1, 0), 0.1),
         # a sphere at 0.3 m/s onto the elbow from above (35ea883: 0.0024 m, nearly touching)
         ("ur5-teleop", "elbow", (0, 0, -1), 0.3),
+        # the forearm driven into the sphere while joints 1 and 2 sat at their limits, the avoidance on top clipped
+        # joint by joint (477d231: -0.0251 m, inside link6)
+        ("panda-teleop", "forearm", (1, 0, 1), 0.1),
     ],
 )
 def test_tpm_runs_that_crossed_eps1_now_keep_it(
     arm: str, point: str, direction: tuple[int, int, int], speed: float
 ) -> None:
     """bench.avoidance's sphere runs with the TPM's controller as shipped (2 distances, joint limits): Algorithm 1
-    puts the avoidance above the EE task while every pair it acts on can still stop by eps1 (the braking margin) and
-    the relaxed rows brake the arm's own approach, so runs that went below eps1 - 5 mm stay at or above it."""
+    puts the avoidance above the EE task while every pair it acts on can still stop by eps1 (the braking margin), the
+    relaxed rows brake the arm's own approach, and the saturation keeps the top level's rows where joints are at
+    their limits, so runs that went below eps1 - 5 mm stay at or above it."""
     record = run_case(arm, "tpm-paper", point, direction, speed)
     assert not record["left_out"] and not record["infeasible"]
     assert record["min_distance"] >= record["eps1"] - 0.005, record["min_distance"]

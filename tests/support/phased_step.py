@@ -257,6 +257,7 @@ class PhasedStep:
         return StepReport(
             command,
             top,
+            None if top is None else ordered.levels[0].jacobian,
             order,
             mode,
             frozen,
