@@ -26,7 +26,7 @@ from tb_core.collision.self_collision import self_collision_pairs
 from tb_core.robot.model import RobotModel
 
 _EPS = 1e-12
-# a self pair within eps2 at the reference posture enters the TPM's stack once this much closer than there
+# a self pair within eps2 at the reference posture enters the avoidance once this much closer than there
 REST_FRACTION = 0.9
 _Z = np.array([0.0, 0.0, 1.0])
 
@@ -119,9 +119,9 @@ class ShapeProximity:
     ) -> Proximity:
         """The nearest pair (TPM paper, eq. 22) and up to `count` - 1 more pairs below eps2, nearest first.
 
-        With `eps1` (the TPM's relaxed avoidance), a self pair that sits within eps2 / REST_FRACTION at the reference
-        posture has thresholds of its own (`rest_thresholds`): the controller acts on an affine map of its distance
-        (`Pair.acted`, its row scaled by the map's slope). Pairs are ranked by the distance the controller acts on."""
+        With `eps1`, a self pair that sits within eps2 / REST_FRACTION at the reference posture has thresholds of its
+        own (`rest_thresholds`): the controller acts on an affine map of its distance (`Pair.acted`, its row scaled
+        by the map's slope). Pairs are ranked by the distance the controller acts on."""
         O, R_o = obstacles.centres, obstacles.radii
         pairs = self.pairs(robot)
         has_pairs = pairs is not None and len(pairs.a) > 0
@@ -246,14 +246,16 @@ class ShapeProximity:
 
 
 def rest_thresholds(at_rest: np.ndarray, eps1: float, eps2: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per self pair, the slope a and floor p of the distance the TPM's relaxed avoidance acts on, eps1 + a (d - p)
-    (a = 1, p = eps1: the distance itself, for a pair beyond eps2 / REST_FRACTION at the reference posture).
+    """Per self pair, the slope a and floor p of the distance the avoidance acts on, eps1 + a (d - p) (a = 1,
+    p = eps1: the distance itself, for a pair beyond eps2 / REST_FRACTION at the reference posture).
 
-    A pair within eps2 there would sit in the stack at rest, its relaxed avoidance (TPM paper, eq. 29) asking for a
-    distance the EE task leaves no room for. Its thresholds are moved instead: it enters the stack at e = REST_FRACTION
-    d_ref (acted eps2) and Algorithm 1 puts it on top at p = eps1 (acted eps1), eps1 kept where it is in metres, or
-    at REST_FRACTION e for a pair that rests nearer than eps1 / REST_FRACTION. Between them the map is affine, so
-    that a pair near at rest is held as firmly as any other, in a band of its own."""
+    A pair within eps2 there would sit in the stack at rest: the TPM's relaxed avoidance (TPM paper, eq. 29) asking
+    for a distance the EE task leaves no room for, and, for either controller, taking one of the `distances` slots
+    from a pair that closes in. Its thresholds are moved instead: it enters the stack at e = REST_FRACTION d_ref
+    (acted eps2) and is held at p = eps1 (acted eps1: Algorithm 1 puts it on top, the set-based distance's set
+    begins), eps1 kept where it is in metres, or at REST_FRACTION e for a pair that rests nearer than
+    eps1 / REST_FRACTION. Between them the map is affine, so that a pair near at rest is held as firmly as any
+    other, in a band of its own."""
     enter = REST_FRACTION * at_rest
     near = enter < eps2
     floor = np.where(near, np.minimum(eps1, REST_FRACTION * enter), eps1)

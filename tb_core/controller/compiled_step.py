@@ -302,8 +302,8 @@ def _pack_proximity_into(p: Proximity, i: np.ndarray, f: np.ndarray) -> None:
 
 def measure(setup: StackSetup, robot: Any) -> Proximity:
     """The avoidance's distances this step: the nearest pair and, with `distances` k > 1, up to k - 1 more below
-    eps2 (k = 1 is the TPM paper's single critical distance, eq. 22), the TPM's relaxed rows reading a self pair
-    near at rest in thresholds of its own (`shape_proximity.rest_thresholds`)."""
+    eps2 (k = 1 is the TPM paper's single critical distance, eq. 22), a self pair near at rest read in thresholds
+    of its own (`shape_proximity.rest_thresholds`) by either controller."""
     e = setup.avoidance.entry  # type: ignore[union-attr]
     k = setup.config.distances
     return setup.distances.measure(
@@ -313,5 +313,5 @@ def measure(setup: StackSetup, robot: Any) -> Proximity:
         e.eps_ee,
         always_normal=e.role == "set-based",
         count=k,
-        eps1=e.eps1 if e.role == "equality" else None,
+        eps1=e.eps1,
     )

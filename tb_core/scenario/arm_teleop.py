@@ -58,9 +58,12 @@ SATURATION = {"acceleration": [10.0], "position_margin": 0.02}
 # 0.1 m/s and every fold of `python -m bench.avoidance` above eps1 - 5 mm on the Panda and the UR5, where one lets a
 # UR5 forearm come back onto a still sphere (0.026 m) and a Panda sphere run to 0.0445 m. Every arm comes to rest at
 # its own target with either (a self pair near at rest has thresholds of its own: tests/core/test_arms_at_rest.py).
-# The set-based controller: one.
+# The set-based controller: two as well. With one, its single distance flips between two links a sphere sits
+# between (the UR5's upper arm and forearm at the elbow), the velocity command flipping with it, and the
+# acceleration limit averages that to nothing: two UR5 runs entered the forearm (-0.089 and -0.024 m); with two,
+# every sphere run at 0.1 m/s on the UR5 and the LWR and every fold on the Panda and the UR5 stay above eps1 - 5 mm.
 TPM_DISTANCES = 2
-SET_BASED_DISTANCES = 1
+SET_BASED_DISTANCES = 2
 
 
 def _w(task: ManipulabilityTask, robot: RobotModel, q: np.ndarray) -> float:
