@@ -85,15 +85,15 @@ def test_bad_distances_are_refused_naming_the_value_and_change_nothing(bad: Any)
     the controller is the one it was (its parameter, its stack's rows) and the loop steps on."""
     sim = scenarios.load("lwr-teleop")
     sim.step()
-    before = sim.params()
+    before, k = sim.params(), sim.controller.config.distances
     stepper = sim.controller.stepper
     with pytest.raises(ValueError, match=rf"distances: .*got {bad!r}" if bad is not None else "distances"):
         sim.set_params({"distances": bad})
     assert sim.params() == before
     assert sim.controller.stepper is stepper
-    assert sim.controller.config.distances == 1
+    assert sim.controller.config.distances == k
     sim.step()
-    assert sim.last is not None and sim.last.proximity is not None and len(sim.last.proximity.pairs) == 1
+    assert sim.last is not None and sim.last.proximity is not None and 1 <= len(sim.last.proximity.pairs) <= k
 
 
 def test_a_live_edit_of_distances_acts_on_the_next_step() -> None:

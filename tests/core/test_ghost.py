@@ -81,17 +81,18 @@ def test_another_controller_leaves_the_robot() -> None:
 
 
 def test_a_key_the_file_leaves_at_its_default_can_be_overridden() -> None:
-    """lwr-teleop's file writes neither a task's `enabled` nor a controller's `distances` (the page's presets "without
-    pointing" and "3 distances"): a ghost with both is built, its pointing task disabled and its avoidance on 3
-    distances, and the robot's configuration is as it was."""
+    """lwr-teleop's file writes no task's `enabled` (the page's preset "without pointing"): a ghost with it and with
+    3 distances (the preset "3 distances") is built, its pointing task disabled and its avoidance on 3 distances,
+    and the robot's configuration is as it was."""
     robot = scenarios.load("lwr-teleop")
+    k = robot.controller.config.distances
     ghost = Ghost(robot, {"controllers.tpm-paper.stack.pointing.enabled": False, "controllers.tpm-paper.distances": 3})
     params, stack = ghost.sim.described()
     assert {e["name"]: e["enabled"] for e in stack}["pointing"] is False
     assert params["distances"] == 3
     params, stack = robot.described()
     assert {e["name"]: e["enabled"] for e in stack}["pointing"] is True
-    assert params["distances"] == 1
+    assert params["distances"] == k != 3
 
 
 @pytest.mark.parametrize(

@@ -108,6 +108,7 @@ def test_fixed_control_points_option(sim: LWRTeleopSimulation) -> None:
     config = scenarios.load_config("lwr-teleop")
     fixed = scenarios.load_config("lwr-ellipse")["controllers"]["tpm-paper"]["stack"][2]["control_points"]
     config["controllers"]["tpm-paper"]["stack"][2]["control_points"] = fixed
+    config["controllers"]["tpm-paper"]["distances"] = 1  # (fixed points give one distance, TPM paper eq. 22)
     s = scenarios.build(config)
     s.move_obstacle(s.obstacle_list()[0]["id"], (0.1, 0.5, 0.1))
     s.run(2000)
