@@ -246,18 +246,34 @@ def test_a_set_based_distance_approaching_faster_than_it_can_brake_is_frozen_ear
         ("ur5-teleop", "elbow", (0, 1, 0), 3),
         # the sphere closing on wrist_1 near the EE during the drive (main, k = 1: 0.0438 m; with braking, k = 1 too)
         ("ur5-teleop", "ee", (1, 0, 0), 3),
+        # as shipped (2 distances): the sphere between the UR5's upper arm and forearm, the single distance flipping
+        # between them with the velocity command, which the acceleration limit averaged to nothing (k = 1: -0.089
+        # and -0.024 m, inside the forearm)
+        ("ur5-teleop", "elbow", (1, 1, 0), None),
+        ("ur5-teleop", "elbow", (1, 1, -1), None),
     ],
 )
 def test_set_based_runs_that_crossed_eps1_now_keep_it(
-    arm: str, point: str, direction: tuple[int, int, int], distances: int
+    arm: str, point: str, direction: tuple[int, int, int], distances: int | None
 ) -> None:
     """bench.avoidance's sphere runs (0.1 m/s, drag moves every 10 ms, held 1 s; the bench's ruler over every link)
     that went below eps1 - 5 mm with the set-based controller before issue 21's braking fix stay at or above it:
     with k = 1 where the arm, released once the sphere stopped, came back at up to 0.44 m/s and was frozen only at
-    eps1; with k = 3 where the nearest pair alternated or the sphere's pair was not the nearest."""
+    eps1; with k = 3 where the nearest pair alternated or the sphere's pair was not the nearest; with the shipped
+    k = 2 where the sphere sits between two links."""
     record = run_case(arm, "set-based", point, direction, 0.1, distances)
     assert not record["left_out"] and not record["infeasible"]
     assert record["min_distance"] >= record["eps1"] - 0.005, record["min_distance"]
+
+
+@pytest.mark.slow
+def test_a_set_based_fold_behind_the_base_keeps_eps1() -> None:
+    """bench.avoidance's Panda fold behind its base with the set-based controller as shipped (2 distances): every
+    measured self pair stays at or above eps1 - 5 mm. The finger closing on link0 at 0.3 m/s is seen in time because
+    the two self pairs that rest within eps2 (0.067 and 0.070 m) are read in thresholds of their own instead of
+    holding both slots (before: 0.0006 m, nearly touching)."""
+    record = run_fold("panda-teleop", "set-based", 4)
+    assert record["min_self_distance"] >= record["eps1"] - 0.005, record["min_self_distance"]
 
 
 def test_the_saturation_keeps_the_top_level_when_its_own_command_does_not_fit() -> None:
