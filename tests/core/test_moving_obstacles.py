@@ -116,11 +116,11 @@ CORNERS = [np.array(c, dtype=float) / np.sqrt(3.0) for c in itertools.product((-
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["tpm-paper", "set-based"])
 @pytest.mark.parametrize("name", ["lwr-teleop", "panda-teleop", "ur5-teleop"])
-def test_a_sphere_dragged_onto_an_arm_at_rest_never_enters_a_link(name: str, controller: str) -> None:
+def test_a_sphere_dragged_onto_an_arm_at_rest_keeps_eps1(name: str, controller: str) -> None:
     """A 3 cm sphere dragged at 0.1 m/s from the eight corner directions onto the middle of the arm at rest (the
     joint frame halfway along the chain), ending where that point was and held 1 s: no run's critical distance goes
-    below zero (the sphere never enters a link), with either controller, on each arm. Runs whose start lies within
-    eps1 of a link are left out, and at least half the directions must be run."""
+    below eps1 - 5 mm (so the sphere never enters a link), with either controller as shipped, on each arm. Runs
+    whose start lies within eps1 of a link are left out, and at least half the directions must be run."""
     sim = _at_rest(name, controller)
     eps1 = sim.controller.avoidance.entry.eps1  # type: ignore[union-attr]
     joints = [f.parentJoint for f in sim.robot.model.frames]
@@ -134,7 +134,7 @@ def test_a_sphere_dragged_onto_an_arm_at_rest_never_enters_a_link(name: str, con
         ran += 1
         lowest[tuple(direction.round(2))] = _drag_sphere(run, point, direction, 0.1)
     assert ran >= len(CORNERS) // 2, f"only {ran} directions start clear of the arm"
-    assert min(lowest.values()) > 0.0, f"{name}, {controller}: the sphere entered a link: {lowest}"
+    assert min(lowest.values()) >= eps1 - 0.005, f"{name}, {controller}: below eps1 - 5 mm: {lowest}"
 
 
 def test_a_frozen_distance_is_held_where_it_is_without_an_excursion() -> None:
