@@ -267,13 +267,16 @@ def test_set_based_runs_that_crossed_eps1_now_keep_it(
 
 
 @pytest.mark.slow
-def test_a_set_based_fold_behind_the_base_keeps_eps1() -> None:
-    """bench.avoidance's Panda fold behind its base with the set-based controller as shipped (2 distances): every
-    measured self pair stays at or above eps1 - 5 mm. The finger closing on link0 at 0.3 m/s is seen in time because
-    the two self pairs that rest within eps2 (0.067 and 0.070 m) are read in thresholds of their own instead of
-    holding both slots (before: 0.0006 m, nearly touching)."""
-    record = run_fold("panda-teleop", "set-based", 4)
-    assert record["min_self_distance"] >= record["eps1"] - 0.005, record["min_self_distance"]
+@pytest.mark.parametrize("arm", ["panda-teleop", "ur5-teleop"])
+def test_the_set_based_folds_keep_eps1(arm: str) -> None:
+    """bench.avoidance's 8 fold runs (the EE target dragged at 0.1 m/s to 8 points around the first joint, below
+    it) with the set-based controller as shipped (2 distances): every measured self pair stays at or above eps1 -
+    5 mm in every fold. Behind the Panda's base a finger closes on link0 at 0.3 m/s; it is seen in time because the
+    two self pairs that rest within eps2 (0.067 and 0.070 m) are read in thresholds of their own instead of holding
+    both slots (before: 0.0006 m, nearly touching)."""
+    records = [run_fold(arm, "set-based", index) for index in range(8)]
+    lowest = {r["fold"]: round(r["min_self_distance"], 4) for r in records}
+    assert min(lowest.values()) >= records[0]["eps1"] - 0.005, lowest
 
 
 def test_the_saturation_keeps_the_top_level_when_its_own_command_does_not_fit() -> None:
