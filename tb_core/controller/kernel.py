@@ -174,8 +174,23 @@ def stack_kernel(
 ) -> None:
     """One control step (see the module), into `out` and `codes`; a bad repulsion stops it after `evaluate`
     (`codes[K_BAD_REPULSION]`)."""
+    # the zero offset and the empty array the stages read (never write), made once a step
+    origin, empty = np.zeros(3), np.zeros(0)
     crit, d_minimal, d_min_ee, normal, n_ee, n_pairs, pairs = sense(
-        placements, plan_i, ctrl_i, ctrl_f, cp_frames, cp_offsets, centres, radii, prox_i, prox_f, out, codes
+        placements,
+        plan_i,
+        ctrl_i,
+        ctrl_f,
+        cp_frames,
+        cp_offsets,
+        centres,
+        radii,
+        prox_i,
+        prox_f,
+        origin,
+        empty,
+        out,
+        codes,
     )
     ok, av_evaluated, n_active, repulsion, repulsions, point_Js = evaluate(
         placements,
@@ -200,6 +215,8 @@ def stack_kernel(
         normal,
         n_pairs,
         pairs,
+        origin,
+        empty,
         out,
         codes,
     )
@@ -261,13 +278,14 @@ def sense(
     radii: np.ndarray,
     prox_i: np.ndarray,
     prox_f: np.ndarray,
+    origin: np.ndarray,
+    empty: np.ndarray,
     out: np.ndarray,
     codes: np.ndarray,
 ) -> tuple:
     """The critical point (TPM paper, eq. 22), measured here on fixed points, else as python-fcl measured it
     (`prox_i`, `prox_f`): (critical, d_minimal, d_min_ee, normal, n_ee, the pairs acted on, and the pairs: frame,
     obstacle, distance, scale, offset, normal each)."""
-    origin, empty = np.zeros(3), np.zeros(0)
     av = ctrl_i[C_AVOIDANCE]
     eps2, eps_ee = ctrl_f[G_EPS2], ctrl_f[G_EPS_EE]
     crit, frame, d_minimal, d_min_ee, obstacle = -1, 0, math.inf, math.inf, -1
@@ -348,6 +366,8 @@ def evaluate(
     normal: np.ndarray,
     n_pairs: int,
     pairs: tuple,
+    origin: np.ndarray,
+    empty: np.ndarray,
     out: np.ndarray,
     codes: np.ndarray,
 ) -> tuple:
@@ -356,7 +376,6 @@ def evaluate(
     pairs it acts on, the critical pair's repulsion (magnitude, direction, closing speed), each pair's, and each
     pair's point Jacobian)."""
     nv, T = v.shape[0], plan_i.shape[0]
-    origin, empty = np.zeros(3), np.zeros(0)
     with_jdot, in_direction = ctrl_i[C_WITH_JDOT] == 1, ctrl_i[C_IN_DIRECTION]
     relaxed, eps2 = ctrl_i[C_AV_RELAXED] == 1, ctrl_f[G_EPS2]
     pair_frame, pair_obstacle, pair_d, pair_scale, pair_offset, pair_normal = pairs
