@@ -7,7 +7,9 @@ The stages, in the order `stack_kernel` calls them: `sense` (the critical point 
 acceleration), `policy` (the levels in the stack, in order), `pack` (the levels as rows for the solver) and `solve`.
 They call the same compiled functions as the phase-by-phase path (`tests/support/phased_step.py`), so the math has
 one source. The stages are inlined into `stack_kernel` in numba's IR (`inline="always"`), so that it compiles to
-one function as a kernel written whole does: called as compiled functions, they made the step 4-12% slower.
+one function as a kernel written whole does: called as compiled functions, they made the step 4-12% slower. Its
+compiler pipeline (`stage_pipeline.StagePipeline`) then has the inlined stages read the kernel's arguments
+themselves, not copies of them, which cost the step reference counts the whole kernel did not make.
 """
 
 from __future__ import annotations
@@ -128,6 +130,7 @@ from tb_core.controller.layout import (
 )
 from tb_core.controller.policy import AVOIDANCE_SLOT, POSITION_SLOT, algorithm1_kernel
 from tb_core.controller.stack_tasks import backward_jdot_v_kernel
+from tb_core.controller.stage_pipeline import StagePipeline
 from tb_core.robot.model import point_kinematics
 from tb_core.solvers.set_based import SB_COLUMNS, braking_columns, braking_distance, select_mode_kernel, solve_kernel
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
@@ -138,7 +141,7 @@ from tb_core.tasks.manipulability import manipulability_task_kernel
 from tb_core.tasks.pointing import pointing_kernel
 
 
-@njit(cache=True)
+@njit(cache=True, pipeline_class=StagePipeline)
 def stack_kernel(
     placements: np.ndarray,
     J_world: np.ndarray,
