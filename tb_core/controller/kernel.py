@@ -383,7 +383,7 @@ def evaluate(
     relaxed, eps2 = ctrl_i[C_AV_RELAXED] == 1, ctrl_f[G_EPS2]
     pair_frame, pair_obstacle, pair_d, pair_scale, pair_offset, pair_normal = pairs
     most_pairs, closing = pair_d.shape[0], 0.0
-    av_evaluated, magnitude, direction = False, 0.0, np.zeros(3)
+    av_evaluated, magnitude, direction = False, 0.0, origin  # (rebound, never written, when a pair is acted on)
     # per pair acted on: the repulsion (eq. 23) and its direction, the obstacle's speed toward the pair's point
     # (n^T v_obstacle, zero for a link pair), its point's Jacobian; `n_active` of them are rows (or set-based tasks)
     magnitudes, directions, closings = np.zeros(most_pairs), np.zeros((most_pairs, 3)), np.zeros(most_pairs)
@@ -658,18 +658,22 @@ def references(
             if closing > 0.0:
                 rates[k, :n] += avoidance_feedforward(closing, direction, J, v, relaxed, acceleration)
         elif acceleration:
+            # (it reads its arguments only: the views, not copies of them)
             rates[k, :n] = acceleration_reference_kernel(
-                row_in[in_acceleration : in_acceleration + n].copy(),
+                row_in[in_acceleration : in_acceleration + n],
                 plan_f[k, F_KD],
-                row_in[in_rate : in_rate + n].copy(),
+                row_in[in_rate : in_rate + n],
                 J,
                 v,
                 plan_f[k, F_KP],
-                error.copy(),
-                jdot.copy(),
+                error,
+                jdot,
             )
         else:
-            rates[k, :n] = row_in[in_rate : in_rate + n] + plan_f[k, F_K] * error
+            # element by element: the same sum as the array expression, without its temporaries
+            gain = plan_f[k, F_K]
+            for i in range(n):
+                rates[k, i] = row_in[in_rate + i] + gain * error[i]
     ee = ctrl_i[C_EE_TASK]
     if (
         av >= 0
