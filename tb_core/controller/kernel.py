@@ -7,7 +7,9 @@ The stages, in the order `stack_kernel` calls them: `sense` (the critical point 
 acceleration), `policy` (the levels in the stack, in order), `pack` (the levels as rows for the solver) and `solve`.
 They call the same compiled functions as the phase-by-phase path (`tests/support/phased_step.py`), so the math has
 one source. The stages are inlined into `stack_kernel` in numba's IR (`inline="always"`), so that it compiles to
-one function as a kernel written whole does: called as compiled functions, they made the step 4-12% slower.
+one function as a kernel written whole does: called as compiled functions, they made the step 4-12% slower. Its
+compiler pipeline (`stage_pipeline.StagePipeline`) then has the inlined stages read the kernel's arguments
+themselves, not copies of them, which cost the step reference counts the whole kernel did not make.
 """
 
 from __future__ import annotations
@@ -130,6 +132,7 @@ from tb_core.controller.layout import (
 )
 from tb_core.controller.policy import AVOIDANCE_SLOT, POSITION_SLOT, algorithm1_kernel
 from tb_core.controller.stack_tasks import backward_jdot_v_kernel
+from tb_core.controller.stage_pipeline import StagePipeline
 from tb_core.robot.model import point_kinematics
 from tb_core.solvers.set_based import SB_COLUMNS, braking_columns, braking_distance, select_mode_kernel, solve_kernel
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
@@ -140,7 +143,7 @@ from tb_core.tasks.manipulability import manipulability_task_kernel
 from tb_core.tasks.pointing import pointing_kernel
 
 
-@njit(cache=True)
+@njit(cache=True, pipeline_class=StagePipeline)
 def stack_kernel(
     placements: np.ndarray,
     J_world: np.ndarray,
@@ -176,8 +179,23 @@ def stack_kernel(
 ) -> None:
     """One control step (see the module), into `out` and `codes`; a bad repulsion stops it after `evaluate`
     (`codes[K_BAD_REPULSION]`)."""
+    # the zero offset and the empty array the stages read (never write), made once a step
+    origin, empty = np.zeros(3), np.zeros(0)
     crit, d_minimal, d_min_ee, normal, n_ee, n_pairs, pairs = sense(
-        placements, plan_i, ctrl_i, ctrl_f, cp_frames, cp_offsets, centres, radii, prox_i, prox_f, out, codes
+        placements,
+        plan_i,
+        ctrl_i,
+        ctrl_f,
+        cp_frames,
+        cp_offsets,
+        centres,
+        radii,
+        prox_i,
+        prox_f,
+        origin,
+        empty,
+        out,
+        codes,
     )
     ok, av_evaluated, n_active, repulsion, repulsions, point_Js = evaluate(
         placements,
@@ -202,6 +220,8 @@ def stack_kernel(
         normal,
         n_pairs,
         pairs,
+        origin,
+        empty,
         out,
         codes,
     )
@@ -263,13 +283,14 @@ def sense(
     radii: np.ndarray,
     prox_i: np.ndarray,
     prox_f: np.ndarray,
+    origin: np.ndarray,
+    empty: np.ndarray,
     out: np.ndarray,
     codes: np.ndarray,
 ) -> tuple:
     """The critical point (TPM paper, eq. 22), measured here on fixed points, else as python-fcl measured it
     (`prox_i`, `prox_f`): (critical, d_minimal, d_min_ee, normal, n_ee, the pairs acted on, and the pairs: frame,
     obstacle, distance, scale, offset, normal each)."""
-    origin, empty = np.zeros(3), np.zeros(0)
     av = ctrl_i[C_AVOIDANCE]
     eps2, eps_ee = ctrl_f[G_EPS2], ctrl_f[G_EPS_EE]
     crit, frame, d_minimal, d_min_ee, obstacle = -1, 0, math.inf, math.inf, -1
@@ -350,6 +371,8 @@ def evaluate(
     normal: np.ndarray,
     n_pairs: int,
     pairs: tuple,
+    origin: np.ndarray,
+    empty: np.ndarray,
     out: np.ndarray,
     codes: np.ndarray,
 ) -> tuple:
@@ -358,12 +381,11 @@ def evaluate(
     pairs it acts on, the critical pair's repulsion (magnitude, direction, closing speed), each pair's, and each
     pair's point Jacobian)."""
     nv, T = v.shape[0], plan_i.shape[0]
-    origin, empty = np.zeros(3), np.zeros(0)
     with_jdot, in_direction = ctrl_i[C_WITH_JDOT] == 1, ctrl_i[C_IN_DIRECTION]
     relaxed, eps2 = ctrl_i[C_AV_RELAXED] == 1, ctrl_f[G_EPS2]
     pair_frame, pair_obstacle, pair_d, pair_scale, pair_offset, pair_normal = pairs
     most_pairs, closing = pair_d.shape[0], 0.0
-    av_evaluated, magnitude, direction = False, 0.0, np.zeros(3)
+    av_evaluated, magnitude, direction = False, 0.0, origin  # (rebound, never written, when a pair is acted on)
     # per pair acted on: the repulsion (eq. 23) and its direction, the obstacle's speed toward the pair's point
     # (n^T v_obstacle, zero for a link pair), its point's Jacobian; `n_active` of them are rows (or set-based tasks)
     magnitudes, directions, closings = np.zeros(most_pairs), np.zeros((most_pairs, 3)), np.zeros(most_pairs)
@@ -638,18 +660,22 @@ def references(
             if closing > 0.0:
                 rates[k, :n] += avoidance_feedforward(closing, direction, J, v, relaxed, acceleration)
         elif acceleration:
+            # (it reads its arguments only: the views, not copies of them)
             rates[k, :n] = acceleration_reference_kernel(
-                row_in[in_acceleration : in_acceleration + n].copy(),
+                row_in[in_acceleration : in_acceleration + n],
                 plan_f[k, F_KD],
-                row_in[in_rate : in_rate + n].copy(),
+                row_in[in_rate : in_rate + n],
                 J,
                 v,
                 plan_f[k, F_KP],
-                error.copy(),
-                jdot.copy(),
+                error,
+                jdot,
             )
         else:
-            rates[k, :n] = row_in[in_rate : in_rate + n] + plan_f[k, F_K] * error
+            # element by element: the same sum as the array expression, without its temporaries
+            gain = plan_f[k, F_K]
+            for i in range(n):
+                rates[k, i] = row_in[in_rate + i] + gain * error[i]
     ee = ctrl_i[C_EE_TASK]
     if (
         av >= 0
