@@ -132,7 +132,6 @@ from tb_core.controller.layout import (
 )
 from tb_core.controller.policy import AVOIDANCE_SLOT, POSITION_SLOT, algorithm1_kernel
 from tb_core.controller.stack_tasks import backward_jdot_v_kernel
-from tb_core.controller.stage_pipeline import StagePipeline
 from tb_core.robot.model import point_kinematics
 from tb_core.solvers.set_based import SB_COLUMNS, braking_columns, braking_distance, select_mode_kernel, solve_kernel
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
@@ -142,8 +141,13 @@ from tb_core.tasks.frame_position import nearest_reachable
 from tb_core.tasks.manipulability import manipulability_task_kernel
 from tb_core.tasks.pointing import pointing_kernel
 
+try:
+    from tb_core.controller.stage_pipeline import StagePipeline as KernelPipeline
+except ImportError:  # numba's compiler internals moved: its own pipeline, the same results a few percent slower
+    from numba.core.compiler import Compiler as KernelPipeline
 
-@njit(cache=True, pipeline_class=StagePipeline)
+
+@njit(cache=True, pipeline_class=KernelPipeline)
 def stack_kernel(
     placements: np.ndarray,
     J_world: np.ndarray,
@@ -871,7 +875,9 @@ def solve(
             # the top level's own solution, which the saturation keeps whole while it scales the rest
             top = solve_kernel(A[: ends[0]], ends[:1], b[: ends[0]], solver, eps, lambda_max, null_term)
             out[ctrl_i[O_TOP] : ctrl_i[O_TOP] + nv] = top
-            out[ctrl_i[O_TOP_ROWS] : ctrl_i[O_TOP_ROWS] + ends[0] * nv] = A[: ends[0]].ravel()
+            rows = ctrl_i[O_TOP_ROWS]
+            for r in range(ends[0]):  # (row by row: no temporary)
+                out[rows + r * nv : rows + (r + 1) * nv] = A[r]
             codes[K_HAS_TOP], codes[K_TOP_ROWS] = 1, ends[0]
     elif n_levels == 0:
         command = np.zeros(nv)

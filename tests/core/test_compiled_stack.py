@@ -280,6 +280,7 @@ def test_tasks_added_live_equal_their_phases() -> None:
         for e in c["stack"]:
             if e["kind"] == "avoidance" and e.get("role", "equality") == "equality":
                 e["form"] = "3d"
+                c["distances"] = 1  # (the 3-D task is one distance's)
     compiled, phased = twins(config)
     for sim in (compiled, phased):
         sim.add_task("orientation")
