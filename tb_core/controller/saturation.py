@@ -205,7 +205,6 @@ def clip_kernel(
     if not top_fits and top_rows.shape[0] > 0:
         base, fixed = top_within(top, top_rows, low, high)
         # the levels below keep off the held joints and, through the free ones, off the top level's task
-        below = below.copy()
         for i in range(n):
             if fixed[i]:
                 below[i] = 0.0
