@@ -689,9 +689,10 @@ def test_status_says_what_the_mode_means(journey: Journey) -> None:
 # ---------------------------------------------------------------------- obstacles that move (issue 21)
 @pytest.mark.parametrize("controller", ["tpm-paper", "set-based"])
 def test_an_obstacle_dragged_onto_the_arm_at_rest_keeps_its_distance(journey: Journey, controller: str) -> None:
-    """In lwr-teleop with either controller, one sphere dragged with the mouse (its x arrow, about 0.1 m/s) from
-    0.3 m onto the elbow of the arm at rest: the state's critical distance stays at or above eps1 - 5 mm the whole
-    time, and the page draws the critical pair orange within eps2 and red within eps1, as the distance says."""
+    """In lwr-teleop with either controller, one sphere dragged with the mouse (its x arrow, about 0.1 m/s in 2 mm
+    moves) from 0.3 m onto the elbow of the arm at rest: the state's critical distance stays at or above eps1 - 5 mm
+    the whole time, and the page draws the critical pair orange within eps2 and red within eps1, as the distance
+    says."""
     from app.ui.avoidance import ACTIVE, CLEAR, CLOSE
     from tb_core.scenario import files as scenarios
 
@@ -734,7 +735,11 @@ def test_an_obstacle_dragged_onto_the_arm_at_rest_keeps_its_distance(journey: Jo
         return np.asarray(next(o for o in j.snap.obstacles if o["id"] == oid)["position"], dtype=float)
 
     try:
-        moved = drag_target_along_x(j.page, _client(j), panel._gizmos[oid], position, length=0.3, steps=60)
+        # 2 mm moves 20 ms apart, as a mouse at 50 Hz sends them at 0.1 m/s (5 mm moves would each close the
+        # distance by the whole margin before the controller has seen the sphere move)
+        moved = drag_target_along_x(
+            j.page, _client(j), panel._gizmos[oid], position, length=0.3, steps=150, period=0.02
+        )
         time.sleep(1.0)
     finally:
         done.set()

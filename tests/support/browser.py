@@ -151,8 +151,9 @@ def drag_target_along_x(
     target: Callable[[], np.ndarray],
     length: float = 0.4,
     steps: int = 10,
+    period: float = 0.05,
 ) -> np.ndarray:
-    """Drag the target gizmo `length` m along its x arrow with the mouse, in `steps` moves 50 ms apart, until
+    """Drag the target gizmo `length` m along its x arrow with the mouse, in `steps` moves `period` s apart, until
     `target()` (the session's target, or any gizmo's position) moves along it by more than 5 cm; that position, or
     the test fails."""
     start = target().copy()
@@ -168,7 +169,7 @@ def drag_target_along_x(
         page.mouse.down()
         for i in range(1, steps + 1):
             page.mouse.move(x0 + (x1 - x0) * i / steps, y0 + (y1 - y0) * i / steps)
-            time.sleep(0.05)
+            time.sleep(period)
         page.mouse.up()
         time.sleep(0.5)
         moved = target()
