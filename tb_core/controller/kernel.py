@@ -133,9 +133,9 @@ from tb_core.controller.layout import (
 from tb_core.controller.policy import AVOIDANCE_SLOT, POSITION_SLOT, algorithm1_kernel
 from tb_core.controller.stack_tasks import backward_jdot_v_kernel
 from tb_core.robot.model import point_kinematics
-from tb_core.solvers.set_based import SB_COLUMNS, braking_columns, braking_distance, select_mode_kernel, solve_kernel
+from tb_core.solvers.set_based import SB_COLUMNS, braking_columns, select_mode_kernel, solve_kernel
 from tb_core.tasks.base import acceleration_reference_kernel, wrap_scalar
-from tb_core.tasks.collision import avoidance_feedforward, relaxed_rows, repulsion_direction
+from tb_core.tasks.collision import avoidance_feedforward, feedforward_travel, relaxed_rows, repulsion_direction
 from tb_core.tasks.frame_orientation import orientation_kernel
 from tb_core.tasks.frame_position import nearest_reachable
 from tb_core.tasks.manipulability import manipulability_task_kernel
@@ -712,11 +712,12 @@ def braking_margin(
 ) -> float:
     """What Algorithm 1 raises eps1 by, so that the avoidance goes above the EE task while every pair it acts on can
     still stop by eps1, not once one is there (where eq. 23's repulsion alone takes millimetres to stop it); beyond
-    the papers. A pair at distance d closing at rate r, n^T (J_c qdot - v_obstacle), still travels r^2 / (2 a) if
-    braked now, a = 0.5 A sum_i |n^T J_c,i| being the deceleration the joints' acceleration limit A allows it (as
-    the set-based distance brakes); the margin is the largest r^2 / (2 a) - (d - d_minimal), so that d_minimal <=
-    eps1 + margin once any pair's d - r^2 / (2 a) <= eps1. 0 without joint limits (the papers' scenarios), at the
-    velocity level, or for a set-based or 3-D avoidance."""
+    the papers. A pair at distance d closing at rate r, n^T (J_c qdot - v_obstacle), still travels t(r) while the
+    relaxed row's feed-forward brakes it (`feedforward_travel`: a servo limited to a = 0.5 A sum_i |n^T J_c,i|, the
+    deceleration the joints' acceleration limit A allows it, as the set-based distance brakes; never less than
+    r^2 / (2 a)); the margin is the largest t(r) - (d - d_minimal), so that d_minimal <= eps1 + margin once any
+    pair's d - t(r) <= eps1. 0 without joint limits (the papers' scenarios), at the velocity level, or for a
+    set-based or 3-D avoidance."""
     av = ctrl_i[C_AVOIDANCE]
     if (
         av < 0
@@ -734,7 +735,7 @@ def braking_margin(
         rate, deceleration = braking_columns(row, v, -closings[s], ctrl_f[G_BRAKING])
         if rate < 0.0:
             ahead = (pair_d[s] if s > 0 else d_minimal) - d_minimal
-            margin = max(margin, braking_distance(rate, deceleration) - ahead)
+            margin = max(margin, feedforward_travel(rate, deceleration) - ahead)
     return margin
 
 

@@ -96,6 +96,20 @@ class RelaxedAvoidanceTask(_ControlPointTask):
 
 
 @njit(cache=True)
+def feedforward_travel(rate: float, deceleration: float) -> float:
+    """How far a distance closing at `rate` (< 0) still shrinks while `avoidance_feedforward` brings its rate to 0
+    (the point's speed along n up to the obstacle's), the feed-forward limited to `deceleration`: at the limit while
+    FEEDFORWARD_GAIN |rate| exceeds it, e^2 / (2 a) down to the rate a / K, then the servo's exponential tail, a / K^2;
+    |rate| / K when the limit never binds. Never less than e^2 / (2 a), the travel at the limit all the way."""
+    e, K = -rate, FEEDFORWARD_GAIN
+    if not e > 0.0:
+        return 0.0
+    if not deceleration > 0.0 or e * K <= deceleration:
+        return e / K
+    return e * e / (2.0 * deceleration) + deceleration / (2.0 * K * K)
+
+
+@njit(cache=True)
 def relaxed_rows(
     n: np.ndarray, p: np.ndarray, J: np.ndarray, jdot_v: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -36,12 +36,11 @@ from tb_core.solvers.set_based import (
     Level,
     SetBasedLevel,
     braking_columns,
-    braking_distance,
     select_mode,
     solve_equalities,
 )
 from tb_core.tasks import TaskEval
-from tb_core.tasks.collision import avoidance_feedforward
+from tb_core.tasks.collision import avoidance_feedforward, feedforward_travel
 from tb_core.validation import all_finite
 
 
@@ -378,7 +377,7 @@ class PhasedStep:
         return [EqualityLevel(t.name, ev.jacobian, np.array(rates))]
 
     def _braking_margin(self, sensed: Sensed, levels: dict[str, list[Level]], v: np.ndarray) -> float:
-        """What Algorithm 1 raises eps1 by (the kernel's `braking_margin`): the largest r^2 / (2 a) - (d - d_minimal)
+        """What Algorithm 1 raises eps1 by (the kernel's `braking_margin`): the largest t(r) - (d - d_minimal)
         over the pairs acted on. 0 without limits, at the velocity level, or for a set-based or 3-D avoidance."""
         t = self.c.avoidance
         limit = self._acceleration_limit()
@@ -397,7 +396,7 @@ class PhasedStep:
             rate, deceleration = braking_columns(rows[s], v, -closing, limit)
             if rate < 0.0:
                 ahead = d - d_minimal if s > 0 else 0.0
-                margin = max(margin, braking_distance(rate, deceleration) - ahead)
+                margin = max(margin, feedforward_travel(rate, deceleration) - ahead)
         return margin
 
     def _acceleration_limit(self) -> float:
