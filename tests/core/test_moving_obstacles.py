@@ -20,6 +20,7 @@ from tb_core.scenario import files as scenarios
 from tb_core.scenario.simulation import Simulation
 from tb_core.solvers.set_based import EqualityLevel, SetBasedLevel, select_mode
 from tb_core.tasks import JointPositionTask, SetBasedTask
+from tb_core.tasks.collision import FEEDFORWARD_GAIN, feedforward_travel
 
 DRAG_PERIOD = 0.01  # s between two moves of a dragged sphere, as a page sends them
 SPHERE = 0.03  # m
@@ -277,6 +278,22 @@ def test_the_set_based_folds_keep_eps1(arm: str) -> None:
     records = [run_fold(arm, "set-based", index) for index in range(8)]
     lowest = {r["fold"]: round(r["min_self_distance"], 4) for r in records}
     assert min(lowest.values()) >= records[0]["eps1"] - 0.005, lowest
+
+
+def test_the_feedforward_travel_is_what_the_limited_servo_travels() -> None:
+    """`feedforward_travel(r, a)` (the TPM's braking margin) equals the distance a rate r < 0 still closes while it is
+    brought to 0 by min(K |rate|, a), K = FEEDFORWARD_GAIN, integrated numerically (to 0.1 %), whether the limit binds
+    or not; it is never below r^2 / (2 a), the travel at the limit throughout, and is 0 for a rate that opens."""
+    for a in (0.5, 3.0, 6.0, 40.0):
+        for rate in (-0.01, -0.1, -0.3, -0.8):
+            e, travel, h = -rate, 0.0, 1e-5
+            while e > 1e-9:
+                step = min(FEEDFORWARD_GAIN * e, a) * h
+                travel += (e - 0.5 * step) * h
+                e -= step
+            assert feedforward_travel(rate, a) == pytest.approx(travel, rel=1e-3), (rate, a)
+            assert feedforward_travel(rate, a) >= rate * rate / (2.0 * a) - 1e-15
+    assert feedforward_travel(0.2, 6.0) == 0.0
 
 
 def test_the_saturation_keeps_the_top_level_when_its_own_command_does_not_fit() -> None:
