@@ -52,6 +52,7 @@ from tb_core.controller.layout import (
     S_MAGNITUDE,
     S_MANIPULABILITY,
 )
+from tb_core.controller.pair_priority import in_priority_order, priority_order
 from tb_core.controller.plan import IDENTITY, StackPlan
 from tb_core.controller.policy import CA_NONE, avoidance_placement
 from tb_core.controller.report import StepReport
@@ -68,18 +69,29 @@ class CompiledStep(StackPlan):
     def __init__(self, setup: StackSetup) -> None:
         super().__init__(setup)
         # the pairs the set-based distance tasks held at the last step, by key, slot by slot (their frozen state
-        # follows the pair, not the slot: the slots are ordered nearest first)
+        # follows the pair, not the slot: the slots are in `pair_priority` order)
         self._pair_keys: list[int] = []
+        # the last proximity sensed and the same in the set-based distance tasks' priority order
+        self._stacked: tuple[Proximity, Proximity] | None = None
+
+    def _as_stacked(self, p: Proximity) -> Proximity:
+        """The proximity the stack acts on: `p` in the tasks' priority order if `sense` measured it."""
+        return self._stacked[1] if self._stacked is not None and self._stacked[0] is p else p
+
+    @property
+    def pairs_reordered(self) -> bool:
+        """Whether the last step's set-based distance tasks acted on its pairs in an order other than nearest first."""
+        return self._stacked is not None and self._stacked[1] is not self._stacked[0]
 
     def _pack_proximity(self, p: Proximity) -> tuple[np.ndarray, np.ndarray]:
         i, f = np.zeros_like(self.no_prox_i), np.zeros_like(self.no_prox_f)
-        _pack_proximity_into(p, i, f)
+        _pack_proximity_into(self._as_stacked(p), i, f)
         return i, f
 
     def load(self, proximity: Proximity | None) -> None:
         """What the packed call reads besides the plan: the distances python-fcl measured, the base's rotation."""
         if proximity is not None:
-            _pack_proximity_into(proximity, self.prox_i, self.prox_f)
+            _pack_proximity_into(self._as_stacked(proximity), self.prox_i, self.prox_f)
         robot = self.setup.robot
         if robot.root != "fixed":
             self.base_rotation[:] = robot.base_rotation()
@@ -97,6 +109,7 @@ class CompiledStep(StackPlan):
         self.has_prev[:] = 0
         self.frozen_prev[:] = 0
         self._pair_keys = []
+        self._stacked = None
 
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
         proximity = self.sense(q, v)
@@ -113,12 +126,14 @@ class CompiledStep(StackPlan):
         e = setup.avoidance.entry  # type: ignore[union-attr]
         proximity = measure(setup, robot)
         if e.role == "set-based" and setup.config.distances > 1:
-            self._follow_pairs(proximity)
+            stacked = in_priority_order(proximity, priority_order(proximity.pairs, self._pair_keys))
+            self._stacked = (proximity, stacked)
+            self._follow_pairs(stacked)
         return proximity
 
     def _follow_pairs(self, proximity: Proximity) -> None:
-        """Each set-based distance task's frozen state moved to the slot its pair holds now (nearest first), a pair
-        new among them starting free."""
+        """Each set-based distance task's frozen state moved to the slot its pair holds now (in priority order), a
+        pair new among them starting free."""
         keys = [pair.key for pair in proximity.pairs]
         if keys == self._pair_keys:
             return
@@ -250,9 +265,9 @@ class CompiledStep(StackPlan):
             proximity = self._fixed_proximity(out, code)
         assert proximity is not None
         if code[K_AV_EVALUATED]:
-            # the task's control point and repulsion, for viewers (repulsion_vector)
-            task = avoidance.task
-            task.set_point(proximity.frame_id, proximity.offset_local)  # type: ignore[attr-defined]
+            # the task's control point and repulsion (the top-priority pair's), for viewers (repulsion_vector)
+            task, top = avoidance.task, self._as_stacked(proximity)
+            task.set_point(top.frame_id, top.offset_local)  # type: ignore[attr-defined]
             task.direction = out[self.at_direction]  # type: ignore[attr-defined]
             task.magnitude = float(out[self.at_scalars][S_MAGNITUDE])  # type: ignore[attr-defined]
         return evaluations, proximity

@@ -256,6 +256,39 @@ def test_three_distances_equal_their_phases(controller: str) -> None:
     run_both(compiled, phased, 4000, _drive_arm(controller))
 
 
+@pytest.mark.slow
+def test_the_set_based_priority_order_equals_its_phases() -> None:
+    """The Panda's set-based controller (2 distances) with a sphere lowered onto its elbow at rest at 0.1 m/s, in
+    1 mm moves every 10 ms: the sphere settles between the upper arm and the forearm, whose pairs trade places as the
+    nearest, and the distance tasks keep their ranks by `pair_priority`'s hysteresis on both paths, with the same
+    rows and decisions. The drive must reorder the pairs on some steps, or it tests nothing."""
+    compiled, phased = twins(scenarios.load_config("panda-teleop"))
+    model = compiled.robot.model
+    data = model.createData()
+    pin.forwardKinematics(model, data, compiled.q_pin())
+    elbow = data.oMi[model.getJointId("panda_joint4")].translation.copy()
+    reordered = 0
+
+    def edit(sim: Simulation, k: int) -> None:
+        nonlocal reordered
+        if k == 0:
+            sim.set_params({"controller": "set-based"})
+            for ob in sim.obstacle_list():
+                sim.remove_obstacle(ob["id"])
+            sim.target_to_ee()
+            sim.add_obstacle(elbow + np.array([0.0, 0.0, 0.35]), 0.03)
+        elif sim is compiled:
+            stepper = sim.controller.stepper
+            assert isinstance(stepper, CompiledStep)
+            reordered += stepper.pairs_reordered
+        if k % 10 == 0 and k < 3500:
+            sim.move_obstacle(sim.obstacle_list()[0]["id"], elbow + np.array([0.0, 0.0, 0.34 - 1e-4 * k]))
+
+    run_both(compiled, phased, 3000, edit)
+    assert reordered > 0, "the drive should reorder the pairs"
+
+
+@pytest.mark.slow
 def test_the_swimming_manipulator_teleoperated_equals_its_phases() -> None:
     """usm-teleop (saturation, hysteresis) driven to a far target: the same rows and modes on both paths."""
     compiled, phased = twins(scenarios.load_config("usm-teleop"))

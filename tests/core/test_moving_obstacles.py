@@ -252,6 +252,9 @@ def test_a_set_based_distance_approaching_faster_than_it_can_brake_is_frozen_ear
         # and -0.024 m, inside the forearm)
         ("ur5-teleop", "elbow", (1, 1, 0), None),
         ("ur5-teleop", "elbow", (1, 1, -1), None),
+        # the sphere pressed between the Panda's upper arm and forearm, whose pairs traded ranks every few steps
+        # while their rows conflict (`pair_priority`; ranked afresh each step: 0.0446 m)
+        ("panda-teleop", "elbow", (0, 0, 1), None),
     ],
 )
 def test_set_based_runs_that_crossed_eps1_now_keep_it(

@@ -21,6 +21,7 @@ import numpy as np
 from tb_core.collision.repulsion import magnitude_kernel
 from tb_core.controller import Proximity, StepReport
 from tb_core.controller.compiled_step import measure
+from tb_core.controller.pair_priority import in_priority_order, priority_order
 from tb_core.controller.policy import CA_NONE, algorithm1_kernel, avoidance_placement
 from tb_core.controller.setup import StackSetup
 from tb_core.controller.stack_tasks import (
@@ -110,17 +111,19 @@ class PhasedStep:
     def sense(self, q: np.ndarray, v: np.ndarray, dt: float) -> Sensed:
         robot, c = self.c.robot, self.c.config
         robot.update(q, v, with_jdot=self.c.with_jdot)
-        proximity = None
+        proximity = acting = None
         if self.c.distances is not None:
-            proximity = measure(self.c, robot)
+            proximity = acting = measure(self.c, robot)
             if self.c.avoidance.role == "set-based" and self.c.avoidance.count > 1:  # type: ignore[union-attr]
-                self._follow_pairs(self.c.avoidance, proximity)  # type: ignore[arg-type]
+                # the set-based distance tasks act on the pairs in their priority order (`pair_priority`)
+                acting = in_priority_order(proximity, priority_order(proximity.pairs, self._pair_keys))
+                self._follow_pairs(self.c.avoidance, acting)  # type: ignore[arg-type]
         evaluations: dict[str, TaskEval | None] = {}
         shared: dict[tuple, TaskEval] = {}
         for task in self.c.tasks:
             ev = shared.get(task.key) if task.key is not None else None
             if ev is None:
-                ev = self._evaluate(task, robot, proximity)
+                ev = self._evaluate(task, robot, acting)
                 if task.key is not None and ev is not None:
                     shared[task.key] = ev
             evaluations[task.name] = ev
@@ -317,7 +320,7 @@ class PhasedStep:
         return ev
 
     def _follow_pairs(self, t: AvoidanceStackTask, proximity: Proximity) -> None:
-        """The frozen state of each set-based distance moved to the slot its pair holds now (nearest first)."""
+        """The frozen state of each set-based distance moved to the slot its pair holds now (in priority order)."""
         names = [sb.name for sb in t.set_based_tasks()]
         frozen_keys = {key for key, name in zip(self._pair_keys, names, strict=False) if name in self._frozen}
         keys = [pair.key for pair in proximity.pairs][: len(names)]
