@@ -80,7 +80,7 @@ class CompiledStep(StackPlan):
 
     @property
     def pairs_reordered(self) -> bool:
-        """Whether the last step's set-based distance tasks acted on its pairs in an order other than nearest first."""
+        """Whether the last step's set-based distance tasks acted on the pairs in an order other than nearest first."""
         return self._stacked is not None and self._stacked[1] is not self._stacked[0]
 
     def _pack_proximity(self, p: Proximity) -> tuple[np.ndarray, np.ndarray]:

@@ -8,8 +8,8 @@ acceleration and the acceleration limit spends itself undoing the last one. A pa
 pair nearer than it by less than `SWAP_MARGIN` (a hysteresis on the ranking, as the tasks' own modes have one on
 their sets), and a pair new among the k ranks below those it joins unless it is that much nearer.
 
-The order only decides which pair each task acts on: the proximity's critical pair (what the state, the page and the
-braking report) stays the nearest.
+The order only decides which pair each task acts on: the proximity's critical pair (the state's `d_minimal` and
+witness points, the page's red or orange segment) stays the nearest, and its `pairs` stay nearest first.
 """
 
 from __future__ import annotations
