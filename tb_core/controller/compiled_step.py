@@ -74,8 +74,9 @@ class CompiledStep(StackPlan):
         # the last proximity sensed and the same in the set-based distance tasks' priority order
         self._stacked: tuple[Proximity, Proximity] | None = None
 
-    def _as_stacked(self, p: Proximity) -> Proximity:
-        """The proximity the stack acts on: `p` in the tasks' priority order if `sense` measured it."""
+    def acting(self, p: Proximity) -> Proximity:
+        """The proximity as the stack acts on it: `p` with its pairs in the set-based distance tasks' priority order
+        (`pair_priority`) if it is the one `sense` measured last, else `p`."""
         return self._stacked[1] if self._stacked is not None and self._stacked[0] is p else p
 
     @property
@@ -85,13 +86,13 @@ class CompiledStep(StackPlan):
 
     def _pack_proximity(self, p: Proximity) -> tuple[np.ndarray, np.ndarray]:
         i, f = np.zeros_like(self.no_prox_i), np.zeros_like(self.no_prox_f)
-        _pack_proximity_into(self._as_stacked(p), i, f)
+        _pack_proximity_into(self.acting(p), i, f)
         return i, f
 
     def load(self, proximity: Proximity | None) -> None:
         """What the packed call reads besides the plan: the distances python-fcl measured, the base's rotation."""
         if proximity is not None:
-            _pack_proximity_into(self._as_stacked(proximity), self.prox_i, self.prox_f)
+            _pack_proximity_into(self.acting(proximity), self.prox_i, self.prox_f)
         robot = self.setup.robot
         if robot.root != "fixed":
             self.base_rotation[:] = robot.base_rotation()
@@ -266,7 +267,7 @@ class CompiledStep(StackPlan):
         assert proximity is not None
         if code[K_AV_EVALUATED]:
             # the task's control point and repulsion (the top-priority pair's), for viewers (repulsion_vector)
-            task, top = avoidance.task, self._as_stacked(proximity)
+            task, top = avoidance.task, self.acting(proximity)
             task.set_point(top.frame_id, top.offset_local)  # type: ignore[attr-defined]
             task.direction = out[self.at_direction]  # type: ignore[attr-defined]
             task.magnitude = float(out[self.at_scalars][S_MAGNITUDE])  # type: ignore[attr-defined]

@@ -12,6 +12,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from tb_core.collision.obstacles import Obstacles
+from tb_core.collision.proximity import Proximity
 from tb_core.controller.report import StepReport
 from tb_core.controller.saturation import Saturation
 from tb_core.controller.stack_tasks import AvoidanceStackTask, StackTask
@@ -46,3 +47,7 @@ class Stepper(Protocol):
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport: ...
 
     def reset(self) -> None: ...
+
+    def acting(self, proximity: Proximity) -> Proximity:
+        """The report's proximity as the stack acted on it (its pairs in the order the avoidance's rows are)."""
+        ...

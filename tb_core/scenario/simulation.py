@@ -530,14 +530,18 @@ class Simulation(LiveEdits):
                 status.witness_obstacle = prox.witness_obstacle.copy()  # type: ignore[union-attr]
                 if report is not None and report.evaluations.get(avoid.name) is not None:
                     status.repulsion = avoid.repulsion_vector()
-                    self._retreat(status, prox.obstacle, report.evaluations[avoid.name].jacobian)  # type: ignore[union-attr]
+                    # the pair of the avoidance's first row: the nearest, or one ranked above it (`pair_priority`)
+                    acting = self.controller.stepper.acting(prox)
+                    distance = prox.d_minimal if acting is prox else acting.pairs[0].distance
+                    jacobian = report.evaluations[avoid.name].jacobian  # type: ignore[union-attr]
+                    self._retreat(status, acting.obstacle, distance, jacobian)
         return status
 
-    def _retreat(self, status: Status, obstacle: int, jacobian: np.ndarray) -> None:
+    def _retreat(self, status: Status, obstacle: int, distance: float, jacobian: np.ndarray) -> None:
         """The critical obstacle's approach against what the arm can do: the fastest the critical point can move
         away along n by the time the distance is down to eps1, from its speed along n now, J_n qdot, accelerating
         at most sum_i |J_n,i| qddot_max,i over the margin d - eps1, and at most sum_i |J_n,i| qdot_max,i (J_n = n^T
-        J_c, the critical pair's relaxed row)."""
+        J_c, the relaxed row of the pair the avoidance acts on first, at `distance` d, its obstacle `obstacle`)."""
         avoid, saturation = self.controller.avoidance, self.controller.saturation
         assert avoid is not None
         direction = avoid.task.direction  # type: ignore[attr-defined]
@@ -547,7 +551,7 @@ class Simulation(LiveEdits):
             status.approach_speed = float(direction @ self.obstacles.velocities[obstacle])
         if saturation is None:
             return
-        margin = max(status.d_minimal - avoid.entry.eps1, 0.0)
+        margin = max(distance - avoid.entry.eps1, 0.0)
         braking = float(J_n @ self.v) + math.sqrt(2.0 * float(np.abs(J_n) @ saturation.acceleration) * margin)
         status.retreat_speed = min(float(np.abs(J_n) @ saturation.velocity), braking)
         if status.approach_speed > status.retreat_speed:

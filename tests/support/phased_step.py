@@ -100,6 +100,11 @@ class PhasedStep:
         # pairs' keys at the last step, slot by slot
         self._pair_rows: list[tuple] = []
         self._pair_keys: list[int] = []
+        self._acting: tuple[Proximity, Proximity] | None = None  # the last proximity sensed, and as the stack reads it
+
+    def acting(self, proximity: Proximity) -> Proximity:
+        """`proximity` as the stack acted on it, as `CompiledStep.acting` gives it."""
+        return self._acting[1] if self._acting is not None and self._acting[0] is proximity else proximity
 
     def step(self, q: np.ndarray, v: np.ndarray, dt: float) -> StepReport:
         sensed = self.sense(q, v, dt)
@@ -118,6 +123,7 @@ class PhasedStep:
                 # the set-based distance tasks act on the pairs in their priority order (`pair_priority`)
                 acting = in_priority_order(proximity, priority_order(proximity.pairs, self._pair_keys))
                 self._follow_pairs(self.c.avoidance, acting)  # type: ignore[arg-type]
+            self._acting = (proximity, acting)
         evaluations: dict[str, TaskEval | None] = {}
         shared: dict[tuple, TaskEval] = {}
         for task in self.c.tasks:
